@@ -1,0 +1,1 @@
+"""Kintsugi simulation layer: MuJoCo Franka cube lift-and-transport, snapshots, experts, branching."""

@@ -1,0 +1,36 @@
+"""The ``kintsugi`` command.
+
+Thin by design: every sub-command parses its options and calls a library function.  Each command group
+lives in its own module under :mod:`kintsugi_sim.commands` and imports its heavy dependencies (MuJoCo,
+torch, Ray, nbclient) inside the command body, so ``kintsugi --help`` and ``kintsugi report build`` work
+on the core install without the simulator stack.
+"""
+
+from __future__ import annotations
+
+import typer
+
+from kintsugi_sim.commands import report, sim, stats, teacher
+
+app = typer.Typer(
+    name="kintsugi",
+    help="Kintsugi: recoverability measurement of failed simulator rollouts, statistics and reports.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+app.add_typer(report.app, name="report", help="Build the HTML reports from the tables in data/.")
+app.add_typer(stats.app, name="stats", help="Statistics on branch outcome and evaluation tables.")
+app.add_typer(sim.app, name="sim", help="The MuJoCo Franka task: nominal runs, rollouts, branching.")
+app.add_typer(teacher.app, name="teacher", help="PPO privileged teachers (rsl-rl-lib).")
+
+
+@app.command()
+def version() -> None:
+    """Print the installed package version."""
+    from kintsugi_stats import __version__
+
+    typer.echo(__version__)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

@@ -1,0 +1,1 @@
+"""Command groups of the ``kintsugi`` CLI, one module per group."""
