@@ -9,3 +9,76 @@ try:
     __version__ = _version("kintsugi")
 except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
     __version__ = "0.0.0+unknown"
+
+# --- core (intervals … tables) ---
+from kintsugi_stats.curves import (  # noqa: E402
+    CurveSummary,
+    analyze_curve,
+    curve_table,
+    structure_summary,
+    summarize_curves,
+)
+from kintsugi_stats.intervals import (  # noqa: E402
+    WILSON_Z,
+    Interval,
+    proportion_interval,
+    threshold_status,
+    wilson_interval,
+)
+from kintsugi_stats.ladder import plan_next_stage  # noqa: E402
+from kintsugi_stats.selection import (  # noqa: E402
+    DeviationResult,
+    ProgressCorridor,
+    SelectionWindow,
+    default_corridor,
+    deviation_time,
+    deviation_times,
+    island_aware_starts,
+    nominal_corridor,
+    recovery_depth,
+    selection_window,
+    targeted_starts,
+    uniform_starts,
+)
+from kintsugi_stats.sequences import (  # noqa: E402
+    ConfidenceSequence,
+    adaptive_coverage_simulation,
+    beta_binomial_cs,
+    betting_cs,
+    running_beta_binomial_cs,
+)
+from kintsugi_stats.tables import (  # noqa: E402
+    TABLE_NAMES,
+    TableValidationError,
+    read_table,
+    validate_table,
+    write_table,
+)
+# --- end core (intervals … tables) ---
+
+# --- analysis (matching … efficiency) ---
+from kintsugi_stats.agreement import (  # noqa: E402
+    PAPER_TEACHER_AGREEMENT,
+    AgreementResult,
+    expert_recovery_totals,
+    pairwise_teacher_agreement,
+    per_state_expert_rates,
+    teacher_agreement,
+)
+from kintsugi_stats.bootstrap import BootstrapResult, hierarchical_bootstrap, state_bootstrap_ci  # noqa: E402
+from kintsugi_stats.comparisons import (  # noqa: E402
+    NonInferiorityResult,
+    PairedDifference,
+    SeedRates,
+    non_inferiority,
+    paired_difference,
+    per_seed_rates,
+)
+from kintsugi_stats.efficiency import (  # noqa: E402
+    BudgetNotReachedWarning,
+    EfficiencyRatio,
+    budget_to_reach,
+    efficiency_ratio,
+)
+from kintsugi_stats.matching import MatchResult, match_difficulty, match_frame_budget  # noqa: E402
+# --- end analysis (matching … efficiency) ---

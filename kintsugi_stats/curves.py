@@ -1,0 +1,388 @@
+"""Per-checkpoint recoverability curves: terminal frontier, crossings, separated rises, islands.
+
+Definitions follow the paper (Sec. III-C) and DESIGN.md §2, for checkpoints i = 0..m of one source episode
+with Wilson bounds [L_i, U_i]:
+
+* terminal frontier: j* = min{j : U_i < τ for every i = j..m}. ``"localized"`` when j* > 0 (the frontier
+  lies in (t_{j*−1}, t_{j*}]); ``"all_below"`` when j* = 0; ``"none"`` when the terminal checkpoint is
+  unresolved or above (no such j);
+* threshold crossings: changes of 1[p̂_i ≥ τ] between consecutive checkpoints;
+* separated rise (the operational non-monotonicity flag): some i with L_{i+1} > U_i;
+* recovery island: a maximal contiguous run of p̂ ≥ τ that starts after an earlier checkpoint with p̂ < τ.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike
+
+from kintsugi_stats.intervals import WILSON_Z, proportion_interval, status_from_bounds, wilson_interval
+
+CURVE_KEY = ("campaign_id", "expert_id", "source_episode_id")
+CHECKPOINT_KEY = (*CURVE_KEY, "checkpoint_index")
+FRONTIER_STATUSES = ("localized", "all_below", "none")
+
+
+@dataclass(frozen=True)
+class CurveSummary:
+    """Structure of one recoverability curve.
+
+    Attributes
+    ----------
+    frontier_status : {"localized", "all_below", "none"}
+        See the module docstring.
+    frontier_index : int or None
+        j* when localized, else None.
+    suffix_start_index : int or None
+        j* whenever the terminal below-τ suffix exists (localized: j* > 0; all_below: 0), else None.
+    frontier_bracket : tuple of (int, int) or None
+        (t_{j*−1}, t_{j*}] in control steps when localized.
+    frontier_step : int or None
+        t_{j*} when localized (the frontier t_f used for recovery depth).
+    frontier_position : float or None
+        t_{j*} / episode length (the source episode's ``length_steps`` when given, otherwise the last
+        checkpoint step), when localized.
+    none_reason : {"terminal_unresolved", "terminal_above"} or None
+        Why there is no stable frontier.
+    crossings : int
+        Number of changes of 1[p̂ ≥ τ] along the curve.
+    separated_rise : bool
+        Some adjacent pair has L_{i+1} > U_i.
+    rise_indices : tuple of int
+        The i + 1 of every separated rise.
+    islands : list of (int, int)
+        (first_step, last_step) of each recovery island, in order.
+    last_drop_step : int or None
+        Step of the last checkpoint i with p̂_i < τ ≤ p̂_{i−1} (a downward crossing); the fallback
+        boundary for selection when there is no frontier.
+    n_checkpoints : int
+    tau : float
+    """
+
+    frontier_status: str
+    frontier_index: int | None
+    suffix_start_index: int | None
+    frontier_bracket: tuple[int, int] | None
+    frontier_step: int | None
+    frontier_position: float | None
+    none_reason: str | None
+    crossings: int
+    separated_rise: bool
+    rise_indices: tuple[int, ...]
+    islands: list[tuple[int, int]] = field(default_factory=list)
+    last_drop_step: int | None = None
+    n_checkpoints: int = 0
+    tau: float = 0.2
+
+    @property
+    def non_monotone(self) -> bool:
+        """The paper's operational non-monotonicity flag (identical to ``separated_rise``)."""
+        return self.separated_rise
+
+    @property
+    def has_island(self) -> bool:
+        return len(self.islands) > 0
+
+
+def _check_curve_inputs(steps, successes, trials):
+    steps = np.asarray(steps)
+    successes = np.asarray(successes)
+    trials = np.asarray(trials)
+    if steps.ndim != 1 or steps.size == 0:
+        raise ValueError(f"steps must be a non-empty 1-D array, got shape {steps.shape}")
+    if successes.shape != steps.shape or trials.shape != steps.shape:
+        raise ValueError(
+            f"steps, successes and trials must have the same length, got {steps.shape}, "
+            f"{successes.shape}, {trials.shape}"
+        )
+    if not np.issubdtype(steps.dtype, np.number) or np.any(steps != np.round(steps)):
+        raise ValueError("steps must be integer control steps")
+    if np.any(np.diff(steps) <= 0):
+        bad = int(np.flatnonzero(np.diff(steps) <= 0)[0])
+        raise ValueError(f"steps must be strictly increasing, got {steps[bad]} then {steps[bad + 1]}")
+    return steps.astype(np.int64), successes, trials
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(first, last) index of each maximal run of True."""
+    padded = np.concatenate([[False], mask, [False]]).astype(np.int8)
+    edges = np.diff(padded)
+    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1))
+
+
+def analyze_curve(
+    steps: ArrayLike,
+    successes: ArrayLike,
+    trials: ArrayLike,
+    tau: float = 0.2,
+    z: float = WILSON_Z,
+    episode_length: int | None = None,
+    *,
+    lower: ArrayLike | None = None,
+    upper: ArrayLike | None = None,
+) -> CurveSummary:
+    """Frontier, crossings, separated rises and islands of one curve.
+
+    Parameters
+    ----------
+    steps : array_like of int, shape (m + 1,)
+        Checkpoint control steps t_i, strictly increasing.
+    successes, trials : array_like of int, shape (m + 1,)
+        Counts per checkpoint (trials ≥ 1).
+    tau : float
+        Threshold.
+    z : float
+        Wilson critical value (ignored when ``lower`` and ``upper`` are given).
+    episode_length : int or None
+        Source episode length in control steps, for ``frontier_position``; defaults to the last step.
+    lower, upper : array_like of float, optional
+        Precomputed bounds (e.g. a confidence sequence) to use instead of Wilson.
+
+    Returns
+    -------
+    CurveSummary
+    """
+    steps, successes, trials = _check_curve_inputs(steps, successes, trials)
+    if (lower is None) != (upper is None):
+        raise ValueError("give both lower and upper, or neither")
+    if lower is None:
+        lower, upper = wilson_interval(successes, trials, z=z)
+    lower = np.asarray(lower, dtype=float).reshape(steps.shape)
+    upper = np.asarray(upper, dtype=float).reshape(steps.shape)
+    p_hat = successes / trials
+    status = status_from_bounds(lower, upper, tau)
+    if episode_length is not None and episode_length <= 0:
+        raise ValueError(f"episode_length must be positive, got {episode_length!r}")
+
+    below = status == "below"
+    not_below = np.flatnonzero(~below)
+    if not below[-1]:
+        suffix_start = None
+    else:
+        suffix_start = int(not_below[-1]) + 1 if not_below.size else 0
+    frontier_index = bracket = frontier_step = position = none_reason = None
+    if suffix_start is None:
+        frontier_status = "none"
+        none_reason = "terminal_above" if status[-1] == "above" else "terminal_unresolved"
+    elif suffix_start == 0:
+        frontier_status = "all_below"
+    else:
+        frontier_status = "localized"
+        frontier_index = suffix_start
+        frontier_step = int(steps[suffix_start])
+        bracket = (int(steps[suffix_start - 1]), frontier_step)
+        length = episode_length if episode_length is not None else int(steps[-1])
+        position = frontier_step / length
+
+    at_or_above = p_hat >= tau
+    crossings = int(np.count_nonzero(np.diff(at_or_above.astype(np.int8))))
+    rises = tuple(int(i) + 1 for i in np.flatnonzero(lower[1:] > upper[:-1]))
+    first_below = np.flatnonzero(~at_or_above)
+    islands = []
+    if first_below.size:
+        islands = [
+            (int(steps[a]), int(steps[b])) for a, b in _runs(at_or_above) if a > first_below[0]
+        ]
+    drops = np.flatnonzero(at_or_above[:-1] & ~at_or_above[1:]) + 1
+    last_drop = int(steps[drops[-1]]) if drops.size else None
+    return CurveSummary(
+        frontier_status=frontier_status,
+        frontier_index=frontier_index,
+        suffix_start_index=suffix_start,
+        frontier_bracket=bracket,
+        frontier_step=frontier_step,
+        frontier_position=position,
+        none_reason=none_reason,
+        crossings=crossings,
+        separated_rise=bool(rises),
+        rise_indices=rises,
+        islands=islands,
+        last_drop_step=last_drop,
+        n_checkpoints=int(steps.size),
+        tau=float(tau),
+    )
+
+
+CURVE_INPUT_COLUMNS = (*CHECKPOINT_KEY, "checkpoint_step", "state_id", "trial_index", "success")
+
+
+def curve_table(
+    branch_outcomes: pd.DataFrame, tau: float = 0.2, method: str = "wilson", *, z: float = WILSON_Z,
+    alpha: float = 0.05,
+) -> pd.DataFrame:
+    """Aggregate a branch outcomes table to one row per checkpoint (the curves table).
+
+    Parameters
+    ----------
+    branch_outcomes : DataFrame
+        DESIGN §3 branch outcomes; needs at least ``campaign_id, expert_id, source_episode_id,
+        checkpoint_index, checkpoint_step, state_id, trial_index, success`` (validated with the
+        branch-outcomes schema on those columns, including the trial key's uniqueness).
+    tau : float
+        Threshold for ``status``.
+    method : str
+        ``"wilson"`` (paper, critical value ``z``) or another
+        :func:`~kintsugi_stats.intervals.proportion_interval` method at level ``alpha``.
+
+    Returns
+    -------
+    DataFrame
+        Columns ``campaign_id, expert_id, source_episode_id, checkpoint_index, checkpoint_step,
+        state_id, successes, trials, p_hat, lower, upper, status``, sorted by curve and checkpoint.
+
+    Raises
+    ------
+    TableValidationError
+        Malformed input, or a checkpoint whose rows disagree on ``checkpoint_step`` or ``state_id``.
+    """
+    from kintsugi_stats.tables import TableValidationError, validate_table
+
+    validate_table(branch_outcomes, "branch_outcomes", columns=CURVE_INPUT_COLUMNS)
+    grouped = branch_outcomes.groupby(list(CHECKPOINT_KEY), sort=True)
+    for column in ("checkpoint_step", "state_id"):
+        n_values = grouped[column].nunique()
+        conflicting = n_values[n_values > 1]
+        if len(conflicting):
+            raise TableValidationError(
+                f"table 'branch_outcomes': column '{column}' takes {int(conflicting.iloc[0])} values within "
+                f"checkpoint {dict(zip(CHECKPOINT_KEY, conflicting.index[0]))}"
+            )
+    curves = grouped.agg(
+        checkpoint_step=("checkpoint_step", "first"),
+        state_id=("state_id", "first"),
+        successes=("success", "sum"),
+        trials=("success", "size"),
+    ).reset_index()
+    curves["successes"] = curves["successes"].astype(np.int64)
+    curves["trials"] = curves["trials"].astype(np.int64)
+    curves["p_hat"] = curves["successes"] / curves["trials"]
+    if method == "wilson":
+        lower, upper = wilson_interval(curves["successes"].to_numpy(), curves["trials"].to_numpy(), z=z)
+    else:
+        lower, upper = proportion_interval(
+            curves["successes"].to_numpy(), curves["trials"].to_numpy(), method=method, alpha=alpha
+        )
+    curves["lower"] = np.asarray(lower, dtype=float)
+    curves["upper"] = np.asarray(upper, dtype=float)
+    curves["status"] = status_from_bounds(curves["lower"], curves["upper"], tau)
+    return curves
+
+
+def _episode_length_lookup(episode_lengths) -> Mapping | None:
+    if episode_lengths is None:
+        return None
+    if isinstance(episode_lengths, pd.DataFrame):
+        return dict(zip(episode_lengths["episode_id"], episode_lengths["length_steps"]))
+    return dict(episode_lengths)
+
+
+def summarize_curves(
+    curves: pd.DataFrame,
+    tau: float = 0.2,
+    z: float = WILSON_Z,
+    episode_lengths: Mapping | pd.Series | pd.DataFrame | None = None,
+) -> pd.DataFrame:
+    """One :func:`analyze_curve` row per source episode of a curves table.
+
+    Parameters
+    ----------
+    curves : DataFrame
+        Output of :func:`curve_table` (needs the curve key, ``checkpoint_index``, ``checkpoint_step``,
+        ``successes``, ``trials``). The stored ``lower``/``upper``/``status`` are ignored: bounds are
+        recomputed with Wilson at ``z`` so any τ can be asked.
+    tau, z : float
+        Threshold and Wilson critical value.
+    episode_lengths : mapping, Series or DataFrame, optional
+        source_episode_id → length in control steps (a DataFrame must have ``episode_id`` and
+        ``length_steps``, i.e. the episodes table), for ``frontier_position``. Without it the last
+        checkpoint step is the denominator.
+
+    Returns
+    -------
+    DataFrame
+        Curve key columns plus the :class:`CurveSummary` fields, ``non_monotone`` and ``has_island``.
+    """
+    missing = [c for c in (*CHECKPOINT_KEY, "checkpoint_step", "successes", "trials") if c not in curves.columns]
+    if missing:
+        raise ValueError(f"curves table is missing column(s) {missing}")
+    lengths = _episode_length_lookup(episode_lengths)
+    rows = []
+    for key, group in curves.sort_values(list(CHECKPOINT_KEY)).groupby(list(CURVE_KEY), sort=True):
+        length = None
+        if lengths is not None:
+            episode_id = key[2]
+            if episode_id not in lengths:
+                raise ValueError(f"episode_lengths has no entry for source_episode_id {episode_id!r}")
+            length = int(lengths[episode_id])
+        summary = analyze_curve(
+            group["checkpoint_step"].to_numpy(), group["successes"].to_numpy(), group["trials"].to_numpy(),
+            tau=tau, z=z, episode_length=length,
+        )
+        row = dict(zip(CURVE_KEY, key))
+        row.update(summary.__dict__)
+        row["non_monotone"] = summary.non_monotone
+        row["has_island"] = summary.has_island
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def structure_summary(
+    curves: pd.DataFrame,
+    taus: Sequence[float] = (0.1, 0.2, 0.5),
+    z: float = WILSON_Z,
+    episode_lengths: Mapping | pd.Series | pd.DataFrame | None = None,
+) -> pd.DataFrame:
+    """The paper's curve-structure aggregates (Sec. V), one row per τ.
+
+    Parameters
+    ----------
+    curves : DataFrame
+        A curves table (see :func:`summarize_curves`), typically of failed source episodes only.
+    taus : sequence of float
+        Thresholds.
+    z : float
+        Wilson critical value.
+    episode_lengths : optional
+        As in :func:`summarize_curves`, for the normalized frontier position.
+
+    Returns
+    -------
+    DataFrame
+        Columns ``tau, n_episodes, frontier_count, frontier_pct, all_below_count, none_count,
+        non_monotone_count, non_monotone_pct, island_count, island_pct, frontier_position_median,
+        frontier_position_p5, frontier_position_p95, mean_crossings``. Percentages are in percent of
+        ``n_episodes``; ``frontier_*`` counts localized frontiers only; positions are over localized
+        curves (NaN when there are none; p5/p95 by linear interpolation, numpy's default).
+    """
+    if isinstance(taus, (int, float)):
+        taus = (float(taus),)
+    rows = []
+    for tau in taus:
+        per_curve = summarize_curves(curves, tau=tau, z=z, episode_lengths=episode_lengths)
+        n = len(per_curve)
+        if n == 0:
+            raise ValueError("curves table has no curves")
+        localized = per_curve["frontier_status"] == "localized"
+        positions = per_curve.loc[localized, "frontier_position"].astype(float).to_numpy()
+        quantiles = np.quantile(positions, [0.5, 0.05, 0.95]) if positions.size else [np.nan] * 3
+        rows.append({
+            "tau": float(tau),
+            "n_episodes": n,
+            "frontier_count": int(localized.sum()),
+            "frontier_pct": 100.0 * localized.sum() / n,
+            "all_below_count": int((per_curve["frontier_status"] == "all_below").sum()),
+            "none_count": int((per_curve["frontier_status"] == "none").sum()),
+            "non_monotone_count": int(per_curve["non_monotone"].sum()),
+            "non_monotone_pct": 100.0 * per_curve["non_monotone"].sum() / n,
+            "island_count": int(per_curve["has_island"].sum()),
+            "island_pct": 100.0 * per_curve["has_island"].sum() / n,
+            "frontier_position_median": float(quantiles[0]),
+            "frontier_position_p5": float(quantiles[1]),
+            "frontier_position_p95": float(quantiles[2]),
+            "mean_crossings": float(per_curve["crossings"].mean()),
+        })
+    return pd.DataFrame(rows)
