@@ -1,0 +1,1 @@
+"""Experts (continuation policies π_E) acting on the privileged observation."""

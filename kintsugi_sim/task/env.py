@@ -1,0 +1,553 @@
+"""Batched lift-and-transport environment: N independent MuJoCo slots of one condition.
+
+Each slot owns an :class:`mujoco.MjData` and its own copy of the condition's :class:`mujoco.MjModel`
+(the copy carries the slot's per-episode target mass, inertia and friction; they are part of the slot's
+snapshot).  One control step = one differential-IK update + ``SUBSTEPS`` physics steps, done in C by a
+single ``mj_step(..., nstep)`` call per slot.
+
+Action (7-D, each in [-1, 1]; values outside are clipped to the box, NaN raises):
+
+* ``a[0:3]`` tool-centre-point translation, scaled by ``DELTA_POS_SCALE_M`` (world frame);
+* ``a[3:6]`` TCP rotation vector, scaled by ``DELTA_ROT_SCALE_RAD`` (world frame);
+* ``a[6]`` gripper: ``< 0`` closes, ``>= 0`` opens (binary, as Isaac Lab's lift task).
+
+The delta pose is turned into arm joint targets by damped least squares on ``mj_jacSite`` (relative mode:
+target = measured joints + Δq), so the controller itself has no hidden state.
+
+Reset draws (per-slot seed, independent streams): cube x ∈ 0.5 ± 0.1, y ∈ ±0.25, yaw ∈ ±π/4, rejected
+if within 0.10 m of a distractor; goal x ∈ [0.4, 0.6], y ∈ ±0.25, z ∈ [0.25, 0.5]; the condition's
+physics profile.  The goal command is resampled when its 250-step timer runs out (never inside one
+250-step episode, as Isaac Lab's 5 s resampling time).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import mujoco
+import numpy as np
+
+from kintsugi_sim.snapshot import Snapshot, SnapshotMismatchError, compare_restored
+from kintsugi_sim.task import rewards as rewards_mod
+from kintsugi_sim.task.conditions import MIN_OBJECT_SEPARATION_M, NOMINAL, Condition, EpisodePhysics
+from kintsugi_sim.task.observations import PRIVILEGED_DIM, fill_privileged, vla_state_from_privileged
+from kintsugi_sim.task.scene import (CONTROL_PERIOD_S, FINGER_OPEN_M, HOME_ARM_QPOS, SCENE_CAMERA, SUBSTEPS,
+                                     WRIST_CAMERA, SceneIndex, build_model)
+from kintsugi_sim.task.terminations import (TERMINATION_CODES, UNSTABLE_SPEED, classify, is_dropped,
+                                            is_success)
+
+__all__ = ["LiftEnv", "make_env", "StepResult", "TERMINATION_CODES", "TaskState"]
+
+MAX_EPISODE_STEPS = 250
+COMMAND_RESAMPLE_STEPS = 250
+DELTA_POS_SCALE_M = 0.03
+DELTA_ROT_SCALE_RAD = 0.15
+IK_DAMPING = 0.05
+ACTION_DIM = 7
+CUBE_X_RANGE, CUBE_Y_RANGE, CUBE_YAW_RANGE = (0.4, 0.6), (-0.25, 0.25), (-np.pi / 4, np.pi / 4)
+GOAL_X_RANGE, GOAL_Y_RANGE, GOAL_Z_RANGE = (0.4, 0.6), (-0.25, 0.25), (0.25, 0.5)
+#: Seed streams under a reset seed (SeedSequence spawn keys).
+_STREAM_CUBE, _STREAM_GOAL, _STREAM_PHYSICS = 0, 1, 2
+_STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+#: ``progress`` normalizers: EE-to-cube reach scale and cube-to-goal transport scale (m).
+_PROGRESS_REACH_M, _PROGRESS_TRANSPORT_M = 0.3, 0.5
+
+
+@dataclass
+class StepResult:
+    """What one control step returns for all N slots.
+
+    Attributes
+    ----------
+    obs : ndarray, float64, shape (N, 45)
+        Privileged observation after the step (layout in :mod:`kintsugi_sim.task.observations`).
+    reward : ndarray, shape (N,)
+        Sum of :func:`kintsugi_sim.task.rewards.reward_terms` (0 for slots not stepped).
+    success : ndarray of bool, shape (N,)
+        Instantaneous success predicate after the step.
+    terminated, truncated : ndarray of bool, shape (N,)
+        Terminal event this step (success, drop, instability) / 250-step timeout this step.
+    termination : ndarray of object, shape (N,)
+        Code from :data:`TERMINATION_CODES` (``"none"`` while running).
+    info : dict
+        ``"reward_terms"`` (dict of (N,) arrays), ``"stepped"`` (bool mask of slots advanced),
+        ``"episode_step"`` (N,) int.
+    """
+
+    obs: np.ndarray
+    reward: np.ndarray
+    success: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    termination: np.ndarray
+    info: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TaskState:
+    """The traces-table quantities of one slot (DESIGN.md §3).
+
+    Attributes
+    ----------
+    cube_height : float
+        Cube-centre height above the table top (m).
+    cube_goal_dist, ee_cube_dist : float
+        Distances (m).
+    grasped : bool
+        Both fingers touch the cube.
+    progress : float
+        Staged task progress in [0, 1]: ``(reach + lift + lift * transport) / 3`` with
+        ``reach = 1 - min(ee_cube_dist / 0.3, 1)``, ``lift = clip((h - h_rest) / (0.06 - h_rest), 0, 1)``,
+        ``transport = 1 - min(cube_goal_dist / 0.5, 1)``.
+    """
+
+    cube_height: float
+    cube_goal_dist: float
+    ee_cube_dist: float
+    grasped: bool
+    progress: float
+
+
+def _seed_rng(seed: int, *stream: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=tuple(stream)))
+
+
+def _model_signature(model: mujoco.MjModel) -> str:
+    sizes = (model.nq, model.nv, model.nu, model.nbody, model.ngeom, model.nmocap, model.nsite)
+    names = bytes(model.names)
+    return hashlib.sha256(repr(sizes).encode() + names).hexdigest()[:16]
+
+
+class LiftEnv:
+    """N independent slots of the cube lift-and-transport task (see module docstring).
+
+    Use :func:`make_env` to construct.  No autoreset: finished slots stay finished until
+    :meth:`reset` is called for them, and stepping a finished slot raises ``RuntimeError``.
+    """
+
+    max_episode_steps: int = MAX_EPISODE_STEPS
+    control_period_s: float = CONTROL_PERIOD_S
+    substeps: int = SUBSTEPS
+    action_dim: int = ACTION_DIM
+    obs_dim: int = PRIVILEGED_DIM
+
+    def __init__(self, num_envs: int, seed: int, condition: Condition | None = None,
+                 render_size: tuple[int, int] | int | None = None) -> None:
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.num_envs = int(num_envs)
+        self.seed = int(seed)
+        self.condition = condition or NOMINAL
+        self.base_model = build_model(self.condition)
+        self.index = SceneIndex.from_model(self.base_model)
+        self.model_signature = _model_signature(self.base_model)
+        self.models = [copy.deepcopy(self.base_model) for _ in range(self.num_envs)]
+        self.datas = [mujoco.MjData(m) for m in self.models]
+        self._nominal_mass = float(self.base_model.body_mass[self.index.cube_body])
+        self._nominal_inertia = self.base_model.body_inertia[self.index.cube_body].copy()
+        self._nominal_friction = self.base_model.geom_friction[self.index.cube_geom].copy()
+        self._distractor_layout = self.condition.distractor_layout()
+        self._cube_rest_height = self.condition.target_half_size
+        if render_size is None:
+            render_size = 224
+        self.render_size = (render_size, render_size) if isinstance(render_size, int) else tuple(render_size)
+        self._renderer = None
+
+        n = self.num_envs
+        self.episode_step = np.zeros(n, dtype=np.int64)
+        self.command_steps_left = np.full(n, COMMAND_RESAMPLE_STEPS, dtype=np.int64)
+        self.command_resamples = np.zeros(n, dtype=np.int64)
+        self.prev_action = np.zeros((n, ACTION_DIM))
+        self.episode_physics = np.zeros((n, 3))
+        self.reset_seeds = np.zeros(n, dtype=np.int64)
+        self.done = np.zeros(n, dtype=bool)
+        self.termination = np.full(n, "none", dtype=object)
+        #: For each slot: (state_id, source slot) of the last restore into it, or None.
+        self.restored_from: list[tuple[str, int] | None] = [None] * n
+        self._obs = np.zeros((n, PRIVILEGED_DIM))
+        self._reset_counter = 0
+        self._jacp = np.zeros((3, self.base_model.nv))
+        self._jacr = np.zeros((3, self.base_model.nv))
+        self._jac = np.zeros((n, 6, 7))  # TCP Jacobian (position; rotation) w.r.t. the arm joints, per slot
+        self._ik_reg = IK_DAMPING ** 2 * np.eye(6)
+        self.reset()
+
+    # ------------------------------------------------------------------ reset
+    def default_reset_seeds(self, count: int) -> np.ndarray:
+        """Fresh reset seeds drawn from the env seed and an internal counter (recorded per slot)."""
+        seeds = np.random.SeedSequence(self.seed, spawn_key=(self._reset_counter,)).generate_state(count, np.uint32)
+        self._reset_counter += 1
+        return seeds.astype(np.int64)
+
+    def reset(self, seeds: Sequence[int] | None = None, slots: Sequence[int] | None = None) -> np.ndarray:
+        """Start new episodes in ``slots`` (default all) from per-slot ``seeds``.
+
+        The same seed gives the same cube pose, goal and physics draw in any slot.
+
+        Returns
+        -------
+        ndarray, shape (N, 45)
+            Privileged observation of all slots.
+        """
+        slots = self._check_slots(slots)
+        seeds = self.default_reset_seeds(len(slots)) if seeds is None else np.asarray(seeds, dtype=np.int64)
+        if seeds.shape != (len(slots),):
+            raise ValueError(f"reset: seeds has shape {seeds.shape}, expected ({len(slots)},) (one per slot)")
+        if np.any(seeds < 0):
+            raise ValueError(f"reset: seeds must be non-negative, got {seeds[seeds < 0][:3].tolist()}")
+        for slot, seed in zip(slots, seeds):
+            self._reset_slot(int(slot), int(seed))
+        return self._obs.copy()
+
+    def _reset_slot(self, slot: int, seed: int) -> None:
+        model, data, idx = self.models[slot], self.datas[slot], self.index
+        physics = self.condition.sample_physics(_seed_rng(seed, _STREAM_PHYSICS))
+        self._write_physics(slot, physics)
+        mujoco.mj_resetData(model, data)
+        data.qpos[idx.arm_qpos] = HOME_ARM_QPOS
+        data.qpos[idx.finger_qpos] = FINGER_OPEN_M
+        data.ctrl[idx.arm_ctrl] = HOME_ARM_QPOS
+        data.ctrl[idx.finger_ctrl] = FINGER_OPEN_M
+        for k, (x, y, yaw) in enumerate(self._distractor_layout):
+            adr = idx.distractor_qpos[k]
+            data.qpos[adr:adr + 3] = [x, y, 0.024]
+            data.qpos[adr + 3:adr + 7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+        rng = _seed_rng(seed, _STREAM_CUBE)
+        for _ in range(1000):
+            xy = np.array([rng.uniform(*CUBE_X_RANGE), rng.uniform(*CUBE_Y_RANGE)])
+            if all(np.linalg.norm(xy - d[:2]) >= MIN_OBJECT_SEPARATION_M for d in self._distractor_layout):
+                break
+        else:  # pragma: no cover - the layouts leave plenty of room
+            raise RuntimeError(f"reset seed {seed}: no collision-free cube pose in condition "
+                               f"{self.condition.condition_id!r}")
+        yaw = rng.uniform(*CUBE_YAW_RANGE)
+        data.qpos[idx.cube_qpos:idx.cube_qpos + 3] = [xy[0], xy[1], self._cube_rest_height]
+        data.qpos[idx.cube_qpos + 3:idx.cube_qpos + 7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+        data.mocap_pos[idx.goal_mocap] = self._sample_goal(seed, 0)
+        self.episode_physics[slot] = physics.as_array()
+        self.reset_seeds[slot] = seed
+        self.episode_step[slot] = 0
+        self.command_steps_left[slot] = COMMAND_RESAMPLE_STEPS
+        self.command_resamples[slot] = 0
+        self.prev_action[slot] = 0.0
+        self.prev_action[slot, 6] = 1.0  # gripper starts open
+        self.done[slot] = False
+        self.termination[slot] = "none"
+        self.restored_from[slot] = None
+        self._refresh(slot)
+
+    @staticmethod
+    def _sample_goal(seed: int, resample_index: int) -> np.ndarray:
+        rng = _seed_rng(seed, _STREAM_GOAL, resample_index)
+        return np.array([rng.uniform(*GOAL_X_RANGE), rng.uniform(*GOAL_Y_RANGE), rng.uniform(*GOAL_Z_RANGE)])
+
+    def _write_physics(self, slot: int, physics: EpisodePhysics) -> None:
+        model, idx = self.models[slot], self.index
+        model.body_mass[idx.cube_body] = self._nominal_mass * physics.mass_multiplier
+        model.body_inertia[idx.cube_body] = self._nominal_inertia * physics.mass_multiplier
+        friction = self._nominal_friction.copy()
+        friction[0] = physics.static_friction
+        model.geom_friction[idx.cube_geom] = friction
+
+    def _model_params(self, slot: int) -> np.ndarray:
+        model, idx = self.models[slot], self.index
+        return np.concatenate([[model.body_mass[idx.cube_body]], model.body_inertia[idx.cube_body],
+                               model.geom_friction[idx.cube_geom]])
+
+    def _refresh(self, slot: int) -> None:
+        """Recompute kinematics (for IK and observations) and the slot's observation row."""
+        model, data = self.models[slot], self.datas[slot]
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        fill_privileged(model, data, self.index, self.prev_action[slot], self._obs[slot])
+        mujoco.mj_jacSite(model, data, self._jacp, self._jacr, self.index.tcp_site)
+        self._jac[slot, 0:3] = self._jacp[:, self.index.arm_dof]
+        self._jac[slot, 3:6] = self._jacr[:, self.index.arm_dof]
+
+    # ------------------------------------------------------------------- step
+    def step(self, actions: np.ndarray, slots: Sequence[int] | None = None) -> StepResult:
+        """Advance ``slots`` (default: all) by one control step.
+
+        Parameters
+        ----------
+        actions : ndarray, shape (N, 7)
+            One action row per slot; rows of slots not in ``slots`` are ignored.
+        slots : sequence of int, optional
+            Slots to advance (an extension of the contract for batches whose slots finish at different
+            times).  Each must be running; stepping a finished slot raises ``RuntimeError``.
+        """
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (self.num_envs, ACTION_DIM):
+            raise ValueError(f"step: actions has shape {actions.shape}, expected ({self.num_envs}, {ACTION_DIM})")
+        slots = self._check_slots(slots)
+        if not np.all(np.isfinite(actions[slots])):
+            bad = slots[~np.all(np.isfinite(actions[slots]), axis=1)]
+            raise ValueError(f"step: actions of slots {bad.tolist()} contain NaN/inf")
+        finished = slots[self.done[slots]]
+        if finished.size:
+            raise RuntimeError(f"step: slots {finished.tolist()} already finished "
+                               f"({self.termination[finished].tolist()}); reset them first")
+        return self._step_slots(np.clip(actions, -1.0, 1.0), slots, advance_clocks=True)
+
+    def _step_slots(self, actions: np.ndarray, slots: np.ndarray, advance_clocks: bool) -> StepResult:
+        prev = self.prev_action.copy()
+        targets = self._ik_targets(slots, actions[slots])
+        for k, slot in enumerate(slots):
+            self._advance(int(slot), actions[slot], targets[k], advance_clocks)
+        stepped = np.zeros(self.num_envs, dtype=bool)
+        stepped[slots] = True
+        return self._evaluate(stepped, actions, prev, check_timeout=advance_clocks)
+
+    def _advance(self, slot: int, action: np.ndarray, arm_targets: np.ndarray, advance_clocks: bool) -> None:
+        model, data, idx = self.models[slot], self.datas[slot], self.index
+        data.ctrl[idx.arm_ctrl] = arm_targets
+        data.ctrl[idx.finger_ctrl] = FINGER_OPEN_M if action[6] >= 0.0 else 0.0
+        mujoco.mj_step(model, data, nstep=SUBSTEPS)
+        self.prev_action[slot] = action
+        if advance_clocks:
+            self.episode_step[slot] += 1
+            self.command_steps_left[slot] -= 1
+        if self.command_steps_left[slot] <= 0:
+            self.command_resamples[slot] += 1
+            data.mocap_pos[idx.goal_mocap] = self._sample_goal(int(self.reset_seeds[slot]),
+                                                              int(self.command_resamples[slot]))
+            self.command_steps_left[slot] = COMMAND_RESAMPLE_STEPS
+        self._refresh(slot)
+
+    def _ik_targets(self, slots: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Arm joint targets (rad, (n, 7)) for TCP delta poses: damped least squares on the site Jacobians.
+
+        Batched over slots (one ``numpy.linalg.solve`` on (n, 6, 6)); the Jacobians were taken by
+        :meth:`_refresh` right after the kinematics of the current state.
+        """
+        jac = self._jac[slots]
+        delta = np.concatenate([actions[:, 0:3] * DELTA_POS_SCALE_M, actions[:, 3:6] * DELTA_ROT_SCALE_RAD], axis=1)
+        gram = jac @ jac.transpose(0, 2, 1) + self._ik_reg
+        dq = (jac.transpose(0, 2, 1) @ np.linalg.solve(gram, delta[:, :, None]))[:, :, 0]
+        targets = self._obs[slots, 0:7] + dq
+        return np.clip(targets, self.index.arm_ctrl_range[:, 0], self.index.arm_ctrl_range[:, 1])
+
+    def _evaluate(self, stepped: np.ndarray, actions: np.ndarray, prev: np.ndarray,
+                  check_timeout: bool = True) -> StepResult:
+        obs = self._obs
+        cube, goal, ee = obs[:, 18:21], obs[:, 35:38], obs[:, 28:31]
+        success = is_success(cube, goal)
+        dropped = is_dropped(cube)
+        unstable = ~np.all(np.isfinite(obs), axis=1) | (np.max(np.abs(obs[:, 9:28]), axis=1) > UNSTABLE_SPEED)
+        timed_out = (self.episode_step >= self.max_episode_steps) & check_timeout
+        codes = classify(success, dropped, unstable, timed_out)
+        codes[~stepped] = "none"
+        # During warm-up only success ends a slot; a drop or divergence is reported by the first policy step.
+        terminated = stepped & ((success | dropped | unstable) if check_timeout else success)
+        truncated = stepped & ~terminated & timed_out
+        finished = terminated | truncated
+        self.done |= finished
+        self.termination[finished] = codes[finished]
+        terms = rewards_mod.reward_terms(ee, cube, goal, actions, prev, obs[:, np.r_[9:18]])
+        reward = np.where(stepped, sum(terms.values()), 0.0)
+        return StepResult(obs=obs.copy(), reward=reward, success=success & stepped, terminated=terminated,
+                          truncated=truncated, termination=codes,
+                          info={"reward_terms": terms, "stepped": stepped, "episode_step": self.episode_step.copy()})
+
+    # ------------------------------------------------------------ observation
+    def privileged_obs(self) -> np.ndarray:
+        """Privileged observation of all slots, shape (N, 45) (layout: :mod:`~kintsugi_sim.task.observations`)."""
+        return self._obs.copy()
+
+    def vla_state(self) -> np.ndarray:
+        """VLA state of all slots, shape (N, 8): EE position (3), EE quaternion wxyz (4), previous gripper action."""
+        return vla_state_from_privileged(self._obs)
+
+    def success(self) -> np.ndarray:
+        """Instantaneous success predicate of every slot's current state, shape (N,) bool."""
+        return is_success(self._obs[:, 18:21], self._obs[:, 35:38])
+
+    def grasped(self, slot: int) -> bool:
+        """Whether both fingers are in contact with the cube (from the last physics substep's contacts)."""
+        model, data, idx = self.models[slot], self.datas[slot], self.index
+        if data.ncon == 0:
+            return False
+        bodies = model.geom_bodyid[data.contact.geom[: data.ncon]]
+        touching = set()
+        for b1, b2 in bodies:
+            if b1 == idx.cube_body:
+                touching.add(int(b2))
+            elif b2 == idx.cube_body:
+                touching.add(int(b1))
+        return all(f in touching for f in idx.finger_bodies)
+
+    def task_state(self, slot: int) -> TaskState:
+        """The traces-table quantities of ``slot`` (see :class:`TaskState`)."""
+        obs = self._obs[slot]
+        cube, goal, ee = obs[18:21], obs[35:38], obs[28:31]
+        ee_cube = float(np.linalg.norm(ee - cube))
+        cube_goal = float(np.linalg.norm(cube - goal))
+        rest = self._cube_rest_height
+        reach = 1.0 - min(ee_cube / _PROGRESS_REACH_M, 1.0)
+        lift = float(np.clip((cube[2] - rest) / (0.06 - rest), 0.0, 1.0))
+        transport = 1.0 - min(cube_goal / _PROGRESS_TRANSPORT_M, 1.0)
+        return TaskState(cube_height=float(cube[2]), cube_goal_dist=cube_goal, ee_cube_dist=ee_cube,
+                         grasped=self.grasped(slot), progress=(reach + lift + lift * transport) / 3.0)
+
+    def trace_rows(self, slots: Sequence[int] | None = None) -> dict[str, np.ndarray]:
+        """Traces-table columns for ``slots`` as a dict of arrays (plus ``slot`` and ``step``)."""
+        slots = self._check_slots(slots)
+        states = [self.task_state(int(s)) for s in slots]
+        out = {"slot": slots.copy(), "step": self.episode_step[slots].copy()}
+        for name in ("cube_height", "cube_goal_dist", "ee_cube_dist", "grasped", "progress"):
+            out[name] = np.array([getattr(s, name) for s in states])
+        return out
+
+    # ---------------------------------------------------------------- render
+    def render(self, slots: Sequence[int] | None = None) -> dict[str, np.ndarray]:
+        """Scene and wrist RGB images of ``slots``: ``{"scene": (n, H, W, 3), "wrist": (n, H, W, 3)}`` uint8.
+
+        Offscreen (set ``MUJOCO_GL=egl`` or ``osmesa``).  The scene model is built with MSAA and shadows
+        off (``offsamples=0``, ``shadowsize=0``): ~6x faster on Mesa llvmpipe, meshes kept for realism.
+        """
+        slots = self._check_slots(slots)
+        if self._renderer is None:
+            height, width = self.render_size
+            self._renderer = mujoco.Renderer(self.base_model, height=height, width=width)
+        images: dict[str, list[np.ndarray]] = {"scene": [], "wrist": []}
+        for slot in slots:
+            # Cameras and lights are placed by mj_camlight, which the control loop does not otherwise run;
+            # it writes only derived camera/light poses, so it cannot change the physics.
+            mujoco.mj_camlight(self.models[int(slot)], self.datas[int(slot)])
+            for key, cam in (("scene", SCENE_CAMERA), ("wrist", WRIST_CAMERA)):
+                self._renderer.update_scene(self.datas[int(slot)], camera=cam)
+                images[key].append(self._renderer.render().copy())
+        return {k: np.stack(v) for k, v in images.items()}
+
+    def close(self) -> None:
+        """Release the offscreen renderer (if one was created)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # --------------------------------------------------------------- snapshot
+    def snapshot(self, slot: int) -> Snapshot:
+        """Capture the complete restorable state of ``slot`` (see :class:`~kintsugi_sim.snapshot.Snapshot`)."""
+        slot = self._check_slot(slot)
+        model, data = self.models[slot], self.datas[slot]
+        state = np.empty(mujoco.mj_stateSize(model, _STATE_SPEC))
+        mujoco.mj_getState(model, data, state, _STATE_SPEC)
+        return Snapshot(physics_state=state, state_spec=int(_STATE_SPEC), episode_step=int(self.episode_step[slot]),
+                        command_steps_left=int(self.command_steps_left[slot]),
+                        command_resamples=int(self.command_resamples[slot]), prev_action=self.prev_action[slot],
+                        episode_physics=self.episode_physics[slot], model_params=self._model_params(slot),
+                        check_obs=self._obs[slot], condition_id=self.condition.condition_id,
+                        reset_seed=int(self.reset_seeds[slot]), slot=slot, model_signature=self.model_signature)
+
+    def restore(self, slot: int, snapshot: Snapshot, verify: bool = True) -> None:
+        """Put ``snapshot`` into ``slot`` (any slot of an env of the same condition); the slot is running after.
+
+        With ``verify`` (default) the content hash is rechecked and the restored physics state, model
+        parameters and recomputed observation are compared with the snapshot (tolerance 2e-5, goal
+        bit-exact); any difference raises :class:`~kintsugi_sim.snapshot.SnapshotMismatchError`.
+        """
+        slot = self._check_slot(slot)
+        if snapshot.condition_id != self.condition.condition_id:
+            raise SnapshotMismatchError(f"condition_id: snapshot is from {snapshot.condition_id!r}, this env runs "
+                                        f"{self.condition.condition_id!r}")
+        if snapshot.model_signature != self.model_signature:
+            raise SnapshotMismatchError(f"model_signature: snapshot scene {snapshot.model_signature} != env scene "
+                                        f"{self.model_signature}")
+        if snapshot.state_spec != int(_STATE_SPEC):
+            raise SnapshotMismatchError(f"state_spec: snapshot has {snapshot.state_spec}, expected {int(_STATE_SPEC)}")
+        if verify:
+            snapshot.verify_integrity()
+        model, data = self.models[slot], self.datas[slot]
+        expected = mujoco.mj_stateSize(model, _STATE_SPEC)
+        if snapshot.physics_state.shape != (expected,):
+            raise SnapshotMismatchError(f"physics_state: length {snapshot.physics_state.shape} != {expected}")
+        params = snapshot.model_params
+        model.body_mass[self.index.cube_body] = params[0]
+        model.body_inertia[self.index.cube_body] = params[1:4]
+        model.geom_friction[self.index.cube_geom] = params[4:7]
+        mujoco.mj_setState(model, data, snapshot.physics_state, _STATE_SPEC)
+        self.episode_step[slot] = snapshot.episode_step
+        self.command_steps_left[slot] = snapshot.command_steps_left
+        self.command_resamples[slot] = snapshot.command_resamples
+        self.prev_action[slot] = snapshot.prev_action
+        self.episode_physics[slot] = snapshot.episode_physics
+        self.reset_seeds[slot] = snapshot.reset_seed
+        self.done[slot] = False
+        self.termination[slot] = "none"
+        self.restored_from[slot] = (snapshot.state_id, snapshot.slot)
+        self._refresh(slot)
+        if verify:
+            state = np.empty(expected)
+            mujoco.mj_getState(model, data, state, _STATE_SPEC)
+            compare_restored(snapshot, physics_state=state, model_params=self._model_params(slot),
+                             obs=self._obs[slot], goal_pos=data.mocap_pos[self.index.goal_mocap].copy())
+
+    def warm_up(self, slots: Sequence[int], n_steps: int = 5) -> np.ndarray:
+        """Hold still for ``n_steps`` control steps, then give the steps back to the clocks.
+
+        The hold action is zero TCP motion with the previous gripper command.  The episode clock and the
+        command timer are compensated (net zero advance: warm-up steps are not counted on them), so warm-up
+        does not consume the native 250-step budget and cannot time out.  A slot that succeeds during
+        warm-up is marked finished (termination ``"success"``); a drop or divergence during warm-up is left
+        to the first policy step to report, so the caller can always step a slot whose warm-up returned False.
+
+        Returns
+        -------
+        ndarray of bool, shape (len(slots),)
+            Whether the task was solved during warm-up.
+        """
+        slots = self._check_slots(slots)
+        finished = slots[self.done[slots]]
+        if finished.size:
+            raise RuntimeError(f"warm_up: slots {finished.tolist()} already finished; restore or reset them first")
+        solved = np.zeros(len(slots), dtype=bool)
+        for _ in range(int(n_steps)):
+            running = ~self.done[slots]
+            if not running.any():
+                break
+            hold = np.zeros((self.num_envs, ACTION_DIM))
+            hold[:, 6] = np.where(self.prev_action[:, 6] >= 0.0, 1.0, -1.0)
+            result = self._step_slots(hold, slots[running], advance_clocks=False)
+            solved |= result.success[slots]
+        return solved
+
+    # ------------------------------------------------------------------ utils
+    def active_slots(self) -> np.ndarray:
+        """Indices of slots that are still running."""
+        return np.flatnonzero(~self.done)
+
+    def _check_slot(self, slot: int) -> int:
+        if not (0 <= int(slot) < self.num_envs):
+            raise IndexError(f"slot {slot} out of range for num_envs={self.num_envs}")
+        return int(slot)
+
+    def _check_slots(self, slots: Sequence[int] | None) -> np.ndarray:
+        if slots is None:
+            return np.arange(self.num_envs)
+        arr = np.asarray(slots, dtype=np.int64).reshape(-1)
+        if arr.size and (arr.min() < 0 or arr.max() >= self.num_envs):
+            raise IndexError(f"slots {arr.tolist()} out of range for num_envs={self.num_envs}")
+        if len(np.unique(arr)) != len(arr):
+            raise ValueError(f"slots {arr.tolist()} contain duplicates")
+        return arr
+
+
+def make_env(num_envs: int, seed: int, condition: Condition | None = None,
+             render_size: tuple[int, int] | int | None = None) -> LiftEnv:
+    """Build a :class:`LiftEnv` with ``num_envs`` slots of ``condition`` (default: nominal).
+
+    Parameters
+    ----------
+    num_envs : int
+        Number of independent slots N.
+    seed : int
+        Env seed; the source of default reset seeds (reset seeds passed explicitly take precedence).
+    condition : Condition, optional
+        Clutter and physics profile (:mod:`kintsugi_sim.task.conditions`).
+    render_size : int or (height, width), optional
+        Image size of :meth:`LiftEnv.render` (default 224×224).
+    """
+    return LiftEnv(num_envs, seed, condition, render_size)

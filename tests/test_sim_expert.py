@@ -1,0 +1,98 @@
+"""Scripted expert: short nominal run, start from arbitrary restored states, seeded continuation noise."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from kintsugi_sim.episodes import EPISODE_COLUMNS, run_nominal_evaluation
+from kintsugi_sim.experts.base import Expert
+from kintsugi_sim.experts.scripted import ScriptedExpert
+from kintsugi_sim.task.conditions import protocol_g_conditions
+from kintsugi_sim.task.env import make_env
+
+
+def test_reduced_nominal_evaluation_succeeds_and_writes_episodes_table():
+    result = run_nominal_evaluation(batches=2, num_envs=8, seed=2026)
+    frame = result.episodes
+    assert list(frame.columns) == list(EPISODE_COLUMNS)
+    assert len(frame) == 16 and frame["episode_id"].is_unique
+    assert result.successes >= 15  # full 224-episode run: see README (>= 99 % required)
+    assert (frame.loc[frame.success, "termination"] == "success").all()
+    assert frame["length_steps"].between(1, 250).all()
+    from kintsugi_stats.tables import validate_table
+    validate_table(frame, "episodes")
+    again = run_nominal_evaluation(batches=2, num_envs=8, seed=2026)
+    pd.testing.assert_frame_equal(frame, again.episodes)  # same seeds -> identical table
+
+
+def test_expert_implements_the_interface():
+    assert isinstance(ScriptedExpert(2), Expert)
+    with pytest.raises(ValueError, match="obs has shape"):
+        ScriptedExpert(2).act(np.zeros((3, 45)))
+
+
+def test_expert_recovers_from_arbitrary_perturbed_mid_episode_states():
+    """Random actions (incl. random gripper) for 20-60 steps, then restore and hand over to the expert."""
+    n = 8
+    env = make_env(n, seed=11)
+    rng = np.random.default_rng(123)
+    env.reset(seeds=np.arange(n) + 500)
+    snaps = []
+    for slot in range(n):
+        for _ in range(20 + 5 * slot):
+            act = np.zeros((n, 7)); act[slot] = rng.uniform(-1, 1, 7)
+            env.step(act, slots=[slot])
+        snaps.append(env.snapshot(slot))
+    # Also a state where the cube is already held: run the expert until grasped, snapshot, then go on.
+    expert = ScriptedExpert(n, noise_std=0.1, seed=1)
+    env2 = make_env(1, seed=0)
+    e1 = ScriptedExpert(1)
+    obs = env2.reset(seeds=[77])
+    while not env2.task_state(0).grasped:
+        obs = env2.step(e1.act(obs)).obs
+    grasped_snapshot = env2.snapshot(0)
+    for slot in range(n):
+        env.restore(slot, snaps[slot])
+    obs = env.privileged_obs()
+    while (active := env.active_slots()).size:
+        obs = env.step(expert.act(obs), slots=active).obs
+    assert (env.termination == "success").sum() >= n - 1
+    env2.restore(0, grasped_snapshot)
+    obs = env2.privileged_obs()
+    for _ in range(250 - grasped_snapshot.episode_step):
+        result = env2.step(e1.act(obs)); obs = result.obs
+        if result.terminated[0] or result.truncated[0]:
+            break
+    assert env2.termination[0] == "success"
+
+
+def test_continuation_noise_is_seeded_per_slot():
+    env = make_env(1, seed=0)
+    obs = env.privileged_obs()
+    a, b = ScriptedExpert(1, noise_std=0.2), ScriptedExpert(1, noise_std=0.2)
+    a.reset([0], [5]); b.reset([0], [5])
+    np.testing.assert_array_equal(a.act(obs), b.act(obs))
+    b.reset([0], [6])
+    assert not np.array_equal(a.act(obs), b.act(obs))
+    quiet = ScriptedExpert(1, noise_std=0.0)
+    assert np.array_equal(quiet.act(obs), quiet.act(obs))
+
+
+def test_branches_from_one_state_differ_with_branch_seed():
+    env = make_env(2, seed=0)
+    expert = ScriptedExpert(2, noise_std=0.3)
+    obs = env.reset(seeds=[9, 9])
+    expert.reset([0, 1], [100, 101])
+    for _ in range(40):
+        obs = env.step(expert.act(obs)).obs
+    assert not np.array_equal(obs[0], obs[1])
+
+
+def test_expert_handles_protocol_g_target_scale_and_heavy_profile():
+    cond = protocol_g_conditions()[1]  # clutter 20261706, heavy object, scale 1.23
+    env = make_env(6, seed=4, condition=cond)
+    expert = ScriptedExpert(6, noise_std=0.1, seed=2)
+    obs = env.reset(seeds=np.arange(6) + 40)
+    while (active := env.active_slots()).size:
+        obs = env.step(expert.act(obs), slots=active).obs
+    assert (env.termination == "success").sum() >= 5
