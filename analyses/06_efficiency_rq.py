@@ -1,0 +1,102 @@
+# %% [markdown]
+# # Data efficiency R_q: uniform-window vs targeted recovery data
+#
+# How much less recovery data does targeted selection need to reach a given success level?
+# R_q = B_uniform(q) / B_targeted(q) on the linearly interpolated success-vs-budget curves
+# (`kintsugi_stats.efficiency_ratio`; > 1 means targeted needs less), with a bootstrap CI that redraws
+# evaluation start states within every budget.
+#
+# Built only when `budget_curves.parquet` (eval outcomes with a `budget` column) is in the data folder.
+# V2 is the uniform-window variant, V3 the targeted one; q is the paper's level for each matching.
+
+# %%
+REQUIRES = ["budget_curves.parquet"]
+
+import os
+import warnings
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from kintsugi_stats import BudgetNotReachedWarning, efficiency_ratio
+from kintsugi_stats.tables import validate_table
+
+DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
+SEED = 20260106
+UNIFORM, TARGETED = "V2", "V3"
+# Paper Table "interpolated normalized budgets" (DESIGN.md §5): q, B_uniform, B_targeted, R_q.
+PAPER = {
+    "difficulty": {"axis": "demonstrations", "q": 0.34, "uniform": 1.333, "targeted": 0.925, "R_q": 1.44},
+    "frames": {"axis": "frames", "q": 0.37, "uniform": 1.333, "targeted": 0.884, "R_q": 1.51},
+}
+
+evals = pd.read_parquet(DATA_DIR / "budget_curves.parquet")
+if "budget" not in evals.columns:
+    raise ValueError("budget_curves.parquet: column 'budget' is missing (the data budget of each evaluation)")
+for budget, rows in evals.groupby("budget"):  # each budget's rows form one eval-outcomes table
+    validate_table(rows, "eval_outcomes")
+matchings = [m for m in sorted(evals["matching"].unique()) if m in PAPER]
+skipped = sorted(set(evals["matching"].unique()) - set(PAPER))
+if skipped:
+    print(f"Note: no paper level q for matching(s) {skipped}; not analysed here.")
+streams = dict(zip(matchings, np.random.SeedSequence(SEED).spawn(len(matchings))))
+
+results, curves, notes = {}, {}, []
+for matching in matchings:
+    rows = evals[evals["matching"] == matching]
+    per_budget = {v: [g for _, g in rows[rows["variant"] == v].groupby("budget", sort=True)] for v in (UNIFORM, TARGETED)}
+    budgets = {v: np.array(sorted(rows.loc[rows["variant"] == v, "budget"].unique()), dtype=float) for v in (UNIFORM, TARGETED)}
+    with warnings.catch_warnings(record=True) as caught:  # shown below as notes, not as stderr
+        warnings.simplefilter("always", BudgetNotReachedWarning)
+        results[matching] = efficiency_ratio(
+            budgets[UNIFORM], None, budgets[TARGETED], None, PAPER[matching]["q"],
+            outcomes_uniform=per_budget[UNIFORM], outcomes_targeted=per_budget[TARGETED],
+            cluster="start_id", n_resamples=2_000, rng=streams[matching],
+        )
+    notes += [f"{matching}: {w.message}" for w in caught if issubclass(w.category, BudgetNotReachedWarning)]
+    curves[matching] = rows.groupby(["variant", "budget"])["success"].mean().rename("success").reset_index()
+print(f"bootstrap root seed {SEED}")
+for note in notes:
+    print("Note:", note)
+
+# %% [markdown]
+# ## R_q: ours beside paper (Isaac Lab)
+#
+# Budgets are in the table's `budget` units (normalized in the paper). CI: 95 % percentile bootstrap,
+# conditional on both curves reaching q.
+
+# %%
+rows = []
+for matching, r in results.items():
+    p = PAPER[matching]
+    rows.append({"matching": matching, "source": "ours", "q (%)": 100 * r.q,
+                 "B_uniform": round(r.budget_uniform, 3), "B_targeted": round(r.budget_targeted, 3),
+                 "R_q": round(r.ratio, 3), "95 % CI": f"{r.lower:.2f}–{r.upper:.2f}",
+                 "unreached resamples (%)": round(100 * r.unreached_fraction, 1)})
+    rows.append({"matching": matching, "source": "paper (Isaac Lab)", "q (%)": 100 * p["q"],
+                 "B_uniform": p["uniform"], "B_targeted": p["targeted"], "R_q": p["R_q"], "95 % CI": "",
+                 "unreached resamples (%)": ""})
+pd.DataFrame(rows).set_index(["matching", "source"])
+
+# %% [markdown]
+# ## Success against budget
+
+# %%
+fig, axes = plt.subplots(1, len(matchings), figsize=(6 * len(matchings), 4), squeeze=False)
+for ax, matching in zip(axes[0], matchings):
+    c, r, q = curves[matching], results[matching], PAPER[matching]["q"]
+    for variant, label, color in ((UNIFORM, "V2 uniform window", "tab:gray"), (TARGETED, "V3 targeted", "tab:blue")):
+        v = c[c["variant"] == variant]
+        ax.plot(v["budget"], 100 * v["success"], "o-", color=color, label=label)
+    ax.axhline(100 * q, color="tab:orange", lw=1, ls="--", label=f"q = {100 * q:.0f} %")
+    for b, color in ((r.budget_uniform, "tab:gray"), (r.budget_targeted, "tab:blue")):
+        if np.isfinite(b):
+            ax.axvline(b, color=color, lw=1, ls=":")
+    ax.set_title(f"{matching} matching: R_q = {r.ratio:.2f}", fontsize=10)
+    ax.set_xlabel(f"recovery-data budget ({PAPER[matching]['axis']}, table units)")
+    ax.set_ylabel("recovery success (% of attempts)")
+    ax.legend(fontsize=8, loc="lower right")
+fig.tight_layout()
+plt.show()

@@ -1,0 +1,229 @@
+"""Small, seeded stand-ins for the tables that ``kintsugi report build`` reads from ``data/``.
+
+Column sets are exactly those of DESIGN.md §3 (plus the optional ``warmup_success`` / ``wall_time_s`` on
+branch outcomes and the ``budget`` column of the R_q table).  The recoverability profiles are chosen so
+that the report's curve analyses meet every frontier case (see ``_PROFILES``).
+
+This module never imports ``kintsugi_stats``: the fixture is an independent producer of the tables.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from statsmodels.stats.proportion import proportion_confint
+
+FIXTURE_SEED = 20260612
+CHECKPOINT_STEPS = np.arange(0, 250, 10)  # 25 checkpoints, every 10 control steps
+EPISODE_STEPS = 250
+LADDER = (5, 15, 30)
+TAU = 0.2
+
+# True recoverability per checkpoint (length 25) for the five failed source episodes: a localized
+# frontier, an island after an early drop, every checkpoint hopeless (all below), a terminal checkpoint
+# that stays recoverable (no frontier, terminal above) and one hovering at τ (often terminal unresolved).
+_PROFILES = {
+    "ep-frontier": np.r_[np.full(15, 0.9), np.linspace(0.8, 0.25, 5), np.zeros(5)],
+    "ep-island": np.r_[np.full(6, 0.85), np.full(5, 0.0), np.full(6, 0.7), np.zeros(8)],
+    "ep-lost": np.zeros(25),
+    "ep-open": np.r_[np.full(10, 0.95), np.full(10, 0.6), np.full(5, 0.55)],
+    "ep-hover": np.r_[np.linspace(0.7, 0.3, 10), np.full(15, 0.2)],
+}
+
+
+def _wilson_unresolved(k: int, n: int, tau: float) -> bool:
+    # statsmodels' Wilson interval (independent of kintsugi_stats.intervals)
+    lower, upper = proportion_confint(k, n, alpha=0.05, method="wilson")
+    return not (upper < tau or lower >= tau)
+
+
+def branch_outcomes_frame(rng: np.random.Generator) -> pd.DataFrame:
+    """Branch outcomes for the five profiles under a per-checkpoint 5→15→30 Wilson ladder at τ=0.2."""
+    rows = []
+    for e, (episode_id, profile) in enumerate(_PROFILES.items()):
+        for i, (step, p) in enumerate(zip(CHECKPOINT_STEPS, profile)):
+            state_id = f"state-{e}-{i:02d}"
+            outcomes: list[bool] = []
+            for stage, total in enumerate(LADDER, start=1):
+                if stage > 1 and not _wilson_unresolved(sum(outcomes), len(outcomes), TAU):
+                    break
+                for trial_index in range(len(outcomes), total):
+                    success = bool(rng.random() < p)
+                    outcomes.append(success)
+                    horizon = int(min(240, EPISODE_STEPS - step))
+                    steps = float(rng.integers(1, horizon + 1)) if success else np.nan
+                    rows.append(
+                        {
+                            "campaign_id": "fixture",
+                            "expert_id": "scripted",
+                            "state_id": state_id,
+                            "source_episode_id": episode_id,
+                            "source_policy": "scripted-degraded",
+                            "reset_id": e,
+                            "slot": 0,
+                            "checkpoint_index": i,
+                            "checkpoint_step": int(step),
+                            "trial_index": trial_index,
+                            "branch_seed": 1000 * (100 * e + i) + trial_index,
+                            "ladder_stage": stage,
+                            "horizon": horizon,
+                            "success": success,
+                            "steps_to_success": steps,
+                            "termination": "success" if success else "timeout",
+                            "condition_id": "nominal",
+                            "warmup_success": False,
+                            "wall_time_s": float(rng.uniform(0.05, 0.2)),
+                        }
+                    )
+    return pd.DataFrame(rows)
+
+
+def episodes_frame(rng: np.random.Generator, n: int, p_success: float, prefix: str,
+                   failed_ids: tuple[str, ...] = ()) -> pd.DataFrame:
+    """Episodes table: ``failed_ids`` first (all failures), then ``n - len(failed_ids)`` random episodes."""
+    rows = []
+    for j in range(n):
+        if j < len(failed_ids):
+            episode_id, success = failed_ids[j], False
+        else:
+            episode_id, success = f"{prefix}-{j:03d}", bool(rng.random() < p_success)
+        length = int(rng.integers(80, 200)) if success else EPISODE_STEPS
+        rows.append(
+            {
+                "episode_id": episode_id,
+                "policy_id": "scripted",
+                "reset_id": j,
+                "slot": j % 16,
+                "seed": 7000 + j,
+                "condition_id": "nominal",
+                "success": success,
+                "length_steps": length,
+                "termination": "success" if success else "timeout",
+                "t_dev": 0 if success else int(rng.integers(40, 120)),
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def traces_frame(rng: np.random.Generator, episodes: pd.DataFrame) -> pd.DataFrame:
+    """Per-step traces of every episode: a noisy progress ramp that stalls for failures."""
+    frames = []
+    for ep in episodes.itertuples():
+        steps = np.arange(ep.length_steps)
+        stall = ep.t_dev if not ep.success else ep.length_steps
+        progress = np.clip(np.minimum(steps, stall) / 150 + rng.normal(0, 0.01, steps.size), 0, 1)
+        frames.append(
+            pd.DataFrame(
+                {
+                    "episode_id": ep.episode_id,
+                    "step": steps,
+                    "cube_height": 0.02 + 0.2 * progress,
+                    "cube_goal_dist": 0.4 * (1 - progress),
+                    "ee_cube_dist": np.abs(rng.normal(0.02, 0.01, steps.size)),
+                    "grasped": progress > 0.3,
+                    "progress": progress,
+                }
+            )
+        )
+    return pd.concat(frames, ignore_index=True)
+
+
+def teacher_audit_frame(rng: np.random.Generator, n_states: int = 40, attempts: int = 5) -> pd.DataFrame:
+    """Three PPO teachers × ``n_states`` shared states × ``attempts`` trials, correlated recoverability."""
+    base = rng.beta(0.8, 0.8, n_states)
+    rows = []
+    for t, expert in enumerate(("ppo-seed42", "ppo-seed1234", "ppo-seed2026")):
+        p = np.clip(base + rng.normal(0, 0.15 + 0.1 * t, n_states), 0, 1)
+        for s in range(n_states):
+            for trial in range(attempts):
+                success = bool(rng.random() < p[s])
+                rows.append(
+                    {
+                        "campaign_id": "fixture-audit",
+                        "expert_id": expert,
+                        "state_id": f"audit-{s:03d}",
+                        "source_episode_id": f"audit-ep-{s // 8}",
+                        "source_policy": "scripted-degraded",
+                        "reset_id": s // 8,
+                        "slot": s % 8,
+                        "checkpoint_index": s % 25,
+                        "checkpoint_step": 10 * (s % 25),
+                        "trial_index": trial,
+                        "branch_seed": 500_000 + 1000 * s + trial,
+                        "ladder_stage": 1,
+                        "horizon": 240,
+                        "success": success,
+                        "steps_to_success": float(rng.integers(20, 200)) if success else np.nan,
+                        "termination": "success" if success else "timeout",
+                        "condition_id": "nominal",
+                    }
+                )
+    return pd.DataFrame(rows)
+
+
+def budget_curves_frame(rng: np.random.Generator) -> pd.DataFrame:
+    """Eval outcomes of V2 (uniform) and V3 (targeted) at normalized budgets, both matchings, 2 seeds."""
+    budgets = (0.25, 0.5, 1.0, 1.5)
+    rates = {"V2": (0.12, 0.22, 0.31, 0.42), "V3": (0.18, 0.32, 0.40, 0.46)}
+    rows = []
+    for matching in ("difficulty", "frames"):
+        for variant, curve in rates.items():
+            for b, rate in zip(budgets, curve):
+                for seed in (1, 2):
+                    for start in range(20):
+                        for attempt in range(2):
+                            success = bool(rng.random() < rate)
+                            rows.append(
+                                {
+                                    "protocol": "A",
+                                    "track": "recovery",
+                                    "variant": variant,
+                                    "matching": matching,
+                                    "training_seed": seed,
+                                    "start_id": f"start-{start:03d}",
+                                    "attempt_index": attempt,
+                                    "eval_seed": 90_000 + 100 * start + attempt,
+                                    "condition_id": "nominal",
+                                    "success": success,
+                                    "steps": int(rng.integers(30, 240)),
+                                    "termination": "success" if success else "timeout",
+                                    "budget": b,
+                                }
+                            )
+    return pd.DataFrame(rows)
+
+
+def write_fixture_data(folder: str | Path, *, with_teacher_audit: bool = True,
+                       with_budget_curves: bool = True, seed: int = FIXTURE_SEED) -> dict[str, Path]:
+    """Write the fixture tables to ``folder`` as parquet and return {file name: path}.
+
+    Parameters
+    ----------
+    folder : path-like
+        Created if needed.
+    with_teacher_audit, with_budget_curves : bool
+        Whether to write the optional tables (their notebooks are skipped without them).
+    seed : int
+        Root seed; each table draws from its own child of ``SeedSequence(seed)``.
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(6)]
+    source = episodes_frame(rngs[1], 10, 0.5, "src", failed_ids=tuple(_PROFILES))
+    tables = {
+        "branch_outcomes.parquet": branch_outcomes_frame(rngs[0]),
+        "source_episodes.parquet": source,
+        "source_traces.parquet": traces_frame(rngs[2], source),
+        "nominal_episodes.parquet": episodes_frame(rngs[3], 224, 0.985, "nominal"),
+    }
+    if with_teacher_audit:
+        tables["teacher_audit.parquet"] = teacher_audit_frame(rngs[4])
+    if with_budget_curves:
+        tables["budget_curves.parquet"] = budget_curves_frame(rngs[5])
+    paths = {}
+    for name, frame in tables.items():
+        paths[name] = folder / name
+        frame.to_parquet(paths[name], index=False)
+    return paths

@@ -1,0 +1,316 @@
+"""``kintsugi report build``: the builder's mechanics on toy notebooks, then the real analyses/ on fixture data."""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import subprocess
+import sys
+import textwrap
+from importlib.metadata import version as dist_version
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from statsmodels.stats.proportion import proportion_confint
+from typer.testing import CliRunner
+
+from kintsugi_sim.cli import app
+from kintsugi_stats.report import (
+    DATA_DIR_ENV,
+    GENERATOR_MARK,
+    NotebookSpecError,
+    ReportBuildError,
+    build_reports,
+    discover_notebooks,
+    hash_data_files,
+    load_notebook_spec,
+)
+
+from fixtures_report import write_fixture_data
+
+REPO = Path(__file__).resolve().parents[1]
+ANALYSES = REPO / "analyses"
+
+TOY_TABLE_NB = '''\
+# %% [markdown]
+# # Toy table page
+#
+# Does the toy table load?
+
+# %%
+REQUIRES = ["toy.parquet"]
+import os, sys
+from pathlib import Path
+import pandas as pd
+import matplotlib.pyplot as plt
+DATA_DIR = Path(os.environ["KINTSUGI_DATA_DIR"])
+toy = pd.read_parquet(DATA_DIR / "toy.parquet")
+print("kernel executable:", sys.executable)
+print("rows seen:", len(toy))
+
+# %% [markdown]
+# ## Toy heading
+
+# %%
+fig, ax = plt.subplots()
+ax.plot(toy["x"], toy["y"])
+plt.show()
+'''
+
+TOY_SKIPPED_NB = '''\
+# %% [markdown]
+# # Needs a missing table
+#
+# Is the audit table there?
+
+# %%
+REQUIRES = ["teacher_audit.parquet"]
+raise AssertionError("a skipped notebook must never run")
+'''
+
+TOY_FAILING_NB = '''\
+# %% [markdown]
+# # Breaks in its second code cell
+#
+# Does a failure name the cell?
+
+# %%
+REQUIRES = []
+x = 1
+
+# %%
+y = x + 1
+raise ValueError("column 'success' has NaN in rows [3]")
+'''
+
+
+def _write(folder: Path, name: str, text: str) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def _toy_folders(root: Path) -> tuple[Path, Path, Path]:
+    analyses = root / "analyses"
+    _write(analyses, "01_table.py", TOY_TABLE_NB)
+    _write(analyses, "02_skipped.py", TOY_SKIPPED_NB)
+    data = root / "data"
+    data.mkdir()
+    pd.DataFrame({"x": [0.0, 1.0, 2.0], "y": [1.0, 3.0, 2.0]}).to_parquet(data / "toy.parquet")
+    return analyses, data, root / "out"
+
+
+@pytest.fixture()
+def toy(tmp_path):
+    return _toy_folders(tmp_path)
+
+
+@pytest.fixture(scope="module")
+def toy_built(tmp_path_factory):
+    """The toy folders built once through the console script, with a bare PATH and no kernelspec.
+
+    This is the README's main-job situation: the builder must pin its own interpreter as the kernel
+    rather than rely on an activated venv or a registered ``python3`` kernel.
+    """
+    root = tmp_path_factory.mktemp("toy")
+    analyses, data, out = _toy_folders(root)
+    script = Path(sys.executable).with_name("kintsugi")
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(root), "JUPYTER_PATH": str(root / "nokernels")}
+    proc = subprocess.run(
+        [str(script), "report", "build", "--data", str(data), "--out", str(out), "--analyses", str(analyses)],
+        env=env, capture_output=True, text=True, timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    return analyses, data, out, proc.stdout
+
+
+# ---------------------------------------------------------------------------------------------------
+# Builder mechanics (toy notebooks, no statistics involved)
+# ---------------------------------------------------------------------------------------------------
+
+
+def test_spec_reads_title_question_and_requires(toy):
+    analyses, _, _ = toy
+    spec = load_notebook_spec(analyses / "01_table.py")
+    assert spec.title == "Toy table page"
+    assert spec.question == "Does the toy table load?"
+    assert spec.requires == ("toy.parquet",)
+    assert [s.name for s in discover_notebooks(analyses)] == ["01_table", "02_skipped"]
+
+
+def test_spec_without_requires_is_rejected_by_name(tmp_path):
+    path = _write(tmp_path, "01_bad.py", "# %% [markdown]\n# # T\n\n# %%\nx = 1\n")
+    with pytest.raises(NotebookSpecError, match=r"01_bad\.py.*REQUIRES"):
+        load_notebook_spec(path)
+    path = _write(tmp_path, "02_bad.py", "# %% [markdown]\n# # T\n\n# %%\nREQUIRES = ['../x.parquet']\n")
+    with pytest.raises(NotebookSpecError, match=r"relative to the data folder"):
+        load_notebook_spec(path)
+
+
+def test_hashes_match_hashlib(toy):
+    _, data, _ = toy
+    (files,) = hash_data_files(data)
+    # independent value: hashlib over the file's bytes
+    assert files.sha256 == hashlib.sha256((data / "toy.parquet").read_bytes()).hexdigest()
+    assert files.rows == 3 and files.relative_path == "toy.parquet"
+
+
+def test_cli_build_pages_index_provenance_and_skip(toy_built):
+    _, data, out, stdout = toy_built
+    assert re.search(r"built\s+01_table\.html", stdout)
+    assert re.search(r"skipped\s+02_skipped\.html\s+missing teacher_audit\.parquet", stdout)
+
+    page = (out / "01_table.html").read_text()
+    digest = hashlib.sha256((data / "toy.parquet").read_bytes()).hexdigest()
+    assert GENERATOR_MARK in page
+    assert digest in page
+    assert f"kintsugi {dist_version('kintsugi')}" in page
+    assert "data:image/png;base64," in page  # the figure is embedded, not linked
+    assert "Toy heading" in page and "rows seen: 3" in page
+    assert "DATA_DIR = Path" not in page  # code is hidden by default
+    # the kernel is this interpreter, not whatever `python` is first on PATH
+    assert f"kernel executable: {sys.executable}" in page
+
+    skipped = (out / "02_skipped.html").read_text()
+    assert "Skipped:" in skipped and "teacher_audit.parquet" in skipped and digest in skipped
+    assert "a skipped notebook must never run" not in skipped
+
+    index = (out / "index.html").read_text()
+    assert 'href="01_table.html"' in index and 'href="02_skipped.html"' in index
+    assert re.search(r"skipped</span> — <code>teacher_audit\.parquet</code> absent", index)
+    assert digest in index and f"kintsugi {dist_version('kintsugi')}" in index
+
+
+def test_rebuild_is_byte_identical_and_replaces_only_own_pages(toy_built, tmp_path):
+    analyses, data, out, _ = toy_built
+    again = tmp_path / "again"
+    again.mkdir()
+    (again / "notes.html").write_text("<p>a reader's own file</p>")
+    (again / "99_removed.html").write_text(f"<html><head>{GENERATOR_MARK}</head></html>")
+    build_reports(data, again, analyses, jobs=1, show_code=False)
+    first = {p.name: p.read_bytes() for p in out.glob("*.html")}
+    second = {p.name: p.read_bytes() for p in again.glob("*.html") if p.name != "notes.html"}
+    assert second == first  # same data → same bytes, and the stale page of a removed notebook is gone
+    assert (again / "notes.html").exists()
+
+
+def test_failing_cell_is_named_and_out_is_untouched(toy):
+    analyses, data, out = toy
+    _write(analyses, "03_fails.py", TOY_FAILING_NB)
+    out.mkdir()
+    (out / "index.html").write_text("previous build")
+    with pytest.raises(ReportBuildError) as info:
+        build_reports(data, out, analyses, jobs=2, show_code=True)
+    (failure,) = info.value.failures
+    assert failure.notebook.name == "03_fails.py"
+    assert failure.cell_index == 2 and failure.code_cell_number == 2
+    assert failure.source_line == 10  # the second code cell's "# %%" marker in TOY_FAILING_NB
+    assert failure.ename == "ValueError" and "NaN in rows [3]" in failure.evalue
+    assert "03_fails.py" in str(info.value) and "code cell 2" in str(info.value)
+    assert "y = x + 1" in str(info.value)
+    assert (out / "index.html").read_text() == "previous build"
+    assert not (out / "01_table.html").exists()
+    assert not list(out.parent.glob(".out.staging-*"))
+
+
+def test_cli_failure_exit_codes(tmp_path):
+    analyses = tmp_path / "analyses"
+    _write(analyses, "03_fails.py", TOY_FAILING_NB)
+    (tmp_path / "data").mkdir()
+    runner = CliRunner()
+    args = ["report", "build", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "out"),
+            "--analyses", str(analyses)]
+    bad = runner.invoke(app, args)
+    assert bad.exit_code == 1
+    assert "03_fails.py" in bad.output and "code cell 2" in bad.output and "NaN in rows [3]" in bad.output
+    missing = runner.invoke(app, ["report", "build", "--data", str(tmp_path / "nope"), "--out", str(tmp_path)])
+    assert missing.exit_code == 2 and "nope" in missing.output
+
+
+# ---------------------------------------------------------------------------------------------------
+# The real analyses/ notebooks on fixture data
+# ---------------------------------------------------------------------------------------------------
+
+# Headings each page must show (the tables a reader comes for).
+EXPECTED_HEADINGS = {
+    "01": ["Recoverability curves", "Curve summary"],
+    "02": ["Historical structure", "paper (Isaac Lab)"],
+    "03": ["Coverage under adaptive stopping", "Trials used"],
+    "04": ["State-bootstrap", "paper (Isaac Lab)"],
+    "05": ["Teacher agreement", "paper (Isaac Lab)"],
+    "06": ["R_q", "paper (Isaac Lab)"],
+    "07": ["Nominal evaluation", "paper (Isaac Lab)"],
+}
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    root = tmp_path_factory.mktemp("analyses_build")
+    write_fixture_data(root / "data")
+    result = build_reports(root / "data", root / "reports", ANALYSES, jobs=2)
+    return root, result
+
+
+def test_every_analysis_page_builds_with_headings_images_and_no_errors(built):
+    root, result = built
+    specs = discover_notebooks(ANALYSES)
+    assert sorted(EXPECTED_HEADINGS) == sorted(s.name[:2] for s in specs)
+    assert all(p.status == "built" for p in result.pages), result.to_frame()
+    for spec in specs:
+        page = (root / "reports" / spec.page).read_text()
+        # a build with an error cell raises; also keep pages free of tracebacks and stderr (warnings)
+        assert "Traceback" not in page, spec.name
+        assert 'data-mime-type="application/vnd.jupyter.stderr"' not in page, spec.name
+        assert "data:image/png;base64," in page, spec.name
+        for heading in EXPECTED_HEADINGS[spec.name[:2]]:
+            assert heading in page, (spec.name, heading)
+    index = (root / "reports" / "index.html").read_text()
+    for spec in specs:
+        assert f'href="{spec.page}"' in index
+
+
+def test_pages_show_numbers_that_match_independent_counts(built):
+    root, _ = built
+    data, reports = root / "data", root / "reports"
+    nominal = pd.read_parquet(data / "nominal_episodes.parquet")
+    k, n = int(nominal["success"].sum()), len(nominal)
+    lower, upper = proportion_confint(k, n, alpha=0.05, method="wilson")  # statsmodels Wilson
+    page = (reports / "07_nominal_evaluation.html").read_text()
+    assert f"{k}/{n}" in page and f"{100 * lower:.2f}–{100 * upper:.2f}" in page
+    assert "223/224" in page  # the paper's count beside ours (DESIGN.md §5), never in its place
+
+    audit = pd.read_parquet(data / "teacher_audit.parquet")
+    page = (reports / "05_teacher_agreement.html").read_text()
+    for expert, rows in audit.groupby("expert_id"):
+        assert f"{int(rows['success'].sum())}/{len(rows)}" in page, expert
+    assert "630/1280" in page
+
+    branch = pd.read_parquet(data / "branch_outcomes.parquet")
+    page = (reports / "04_state_bootstrap.html").read_text()
+    assert f"{100 * branch['success'].mean():.2f}" in page  # pooled rate of all continuations
+    assert "62.22–75.33" in page
+
+
+def test_optional_notebooks_are_skipped_without_their_tables(tmp_path):
+    write_fixture_data(tmp_path / "data", with_teacher_audit=False, with_budget_curves=False)
+    result = build_reports(tmp_path / "data", tmp_path / "reports", ANALYSES, only=["05", "06"])
+    assert {p.notebook.name[:2]: p.status for p in result.pages} == {"05": "skipped", "06": "skipped"}
+    index = (tmp_path / "reports" / "index.html").read_text()
+    assert "teacher_audit.parquet</code> absent" in index and "budget_curves.parquet</code> absent" in index
+
+
+@pytest.mark.slow
+def test_rebuild_of_seeded_analyses_gives_identical_pages(built, tmp_path):
+    root, _ = built
+    again = build_reports(root / "data", tmp_path / "again", ANALYSES, only=["03", "04"], jobs=2)
+    for page in again.pages:
+        assert (tmp_path / "again" / page.notebook.page).read_bytes() == (
+            root / "reports" / page.notebook.page
+        ).read_bytes(), page.notebook.name
+
+
+def test_data_dir_env_name_is_documented_in_notebooks():
+    for spec in discover_notebooks(ANALYSES):
+        assert DATA_DIR_ENV in spec.source.read_text() or not spec.requires, spec.name
