@@ -1,0 +1,182 @@
+"""Benchmark of restore-and-branch: throughput vs raw physics, and trials used by the ladder rules.
+
+Everything is measured in one run on this machine and printed as ratios:
+
+1. raw ``mujoco.mj_step`` rate of the task model (one core), in physics steps/s;
+2. branching throughput with a local pool of 1 and of 2 workers (trials/s, policy steps/s, and policy
+   steps × substeps as a fraction of the raw physics rate per worker);
+3. total trials used by the batch ladder (paper), the per-slot ladder and the anytime-valid
+   (beta-binomial) ladder on the same states and seeds, and how often their final below / above decisions
+   agree.  Trials are pure functions of (state, trial_index seed), so every rule is walked on one shared
+   pool of outcomes: a trial any rule needs is simulated once (through the engine's work units) and
+   reused by the other rules — exactly the rows each rule's own campaign would produce.
+
+Usage::
+
+    python benchmarks/bench_branch.py --data data [--table data/branch_outcomes.parquet]
+        [--throughput-states 48] [--ladder-episodes 0 (= all)]
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import time
+
+import numpy as np
+import pandas as pd
+
+
+def raw_physics_rate(seconds: float = 2.0) -> tuple[float, int]:
+    """Raw ``mj_step`` physics steps/s of the task model on one core, from a mid-episode state."""
+    import mujoco
+
+    from kintsugi_sim.task.env import make_env
+
+    env = make_env(1, seed=0)
+    env.reset(seeds=[123])
+    model, data = env.models[0], env.datas[0]
+    substeps = int(env.substeps)
+    mujoco.mj_step(model, data, nstep=200)
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        mujoco.mj_step(model, data, nstep=1000)
+        steps += 1000
+    return steps / (time.perf_counter() - start), substeps
+
+
+def throughput(states: pd.DataFrame, workers: int, expert, num_envs: int) -> dict:
+    from kintsugi_sim.campaign import measure_recoverability
+    from kintsugi_sim.executors import LocalPoolExecutor
+
+    with LocalPoolExecutor(workers) as pool:
+        # Warm every worker (process start, imports, model compile) outside the timed region: one
+        # short unit per worker, submitted together so each idle worker takes one.
+        measure_recoverability(states.iloc[-4 * workers:], expert, (1,), 0.2, executor=pool,
+                               num_envs=num_envs, unit_trials=1, progress=False, campaign_seed=999)
+        start = time.perf_counter()
+        result = measure_recoverability(states, expert, (5,), 0.2, executor=pool, num_envs=num_envs,
+                                        unit_trials=2 * num_envs, progress=False, campaign_seed=1)
+        wall = time.perf_counter() - start
+    return {"workers": workers, "trials": result.stats.trials, "policy_steps": result.stats.policy_steps,
+            "wall_s": wall, "trials_per_s": result.stats.trials / wall,
+            "policy_steps_per_s": result.stats.policy_steps / wall, "outcomes": result.outcomes}
+
+
+def _status(successes: np.ndarray, trials: np.ndarray, rule: str, tau: float) -> np.ndarray:
+    from kintsugi_stats.intervals import threshold_status
+
+    return np.asarray(threshold_status(successes, trials, tau,
+                                       method="beta_binomial" if rule == "anytime" else "wilson"))
+
+
+def walk_ladders(states, pool_rows, rules, budgets, tau, expert, executor, campaign_seed, num_envs):
+    """Walk each rule's ladder on one shared pool of trial outcomes, simulating missing trials."""
+    from kintsugi_sim.branching import BranchWorkerFactory
+    from kintsugi_sim.campaign import default_env_factory, expand_plan, make_units, state_counts
+    from kintsugi_stats.ladder import plan_next_stage
+
+    factory = BranchWorkerFactory(default_env_factory, expert, num_envs=num_envs)
+    meta = states.set_index("state_id")
+    payloads = meta["snapshot_bytes"].to_dict()
+    pool = pool_rows[["state_id", "trial_index", "success", "policy_steps"]].copy()
+    simulated = 0
+    summary = {}
+    for rule, ladder in rules:
+        used = pd.DataFrame(columns=["state_id", "trial_index"])
+        for stage in range(1, len(ladder) + 1):
+            rows = used.merge(pool, on=["state_id", "trial_index"])
+            plan = plan_next_stage(state_counts(states, rows.assign(ladder_stage=1)), budgets=ladder, tau=tau,
+                                   rule=rule)
+            plan = plan[plan["new_trials"] > 0]
+            if plan.empty:
+                break
+            want = expand_plan(plan, campaign_seed, stage)
+            known = want.merge(pool[["state_id", "trial_index"]], on=["state_id", "trial_index"], how="left",
+                               indicator=True)
+            missing = want[(known["_merge"] == "left_only").to_numpy()]
+            if len(missing):
+                units = make_units(missing, meta, payloads, 2 * num_envs)
+                frames = [frame for _, (frame, _) in executor.imap_unordered(factory, units)]
+                new = pd.concat(frames, ignore_index=True)[["state_id", "trial_index", "success", "policy_steps"]]
+                pool = pd.concat([pool, new], ignore_index=True)
+                simulated += len(new)
+            used = pd.concat([used, want[["state_id", "trial_index"]]], ignore_index=True)
+        rows = used.merge(pool, on=["state_id", "trial_index"])
+        agg = rows.groupby("state_id").agg(x=("success", "sum"), n=("success", "size"),
+                                           steps=("policy_steps", "sum")).reindex(meta.index)
+        status = _status(agg["x"].to_numpy(), agg["n"].to_numpy(), rule, tau)
+        summary[(rule, ladder)] = {"trials": int(agg["n"].sum()), "policy_steps": int(agg["steps"].sum()),
+                                   "status": pd.Series(status, index=meta.index)}
+    return summary, simulated
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", default="data")
+    parser.add_argument("--table", default=None, help="An existing branch outcome table to reuse as trial pool.")
+    parser.add_argument("--throughput-states", type=int, default=96)
+    parser.add_argument("--skip-ladder", action="store_true", help="Only the throughput part.")
+    parser.add_argument("--ladder-episodes", type=int, default=0, help="Failed episodes for the ladder part (0 = all).")
+    parser.add_argument("--num-envs", type=int, default=8)
+    parser.add_argument("--noise-std", type=float, default=0.3)
+    parser.add_argument("--tau", type=float, default=0.2)
+    parser.add_argument("--seed", type=int, default=0, help="Campaign seed (0 = the shipped campaign).")
+    args = parser.parse_args()
+
+    from kintsugi_sim.campaign import branch_states
+    from kintsugi_sim.executors import LocalPoolExecutor
+    from kintsugi_sim.experts.scripted import ScriptedExpert
+    from kintsugi_stats.tables import read_table
+
+    expert = functools.partial(ScriptedExpert, noise_std=args.noise_std)
+    states = branch_states(read_table(f"{args.data}/snapshots.parquet", "snapshots"),
+                           read_table(f"{args.data}/source_episodes.parquet", "episodes"))
+    states = states[states["eligible"]].reset_index(drop=True)
+
+    raw, substeps = raw_physics_rate()
+    print(f"raw mj_step: {raw:,.0f} physics steps/s on one core = {raw / substeps:,.0f} control steps/s "
+          f"({substeps} substeps per control step)")
+
+    sample = states.iloc[np.linspace(0, len(states) - 1, args.throughput_states).astype(int)]
+    one = throughput(sample, 1, expert, args.num_envs)
+    two = throughput(sample, 2, expert, args.num_envs)
+    pd.testing.assert_frame_equal(one.pop("outcomes"), two.pop("outcomes"))  # identical tables
+    for r in (one, two):
+        frac = r["policy_steps_per_s"] * substeps / (raw * r["workers"])
+        print(f"{r['workers']} worker(s): {r['trials']} trials in {r['wall_s']:.1f} s = {r['trials_per_s']:.1f} "
+              f"trials/s, {r['policy_steps_per_s']:,.0f} policy steps/s; physics share of raw x workers: {frac:.2f}")
+    print(f"ratio 2 workers / 1 worker (trials/s): {two['trials_per_s'] / one['trials_per_s']:.2f}; "
+          f"tables identical: yes")
+
+    if args.skip_ladder:
+        return
+    episodes = sorted(states["source_episode_id"].unique())
+    if args.ladder_episodes:
+        episodes = episodes[: args.ladder_episodes]
+    ladder_states = states[states["source_episode_id"].isin(episodes)].reset_index(drop=True)
+    pool_rows = (pd.read_parquet(args.table) if args.table else
+                 pd.DataFrame(columns=["state_id", "trial_index", "success", "policy_steps"]))
+    rules = [("batch", (5, 15, 30)), ("per_slot", (5, 15, 30)), ("anytime", (5, 15, 30)),
+             ("anytime", (5, 10, 15, 20, 25, 30))]
+    start = time.perf_counter()
+    with LocalPoolExecutor(2) as pool:
+        summary, simulated = walk_ladders(ladder_states, pool_rows, rules, (5, 15, 30), args.tau, expert, pool,
+                                          args.seed, args.num_envs)
+    print(f"\nladder rules on {len(ladder_states)} states of {len(episodes)} failed episodes "
+          f"(tau={args.tau}; {simulated} trials simulated here in {time.perf_counter() - start:.0f} s, "
+          f"{len(pool_rows)} reused from {args.table})")
+    base = summary[("batch", (5, 15, 30))]
+    for (rule, ladder), s in summary.items():
+        counts = s["status"].value_counts().to_dict()
+        agree = (s["status"] == base["status"]).mean()
+        decided = (s["status"] != "unresolved") & (base["status"] != "unresolved")
+        conflict = int(((s["status"] != base["status"]) & decided).sum())
+        print(f"  {rule:9s} {'/'.join(map(str, ladder)):17s} trials {s['trials']:6d} "
+              f"(x{s['trials'] / base['trials']:.2f} of batch), policy steps {s['policy_steps']:8d} "
+              f"(x{s['policy_steps'] / base['policy_steps']:.2f}); status {counts}; same status as batch "
+              f"{agree:.3f}; opposite below/above {conflict}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,483 @@
+"""Adaptive recoverability measurement (the paper's Algorithm 1) as a resumable, parallel campaign.
+
+:func:`measure_recoverability` walks the budget ladder (5 → 15 → 30 by default).  Before stage ``s`` it
+counts the trials of stages ``< s`` per state and asks ``kintsugi_stats.plan_next_stage`` which states get
+how many new trials (batch rule by default; per-slot and anytime-valid rules as options).  New trials of a
+state continue its trial indices, so their seeds from :mod:`kintsugi_sim.seeds` were never used.  Each
+finished work unit is appended atomically to a :class:`~kintsugi_sim.store.TrialStore`; because every
+stage is planned only from completed earlier stages and every trial is a pure function of
+``(snapshot, branch_seed, expert settings)``, re-running an interrupted campaign with the same arguments
+runs exactly the missing trials and ends with the same row set as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import tempfile
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from kintsugi_sim.branching import (
+    BranchUnit,
+    BranchWorkerFactory,
+    ContinuationRunner,
+    RunnerStats,
+    TrialOutcome,
+    TrialSpec,
+)
+from kintsugi_sim.executors import Executor, SerialExecutor
+from kintsugi_sim.seeds import branch_seeds
+from kintsugi_sim.store import TRIAL_KEY, StoreIntegrityError, TrialStore
+
+#: Columns of the branch-outcome table in output order (DESIGN.md §3 plus warm-up and elapsed steps).
+BRANCH_OUTCOME_COLUMNS = (
+    "campaign_id", "expert_id", "state_id", "source_episode_id", "source_policy", "reset_id", "slot",
+    "checkpoint_index", "checkpoint_step", "trial_index", "branch_seed", "ladder_stage", "horizon",
+    "success", "steps_to_success", "termination", "condition_id", "warmup_success", "policy_steps",
+)
+
+#: Columns a states table must provide (see :func:`branch_states`).
+STATE_COLUMNS = (
+    "state_id", "source_episode_id", "source_policy", "reset_id", "slot", "checkpoint_index",
+    "checkpoint_step", "condition_id", "snapshot_bytes",
+)
+
+RULES = ("batch", "per_slot", "anytime")
+
+
+@dataclass
+class BranchCampaign:
+    """Result of :func:`measure_recoverability`.
+
+    Attributes
+    ----------
+    outcomes : pandas.DataFrame
+        Branch-outcome table, one row per continuation, sorted by the trial key.
+    plans : pandas.DataFrame
+        The ladder plan of every stage that ran (``plan_next_stage`` output plus ``stage_run``).
+    manifest : dict
+        Campaign settings recorded in the store (seeds, budgets, τ, horizon, rule, expert).
+    stats : RunnerStats
+        Work done in *this* call (trials run now, policy steps, slot steps, wall time in seconds).
+    resumed_trials : int
+        Trials found already finished in the store when this call started.
+    """
+
+    outcomes: pd.DataFrame
+    plans: pd.DataFrame
+    manifest: dict
+    stats: RunnerStats = field(default_factory=RunnerStats)
+    resumed_trials: int = 0
+
+
+def branch_states(snapshots: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
+    """Join the snapshots and episodes tables into the states table the engine branches from.
+
+    Parameters
+    ----------
+    snapshots : pandas.DataFrame
+        Snapshots table: state_id, episode_id, checkpoint_index, checkpoint_step, slot, bytes.
+    episodes : pandas.DataFrame
+        Episodes table: episode_id, policy_id, reset_id, condition_id, success, ...
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns :data:`STATE_COLUMNS` plus ``eligible`` (state of a failed episode).
+    """
+    _require(snapshots, ("state_id", "episode_id", "checkpoint_index", "checkpoint_step", "slot", "bytes"),
+             "snapshots")
+    _require(episodes, ("episode_id", "policy_id", "reset_id", "condition_id", "success"), "episodes")
+    unknown = set(snapshots["episode_id"]) - set(episodes["episode_id"])
+    if unknown:
+        raise ValueError(f"snapshots reference episode_id(s) absent from episodes: {sorted(unknown)[:5]}")
+    merged = snapshots.merge(
+        episodes[["episode_id", "policy_id", "reset_id", "condition_id", "success"]],
+        on="episode_id", how="left", validate="many_to_one",
+    )
+    merged = merged.rename(columns={"episode_id": "source_episode_id", "policy_id": "source_policy",
+                                    "bytes": "snapshot_bytes"})
+    merged["eligible"] = ~merged.pop("success").astype(bool)
+    return merged[[*STATE_COLUMNS, "eligible"]]
+
+
+def _require(frame: pd.DataFrame, columns: Sequence[str], name: str) -> None:
+    missing = [c for c in columns if c not in frame.columns]
+    if missing:
+        raise ValueError(f"{name} table lacks column(s) {missing}")
+
+
+def _validate_states(states: pd.DataFrame) -> pd.DataFrame:
+    _require(states, STATE_COLUMNS, "states")
+    states = states.copy()
+    if "eligible" not in states.columns:
+        states["eligible"] = True
+    dup = states["state_id"].duplicated(keep=False)
+    if dup.any():
+        raise ValueError(f"state_id column has duplicates: {states.loc[dup, 'state_id'].unique()[:5].tolist()}")
+    bad = states["snapshot_bytes"].map(lambda b: not isinstance(b, (bytes, bytearray)) or len(b) == 0)
+    if bad.any():
+        raise ValueError(f"snapshot_bytes column empty or not bytes for state_id(s) "
+                         f"{states.loc[bad, 'state_id'].head(5).tolist()}")
+    for col in ("reset_id", "slot", "checkpoint_index", "checkpoint_step"):
+        if states[col].isna().any() or (states[col].astype("int64") < 0).any():
+            raise ValueError(f"column {col} must hold non-negative integers")
+    return states.sort_values("state_id").reset_index(drop=True)
+
+
+def describe_callable(fn: Any) -> str:
+    """Stable text describing a factory (module, name, partial arguments) for the manifest."""
+    if isinstance(fn, functools.partial):
+        args = ", ".join([*(repr(a) for a in fn.args),
+                          *(f"{k}={v!r}" for k, v in sorted(fn.keywords.items()))])
+        return f"{describe_callable(fn.func)}({args})"
+    module = getattr(fn, "__module__", type(fn).__module__)
+    name = getattr(fn, "__qualname__", type(fn).__qualname__)
+    return f"{module}.{name}"
+
+
+def default_env_factory(num_envs: int, condition_id: str | None) -> Any:
+    """Build a :class:`kintsugi_sim.task.env.LiftEnv` for a condition ID (None or "nominal": default)."""
+    from kintsugi_sim.task.env import make_env
+
+    from kintsugi_sim.task.conditions import condition_by_id
+
+    condition = None if condition_id in (None, "") else condition_by_id(str(condition_id))
+    return make_env(num_envs=num_envs, seed=0, condition=condition)
+
+
+def _default_planner() -> Callable[..., pd.DataFrame]:
+    from kintsugi_stats.ladder import plan_next_stage
+
+    return plan_next_stage
+
+
+def measure_recoverability(
+    states: pd.DataFrame,
+    expert_factory: Callable[[int], Any],
+    budgets: Sequence[int] = (5, 15, 30),
+    tau: float = 0.2,
+    horizon: int = 240,
+    *,
+    rule: str = "batch",
+    method: str | None = None,
+    warmup_steps: int = 5,
+    campaign_seed: int = 0,
+    campaign_id: str | None = None,
+    env_factory: Callable[[int, str | None], Any] = default_env_factory,
+    snapshot_loader: Callable[[bytes], Any] | None = None,
+    store_dir: str | Path | None = None,
+    executor: Executor | None = None,
+    num_envs: int = 8,
+    unit_trials: int | None = None,
+    planner: Callable[..., pd.DataFrame] | None = None,
+    progress: bool = True,
+    max_units: int | None = None,
+) -> BranchCampaign:
+    """Measure expert-relative recoverability of every state by the adaptive budget ladder.
+
+    Parameters
+    ----------
+    states : pandas.DataFrame
+        One row per snapshot: columns :data:`STATE_COLUMNS` and optionally ``eligible`` (see
+        :func:`branch_states`).
+    expert_factory : callable
+        Picklable ``num_envs -> Expert``; its ``expert_id`` is recorded.
+    budgets : sequence of int
+        Ladder of total trials per state (5, 15, 30).
+    tau : float
+        Recoverability threshold τ.
+    horizon : int
+        Maximum policy steps per continuation H (never past the remaining native budget of 250 steps).
+    rule : {"batch", "per_slot", "anytime"}
+        Refinement rule passed to ``plan_next_stage``.
+    method : str, optional
+        Interval used for the status (``"wilson"`` for batch / per-slot, ``"beta_binomial"`` for anytime
+        by default).
+    warmup_steps : int
+        Hold steps after each restore (5).
+    campaign_seed : int
+        Root of the seed schedule.
+    campaign_id : str, optional
+        Defaults to a hash of the campaign settings and state IDs.
+    env_factory : callable
+        Picklable ``(num_envs, condition_id) -> env`` run inside each worker.
+    store_dir : path, optional
+        Trial store for resumption; a temporary directory (no resumption) when None.
+    executor : Executor, optional
+        Where units run; in-process when None.
+    num_envs : int
+        Slots of each worker's environment.
+    unit_trials : int, optional
+        Trials per work unit (the atomic append granularity); default ``4 * num_envs``.
+    planner : callable, optional
+        Replacement for ``kintsugi_stats.plan_next_stage`` (same signature).
+    progress : bool
+        Show a tqdm bar per stage (trials/s).
+    max_units : int, optional
+        Stop after this many units have been appended in this call (simulates a kill; for tests).
+
+    Returns
+    -------
+    BranchCampaign
+    """
+    if rule not in RULES:
+        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
+    budgets = tuple(int(b) for b in budgets)
+    if not budgets or any(b < 1 for b in budgets) or list(budgets) != sorted(set(budgets)):
+        raise ValueError(f"budgets must be strictly increasing positive integers, got {budgets}")
+    if not 0.0 < tau < 1.0:
+        raise ValueError(f"tau must lie in (0, 1), got {tau}")
+    method = method or ("beta_binomial" if rule == "anytime" else "wilson")
+    states = _validate_states(states)
+    planner = planner or _default_planner()
+    expert_id = str(getattr(expert_factory(1), "expert_id"))
+
+    manifest = {
+        "budgets": list(budgets), "tau": float(tau), "horizon": int(horizon), "rule": rule,
+        "method": method, "warmup_steps": int(warmup_steps), "campaign_seed": int(campaign_seed),
+        "expert_id": expert_id, "expert": describe_callable(expert_factory),
+        "env": describe_callable(env_factory),
+        "states_digest": hashlib.sha256("\n".join(states["state_id"]).encode()).hexdigest(),
+        "n_states": int(len(states)),
+    }
+    if campaign_id is None:
+        campaign_id = "c-" + hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()[:12]
+    manifest["campaign_id"] = campaign_id
+
+    tmp_holder = None
+    if store_dir is None:
+        tmp_holder = tempfile.TemporaryDirectory(prefix="kintsugi-branch-")
+        store_dir = tmp_holder.name
+    store = TrialStore(store_dir, manifest)
+    executor = executor or SerialExecutor()
+    factory = BranchWorkerFactory(env_factory=env_factory, expert_factory=expert_factory,
+                                  num_envs=int(num_envs), horizon=int(horizon),
+                                  warmup_steps=int(warmup_steps), snapshot_loader=snapshot_loader)
+    unit_trials = int(unit_trials or 4 * num_envs)
+    meta = states.set_index("state_id")
+    payloads = meta["snapshot_bytes"].to_dict()
+
+    stored = _read(store)
+    _check_stored(stored, campaign_id, expert_id, campaign_seed, meta)
+    resumed = len(stored)
+    totals = RunnerStats()
+    plans = []
+    units_done = 0
+    interrupted = False
+    try:
+        for stage_number in range(1, len(budgets) + 1):
+            earlier = stored[stored["ladder_stage"] < stage_number]
+            counts = state_counts(states, earlier)
+            plan = planner(counts, budgets=budgets, tau=tau, method=method, rule=rule)
+            plan = plan[plan["new_trials"] > 0].copy()
+            if plan.empty:
+                break
+            if (plan["stage"] != stage_number).any():
+                raise StoreIntegrityError(
+                    f"ladder stage {stage_number} planned trials for ladder position(s) "
+                    f"{sorted(plan['stage'].unique())}: the stored counts are not on one ladder level"
+                )
+            plan["stage_run"] = stage_number
+            plans.append(plan)
+            expected = expand_plan(plan, campaign_seed, stage_number)
+            this_stage = stored[stored["ladder_stage"] == stage_number]
+            extra = _anti_join(this_stage, expected)
+            if not extra.empty:
+                raise StoreIntegrityError(
+                    f"store holds {len(extra)} stage-{stage_number} trial(s) the plan does not contain, "
+                    f"e.g. {extra[['state_id', 'trial_index']].head(5).to_dict('records')}"
+                )
+            todo = _anti_join(expected, this_stage)
+            if not todo.empty:
+                units = make_units(todo, meta, payloads, unit_trials)
+                bar = _progress_bar(len(todo), f"stage {stage_number}/{len(budgets)}", progress)
+                stage_policy_steps = 0
+                try:
+                    for _, (frame, stats) in executor.imap_unordered(factory, units):
+                        store.append(_with_identity(frame, meta, campaign_id, expert_id))
+                        _accumulate(totals, stats)
+                        stage_policy_steps += stats.policy_steps
+                        units_done += 1
+                        if bar is not None:
+                            bar.update(len(frame))
+                            elapsed = max(bar.format_dict["elapsed"], 1e-9)
+                            bar.set_postfix(policy_steps_per_s=f"{stage_policy_steps / elapsed:.0f}")
+                        if max_units is not None and units_done >= max_units:
+                            raise _Interrupted
+                finally:
+                    if bar is not None:
+                        bar.close()
+                stored = _read(store)
+            lost = _anti_join(expected, stored[stored["ladder_stage"] == stage_number])
+            if not lost.empty:
+                raise StoreIntegrityError(
+                    f"stage {stage_number}: {len(lost)} planned trial(s) missing after the run, e.g. "
+                    f"{lost[['state_id', 'trial_index']].head(5).to_dict('records')}"
+                )
+    except _Interrupted:
+        interrupted = True
+    if not interrupted:
+        expected_all = (pd.concat([expand_plan(p, campaign_seed, int(p["stage_run"].iloc[0]))
+                                   for p in plans], ignore_index=True) if plans else
+                        pd.DataFrame(columns=["state_id", "trial_index"]))
+        report = store.check(expected_all)
+        if not report.ok:
+            raise StoreIntegrityError(f"store {store.root}: {report.describe()}")
+    outcomes = _finalize(_read(store))
+    if tmp_holder is not None:
+        tmp_holder.cleanup()
+    plans_frame = pd.concat(plans, ignore_index=True) if plans else pd.DataFrame()
+    return BranchCampaign(outcomes=outcomes, plans=plans_frame, manifest=manifest, stats=totals,
+                          resumed_trials=resumed)
+
+
+class _Interrupted(Exception):
+    """Internal: ``max_units`` reached."""
+
+
+def _accumulate(total: RunnerStats, part: RunnerStats) -> None:
+    total.trials += part.trials
+    total.policy_steps += part.policy_steps
+    total.slot_steps += part.slot_steps
+    total.wall_time_s += part.wall_time_s
+
+
+def _progress_bar(total: int, desc: str, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="trial", dynamic_ncols=True)
+
+
+def state_counts(states: pd.DataFrame, rows: pd.DataFrame) -> pd.DataFrame:
+    """Per-state counts (state_id, reset_id, checkpoint_index, slot, eligible, successes, trials)."""
+    base = states[["state_id", "reset_id", "checkpoint_index", "slot", "eligible"]].copy()
+    if len(rows):
+        agg = rows.groupby("state_id").agg(successes=("success", "sum"), trials=("success", "size"))
+        base = base.merge(agg, left_on="state_id", right_index=True, how="left")
+    else:
+        base["successes"] = 0
+        base["trials"] = 0
+    base[["successes", "trials"]] = base[["successes", "trials"]].fillna(0).astype("int64")
+    return base.reset_index(drop=True)
+
+
+def expand_plan(plan: pd.DataFrame, campaign_seed: int, stage_number: int) -> pd.DataFrame:
+    """One row per planned trial: state_id, trial_index, branch_seed, ladder_stage."""
+    frames = []
+    for state_id, current, target in plan[["state_id", "current_trials", "target_trials"]].itertuples(
+            index=False):
+        idx = np.arange(int(current), int(target), dtype=np.int64)
+        frames.append(pd.DataFrame({
+            "state_id": state_id, "trial_index": idx,
+            "branch_seed": branch_seeds(campaign_seed, state_id, idx),
+            "ladder_stage": np.int64(stage_number),
+        }))
+    if not frames:
+        return pd.DataFrame(columns=["state_id", "trial_index", "branch_seed", "ladder_stage"])
+    return pd.concat(frames, ignore_index=True)
+
+
+def _anti_join(left: pd.DataFrame, right: pd.DataFrame) -> pd.DataFrame:
+    pair = ["state_id", "trial_index"]
+    if right is None or len(right) == 0:
+        return left.reset_index(drop=True)
+    keys = pd.MultiIndex.from_frame(right[pair].astype({"state_id": str, "trial_index": "int64"}))
+    mask = ~pd.MultiIndex.from_frame(left[pair].astype({"state_id": str, "trial_index": "int64"})).isin(keys)
+    return left.loc[mask].reset_index(drop=True)
+
+
+def make_units(todo: pd.DataFrame, meta: pd.DataFrame, payloads: dict, unit_trials: int) -> list[BranchUnit]:
+    """Split planned trials (state_id, trial_index, branch_seed, ladder_stage) into work units.
+
+    Units hold at most ``unit_trials`` trials of one condition, ordered by state so a unit needs few
+    snapshots; ``meta`` is the states table indexed by state_id, ``payloads`` maps state_id to bytes.
+    """
+    todo = todo.assign(condition_id=meta.loc[todo["state_id"], "condition_id"].to_numpy())
+    todo = todo.sort_values(["condition_id", "state_id", "trial_index"], kind="stable")
+    units = []
+    for condition_id, group in todo.groupby("condition_id", sort=True, dropna=False):
+        specs = [TrialSpec(s, int(i), int(b), int(g)) for s, i, b, g in
+                 group[["state_id", "trial_index", "branch_seed", "ladder_stage"]].itertuples(index=False)]
+        for start in range(0, len(specs), unit_trials):
+            chunk = tuple(specs[start:start + unit_trials])
+            needed = {t.state_id for t in chunk}
+            cond = None if pd.isna(condition_id) else str(condition_id)
+            units.append(BranchUnit(cond, chunk, {s: payloads[s] for s in needed}))
+    return units
+
+
+def _with_identity(frame: pd.DataFrame, meta: pd.DataFrame, campaign_id: str, expert_id: str) -> pd.DataFrame:
+    ident = meta.loc[frame["state_id"], ["source_episode_id", "source_policy", "reset_id", "slot",
+                                         "checkpoint_index", "checkpoint_step", "condition_id"]]
+    out = frame.copy()
+    for col in ident.columns:
+        out[col] = ident[col].to_numpy()
+    out["campaign_id"] = campaign_id
+    out["expert_id"] = expert_id
+    return out[list(BRANCH_OUTCOME_COLUMNS)]
+
+
+def _check_stored(stored: pd.DataFrame, campaign_id: str, expert_id: str, campaign_seed: int,
+                  meta: pd.DataFrame) -> None:
+    """Refuse stored rows that could not have come from this campaign's schedule."""
+    if stored.empty:
+        return
+    wrong = stored[(stored["campaign_id"] != campaign_id) | (stored["expert_id"] != expert_id)]
+    if not wrong.empty:
+        raise StoreIntegrityError(f"store holds rows of another campaign/expert: "
+                                  f"{wrong[list(TRIAL_KEY)].head(3).to_dict('records')}")
+    unknown = ~stored["state_id"].isin(meta.index)
+    if unknown.any():
+        raise StoreIntegrityError(f"store holds unknown state_id(s) {stored.loc[unknown, 'state_id'].unique()[:5]}")
+    for state_id, group in stored.groupby("state_id"):
+        want = branch_seeds(campaign_seed, state_id, group["trial_index"].to_numpy())
+        if not np.array_equal(want, group["branch_seed"].to_numpy(dtype=np.int64)):
+            raise StoreIntegrityError(f"branch_seed column disagrees with the seed schedule for state {state_id}")
+
+
+def _read(store: TrialStore) -> pd.DataFrame:
+    rows = store.read()
+    if rows.empty:
+        return pd.DataFrame({c: pd.Series(dtype="int64" if c in ("trial_index", "ladder_stage") else object)
+                             for c in BRANCH_OUTCOME_COLUMNS})
+    return rows
+
+
+def _finalize(rows: pd.DataFrame) -> pd.DataFrame:
+    if rows.empty:
+        return pd.DataFrame(columns=list(BRANCH_OUTCOME_COLUMNS))
+    out = rows[list(BRANCH_OUTCOME_COLUMNS)].sort_values(list(TRIAL_KEY), kind="stable")
+    return out.reset_index(drop=True)
+
+
+def replay_trial(snapshot_bytes: bytes, branch_seed: int, expert_factory: Callable[[int], Any],
+                 *, horizon: int = 240, warmup_steps: int = 5, condition_id: str | None = None,
+                 env_factory: Callable[[int, str | None], Any] = default_env_factory,
+                 snapshot_loader: Callable[[bytes], Any] | None = None, slot: int = 0,
+                 num_envs: int = 1) -> TrialOutcome:
+    """Replay one continuation alone from ``(snapshot, branch_seed)`` on a fresh environment.
+
+    ``slot`` and ``num_envs`` choose where it runs; the outcome must not depend on them.
+    """
+    env = env_factory(num_envs, condition_id)
+    runner = ContinuationRunner(env, expert_factory(num_envs), horizon=horizon,
+                                warmup_steps=warmup_steps, snapshot_loader=snapshot_loader)
+    snap = runner._load(snapshot_bytes)
+    state_id = getattr(snap, "state_id", "replay")
+    runner._cache[state_id] = snap
+    spec = TrialSpec(state_id, 0, int(branch_seed), 0)
+    if slot == 0:
+        return runner.run([spec], {state_id: snapshot_bytes})[0]
+    # Occupy the lower slots with the same state so the trial lands in ``slot``.
+    fillers = [TrialSpec(state_id, -1 - k, int(branch_seed) ^ 0x5DEECE66D, 0) for k in range(slot)]
+    return runner.run([*fillers, spec], {state_id: snapshot_bytes})[-1]

@@ -1,0 +1,240 @@
+"""Where work units run: in-process, a local process pool, or Ray — one interface.
+
+An executor receives a picklable *worker factory* (a zero-argument callable returning a callable
+``worker(unit) -> result``) and a sequence of units.  Every worker process or Ray actor calls the factory
+once, so each owns its own simulator, and then processes units one at a time.  Results are yielded as
+they finish, tagged with the unit's position; callers that need a fixed order sort by it.  Nothing in the
+result may depend on which worker ran a unit — that is the caller's contract, checked in the tests by
+comparing tables from 1 worker, 2 workers and Ray.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import Any
+
+WorkerFactory = Callable[[], Callable[[Any], Any]]
+
+EXECUTOR_KINDS = ("serial", "local", "ray")
+
+
+def default_num_workers() -> int:
+    """Worker count sized to the machine: the CPUs this process may use (at least 1)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - non-Linux
+        return max(1, os.cpu_count() or 1)
+
+
+class Executor(ABC):
+    """Runs units on workers built from a factory; subclasses decide where."""
+
+    num_workers: int = 1
+
+    @abstractmethod
+    def imap_unordered(self, factory: WorkerFactory, units: Sequence[Any]) -> Iterator[tuple[int, Any]]:
+        """Yield ``(index, worker(units[index]))`` pairs in completion order."""
+
+    def close(self) -> None:
+        """Release workers (no-op by default)."""
+
+    def __enter__(self) -> "Executor":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def describe(self) -> str:
+        return f"{type(self).__name__}(num_workers={self.num_workers})"
+
+
+class SerialExecutor(Executor):
+    """Runs every unit in the calling process with one worker (debugging, tests, replay)."""
+
+    num_workers = 1
+
+    def imap_unordered(self, factory, units):
+        worker = factory()
+        for index, unit in enumerate(units):
+            yield index, worker(unit)
+
+
+# Module-level state of a pool worker process: the worker built by the factory in the initializer.
+_POOL_WORKER: Callable[[Any], Any] | None = None
+
+
+def _pool_init(factory: WorkerFactory) -> None:
+    global _POOL_WORKER
+    _POOL_WORKER = factory()
+
+
+def _pool_call(index: int, unit: Any) -> tuple[int, Any]:
+    assert _POOL_WORKER is not None, "pool worker used before its initializer ran"
+    return index, _POOL_WORKER(unit)
+
+
+class LocalPoolExecutor(Executor):
+    """A pool of ``num_workers`` local processes (``spawn`` start method), each owning one worker.
+
+    Parameters
+    ----------
+    num_workers : int, optional
+        Process count; defaults to :func:`default_num_workers`.
+    max_in_flight : int, optional
+        Units submitted ahead per worker; bounds memory for large campaigns.
+    """
+
+    def __init__(self, num_workers: int | None = None, max_in_flight: int = 4):
+        self.num_workers = int(num_workers or default_num_workers())
+        if self.num_workers < 1:
+            raise ValueError(f"num_workers must be >= 1, got {num_workers}")
+        self.max_in_flight = max(1, int(max_in_flight))
+        self._pool: ProcessPoolExecutor | None = None
+        self._factory: WorkerFactory | None = None
+
+    def _ensure_pool(self, factory: WorkerFactory) -> ProcessPoolExecutor:
+        if self._pool is not None and self._factory is factory:
+            return self._pool
+        self.close()
+        # spawn: MuJoCo / EGL contexts and threads must not be inherited through fork.
+        self._pool = ProcessPoolExecutor(
+            max_workers=self.num_workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_pool_init,
+            initargs=(factory,),
+        )
+        self._factory = factory
+        return self._pool
+
+    def imap_unordered(self, factory, units):
+        pool = self._ensure_pool(factory)
+        pending = set()
+        queue = iter(enumerate(units))
+        limit = self.num_workers * self.max_in_flight
+        exhausted = False
+        while True:
+            while not exhausted and len(pending) < limit:
+                try:
+                    index, unit = next(queue)
+                except StopIteration:
+                    exhausted = True
+                    break
+                pending.add(pool.submit(_pool_call, index, unit))
+            if not pending:
+                return
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                yield future.result()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+            self._factory = None
+
+
+class _RayWorker:
+    """Body of the Ray actor: builds its worker once, then runs units."""
+
+    def __init__(self, factory: WorkerFactory):
+        self._worker = factory()
+
+    def run(self, index: int, unit: Any) -> tuple[int, Any]:
+        return index, self._worker(unit)
+
+
+class RayExecutor(Executor):
+    """Ray actors, one per worker, each owning its simulator.
+
+    Parameters
+    ----------
+    address : str, optional
+        Address of an existing Ray cluster (``"auto"`` or ``"ray://host:10001"``); None starts a local
+        Ray instance with ``num_workers`` CPUs and shuts it down on :meth:`close`.
+    num_workers : int, optional
+        Number of actors (default: the cluster's CPU count, or the local machine's).
+    """
+
+    def __init__(self, address: str | None = None, num_workers: int | None = None):
+        import ray
+
+        self._ray = ray
+        self._started_here = False
+        if not ray.is_initialized():
+            if address is None:
+                cpus = int(num_workers or default_num_workers())
+                ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False,
+                         configure_logging=False)
+            else:
+                ray.init(address=address, log_to_driver=False)
+            self._started_here = True
+        if num_workers is None:
+            num_workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        self.num_workers = int(num_workers)
+        self.address = address
+        self._actors: list[Any] = []
+        self._factory: WorkerFactory | None = None
+
+    def _ensure_actors(self, factory: WorkerFactory) -> list[Any]:
+        if self._actors and self._factory is factory:
+            return self._actors
+        self._kill_actors()
+        remote_cls = self._ray.remote(num_cpus=1)(_RayWorker)
+        self._actors = [remote_cls.remote(factory) for _ in range(self.num_workers)]
+        self._factory = factory
+        return self._actors
+
+    def imap_unordered(self, factory, units):
+        ray = self._ray
+        actors = self._ensure_actors(factory)
+        queue = iter(enumerate(units))
+        in_flight: dict[Any, Any] = {}
+
+        def submit(actor) -> bool:
+            try:
+                index, unit = next(queue)
+            except StopIteration:
+                return False
+            in_flight[actor.run.remote(index, unit)] = actor
+            return True
+
+        for actor in actors:
+            for _ in range(2):  # two units per actor keep it busy while the driver collects results
+                submit(actor)
+        while in_flight:
+            done, _ = ray.wait(list(in_flight), num_returns=1)
+            ref = done[0]
+            actor = in_flight.pop(ref)
+            yield ray.get(ref)
+            submit(actor)
+
+    def _kill_actors(self) -> None:
+        for actor in self._actors:
+            self._ray.kill(actor)
+        self._actors = []
+        self._factory = None
+
+    def close(self) -> None:
+        self._kill_actors()
+        if self._started_here and self._ray.is_initialized():
+            self._ray.shutdown()
+            self._started_here = False
+
+    def describe(self) -> str:
+        return f"RayExecutor(address={self.address!r}, num_workers={self.num_workers})"
+
+
+def make_executor(kind: str = "local", num_workers: int | None = None,
+                  address: str | None = None) -> Executor:
+    """Build an executor by name: ``"serial"``, ``"local"`` (process pool) or ``"ray"``."""
+    if kind == "serial":
+        return SerialExecutor()
+    if kind == "local":
+        return LocalPoolExecutor(num_workers)
+    if kind == "ray":
+        return RayExecutor(address=address, num_workers=num_workers)
+    raise ValueError(f"unknown executor {kind!r}; choose one of {EXECUTOR_KINDS}")
