@@ -52,7 +52,7 @@ def batch_seeds(seed: int, batch: int, num_envs: int, stream: int = _RESET_STREA
 
 def run_nominal_evaluation(batches: int = 7, num_envs: int = 32, seed: int = 2026, noise_std: float = 0.1,
                            condition: Condition | None = None, expert: Expert | None = None,
-                           progress: bool = False) -> NominalResult:
+                           progress: bool = False, noise_correlation: float = 0.0) -> NominalResult:
     """Run the canonical nominal evaluation of an expert (default: :class:`ScriptedExpert`).
 
     Parameters
@@ -69,6 +69,8 @@ def run_nominal_evaluation(batches: int = 7, num_envs: int = 32, seed: int = 202
         Any object with the :class:`~kintsugi_sim.experts.base.Expert` interface for ``num_envs`` slots.
     progress : bool
         Show a tqdm bar over batches.
+    noise_correlation : float
+        AR(1) coefficient of that noise (0 = i.i.d.; ignored when ``expert`` is given).
     """
     from tqdm import tqdm
 
@@ -78,7 +80,7 @@ def run_nominal_evaluation(batches: int = 7, num_envs: int = 32, seed: int = 202
     if batches < 1 or num_envs < 1:
         raise ValueError(f"batches and num_envs must be >= 1, got batches={batches}, num_envs={num_envs}")
     env = make_env(num_envs, seed=seed, condition=condition)
-    expert = expert or ScriptedExpert(num_envs, noise_std=noise_std, seed=seed)
+    expert = expert or ScriptedExpert(num_envs, noise_std=noise_std, noise_correlation=noise_correlation, seed=seed)
     rows = []
     slots = np.arange(num_envs)
     for batch in tqdm(range(batches), disable=not progress, desc="nominal batches"):

@@ -46,7 +46,7 @@ import pandas as pd
 import matplotlib.pyplot as plt
 DATA_DIR = Path(os.environ["KINTSUGI_DATA_DIR"])
 toy = pd.read_parquet(DATA_DIR / "toy.parquet")
-print("kernel executable:", sys.executable)
+print("kernel environment:", sys.prefix)
 print("rows seen:", len(toy))
 
 # %% [markdown]
@@ -170,8 +170,9 @@ def test_cli_build_pages_index_provenance_and_skip(toy_built):
     assert "data:image/png;base64," in page  # the figure is embedded, not linked
     assert "Toy heading" in page and "rows seen: 3" in page
     assert "DATA_DIR = Path" not in page  # code is hidden by default
-    # the kernel is this interpreter, not whatever `python` is first on PATH
-    assert f"kernel executable: {sys.executable}" in page
+    # the kernel runs in this environment (its venv), not whatever `python` is first on PATH; sys.prefix
+    # rather than sys.executable because a console script's shebang may name python3 where pytest ran python
+    assert f"kernel environment: {sys.prefix}" in page
 
     skipped = (out / "02_skipped.html").read_text()
     assert "Skipped:" in skipped and "teacher_audit.parquet" in skipped and digest in skipped
@@ -190,8 +191,10 @@ def test_rebuild_is_byte_identical_and_replaces_only_own_pages(toy_built, tmp_pa
     (again / "notes.html").write_text("<p>a reader's own file</p>")
     (again / "99_removed.html").write_text(f"<html><head>{GENERATOR_MARK}</head></html>")
     build_reports(data, again, analyses, jobs=1, show_code=False)
-    first = {p.name: p.read_bytes() for p in out.glob("*.html")}
-    second = {p.name: p.read_bytes() for p in again.glob("*.html") if p.name != "notes.html"}
+    # compare digests: a failing byte comparison of whole pages makes pytest's diff run for many minutes
+    first = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in out.glob("*.html")}
+    second = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in again.glob("*.html")
+              if p.name != "notes.html"}
     assert second == first  # same data → same bytes, and the stale page of a removed notebook is gone
     assert (again / "notes.html").exists()
 

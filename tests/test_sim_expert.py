@@ -96,3 +96,36 @@ def test_expert_handles_protocol_g_target_scale_and_heavy_profile():
     while (active := env.active_slots()).size:
         obs = env.step(expert.act(obs), slots=active).obs
     assert (env.termination == "success").sum() >= 5
+
+
+def _noise_draws(expert: ScriptedExpert, steps: int) -> np.ndarray:
+    """(steps, N, 6) continuation-noise draws in units of the standard normal."""
+    return np.stack([expert._next_noise() for _ in range(steps)])
+
+
+def test_correlated_noise_is_stationary_ar1_with_the_requested_rho():
+    rho, steps = 0.8, 4000
+    expert = ScriptedExpert(2, noise_std=0.3, noise_correlation=rho)
+    expert.reset(np.array([0, 1]), np.array([11, 12]))
+    e = _noise_draws(expert, steps)[:, 0, :]
+    # AR(1) e_t = ρ e_{t-1} + √(1−ρ²) ξ_t with e_0 = ξ_0 is stationary with unit variance and lag-1
+    # autocorrelation ρ (closed form); 4000 steps × 6 channels give a standard error of about 0.01.
+    assert abs(e.std() - 1.0) < 0.05
+    lag1 = np.mean([np.corrcoef(e[:-1, c], e[1:, c])[0, 1] for c in range(6)])
+    assert abs(lag1 - rho) < 0.03
+    assert "rho=0.8" in expert.expert_id
+
+
+def test_zero_correlation_keeps_the_iid_noise_sequence_and_reset_restarts_the_chain():
+    white = ScriptedExpert(1, noise_std=0.3)
+    white.reset(np.array([0]), np.array([5]))
+    iid = _noise_draws(white, 300)
+    assert abs(np.corrcoef(iid[:-1, 0, 0], iid[1:, 0, 0])[0, 1]) < 0.15
+    corr = ScriptedExpert(1, noise_std=0.3, noise_correlation=0.9)
+    corr.reset(np.array([0]), np.array([5]))
+    first = _noise_draws(corr, 50)
+    corr.reset(np.array([0]), np.array([5]))
+    np.testing.assert_array_equal(_noise_draws(corr, 50), first)  # same branch seed → same noise
+    np.testing.assert_array_equal(first[0], iid[0])  # the chain starts at the same standard-normal draw
+    with pytest.raises(ValueError, match="noise_correlation"):
+        ScriptedExpert(1, noise_correlation=1.0)

@@ -15,13 +15,15 @@ def nominal(
     envs: int = typer.Option(32, help="Environments per batch (paper: 32)."),
     seed: int = typer.Option(2026, help="Evaluation seed (reset and expert seeds derive from it)."),
     noise_std: float = typer.Option(0.1, help="Scripted expert continuation noise (action units)."),
+    noise_correlation: float = typer.Option(0.0, help="AR(1) coefficient ρ of that noise (0 = i.i.d.)."),
     out: Path = typer.Option(Path("data/nominal_episodes.parquet"), help="Episodes table to write."),
 ) -> None:
     """Canonical nominal evaluation of the scripted expert; writes the episodes table and prints k/n."""
     from kintsugi_sim.episodes import run_nominal_evaluation
     from kintsugi_stats.tables import write_table
 
-    result = run_nominal_evaluation(batches=batches, num_envs=envs, seed=seed, noise_std=noise_std, progress=True)
+    result = run_nominal_evaluation(batches=batches, num_envs=envs, seed=seed, noise_std=noise_std,
+                                    noise_correlation=noise_correlation, progress=True)
     write_table(result.episodes, out, "episodes")
     counts = result.episodes["termination"].value_counts().to_dict()
     typer.echo(f"nominal success {result.successes}/{result.episodes_total} ({100 * result.success_rate:.2f} %); "
@@ -76,7 +78,9 @@ def branch(
     horizon: int = typer.Option(240, help="Policy-step limit H per continuation."),
     rule: str = typer.Option("batch", help="Ladder rule: batch | per_slot | anytime."),
     seed: int = typer.Option(0, help="Campaign seed of the branch-seed schedule."),
-    noise_std: float = typer.Option(0.3, help="Continuation noise ν of the scripted expert."),
+    noise_std: float = typer.Option(0.3, help="Continuation noise ν of the scripted expert (action units)."),
+    noise_correlation: float = typer.Option(
+        0.8, help="AR(1) coefficient ρ of the continuation noise per control step (0 = i.i.d.)."),
     envs: int = typer.Option(8, help="Slots per worker environment."),
 ) -> None:
     """Restore-and-branch every snapshot along the budget ladder; resumable (rerun the same command)."""
@@ -100,7 +104,8 @@ def branch(
     started = time.perf_counter()
     with make_executor(executor, workers, ray_address) as pool:
         result = measure_recoverability(
-            states, functools.partial(ScriptedExpert, noise_std=noise_std), ladder, tau, horizon, rule=rule,
+            states, functools.partial(ScriptedExpert, noise_std=noise_std, noise_correlation=noise_correlation),
+            ladder, tau, horizon, rule=rule,
             campaign_seed=seed, store_dir=store, executor=pool, num_envs=envs, progress=True,
         )
     write_table(result.outcomes, out, "branch_outcomes")

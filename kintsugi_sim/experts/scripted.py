@@ -11,9 +11,14 @@ expert continues correctly from any restored mid-episode state:
 * **approach** — gripper open: go above the cube (8 cm), align yaw with a cube face, descend until the TCP
   is at the cube centre, then close.
 
-Continuation noise ν: i.i.d. Gaussian noise of standard deviation ``noise_std`` on the six motion channels
-(in action units), drawn from one :class:`numpy.random.Generator` per slot seeded by :meth:`reset`, so
-repeated branches from one state differ and the same branch seed repeats exactly.
+Continuation noise ν: Gaussian noise of stationary standard deviation ``noise_std`` on the six motion
+channels (in action units), drawn from one :class:`numpy.random.Generator` per slot seeded by
+:meth:`reset`, so repeated branches from one state differ and the same branch seed repeats exactly.
+With ``noise_correlation`` ρ = 0 the noise is i.i.d. per control step; with ρ > 0 it is a stationary AR(1)
+process e_t = ρ e_{t−1} + √(1 − ρ²) ξ_t (first draw e_0 = ξ_0), i.e. excursions that last about
+1 / (1 − ρ) control steps.  White noise is averaged out by the closed loop within a few steps; correlated
+noise makes branches genuinely diverge (a slightly different grasp, a slower transport), which is what
+the continuation randomness of a stochastic teacher does.
 """
 
 from __future__ import annotations
@@ -58,26 +63,34 @@ class ScriptedExpert:
         Degradation: per-step probability of opening the gripper while carrying (0 = none).
     grasp_offset_m : float
         Degradation: constant x offset (m) of the grasp point from the cube centre.
+    noise_correlation : float
+        AR(1) coefficient ρ ∈ [0, 1) of the continuation noise per control step (0 = i.i.d.).
     seed : int
         Seed of the initial per-slot generators (``reset`` replaces them).
     """
 
     def __init__(self, num_envs: int, noise_std: float = 0.0, drop_probability: float = 0.0,
-                 grasp_offset_m: float = 0.0, seed: int = 0) -> None:
+                 grasp_offset_m: float = 0.0, noise_correlation: float = 0.0, seed: int = 0) -> None:
         if noise_std < 0:
             raise ValueError(f"noise_std must be >= 0, got {noise_std}")
+        if not 0.0 <= noise_correlation < 1.0:
+            raise ValueError(f"noise_correlation must be in [0, 1), got {noise_correlation}")
         if not 0.0 <= drop_probability <= 1.0:
             raise ValueError(f"drop_probability must be in [0, 1], got {drop_probability}")
         self.num_envs = int(num_envs)
         self.noise_std = float(noise_std)
         self.drop_probability = float(drop_probability)
         self.grasp_offset_m = float(grasp_offset_m)
+        self.noise_correlation = float(noise_correlation)
+        correlation_tag = f",rho={self.noise_correlation:g}" if self.noise_correlation > 0 else ""
         self.expert_id = (f"scripted-v1(noise={self.noise_std:g},drop={self.drop_probability:g},"
-                          f"offset={self.grasp_offset_m:g})")
+                          f"offset={self.grasp_offset_m:g}{correlation_tag})")
         self.seeds = np.random.SeedSequence(seed).generate_state(self.num_envs, np.uint32).astype(np.int64)
         self._rngs = [np.random.default_rng(int(s)) for s in self.seeds]
         self._noise = np.zeros((self.num_envs, _NOISE_BLOCK, 6))
         self._noise_pos = np.full(self.num_envs, _NOISE_BLOCK)  # block exhausted -> drawn on first use
+        self._ar_state = np.zeros((self.num_envs, 6))
+        self._ar_fresh = np.ones(self.num_envs, dtype=bool)  # next draw starts the AR(1) chain
 
     def reset(self, slots: np.ndarray, seeds: np.ndarray) -> None:
         """Re-seed the noise generators of ``slots`` with ``seeds`` (one non-negative int per slot)."""
@@ -88,6 +101,7 @@ class ScriptedExpert:
             self.seeds[slot] = seed
             self._rngs[slot] = np.random.default_rng(int(seed))
             self._noise_pos[slot] = _NOISE_BLOCK
+            self._ar_fresh[slot] = True
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Actions (N, 7) in [-1, 1] for privileged observations (N, 45)."""
@@ -155,7 +169,13 @@ class ScriptedExpert:
             self._noise_pos[slot] = 0
         draw = self._noise[np.arange(self.num_envs), self._noise_pos]
         self._noise_pos += 1
-        return draw
+        if self.noise_correlation == 0.0:
+            return draw
+        rho = self.noise_correlation
+        chained = rho * self._ar_state + np.sqrt(1.0 - rho * rho) * draw
+        self._ar_state = np.where(self._ar_fresh[:, None], draw, chained)
+        self._ar_fresh[:] = False
+        return self._ar_state.copy()
 
     @staticmethod
     def _orientation_error(ee_quat: np.ndarray, cube_quat: np.ndarray) -> np.ndarray:
