@@ -120,6 +120,8 @@ def main() -> None:
     parser.add_argument("--ladder-episodes", type=int, default=0, help="Failed episodes for the ladder part (0 = all).")
     parser.add_argument("--num-envs", type=int, default=8)
     parser.add_argument("--noise-std", type=float, default=0.3)
+    parser.add_argument("--noise-correlation", type=float, default=0.8,
+                        help="AR(1) coefficient of the continuation noise (the shipped campaign: 0.8).")
     parser.add_argument("--tau", type=float, default=0.2)
     parser.add_argument("--seed", type=int, default=0, help="Campaign seed (0 = the shipped campaign).")
     args = parser.parse_args()
@@ -129,7 +131,7 @@ def main() -> None:
     from kintsugi_sim.experts.scripted import ScriptedExpert
     from kintsugi_stats.tables import read_table
 
-    expert = functools.partial(ScriptedExpert, noise_std=args.noise_std)
+    expert = functools.partial(ScriptedExpert, noise_std=args.noise_std, noise_correlation=args.noise_correlation)
     states = branch_states(read_table(f"{args.data}/snapshots.parquet", "snapshots"),
                            read_table(f"{args.data}/source_episodes.parquet", "episodes"))
     states = states[states["eligible"]].reset_index(drop=True)
@@ -157,6 +159,12 @@ def main() -> None:
     ladder_states = states[states["source_episode_id"].isin(episodes)].reset_index(drop=True)
     pool_rows = (pd.read_parquet(args.table) if args.table else
                  pd.DataFrame(columns=["state_id", "trial_index", "success", "policy_steps"]))
+    if args.table:  # reusing trials of another expert would mix two different p_rec
+        expert_id = expert(1).expert_id
+        other = sorted(set(pool_rows["expert_id"]) - {expert_id})
+        if other:
+            raise SystemExit(f"{args.table} holds trials of expert_id {other}, not of {expert_id!r}: "
+                             "pass the campaign's --noise-std / --noise-correlation")
     rules = [("batch", (5, 15, 30)), ("per_slot", (5, 15, 30)), ("anytime", (5, 15, 30)),
              ("anytime", (5, 10, 15, 20, 25, 30))]
     start = time.perf_counter()

@@ -2,9 +2,14 @@
 
 Prints
 1. raw ``mujoco.mj_step`` physics steps/s of the task model, replaying (open loop) the controls that the
-   closed-loop run produced, so both see the same contacts;
+   closed-loop run produced, so both see the same contacts — twice: slot after slot (each slot's
+   model and data stay hot in the CPU cache for a whole episode), and interleaved over slots in the
+   closed loop's order (one control step of every active slot, then the next — the memory traffic any
+   N-slot batched env has);
 2. closed-loop env physics steps/s = control steps/s × substeps, with the scripted expert, observations,
-   rewards and success checks — and its ratio to (1) (goal ≥ 0.80);
+   rewards and success checks — and its ratio to both raw rates.  The goal (closed loop ≥ 0.80 of raw)
+   is about our per-step Python overhead, so it is judged against the interleaved replay; the
+   sequential ratio also shows what batching slots costs in cache misses;
 3. snapshot + restore (verified) cost per call, and to/from bytes;
 4. optionally (``--render``, needs MUJOCO_GL=egl/osmesa) scene+wrist frames/s at 224×224.
 
@@ -56,6 +61,23 @@ def raw_replay(env, start, ctrls) -> tuple[int, float]:
     return steps, elapsed
 
 
+def raw_replay_interleaved(env, start, ctrls) -> tuple[int, float]:
+    """The same open-loop replay, but stepping the slots round-robin in the closed loop's order."""
+    for slot, snap in enumerate(start):
+        mujoco.mj_setState(env.models[slot], env.datas[slot], np.asarray(snap.physics_state), snap.state_spec)
+    steps, elapsed = 0, 0.0
+    for t in range(max(len(seq) for seq in ctrls)):
+        live = [slot for slot, seq in enumerate(ctrls) if t < len(seq)]
+        t0 = time.perf_counter()
+        for slot in live:
+            data = env.datas[slot]
+            data.ctrl[:] = ctrls[slot][t]
+            mujoco.mj_step(env.models[slot], data, nstep=SUBSTEPS)
+        elapsed += time.perf_counter() - t0
+        steps += len(live) * SUBSTEPS
+    return steps, elapsed
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--envs", type=int, default=32)
@@ -67,17 +89,25 @@ def main() -> None:
     expert = ScriptedExpert(args.envs, noise_std=0.1)
     closed = [0, 0.0]
     raw = [0, 0.0]
-    for batch in range(args.batches):  # interleaved, so machine-load drift hits both alike
+    raw_rr = [0, 0.0]
+    for batch in range(args.batches):  # alternated, so machine-load drift hits all three alike
         n, t, start, ctrls = closed_loop_batch(env, expert, batch)
         closed = [closed[0] + n, closed[1] + t]
         n, t = raw_replay(env, start, ctrls)
         raw = [raw[0] + n, raw[1] + t]
-    closed_rate, raw_rate = closed[0] / closed[1], raw[0] / raw[1]
-    print(f"model: timestep {env.base_model.opt.timestep} s x {SUBSTEPS} substeps, nv={env.base_model.nv}")
-    print(f"raw mj_step(nstep={SUBSTEPS}) (open-loop replay of the same controls): {raw_rate:,.0f} physics steps/s")
+        n, t = raw_replay_interleaved(env, start, ctrls)
+        raw_rr = [raw_rr[0] + n, raw_rr[1] + t]
+    closed_rate, raw_rate, raw_rr_rate = closed[0] / closed[1], raw[0] / raw[1], raw_rr[0] / raw_rr[1]
+    print(f"model: timestep {env.base_model.opt.timestep} s x {SUBSTEPS} substeps, nv={env.base_model.nv}, "
+          f"{args.envs} slots")
+    print(f"raw mj_step(nstep={SUBSTEPS}), open-loop replay of the same controls, slot after slot: "
+          f"{raw_rate:,.0f} physics steps/s")
+    print(f"raw mj_step(nstep={SUBSTEPS}), same replay interleaved over slots as the env steps them: "
+          f"{raw_rr_rate:,.0f} physics steps/s")
     print(f"closed-loop env (expert + IK + obs + reward + success): {closed_rate:,.0f} physics steps/s "
           f"= {closed_rate / SUBSTEPS:,.0f} control steps/s")
-    print(f"ratio closed-loop / raw = {closed_rate / raw_rate:.3f}  (goal >= 0.80)")
+    print(f"ratio closed-loop / raw interleaved = {closed_rate / raw_rr_rate:.3f}  (goal >= 0.80)")
+    print(f"ratio closed-loop / raw slot-after-slot = {closed_rate / raw_rate:.3f}")
 
     n = 500
     t0 = time.perf_counter()
