@@ -10,6 +10,7 @@ Gymnasium wrapper does not import torch.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
@@ -20,7 +21,7 @@ from kintsugi_sim.task.conditions import Condition
 from kintsugi_sim.task.env import ACTION_DIM, make_env
 from kintsugi_sim.task.observations import PRIVILEGED_DIM
 
-__all__ = ["LiftGymEnv", "RslRlVecEnv"]
+__all__ = ["EpisodeStats", "LiftGymEnv", "RslRlVecEnv"]
 
 
 class LiftGymEnv(gym.Env):
@@ -69,28 +70,74 @@ class LiftGymEnv(gym.Env):
         self._env.close()
 
 
+@dataclass(frozen=True)
+class EpisodeStats:
+    """Summary of the episodes that finished since the last ``RslRlVecEnv.pop_episode_stats()``.
+
+    Attributes
+    ----------
+    episodes : int
+    mean_return : float
+        Mean undiscounted episode return including any success bonus (NaN if no episode finished).
+    mean_length : float
+        Mean episode length (control steps).
+    success_rate : float
+        Fraction of finished episodes that ended in success.
+    """
+
+    episodes: int
+    mean_return: float
+    mean_length: float
+    success_rate: float
+
+
 @lru_cache(maxsize=1)
 def _rsl_rl_vec_env_class():
     import torch
     from rsl_rl.env import VecEnv
     from tensordict import TensorDict
 
+    from kintsugi_sim.experts.ppo import binarize_gripper
+
     class RslRlVecEnv(VecEnv):
         """The batched lift env as an rsl-rl-lib ``VecEnv`` (CPU tensors, float32, autoreset).
 
         Observation groups: ``"policy"`` and ``"critic"``, both the privileged vector (N, 45).  Rewards are
-        the Isaac Lab lift terms (:mod:`kintsugi_sim.task.rewards`); ``extras["time_outs"]`` flags timeouts
-        and ``extras["log"]`` holds each term's batch mean under ``"/reward/<term>"``.
+        the Isaac Lab lift terms (:mod:`kintsugi_sim.task.rewards`) plus ``success_bonus`` on the step that
+        succeeds; ``extras["time_outs"]`` flags timeouts and ``extras["log"]`` holds each term's batch mean
+        under ``"/reward/<term>"``.
+
+        Parameters
+        ----------
+        num_envs, seed, condition
+            As :func:`kintsugi_sim.task.env.make_env`.
+        device : str
+            Torch device of the returned tensors.
+        success_bonus : float
+            Terminal reward added on success (≥ 0).  The core env *terminates* on success, so without a
+            bonus PPO learns that succeeding ends its stream of lift / tracking reward
+            (see :func:`kintsugi_sim.teachers.vecenv.default_success_bonus`).
+        binary_gripper : bool
+            Set the sampled gripper channel to ±1 before stepping (the convention of
+            :class:`~kintsugi_sim.experts.ppo.PPOExpert`).
         """
 
-        def __init__(self, num_envs: int, seed: int, condition: Condition | None = None, device: str = "cpu"):
+        def __init__(self, num_envs: int, seed: int, condition: Condition | None = None, device: str = "cpu",
+                     success_bonus: float = 0.0, binary_gripper: bool = False):
+            if success_bonus < 0 or not np.isfinite(success_bonus):
+                raise ValueError(f"success_bonus must be a finite number >= 0, got {success_bonus}")
             self.env = make_env(num_envs, seed, condition)
             self.num_envs = int(num_envs)
             self.num_actions = ACTION_DIM
             self.max_episode_length = self.env.max_episode_steps
             self.device = device
-            self.cfg = {"seed": seed, "condition_id": self.env.condition.condition_id}
+            self.success_bonus = float(success_bonus)
+            self.binary_gripper = bool(binary_gripper)
+            self.cfg = {"seed": int(seed), "condition_id": self.env.condition.condition_id,
+                        "success_bonus": self.success_bonus}
             self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long, device=device)
+            self._returns = np.zeros(self.num_envs)
+            self._finished: list[tuple[float, int, bool]] = []
 
         def _observations(self, obs: np.ndarray) -> TensorDict:
             tensor = torch.as_tensor(obs, dtype=torch.float32, device=self.device)
@@ -101,10 +148,18 @@ def _rsl_rl_vec_env_class():
             return self._observations(self.env.privileged_obs())
 
         def step(self, actions):
-            acts = actions.detach().to("cpu", torch.float64).numpy()
+            acts = actions.detach().to("cpu", torch.float64).numpy().copy()
+            if self.binary_gripper:
+                binarize_gripper(acts)
             result = self.env.step(acts)
+            reward = result.reward + self.success_bonus * result.success
+            self._returns += reward
             done = result.terminated | result.truncated
             finished = np.flatnonzero(done)
+            for slot in finished:
+                self._finished.append((float(self._returns[slot]), int(self.env.episode_step[slot]),
+                                       bool(result.success[slot])))
+            self._returns[finished] = 0.0
             obs = self.env.reset(slots=finished) if finished.size else result.obs
             self.episode_length_buf = torch.as_tensor(self.env.episode_step, dtype=torch.long, device=self.device)
             extras = {
@@ -113,8 +168,16 @@ def _rsl_rl_vec_env_class():
             }
             extras["log"]["/episode/success_rate_of_finished"] = (
                 float(np.mean(result.success[finished])) if finished.size else float("nan"))
-            return (self._observations(obs), torch.as_tensor(result.reward, dtype=torch.float32, device=self.device),
+            return (self._observations(obs), torch.as_tensor(reward, dtype=torch.float32, device=self.device),
                     torch.as_tensor(done, dtype=torch.long, device=self.device), extras)
+
+        def pop_episode_stats(self) -> EpisodeStats:
+            """Statistics of the episodes finished since the last call (then forgets them)."""
+            done, self._finished = self._finished, []
+            if not done:
+                return EpisodeStats(0, float("nan"), float("nan"), float("nan"))
+            returns, lengths, successes = (np.array(col, dtype=float) for col in zip(*done))
+            return EpisodeStats(len(done), float(returns.mean()), float(lengths.mean()), float(successes.mean()))
 
     return RslRlVecEnv
 
