@@ -26,6 +26,8 @@ import time
 import numpy as np
 import pandas as pd
 
+from _results import write_results
+
 
 def raw_physics_rate(seconds: float = 2.0) -> tuple[float, int]:
     """Raw ``mj_step`` physics steps/s of the task model on one core, from a mid-episode state."""
@@ -151,7 +153,12 @@ def main() -> None:
     print(f"ratio 2 workers / 1 worker (trials/s): {two['trials_per_s'] / one['trials_per_s']:.2f}; "
           f"tables identical: yes")
 
+    figures = {"raw_physics_steps_per_s": raw, "tables_identical_1_vs_2_workers": True,
+               "ratio_2_workers_over_1": two["trials_per_s"] / one["trials_per_s"],
+               **{f"{k}_{r['workers']}_worker": r[k] for r in (one, two)
+                  for k in ("trials", "wall_s", "trials_per_s", "policy_steps_per_s")}}
     if args.skip_ladder:
+        write_results("bench_branch", figures, settings=vars(args))
         return
     episodes = sorted(states["source_episode_id"].unique())
     if args.ladder_episodes:
@@ -184,6 +191,11 @@ def main() -> None:
               f"(x{s['trials'] / base['trials']:.2f} of batch), policy steps {s['policy_steps']:8d} "
               f"(x{s['policy_steps'] / base['policy_steps']:.2f}); status {counts}; same status as batch "
               f"{agree:.3f}; opposite below/above {conflict}")
+        figures[f"ladder_{rule}_{'-'.join(map(str, ladder))}"] = {
+            "trials": s["trials"], "policy_steps": s["policy_steps"],
+            "trials_ratio_to_batch": s["trials"] / base["trials"], "status_counts": counts,
+            "same_status_as_batch": agree, "opposite_below_above": conflict}
+    write_results("bench_branch", figures, settings=vars(args))
 
 
 if __name__ == "__main__":

@@ -29,6 +29,8 @@ from kintsugi_sim.snapshot import Snapshot
 from kintsugi_sim.task.env import make_env
 from kintsugi_sim.task.scene import SUBSTEPS
 
+from _results import write_results
+
 
 def closed_loop_batch(env, expert, batch: int):
     """One reset batch, closed loop; returns (physics steps, seconds, start snapshots, per-slot controls)."""
@@ -123,6 +125,14 @@ def main() -> None:
           f"(= {per * raw_rate:,.1f} raw physics steps); to_bytes + from_bytes: {ser * 1e6:,.0f} us, "
           f"{len(snap.to_bytes())} bytes")
 
+    figures = {
+        "raw_physics_steps_per_s_sequential": raw_rate, "raw_physics_steps_per_s_interleaved": raw_rr_rate,
+        "closed_loop_physics_steps_per_s": closed_rate,
+        "ratio_closed_loop_over_raw_interleaved": closed_rate / raw_rr_rate,
+        "ratio_closed_loop_over_raw_sequential": closed_rate / raw_rate,
+        "snapshot_restore_us_per_call": per * 1e6, "to_from_bytes_us": ser * 1e6,
+        "snapshot_bytes": len(snap.to_bytes()),
+    }
     if args.render:
         renv = make_env(1, seed=0, render_size=224)
         renv.render()
@@ -131,6 +141,8 @@ def main() -> None:
             renv.render()
         fps = 20 / (time.perf_counter() - t0)
         print(f"render scene+wrist 224x224: {fps:.1f} synchronized pairs/s ({2 * fps:.1f} frames/s)")
+        figures["render_pairs_per_s_224"] = fps
+    write_results("bench_sim", figures, settings=vars(args))
 
 
 if __name__ == "__main__":

@@ -22,6 +22,8 @@ from scipy import stats
 
 from kintsugi_stats import hierarchical_bootstrap, state_bootstrap_ci
 
+from _results import write_results
+
 N_RESAMPLES = 10_000
 
 
@@ -120,6 +122,14 @@ def main() -> None:
     print(f"  Python-loop reference          : {loop_time * 1e3:8.2f} ms  CI {loop[0]:.4f}-{loop[1]:.4f}")
     ratio = loop_time / hier_time
     print(f"  speed ratio loop / kintsugi    : {ratio:6.1f}x  (goal >= 10x: {'met' if ratio >= 10 else 'NOT met'})")
+    write_results("bench_stats", {
+        "state_bootstrap_ms": ours_time * 1e3, "scipy_bootstrap_ms": scipy_time * 1e3,
+        "speedup_scipy_over_state_bootstrap": scipy_time / ours_time,
+        "state_bootstrap_ci": [ours.lower, ours.upper],
+        "scipy_bootstrap_ci": [reference.confidence_interval.low, reference.confidence_interval.high],
+        "hierarchical_bootstrap_ms": hier_time * 1e3, "python_loop_ms": loop_time * 1e3,
+        "speedup_loop_over_hierarchical": ratio, "hierarchical_goal_10x_met": ratio >= 10,
+    }, settings={**vars(args), "n_resamples": N_RESAMPLES})
 
 
 if __name__ == "__main__":
