@@ -11,9 +11,11 @@ from __future__ import annotations
 import typer
 
 from kintsugi_sim.commands import report, sim, stats, teacher
+from kintsugi_sim.commands._cli_errors import OneLineErrorGroup
 
 app = typer.Typer(
     name="kintsugi",
+    cls=OneLineErrorGroup,
     help="Kintsugi: recoverability measurement of failed simulator rollouts, statistics and reports.",
     no_args_is_help=True,
     add_completion=False,

@@ -1,0 +1,177 @@
+"""One-line command-line errors, shared by every ``kintsugi`` command group.
+
+The pattern every command follows:
+
+1. validate options and input files first, with the cheap checks here (:func:`require_extra`,
+   :func:`require_file`, :func:`require_dir`, :func:`parse_int_list`, :func:`parse_workers`), before
+   importing MuJoCo, torch or Ray;
+2. run the library call inside ``with one_line_errors():``, which turns the library's input errors
+   (:class:`CliInputError`, :class:`~kintsugi_stats.tables.TableValidationError`, ``ValueError``,
+   ``FileNotFoundError``, …) into one ``error: …`` line on stderr and exit code 2.
+
+Option parsing errors of Click/Typer (a bad ``--executor`` choice, a non-integer, a missing option) are
+made one line by :class:`OneLineErrorGroup`, the root command class of :mod:`kintsugi_sim.cli`.
+
+Set ``KINTSUGI_TRACEBACK=1`` to get the full traceback instead (for debugging a library error).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import sys
+from pathlib import Path
+from types import TracebackType
+from typing import Any, NoReturn
+
+import typer
+from typer._click import exceptions as click_exceptions  # Typer >= 0.20 vendors its own Click
+from typer.core import TyperGroup
+
+__all__ = [
+    "CliInputError", "EXIT_BAD_INPUT", "OneLineErrorGroup", "fail", "one_line_errors", "parse_int_list",
+    "parse_workers", "require_dir", "require_extra", "require_file",
+]
+
+#: Exit code of every bad-input error (Click's usage-error code).
+EXIT_BAD_INPUT = 2
+#: Install hint per optional extra of ``pyproject.toml``.
+_EXTRA_HINT = {
+    "sim": 'pip install -e ".[sim]"',
+    "rl": 'pip install -e ".[sim,rl]"',
+    "ray": 'pip install -e ".[ray]"',
+    "vla": 'pip install -e ".[sim,vla]"',
+}
+
+
+class CliInputError(ValueError):
+    """Bad user input found by a command (an option value, a file, a field); the message names it."""
+
+
+def _one_line(message: str) -> str:
+    return "; ".join(part.strip() for part in str(message).splitlines() if part.strip())
+
+
+def fail(message: str) -> NoReturn:
+    """Print ``error: <message>`` as one line on stderr and exit with code 2 (no traceback)."""
+    typer.echo(f"error: {_one_line(message)}", err=True)
+    raise typer.Exit(code=EXIT_BAD_INPUT)
+
+
+def _input_error_types() -> tuple[type[BaseException], ...]:
+    # Imported here, not at module import, so `kintsugi --help` does not load pandas/pandera.
+    from kintsugi_stats.tables import TableValidationError
+
+    return (CliInputError, TableValidationError, FileNotFoundError, NotADirectoryError, IsADirectoryError,
+            PermissionError, ValueError, KeyError)
+
+
+class one_line_errors:  # noqa: N801 - used as a context manager: ``with one_line_errors(): ...``
+    """Context manager: input errors raised inside become one ``error:`` line and exit code 2.
+
+    Parameters
+    ----------
+    context : str, optional
+        Prefix naming what was being done (e.g. ``"reading data/snapshots.parquet"``).
+    """
+
+    def __init__(self, context: str | None = None) -> None:
+        self.context = context
+
+    def __enter__(self) -> one_line_errors:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> bool:
+        if exc is None or os.environ.get("KINTSUGI_TRACEBACK") == "1":
+            return False
+        if isinstance(exc, _input_error_types()):
+            message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+            fail(f"{self.context}: {message}" if self.context else str(message))
+        return False
+
+
+def require_extra(extra: str, *modules: str, command: str = "this command") -> None:
+    """Fail with the install command of ``extra`` unless every module in ``modules`` is importable.
+
+    Uses :func:`importlib.util.find_spec`, which locates a package without importing it.
+    """
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
+        hint = _EXTRA_HINT.get(extra, f'pip install -e ".[{extra}]"')
+        fail(f"{command} needs {', '.join(missing)} (the '{extra}' extra), which is not installed; "
+             f"install it with: {hint}")
+
+
+def require_file(path: Path, what: str) -> Path:
+    """Fail unless ``path`` is an existing file (or a parquet dataset folder when it ends in ``.parquet``)."""
+    path = Path(path)
+    if not path.exists():
+        fail(f"{what}: no such file {path}")
+    if path.is_dir() and path.suffix != ".parquet":
+        fail(f"{what}: {path} is a folder, expected a file")
+    return path
+
+
+def require_dir(path: Path, what: str) -> Path:
+    """Fail unless ``path`` is an existing folder."""
+    path = Path(path)
+    if not path.is_dir():
+        fail(f"{what}: no such folder {path}")
+    return path
+
+
+def parse_int_list(text: str, option: str, minimum: int = 1, increasing: bool = False) -> tuple[int, ...]:
+    """Comma-separated integers (e.g. ``"5,15,30"``), each ``>= minimum``; fail naming ``option`` otherwise."""
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        fail(f"{option} must be comma-separated integers, got {text!r}")
+    low = [v for v in values if v < minimum]
+    if low:
+        fail(f"{option} values must be >= {minimum}, got {low} in {text!r}")
+    if increasing and any(b <= a for a, b in zip(values, values[1:])):
+        fail(f"{option} must be strictly increasing, got {text!r}")
+    return values
+
+
+def parse_workers(text: str, option: str = "--workers") -> int | None:
+    """``"auto"`` → ``None`` (the machine's CPUs), else a positive integer; 0 and negatives are rejected."""
+    if text.strip().lower() == "auto":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        fail(f"{option} must be a positive integer or 'auto', got {text!r}")
+    if value < 1:
+        fail(f"{option} must be a positive integer or 'auto', got {value}")
+    return value
+
+
+class OneLineErrorGroup(TyperGroup):
+    """Root command class: Click usage errors (bad choice, bad type, missing option) as one line, exit 2.
+
+    ``no_args_is_help`` still prints the help text.
+    """
+
+    def main(self, args: Any = None, prog_name: str | None = None, complete_var: str | None = None,
+             standalone_mode: bool = True, **extra: Any) -> Any:
+        try:
+            rv = super().main(args=args, prog_name=prog_name, complete_var=complete_var, standalone_mode=False,
+                              **extra)
+        except click_exceptions.NoArgsIsHelpError as err:
+            typer.echo(err.ctx.get_help() if err.ctx is not None else err.format_message())
+            sys.exit(EXIT_BAD_INPUT)
+        except click_exceptions.UsageError as err:
+            where = f"{err.ctx.command_path}: " if err.ctx is not None else ""
+            typer.echo(f"{where}error: {_one_line(err.format_message())}", err=True)
+            sys.exit(EXIT_BAD_INPUT)
+        except typer.Abort:
+            typer.echo("aborted", err=True)
+            sys.exit(1)
+        except click_exceptions.ClickException as err:
+            typer.echo(f"error: {_one_line(err.format_message())}", err=True)
+            sys.exit(err.exit_code)
+        if not standalone_mode:
+            return rv
+        sys.exit(rv if isinstance(rv, int) else 0)
