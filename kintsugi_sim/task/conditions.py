@@ -1,8 +1,14 @@
 """Task conditions: clutter layouts and per-episode physics profiles (paper Table I, DESIGN.md §4).
 
 A :class:`Condition` fixes everything that is shared by all episodes of one evaluation cell: the clutter
-seed (distractor layout), the object family and target scale, and the physics profile from which each
-episode draws its friction and mass multiplier.  The *nominal* condition has no clutter and fixed physics.
+seed (distractor layout and distractor object family), the object scale, and the physics profile from
+which each episode draws its friction and mass multiplier.  The *nominal* condition has no clutter and
+fixed physics.
+
+Object families (:data:`OBJECT_FAMILIES`): ``"cube"`` (edge 0.048 m at scale 1) and ``"cylinder"``
+(diameter and height 0.048 m at scale 1, upright).  The target is always the task's cube family; the
+distractors of a Protocol G condition share one family, drawn from the clutter seed
+(:func:`distractor_family_for_seed`), and the target's scale.
 
 MuJoCo has one sliding-friction coefficient per geom, not PhysX's static/dynamic pair.  We draw both
 coefficients (they are recorded in every snapshot and episode), and write the **static** coefficient into
@@ -27,6 +33,11 @@ CLUTTER_X_RANGE_M = (0.30, 0.70)
 CLUTTER_Y_RANGE_M = (-0.40, 0.40)
 #: Minimum centre-to-centre distance between any two objects on the table (m), for clutter and target.
 MIN_OBJECT_SEPARATION_M = 0.10
+
+#: Distractor object families the scene builder can compose (the target family is always "cube").
+OBJECT_FAMILIES = ("cube", "cylinder")
+#: Spawn key of the family draw under a clutter seed (the layout uses the bare seed).
+_FAMILY_STREAM = 1
 
 PROTOCOL_G_CLUTTER_SEEDS = (20261706, 20261707, 20261708, 20261709)
 PROTOCOL_G_TARGET_SCALE = 1.23
@@ -101,11 +112,13 @@ class Condition:
     num_distractors : int
         Number of distractor objects (same family as the target).
     object_family : str
-        ``"cube"`` is the only family implemented.
+        Family of the target; ``"cube"`` (the task's object) is the only target family.
     target_scale : float
-        Linear scale of the target relative to the nominal 0.048 m cube.
+        Linear scale of the target (and of the distractors) relative to the nominal 0.048 m object.
     profile : PhysicsProfile
         Per-episode physics ranges.
+    distractor_family : str
+        Family of all distractors, one of :data:`OBJECT_FAMILIES`.
     """
 
     condition_id: str
@@ -114,11 +127,15 @@ class Condition:
     object_family: str = "cube"
     target_scale: float = 1.0
     profile: PhysicsProfile = NOMINAL_PROFILE
+    distractor_family: str = "cube"
 
     def __post_init__(self) -> None:
         if self.object_family != "cube":
             raise ValueError(f"Condition {self.condition_id!r}: object_family {self.object_family!r} is not "
-                             "implemented (only 'cube')")
+                             "implemented for the target (only 'cube')")
+        if self.distractor_family not in OBJECT_FAMILIES:
+            raise ValueError(f"Condition {self.condition_id!r}: distractor_family {self.distractor_family!r} "
+                             f"is not one of {OBJECT_FAMILIES}")
         if not (0.5 <= self.target_scale <= 1.5):
             raise ValueError(f"Condition {self.condition_id!r}: target_scale {self.target_scale} outside "
                              "[0.5, 1.5] (the open gripper spans 0.08 m)")
@@ -130,6 +147,17 @@ class Condition:
     def target_half_size(self) -> float:
         """Half edge of the target cube in metres."""
         return NOMINAL_CUBE_HALF_SIZE_M * self.target_scale
+
+    @property
+    def distractor_half_size(self) -> float:
+        """Half extent of a distractor in metres: half edge (cube) or radius = half height (cylinder)."""
+        return NOMINAL_CUBE_HALF_SIZE_M * self.target_scale
+
+    @property
+    def distractor_footprint_radius(self) -> float:
+        """Radius (m) of the circle that contains a distractor's footprint on the table, any yaw."""
+        half = self.distractor_half_size
+        return half * np.sqrt(2.0) if self.distractor_family == "cube" else half
 
     def sample_physics(self, rng: np.random.Generator) -> EpisodePhysics:
         """Draw one episode's physics from :attr:`profile` (uniform in each range)."""
@@ -161,11 +189,24 @@ class Condition:
 NOMINAL = Condition("nominal")
 
 
+def distractor_family_for_seed(clutter_seed: int) -> str:
+    """The distractor family of a clutter seed: a uniform draw from :data:`OBJECT_FAMILIES`.
+
+    Drawn from ``SeedSequence(clutter_seed, spawn_key=(1,))``, a stream apart from the layout's.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence(int(clutter_seed), spawn_key=(_FAMILY_STREAM,)))
+    return OBJECT_FAMILIES[int(rng.integers(len(OBJECT_FAMILIES)))]
+
+
 def protocol_g_conditions() -> list[Condition]:
-    """The eight Protocol G conditions: clutter seeds 20261706–20261709 × {high friction, heavy object}."""
+    """The eight Protocol G conditions: clutter seeds 20261706–20261709 × {high friction, heavy object}.
+
+    Order: clutter seed major, then high friction before heavy object (the paper's Table III order, which
+    is also the round-robin order of the frozen-set selection).
+    """
     return [Condition(f"G-{seed}-{profile.name}", clutter_seed=seed,
                       num_distractors=PROTOCOL_G_NUM_DISTRACTORS, target_scale=PROTOCOL_G_TARGET_SCALE,
-                      profile=profile)
+                      profile=profile, distractor_family=distractor_family_for_seed(seed))
             for seed in PROTOCOL_G_CLUTTER_SEEDS for profile in (HIGH_FRICTION, HEAVY_OBJECT)]
 
 

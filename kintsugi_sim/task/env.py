@@ -213,7 +213,7 @@ class LiftEnv:
         data.ctrl[idx.finger_ctrl] = FINGER_OPEN_M
         for k, (x, y, yaw) in enumerate(self._distractor_layout):
             adr = idx.distractor_qpos[k]
-            data.qpos[adr:adr + 3] = [x, y, 0.024]
+            data.qpos[adr:adr + 3] = [x, y, self.condition.distractor_half_size]
             data.qpos[adr + 3:adr + 7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
         rng = _seed_rng(seed, _STREAM_CUBE)
         for _ in range(1000):

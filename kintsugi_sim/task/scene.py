@@ -144,8 +144,20 @@ def _quat_from_euler_xyz(rx: float, ry: float, rz: float) -> list[float]:
 
 
 def _add_box_object(body: mujoco.MjsBody, name: str, half: float, rgba, mass: float, priority: int) -> None:
+    _add_free_object(body, name, "cube", half, rgba, mass, priority)
+
+
+def _add_free_object(body: mujoco.MjsBody, name: str, family: str, half: float, rgba, mass: float,
+                     priority: int) -> None:
+    """A free-floating object of ``family``: a cube of half edge ``half`` or an upright cylinder of
+    radius and half height ``half`` (m), of total ``mass`` (kg)."""
+    shapes = {"cube": (mujoco.mjtGeom.mjGEOM_BOX, [half] * 3),
+              "cylinder": (mujoco.mjtGeom.mjGEOM_CYLINDER, [half, half, 0.0])}
+    if family not in shapes:
+        raise ValueError(f"object family {family!r} has no shape; known: {sorted(shapes)}")
+    geom_type, size = shapes[family]
     body.add_freejoint(name=f"{name}_free")
-    body.add_geom(name=f"{name}_geom", type=mujoco.mjtGeom.mjGEOM_BOX, size=[half] * 3, rgba=rgba, mass=mass,
+    body.add_geom(name=f"{name}_geom", type=geom_type, size=size, rgba=rgba, mass=mass,
                   friction=[1.0, 0.005, 0.0001], condim=4, priority=priority,
                   contype=_OBJECT_BITS, conaffinity=_OBJECT_BITS | _ROBOT_BITS)
 
@@ -202,10 +214,15 @@ def build_spec(condition: Condition) -> mujoco.MjSpec:
     _add_box_object(cube, "cube", half, [0.85, 0.15, 0.1, 1], NOMINAL_CUBE_MASS_KG * condition.target_scale ** 3,
                     priority=2)
     palette = [[0.15, 0.45, 0.85, 1], [0.2, 0.7, 0.3, 1], [0.9, 0.75, 0.1, 1], [0.6, 0.3, 0.7, 1]]
+    d_half = condition.distractor_half_size
+    # Same density as the target cube: a cylinder of radius = half height = d_half has pi/4 of its volume.
+    d_mass = NOMINAL_CUBE_MASS_KG * condition.target_scale ** 3 * (np.pi / 4 if condition.distractor_family ==
+                                                                   "cylinder" else 1.0)
     for k, (x, y, yaw) in enumerate(condition.distractor_layout()):
-        body = world.add_body(name=f"distractor{k}", pos=[x, y, 0.024],
+        body = world.add_body(name=f"distractor{k}", pos=[x, y, d_half],
                               quat=_quat_from_euler_xyz(0.0, 0.0, float(yaw)))
-        _add_box_object(body, f"distractor{k}", 0.024, palette[k % len(palette)], NOMINAL_CUBE_MASS_KG, priority=1)
+        _add_free_object(body, f"distractor{k}", condition.distractor_family, d_half, palette[k % len(palette)],
+                         d_mass, priority=1)
 
     goal = world.add_body(name=GOAL_BODY, mocap=True, pos=[0.5, 0.0, 0.35])
     goal.add_geom(name="goal_marker", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.02, 0, 0],
