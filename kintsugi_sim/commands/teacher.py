@@ -136,3 +136,31 @@ def audit(
         typer.echo(f"{row.teacher}: {row.successes}/{row.trials} recoveries ({100 * row.rate:.1f} %)")
     typer.echo(result.agreement.to_string(index=False))
     typer.echo(f"wrote {out} and {agreement_out}")
+
+
+@app.command("train-scratch")
+def train_scratch(
+    seed: int = typer.Option(7, help="Training seed of the from-scratch teacher."),
+    out: Path = typer.Option(Path("data/teachers/scratch_s7"), help="Run directory (state, learning curve, "
+                                                                    "teacher checkpoint); an existing run continues."),
+    iterations: Optional[int] = typer.Option(None, help="Total PPO iterations to reach (default: the config's)."),
+    config: str = typer.Option("scratch", help="'scratch' (Isaac Lab lift PPO recipe) or 'scratch-smoke'."),
+    save_every: int = typer.Option(10, help="Iterations between saves of state and curve."),
+    eval_every: int = typer.Option(50, help="Iterations between validation evaluations (0: none)."),
+) -> None:
+    """Train a PPO teacher from random weights (no imitation warm start); resumable: rerun to continue."""
+    from kintsugi_sim.teachers.scratch import scratch_config, scratch_smoke_config, train_from_scratch
+
+    configs = {"scratch": scratch_config, "scratch-smoke": scratch_smoke_config}
+    if config not in configs:
+        raise typer.BadParameter(f"--config must be one of {sorted(configs)}, got {config!r}")
+    try:
+        result = train_from_scratch(seed, out, configs[config](), iterations, save_every=save_every,
+                                    eval_every=eval_every, log=_echo)
+    except ValueError as err:
+        raise typer.BadParameter(str(err)) from err
+    last = result.curve.dropna(subset=["eval_success"]).tail(1)
+    validation = (f"last validation {int(last['eval_successes'].iloc[0])}/{int(last['eval_episodes'].iloc[0])} "
+                  f"at iteration {int(last['iteration'].iloc[0]) + 1}" if len(last) else "no validation yet")
+    typer.echo(f"scratch teacher seed {seed}: iterations {result.start_iteration} -> {result.end_iteration}, "
+               f"{validation}; wrote {result.checkpoint} and {out / 'learning_curve.csv'}")
