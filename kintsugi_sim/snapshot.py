@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from kintsugi_sim.task.config import OBS
+
 #: Restored floating-point values must match the snapshot within this tolerance (paper Sec. IV).
 RESTORE_TOLERANCE = 2e-5
 
@@ -110,7 +112,7 @@ class Snapshot:
     @property
     def goal_pos(self) -> np.ndarray:
         """Goal command (m), shape (3,), from the captured observation."""
-        return self.check_obs[35:38]
+        return self.check_obs[OBS.goal_pos]
 
     def to_bytes(self) -> bytes:
         """Serialize to a self-describing ``.npz`` byte string (no pickle)."""

@@ -3,8 +3,11 @@
 import numpy as np
 import pytest
 
-from kintsugi_sim.task.env import make_env
-from kintsugi_sim.task.terminations import TERMINATION_CODES, is_dropped, is_success
+pytest.importorskip("mujoco", reason="simulator tests need the 'sim' extra: pip install -e '.[sim]'")
+
+from kintsugi_sim.task.config import OBS  # noqa: E402
+from kintsugi_sim.task.env import make_env  # noqa: E402
+from kintsugi_sim.task.terminations import TERMINATION_CODES, is_dropped, is_success  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +28,7 @@ def test_reset_ranges(env):
     obs = env.reset(seeds=np.arange(3))
     for seed in range(0, 60, 3):
         obs = env.reset(seeds=[seed, seed + 1, seed + 2])
-        cube, goal = obs[:, 18:21], obs[:, 35:38]
+        cube, goal = obs[:, OBS.cube_pos], obs[:, OBS.goal_pos]
         assert np.all(np.abs(cube[:, 0] - 0.5) <= 0.1) and np.all(np.abs(cube[:, 1]) <= 0.25)
         assert np.all((goal[:, 0] >= 0.4) & (goal[:, 0] <= 0.6) & (np.abs(goal[:, 1]) <= 0.25))
         assert np.all((goal[:, 2] >= 0.25) & (goal[:, 2] <= 0.5))
@@ -89,11 +92,11 @@ def test_bad_actions_raise_naming_the_problem(env):
 
 def test_delta_action_moves_tcp_in_commanded_direction():
     env = make_env(1, seed=0)
-    start = env.privileged_obs()[0, 28:31].copy()
+    start = env.privileged_obs()[0, OBS.ee_pos].copy()
     act = np.zeros((1, 7)); act[0, 1] = 1.0; act[0, 6] = 1.0
     for _ in range(10):
         obs = env.step(act).obs
-    moved = obs[0, 28:31] - start
+    moved = obs[0, OBS.ee_pos] - start
     assert moved[1] > 0.03 and abs(moved[0]) < 0.01 and abs(moved[2]) < 0.01
 
 

@@ -11,6 +11,7 @@ pytest.importorskip("rsl_rl")
 from kintsugi_sim.experts.base import Expert  # noqa: E402
 from kintsugi_sim.experts.ppo import (ActorSpec, PPOExpert, build_actor, load_checkpoint,  # noqa: E402
                                       save_checkpoint)
+from kintsugi_sim.task.config import OBS  # noqa: E402
 from kintsugi_sim.task.env import make_env  # noqa: E402
 from kintsugi_sim.teachers.config import (ImitationConfig, PPOConfig, TeacherConfig,  # noqa: E402
                                           config_by_name, smoke_config)
@@ -164,7 +165,7 @@ def test_teacher_vec_env_binarizes_gripper_pays_the_bonus_and_autoresets():
     stats = env.pop_episode_stats()
     assert stats.episodes == 1 and stats.success_rate == 1.0
     assert env.pop_episode_stats().episodes == 0
-    assert not np.allclose(core.privileged_obs()[0, 18:21], before[18:21])  # slot 0 was reset
+    assert not np.allclose(core.privileged_obs()[0, OBS.cube_pos], before[OBS.cube_pos])  # slot 0 was reset
 
 
 def _episode_return(actor, seeds=(11, 12, 13, 14), steps=80) -> float:

@@ -34,17 +34,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from kintsugi_sim.task.env import DELTA_POS_SCALE_M
-from kintsugi_sim.task.observations import PRIVILEGED_LAYOUT
+from kintsugi_sim.task.config import DEFAULT_TASK, OBS
 
 FAILURE_MODES = ("none", "missed_grasp", "knock", "drop", "stall")
 
 #: Default mode mix of a degraded source policy (probabilities, in FAILURE_MODES order).
 DEFAULT_MODE_PROBABILITIES = {"none": 0.1, "missed_grasp": 0.25, "knock": 0.2, "drop": 0.25, "stall": 0.2}
 
-_CUBE = PRIVILEGED_LAYOUT["cube_pos"]
-_EE = PRIVILEGED_LAYOUT["ee_pos"]
-_PREV = PRIVILEGED_LAYOUT["prev_act"]
+_CUBE = OBS.cube_pos
+_EE = OBS.ee_pos
+DELTA_POS_SCALE_M = DEFAULT_TASK.delta_pos_scale_m
 #: (onset low, onset high, duration low, duration high) in control steps, per mode.  Chosen from the
 #: nominal timing of the scripted expert (closes at ~55-65, lifts at ~70-95, succeeds at ~120-170).
 _WINDOWS = {
@@ -205,7 +204,7 @@ class DegradedExpert:
                 actions[slot] = self._knock_action(slot, obs[slot], step - sch.onset_step)
             elif sch.mode == "stall" and self._window(slot, step):
                 actions[slot, 0:6] = 0.0
-                actions[slot, 6] = 1.0 if obs[slot, _PREV.stop - 1] >= 0 else -1.0
+                actions[slot, 6] = 1.0 if obs[slot, OBS.gripper_action] >= 0 else -1.0
             elif sch.mode == "drop":
                 lifted = obs[slot, _CUBE][2] > self._rest_height[slot] + 0.02
                 if self._drop_start[slot] < 0 and step >= sch.onset_step and lifted:

@@ -25,8 +25,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from kintsugi_sim.task.env import DELTA_POS_SCALE_M, DELTA_ROT_SCALE_RAD
-from kintsugi_sim.task.observations import PRIVILEGED_DIM
+from kintsugi_sim.task.config import DEFAULT_TASK, OBS
+
+PRIVILEGED_DIM = OBS.dim
+DELTA_POS_SCALE_M = DEFAULT_TASK.delta_pos_scale_m
+DELTA_ROT_SCALE_RAD = DEFAULT_TASK.delta_rot_scale_rad
 
 _PREGRASP_HEIGHT_M = 0.08
 _ALIGN_XY_M = 0.012
@@ -108,11 +111,11 @@ class ScriptedExpert:
         obs = np.asarray(obs, dtype=np.float64)
         if obs.shape != (self.num_envs, PRIVILEGED_DIM):
             raise ValueError(f"act: obs has shape {obs.shape}, expected ({self.num_envs}, {PRIVILEGED_DIM})")
-        gap = obs[:, 7] + obs[:, 8]
-        finger_speed = np.abs(obs[:, 16]) + np.abs(obs[:, 17])
-        cube, cube_quat = obs[:, 18:21], obs[:, 21:25]
-        ee, ee_quat, goal = obs[:, 28:31], obs[:, 31:35], obs[:, 35:38]
-        closed_cmd = obs[:, 44] < 0.0
+        gap = obs[:, OBS.finger_q].sum(axis=1)
+        finger_speed = np.abs(obs[:, OBS.finger_qd]).sum(axis=1)
+        cube, cube_quat = obs[:, OBS.cube_pos], obs[:, OBS.cube_quat]
+        ee, ee_quat, goal = obs[:, OBS.ee_pos], obs[:, OBS.ee_quat], obs[:, OBS.goal_pos]
+        closed_cmd = obs[:, OBS.gripper_action] < 0.0
         grasp_point = cube + np.array([self.grasp_offset_m, 0.0, 0.0])
         grasp_point[:, 2] = np.maximum(grasp_point[:, 2], _MIN_GRASP_HEIGHT_M)
         ee_to_cube = np.linalg.norm(ee - cube, axis=1)

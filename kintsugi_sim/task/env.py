@@ -31,29 +31,26 @@ import mujoco
 import numpy as np
 
 from kintsugi_sim.snapshot import Snapshot, SnapshotMismatchError, compare_restored
-from kintsugi_sim.task import rewards as rewards_mod
 from kintsugi_sim.task.conditions import MIN_OBJECT_SEPARATION_M, NOMINAL, Condition, EpisodePhysics
+from kintsugi_sim.task.config import DEFAULT_TASK, OBS, TaskConfig
 from kintsugi_sim.task.observations import PRIVILEGED_DIM, fill_privileged, vla_state_from_privileged
+from kintsugi_sim.task.rewards import reward_terms_from_obs
 from kintsugi_sim.task.scene import (CONTROL_PERIOD_S, FINGER_OPEN_M, HOME_ARM_QPOS, SCENE_CAMERA, SUBSTEPS,
                                      WRIST_CAMERA, SceneIndex, build_model)
-from kintsugi_sim.task.terminations import (TERMINATION_CODES, UNSTABLE_SPEED, classify, is_dropped,
-                                            is_success)
+from kintsugi_sim.task.terminations import TERMINATION_CODES, is_success, termination_terms
 
 __all__ = ["LiftEnv", "make_env", "StepResult", "TERMINATION_CODES", "TaskState"]
 
-MAX_EPISODE_STEPS = 250
-COMMAND_RESAMPLE_STEPS = 250
-DELTA_POS_SCALE_M = 0.03
-DELTA_ROT_SCALE_RAD = 0.15
-IK_DAMPING = 0.05
-ACTION_DIM = 7
-CUBE_X_RANGE, CUBE_Y_RANGE, CUBE_YAW_RANGE = (0.4, 0.6), (-0.25, 0.25), (-np.pi / 4, np.pi / 4)
-GOAL_X_RANGE, GOAL_Y_RANGE, GOAL_Z_RANGE = (0.4, 0.6), (-0.25, 0.25), (0.25, 0.5)
+# Aliases of the default task's constants (:class:`~kintsugi_sim.task.config.TaskConfig`), kept for importers.
+MAX_EPISODE_STEPS = DEFAULT_TASK.max_episode_steps
+COMMAND_RESAMPLE_STEPS = DEFAULT_TASK.command_resample_steps
+DELTA_POS_SCALE_M = DEFAULT_TASK.delta_pos_scale_m
+DELTA_ROT_SCALE_RAD = DEFAULT_TASK.delta_rot_scale_rad
+IK_DAMPING = DEFAULT_TASK.ik_damping
+ACTION_DIM = DEFAULT_TASK.action_dim
 #: Seed streams under a reset seed (SeedSequence spawn keys).
 _STREAM_CUBE, _STREAM_GOAL, _STREAM_PHYSICS = 0, 1, 2
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
-#: ``progress`` normalizers: EE-to-cube reach scale and cube-to-goal transport scale (m).
-_PROGRESS_REACH_M, _PROGRESS_TRANSPORT_M = 0.3, 0.5
 
 
 @dataclass
@@ -126,12 +123,15 @@ class LiftEnv:
 
     Use :func:`make_env` to construct.  No autoreset: finished slots stay finished until
     :meth:`reset` is called for them, and stepping a finished slot raises ``RuntimeError``.
+    The task's constants come from the class attribute :attr:`task` (a frozen
+    :class:`~kintsugi_sim.task.config.TaskConfig`; a subclass may set another).
     """
 
-    max_episode_steps: int = MAX_EPISODE_STEPS
+    task: TaskConfig = DEFAULT_TASK
+    max_episode_steps: int = DEFAULT_TASK.max_episode_steps
     control_period_s: float = CONTROL_PERIOD_S
     substeps: int = SUBSTEPS
-    action_dim: int = ACTION_DIM
+    action_dim: int = DEFAULT_TASK.action_dim
     obs_dim: int = PRIVILEGED_DIM
 
     def __init__(self, num_envs: int, seed: int, condition: Condition | None = None,
@@ -158,9 +158,9 @@ class LiftEnv:
 
         n = self.num_envs
         self.episode_step = np.zeros(n, dtype=np.int64)
-        self.command_steps_left = np.full(n, COMMAND_RESAMPLE_STEPS, dtype=np.int64)
+        self.command_steps_left = np.full(n, self.task.command_resample_steps, dtype=np.int64)
         self.command_resamples = np.zeros(n, dtype=np.int64)
-        self.prev_action = np.zeros((n, ACTION_DIM))
+        self.prev_action = np.zeros((n, self.action_dim))
         self.episode_physics = np.zeros((n, 3))
         self.reset_seeds = np.zeros(n, dtype=np.int64)
         self.done = np.zeros(n, dtype=bool)
@@ -172,7 +172,7 @@ class LiftEnv:
         self._jacp = np.zeros((3, self.base_model.nv))
         self._jacr = np.zeros((3, self.base_model.nv))
         self._jac = np.zeros((n, 6, 7))  # TCP Jacobian (position; rotation) w.r.t. the arm joints, per slot
-        self._ik_reg = IK_DAMPING ** 2 * np.eye(6)
+        self._ik_reg = self.task.ik_damping ** 2 * np.eye(6)
         self.reset()
 
     # ------------------------------------------------------------------ reset
@@ -217,32 +217,33 @@ class LiftEnv:
             data.qpos[adr + 3:adr + 7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
         rng = _seed_rng(seed, _STREAM_CUBE)
         for _ in range(1000):
-            xy = np.array([rng.uniform(*CUBE_X_RANGE), rng.uniform(*CUBE_Y_RANGE)])
+            xy = np.array([rng.uniform(*self.task.cube_x_range), rng.uniform(*self.task.cube_y_range)])
             if all(np.linalg.norm(xy - d[:2]) >= MIN_OBJECT_SEPARATION_M for d in self._distractor_layout):
                 break
         else:  # pragma: no cover - the layouts leave plenty of room
             raise RuntimeError(f"reset seed {seed}: no collision-free cube pose in condition "
                                f"{self.condition.condition_id!r}")
-        yaw = rng.uniform(*CUBE_YAW_RANGE)
+        yaw = rng.uniform(*self.task.cube_yaw_range)
         data.qpos[idx.cube_qpos:idx.cube_qpos + 3] = [xy[0], xy[1], self._cube_rest_height]
         data.qpos[idx.cube_qpos + 3:idx.cube_qpos + 7] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
         data.mocap_pos[idx.goal_mocap] = self._sample_goal(seed, 0)
         self.episode_physics[slot] = physics.as_array()
         self.reset_seeds[slot] = seed
         self.episode_step[slot] = 0
-        self.command_steps_left[slot] = COMMAND_RESAMPLE_STEPS
+        self.command_steps_left[slot] = self.task.command_resample_steps
         self.command_resamples[slot] = 0
         self.prev_action[slot] = 0.0
-        self.prev_action[slot, 6] = 1.0  # gripper starts open
+        self.prev_action[slot, -1] = 1.0  # gripper starts open
         self.done[slot] = False
         self.termination[slot] = "none"
         self.restored_from[slot] = None
         self._refresh(slot)
 
-    @staticmethod
-    def _sample_goal(seed: int, resample_index: int) -> np.ndarray:
+    def _sample_goal(self, seed: int, resample_index: int) -> np.ndarray:
         rng = _seed_rng(seed, _STREAM_GOAL, resample_index)
-        return np.array([rng.uniform(*GOAL_X_RANGE), rng.uniform(*GOAL_Y_RANGE), rng.uniform(*GOAL_Z_RANGE)])
+        task = self.task
+        return np.array([rng.uniform(*task.goal_x_range), rng.uniform(*task.goal_y_range),
+                         rng.uniform(*task.goal_z_range)])
 
     def _write_physics(self, slot: int, physics: EpisodePhysics) -> None:
         model, idx = self.models[slot], self.index
@@ -280,8 +281,8 @@ class LiftEnv:
             times).  Each must be running; stepping a finished slot raises ``RuntimeError``.
         """
         actions = np.asarray(actions, dtype=np.float64)
-        if actions.shape != (self.num_envs, ACTION_DIM):
-            raise ValueError(f"step: actions has shape {actions.shape}, expected ({self.num_envs}, {ACTION_DIM})")
+        if actions.shape != (self.num_envs, self.action_dim):
+            raise ValueError(f"step: actions has shape {actions.shape}, expected ({self.num_envs}, {self.action_dim})")
         slots = self._check_slots(slots)
         if not np.all(np.isfinite(actions[slots])):
             bad = slots[~np.all(np.isfinite(actions[slots]), axis=1)]
@@ -314,7 +315,7 @@ class LiftEnv:
             self.command_resamples[slot] += 1
             data.mocap_pos[idx.goal_mocap] = self._sample_goal(int(self.reset_seeds[slot]),
                                                               int(self.command_resamples[slot]))
-            self.command_steps_left[slot] = COMMAND_RESAMPLE_STEPS
+            self.command_steps_left[slot] = self.task.command_resample_steps
         self._refresh(slot)
 
     def _ik_targets(self, slots: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -324,31 +325,28 @@ class LiftEnv:
         :meth:`_refresh` right after the kinematics of the current state.
         """
         jac = self._jac[slots]
-        delta = np.concatenate([actions[:, 0:3] * DELTA_POS_SCALE_M, actions[:, 3:6] * DELTA_ROT_SCALE_RAD], axis=1)
+        delta = np.concatenate([actions[:, 0:3] * self.task.delta_pos_scale_m,
+                                actions[:, 3:6] * self.task.delta_rot_scale_rad], axis=1)
         gram = jac @ jac.transpose(0, 2, 1) + self._ik_reg
         dq = (jac.transpose(0, 2, 1) @ np.linalg.solve(gram, delta[:, :, None]))[:, :, 0]
-        targets = self._obs[slots, 0:7] + dq
+        targets = self._obs[slots, OBS.arm_q] + dq
         return np.clip(targets, self.index.arm_ctrl_range[:, 0], self.index.arm_ctrl_range[:, 1])
 
     def _evaluate(self, stepped: np.ndarray, actions: np.ndarray, prev: np.ndarray,
                   check_timeout: bool = True) -> StepResult:
         obs = self._obs
-        cube, goal, ee = obs[:, 18:21], obs[:, 35:38], obs[:, 28:31]
-        success = is_success(cube, goal)
-        dropped = is_dropped(cube)
-        unstable = ~np.all(np.isfinite(obs), axis=1) | (np.max(np.abs(obs[:, 9:28]), axis=1) > UNSTABLE_SPEED)
-        timed_out = (self.episode_step >= self.max_episode_steps) & check_timeout
-        codes = classify(success, dropped, unstable, timed_out)
+        ends = termination_terms(obs, self.episode_step, check_timeout, self.task)
+        codes = ends.codes
         codes[~stepped] = "none"
         # During warm-up only success ends a slot; a drop or divergence is reported by the first policy step.
-        terminated = stepped & ((success | dropped | unstable) if check_timeout else success)
-        truncated = stepped & ~terminated & timed_out
+        terminated = stepped & ((ends.success | ends.dropped | ends.unstable) if check_timeout else ends.success)
+        truncated = stepped & ~terminated & ends.timed_out
         finished = terminated | truncated
         self.done |= finished
         self.termination[finished] = codes[finished]
-        terms = rewards_mod.reward_terms(ee, cube, goal, actions, prev, obs[:, np.r_[9:18]])
+        terms = reward_terms_from_obs(obs, actions, prev)
         reward = np.where(stepped, sum(terms.values()), 0.0)
-        return StepResult(obs=obs.copy(), reward=reward, success=success & stepped, terminated=terminated,
+        return StepResult(obs=obs.copy(), reward=reward, success=ends.success & stepped, terminated=terminated,
                           truncated=truncated, termination=codes,
                           info={"reward_terms": terms, "stepped": stepped, "episode_step": self.episode_step.copy()})
 
@@ -363,7 +361,7 @@ class LiftEnv:
 
     def success(self) -> np.ndarray:
         """Instantaneous success predicate of every slot's current state, shape (N,) bool."""
-        return is_success(self._obs[:, 18:21], self._obs[:, 35:38])
+        return is_success(self._obs[:, OBS.cube_pos], self._obs[:, OBS.goal_pos], self.task)
 
     def grasped(self, slot: int) -> bool:
         """Whether both fingers are in contact with the cube (from the last physics substep's contacts)."""
@@ -382,13 +380,13 @@ class LiftEnv:
     def task_state(self, slot: int) -> TaskState:
         """The traces-table quantities of ``slot`` (see :class:`TaskState`)."""
         obs = self._obs[slot]
-        cube, goal, ee = obs[18:21], obs[35:38], obs[28:31]
+        cube, goal, ee = obs[OBS.cube_pos], obs[OBS.goal_pos], obs[OBS.ee_pos]
         ee_cube = float(np.linalg.norm(ee - cube))
         cube_goal = float(np.linalg.norm(cube - goal))
-        rest = self._cube_rest_height
-        reach = 1.0 - min(ee_cube / _PROGRESS_REACH_M, 1.0)
-        lift = float(np.clip((cube[2] - rest) / (0.06 - rest), 0.0, 1.0))
-        transport = 1.0 - min(cube_goal / _PROGRESS_TRANSPORT_M, 1.0)
+        rest, task = self._cube_rest_height, self.task
+        reach = 1.0 - min(ee_cube / task.progress_reach_m, 1.0)
+        lift = float(np.clip((cube[2] - rest) / (task.success_min_height_m - rest), 0.0, 1.0))
+        transport = 1.0 - min(cube_goal / task.progress_transport_m, 1.0)
         return TaskState(cube_height=float(cube[2]), cube_goal_dist=cube_goal, ee_cube_dist=ee_cube,
                          grasped=self.grasped(slot), progress=(reach + lift + lift * transport) / 3.0)
 
@@ -508,8 +506,8 @@ class LiftEnv:
             running = ~self.done[slots]
             if not running.any():
                 break
-            hold = np.zeros((self.num_envs, ACTION_DIM))
-            hold[:, 6] = np.where(self.prev_action[:, 6] >= 0.0, 1.0, -1.0)
+            hold = np.zeros((self.num_envs, self.action_dim))
+            hold[:, -1] = np.where(self.prev_action[:, -1] >= 0.0, 1.0, -1.0)
             result = self._step_slots(hold, slots[running], advance_clocks=False)
             solved |= result.success[slots]
         return solved

@@ -27,45 +27,35 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from kintsugi_sim.task.config import OBS
 from kintsugi_sim.task.scene import SceneIndex
 
-PRIVILEGED_LAYOUT: dict[str, slice] = {
-    "arm_q": slice(0, 7),
-    "finger_q": slice(7, 9),
-    "arm_qd": slice(9, 16),
-    "finger_qd": slice(16, 18),
-    "cube_pos": slice(18, 21),
-    "cube_quat": slice(21, 25),
-    "cube_vel": slice(25, 28),
-    "ee_pos": slice(28, 31),
-    "ee_quat": slice(31, 35),
-    "goal_pos": slice(35, 38),
-    "prev_act": slice(38, 45),
-}
-PRIVILEGED_DIM = 45
+#: ``{block name: slice}`` of the privileged vector (the named slices of :data:`~kintsugi_sim.task.config.OBS`).
+PRIVILEGED_LAYOUT: dict[str, slice] = OBS.as_dict()
+PRIVILEGED_DIM = OBS.dim
 VLA_STATE_DIM = 8
 
 
 def fill_privileged(model: mujoco.MjModel, data: mujoco.MjData, index: SceneIndex, prev_action: np.ndarray,
                     out: np.ndarray) -> None:
-    """Write one slot's privileged vector into ``out`` (shape (45,)).
+    """Write one slot's privileged vector into ``out`` (shape (45,), layout :data:`~kintsugi_sim.task.config.OBS`).
 
     ``data`` must have up-to-date kinematics (``mj_kinematics``) for the end-effector terms.  Uses the
     contiguous robot block ``qpos[0:9]`` / ``qvel[0:9]`` (checked by :class:`SceneIndex`) because this runs
     once per slot per control step.
     """
     qpos, qvel = data.qpos, data.qvel
-    out[0:9] = qpos[0:9]
-    out[9:18] = qvel[0:9]
+    out[OBS.joint_q] = qpos[0:9]
+    out[OBS.joint_qd] = qvel[0:9]
     c = index.cube_qpos
-    out[18:25] = qpos[c:c + 7]
+    out[OBS.cube_pose] = qpos[c:c + 7]
     v = index.cube_dof
-    out[25:28] = qvel[v:v + 3]
+    out[OBS.cube_vel] = qvel[v:v + 3]
     site = index.tcp_site
-    out[28:31] = data.site_xpos[site]
-    mujoco.mju_mat2Quat(out[31:35], data.site_xmat[site])
-    out[35:38] = data.mocap_pos[index.goal_mocap]
-    out[38:45] = prev_action
+    out[OBS.ee_pos] = data.site_xpos[site]
+    mujoco.mju_mat2Quat(out[OBS.ee_quat], data.site_xmat[site])
+    out[OBS.goal_pos] = data.mocap_pos[index.goal_mocap]
+    out[OBS.prev_act] = prev_action
 
 
 def vla_state_from_privileged(obs: np.ndarray) -> np.ndarray:
@@ -80,4 +70,4 @@ def vla_state_from_privileged(obs: np.ndarray) -> np.ndarray:
     ndarray, shape (N, 8)
     """
     obs = np.atleast_2d(obs)
-    return np.concatenate([obs[:, 28:35], obs[:, 44:45]], axis=1)
+    return np.concatenate([obs[:, OBS.ee_pose], obs[:, OBS.gripper_action:OBS.gripper_action + 1]], axis=1)

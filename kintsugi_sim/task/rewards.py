@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kintsugi_sim.task.config import OBS
 from kintsugi_sim.task.scene import CONTROL_PERIOD_S
 
 LIFT_HEIGHT_M = 0.04
@@ -55,3 +56,20 @@ def reward_terms(ee_pos: np.ndarray, cube_pos: np.ndarray, goal_pos: np.ndarray,
         "action_rate": w.action_rate * np.sum((action - prev_action) ** 2, axis=1) * dt,
         "joint_vel": w.joint_vel * np.sum(joint_vel ** 2, axis=1) * dt,
     }
+
+
+def reward_terms_from_obs(obs: np.ndarray, action: np.ndarray, prev_action: np.ndarray,
+                          weights: RewardWeights = RewardWeights()) -> dict[str, np.ndarray]:
+    """:func:`reward_terms` of privileged observation rows (layout :data:`~kintsugi_sim.task.config.OBS`).
+
+    Parameters
+    ----------
+    obs : ndarray, shape (N, 45)
+        Privileged observation after the step.
+    action, prev_action : ndarray, shape (N, 7)
+        The action applied this step and the one before it.
+    """
+    return reward_terms(obs[:, OBS.ee_pos], obs[:, OBS.cube_pos], obs[:, OBS.goal_pos], action, prev_action,
+                        # Column-major, as the fancy-indexed copy the teachers were trained with: numpy's
+                        # row sums then round identically (bit-identical rewards).
+                        np.asfortranarray(obs[:, OBS.joint_qd]), weights)

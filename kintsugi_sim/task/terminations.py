@@ -4,20 +4,22 @@ from __future__ import annotations
 
 import numpy as np
 
+from dataclasses import dataclass
+
+from kintsugi_sim.task.config import DEFAULT_TASK, OBS, TaskConfig
 from kintsugi_sim.task.scene import TABLE_CENTER_XY, TABLE_HALF_EXTENT_XY
 
 #: Codes recorded in the ``termination`` column of episodes / branch-outcome tables.
 TERMINATION_CODES = ("none", "success", "timeout", "cube_dropped", "unstable")
 
-SUCCESS_MIN_HEIGHT_M = 0.06
-SUCCESS_MAX_GOAL_DIST_M = 0.05
-#: The cube counts as dropped once its centre is this far below the table top (it left the table).
-DROP_HEIGHT_M = -0.05
-#: Simulation counts as unstable (diverged) past these speeds (m/s for the cube, rad/s for joints).
-UNSTABLE_SPEED = 50.0
+# Aliases of the default task's thresholds (see :class:`~kintsugi_sim.task.config.TaskConfig`).
+SUCCESS_MIN_HEIGHT_M = DEFAULT_TASK.success_min_height_m
+SUCCESS_MAX_GOAL_DIST_M = DEFAULT_TASK.success_max_goal_dist_m
+DROP_HEIGHT_M = DEFAULT_TASK.drop_height_m
+UNSTABLE_SPEED = DEFAULT_TASK.unstable_speed
 
 
-def is_success(cube_pos: np.ndarray, goal_pos: np.ndarray) -> np.ndarray:
+def is_success(cube_pos: np.ndarray, goal_pos: np.ndarray, task: TaskConfig = DEFAULT_TASK) -> np.ndarray:
     """Instantaneous task success.
 
     Parameters
@@ -31,16 +33,16 @@ def is_success(cube_pos: np.ndarray, goal_pos: np.ndarray) -> np.ndarray:
         ``cube_z > 0.06`` and ``|cube - goal| < 0.05`` (both strict).
     """
     cube_pos, goal_pos = np.atleast_2d(cube_pos), np.atleast_2d(goal_pos)
-    return (cube_pos[:, 2] > SUCCESS_MIN_HEIGHT_M) & (
-        np.linalg.norm(cube_pos - goal_pos, axis=1) < SUCCESS_MAX_GOAL_DIST_M)
+    return (cube_pos[:, 2] > task.success_min_height_m) & (
+        np.linalg.norm(cube_pos - goal_pos, axis=1) < task.success_max_goal_dist_m)
 
 
-def is_dropped(cube_pos: np.ndarray) -> np.ndarray:
-    """True where the cube fell off the table (below ``DROP_HEIGHT_M``, or outside the table footprint)."""
+def is_dropped(cube_pos: np.ndarray, task: TaskConfig = DEFAULT_TASK) -> np.ndarray:
+    """True where the cube fell off the table (below ``task.drop_height_m``, or outside the table footprint)."""
     cube_pos = np.atleast_2d(cube_pos)
     outside = (np.abs(cube_pos[:, 0] - TABLE_CENTER_XY[0]) > TABLE_HALF_EXTENT_XY[0]) | (
         np.abs(cube_pos[:, 1] - TABLE_CENTER_XY[1]) > TABLE_HALF_EXTENT_XY[1])
-    return (cube_pos[:, 2] < DROP_HEIGHT_M) | (outside & (cube_pos[:, 2] < 0.0))
+    return (cube_pos[:, 2] < task.drop_height_m) | (outside & (cube_pos[:, 2] < 0.0))
 
 
 def classify(success: np.ndarray, dropped: np.ndarray, unstable: np.ndarray, timed_out: np.ndarray) -> np.ndarray:
@@ -51,3 +53,49 @@ def classify(success: np.ndarray, dropped: np.ndarray, unstable: np.ndarray, tim
     codes[success] = "success"
     codes[unstable] = "unstable"
     return codes
+
+
+def is_unstable(obs: np.ndarray, task: TaskConfig = DEFAULT_TASK) -> np.ndarray:
+    """True where the simulation diverged: a non-finite entry, or a speed above ``task.unstable_speed``.
+
+    Parameters
+    ----------
+    obs : ndarray, shape (N, 45)
+        Privileged observation rows; the speeds checked are the joint velocities (rad/s, m/s) and the
+        cube's linear velocity (m/s), :attr:`~kintsugi_sim.task.config.ObservationLayout.speeds`.
+    """
+    obs = np.atleast_2d(obs)
+    return ~np.all(np.isfinite(obs), axis=1) | (np.max(np.abs(obs[:, OBS.speeds]), axis=1) > task.unstable_speed)
+
+
+@dataclass(frozen=True)
+class TerminationTerms:
+    """The termination predicates of one control step, each of shape (N,) bool, and their codes."""
+
+    success: np.ndarray
+    dropped: np.ndarray
+    unstable: np.ndarray
+    timed_out: np.ndarray
+    codes: np.ndarray
+
+
+def termination_terms(obs: np.ndarray, episode_step: np.ndarray, check_timeout: bool = True,
+                      task: TaskConfig = DEFAULT_TASK) -> TerminationTerms:
+    """Evaluate success, drop, instability and timeout on privileged observation rows.
+
+    Parameters
+    ----------
+    obs : ndarray, shape (N, 45)
+        Privileged observation after the step.
+    episode_step : ndarray of int, shape (N,)
+        Episode clock of each slot (control steps).
+    check_timeout : bool
+        False during warm-up (its steps are not on the episode clock), so nothing times out.
+    """
+    cube, goal = obs[:, OBS.cube_pos], obs[:, OBS.goal_pos]
+    success = is_success(cube, goal, task)
+    dropped = is_dropped(cube, task)
+    unstable = is_unstable(obs, task)
+    timed_out = (np.asarray(episode_step) >= task.max_episode_steps) & check_timeout
+    return TerminationTerms(success=success, dropped=dropped, unstable=unstable, timed_out=timed_out,
+                            codes=classify(success, dropped, unstable, timed_out))
