@@ -25,7 +25,8 @@ from kintsugi_stats.intervals import (  # noqa: E402
     threshold_status,
     wilson_interval,
 )
-from kintsugi_stats.ladder import plan_next_stage  # noqa: E402
+from kintsugi_stats.ladder import frontier_decisions, plan_next_stage  # noqa: E402
+from kintsugi_stats.ladder_replay import LadderReplay, compare_with_full_ladder, replay_ladder  # noqa: E402
 from kintsugi_stats.selection import (  # noqa: E402
     DeviationResult,
     ProgressCorridor,

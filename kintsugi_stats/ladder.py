@@ -2,6 +2,11 @@
 
 A pure function of the current per-state counts; the branching engine calls it between stages, runs the
 planned trials with fresh seeds, and calls it again until it returns an empty plan.
+
+Rules ``"batch"`` (the paper's), ``"per_slot"`` and ``"anytime"`` measure every checkpoint; ``"frontier"``
+(:func:`frontier_decisions`) measures only what the terminal frontier needs, walking each curve backwards
+from its last checkpoint, and leaves the rest unmeasured (so structure statistics, which need every
+checkpoint, stay on the full ladder).
 """
 
 from __future__ import annotations
@@ -13,8 +18,13 @@ import pandas as pd
 
 from kintsugi_stats.intervals import threshold_status
 
-LADDER_RULES = ("batch", "per_slot", "anytime")
+LADDER_RULES = ("batch", "per_slot", "anytime", "frontier")
 DEFAULT_BATCH_KEY = ("reset_id", "checkpoint_index")
+#: Columns identifying one source episode's curve among the states (a failed episode = reset batch × slot).
+DEFAULT_CURVE_KEY = ("reset_id", "slot")
+#: Per-state outcomes of :func:`frontier_decisions`.
+FRONTIER_DECISIONS = ("below", "not_below", "refine", "waiting", "not_needed")
+DEFAULT_LOOKAHEAD = 2
 COUNT_COLUMNS = ("state_id", "reset_id", "checkpoint_index", "slot", "eligible", "successes", "trials")
 PLAN_COLUMNS = (
     "state_id", "reset_id", "checkpoint_index", "slot", "status",
@@ -71,8 +81,10 @@ def plan_next_stage(
     batch_key: Sequence[str] = DEFAULT_BATCH_KEY,
     *,
     alpha: float = 0.05,
+    curve_key: Sequence[str] = DEFAULT_CURVE_KEY,
+    lookahead: int = DEFAULT_LOOKAHEAD,
 ) -> pd.DataFrame:
-    """Plan the next ladder stage from per-state counts.
+    """Plan the next ladder stage (for ``rule="frontier"``: the next round) from per-state counts.
 
     Parameters
     ----------
@@ -88,16 +100,20 @@ def plan_next_stage(
         Interval used for the status: ``"wilson"`` (default for ``"batch"`` and ``"per_slot"``) or any
         :func:`~kintsugi_stats.intervals.threshold_status` method. ``"anytime"`` requires (and defaults
         to) ``"beta_binomial"``.
-    rule : {"batch", "per_slot", "anytime"}
+    rule : {"batch", "per_slot", "anytime", "frontier"}
         ``"batch"`` (paper): stage 1 runs every eligible state to ``budgets[0]``; later, a whole batch —
         all its eligible states — goes to the next budget if any of its eligible states is unresolved.
         ``"per_slot"``: only unresolved states go on. ``"anytime"``: per-slot with the time-uniform
         beta-binomial sequence, which stays valid however often it is looked at, so ``budgets`` may be
-        as fine as every trial; a state stops as soon as its sequence excludes τ.
+        as fine as every trial; a state stops as soon as its sequence excludes τ. ``"frontier"``: the
+        states :func:`frontier_decisions` marks ``"refine"`` go one budget up; one call plans one
+        *round*, and a round may move different states to different ladder positions (``stage``).
     batch_key : sequence of str
         Columns identifying a saved batched snapshot (default: reset and checkpoint, across slots).
     alpha : float
         Level for non-Wilson methods.
+    curve_key, lookahead
+        ``rule="frontier"`` only (see :func:`frontier_decisions`).
 
     Returns
     -------
@@ -137,7 +153,12 @@ def plan_next_stage(
     # Next budget after the current total (index into budgets); len(budgets) when finished.
     next_position = np.searchsorted(ladder, trials, side="right")
 
-    if rule == "batch":
+    if rule == "frontier":
+        decisions = frontier_decisions(counts, budgets, tau, method=method, alpha=alpha, curve_key=curve_key,
+                                       lookahead=lookahead)
+        refine = set(decisions.loc[decisions["decision"] == "refine", "state_id"])
+        selected = eligible["state_id"].isin(refine).to_numpy(dtype=bool)
+    elif rule == "batch":
         levels = eligible.groupby(list(batch_key), sort=False)["trials"].agg(["min", "max"])
         uneven = levels[levels["min"] != levels["max"]]
         if len(uneven):
@@ -162,6 +183,152 @@ def plan_next_stage(
     plan["stage"] = (position + 1).astype(np.int64)
     plan = plan.sort_values([*batch_key, "slot", "state_id"], kind="stable")
     return plan.loc[:, list(dict.fromkeys((*PLAN_COLUMNS[:4], *batch_key, *PLAN_COLUMNS[4:])))].reset_index(drop=True)
+
+
+def _cannot_become_below(successes: np.ndarray, trials: np.ndarray, budgets: tuple[int, ...], tau: float,
+                         method: str, alpha: float) -> np.ndarray:
+    """True where no later ladder total can give status "below", even if every further trial fails.
+
+    With x successes in n trials, the fewest successes at a later total b is x (all b − n new trials fail);
+    upper bounds grow with x, so "below" is reachable at b only if (x, b) itself is below.
+    """
+    out = np.ones(len(trials), dtype=bool)
+    for budget in budgets:
+        later = trials <= budget
+        if later.any():
+            reach = np.asarray(threshold_status(successes[later], np.full(later.sum(), budget), tau, method=method,
+                                                alpha=alpha)) == "below"
+            out[np.flatnonzero(later)[reach]] = False
+    return out & (trials > 0)
+
+
+def frontier_decisions(
+    counts: pd.DataFrame,
+    budgets: Sequence[int] = (5, 15, 30),
+    tau: float = 0.2,
+    method: str = "wilson",
+    *,
+    alpha: float = 0.05,
+    curve_key: Sequence[str] = DEFAULT_CURVE_KEY,
+    lookahead: int = DEFAULT_LOOKAHEAD,
+) -> pd.DataFrame:
+    """What the terminal frontier still needs from each state (the ``"frontier"`` ladder rule).
+
+    The frontier j* = min{j : U_i < τ for i = j..m} depends only on the trailing run of "below"
+    checkpoints and on the latest checkpoint that is not below; nothing earlier can move it.  So each curve
+    is walked backwards from its last checkpoint, every state on the ladder ``budgets`` as usual:
+
+    * ``"below"``: status below at its current count;
+    * ``"not_below"``: status above, or no later ladder total can make it below even if every further
+      trial fails (at τ = 0.2 on 5 → 15 → 30: two successes), or unresolved at the last budget.  The latest
+      such checkpoint brackets the frontier; **every earlier checkpoint is** ``"not_needed"``;
+    * otherwise the state is open: the ``lookahead`` latest open states after the bracket are ``"refine"``
+      (they get their next budget), further open ones ``"waiting"``.
+
+    ``lookahead`` = 1 is the strict backwards walk (fewest trials, most rounds); larger values measure
+    earlier checkpoints speculatively, in parallel with later ones, trading trials for rounds.  The walk is
+    finished when no state is ``"refine"``; a state's decision then equals the below / not-below status the
+    per-slot ladder gives it on the same trials, and the batch ladder's as well wherever "below" can only
+    be reached at the last budget (τ = 0.2 on 5 → 15 → 30: 0/15 has U = 0.204).
+
+    Parameters
+    ----------
+    counts : DataFrame
+        As :func:`plan_next_stage` (plus the ``curve_key`` columns).
+    budgets, tau, method, alpha
+        As :func:`plan_next_stage`; ``method`` is the status interval.
+    curve_key : sequence of str
+        Columns identifying one source episode's curve (default reset batch and slot).
+    lookahead : int
+        Open states refined at once per curve (≥ 1).
+
+    Returns
+    -------
+    DataFrame
+        One row per eligible state: ``state_id``, the curve key, ``checkpoint_index``, ``successes``,
+        ``trials``, ``status`` (``"unmeasured"`` at 0 trials) and ``decision`` (:data:`FRONTIER_DECISIONS`),
+        sorted by curve and checkpoint.
+
+    Raises
+    ------
+    ValueError
+        As :func:`plan_next_stage`; also a missing curve-key column, ``lookahead`` < 1, or a curve with a
+        repeated ``checkpoint_index``.
+    """
+    budgets = _check_budgets(budgets)
+    curve_key = tuple(curve_key)
+    _check_counts(counts, budgets, curve_key)
+    if isinstance(lookahead, bool) or int(lookahead) != lookahead or lookahead < 1:
+        raise ValueError(f"lookahead must be an integer >= 1, got {lookahead!r}")
+    eligible = counts[counts["eligible"]].sort_values([*curve_key, "checkpoint_index"], kind="stable")
+    repeated = eligible.duplicated([*curve_key, "checkpoint_index"], keep=False)
+    if repeated.any():
+        raise ValueError(f"curve {curve_key}={tuple(eligible.loc[repeated, list(curve_key)].iloc[0])} has checkpoint_index "
+                         f"{int(eligible.loc[repeated, 'checkpoint_index'].iloc[0])} more than once")
+    successes = eligible["successes"].to_numpy(dtype=np.int64)
+    trials = eligible["trials"].to_numpy(dtype=np.int64)
+    status = np.full(len(eligible), UNMEASURED, dtype=object)
+    measured = trials > 0
+    if measured.any():
+        status[measured] = threshold_status(successes[measured], trials[measured], tau, method=method, alpha=alpha)
+    settled_not_below = measured & (
+        (status == "above") | ((trials == budgets[-1]) & (status != "below"))
+        | _cannot_become_below(successes, trials, budgets, tau, method, alpha))
+    settled = np.where(status == "below", "below", np.where(settled_not_below, "not_below", "open"))
+    decision = np.empty(len(eligible), dtype=object)
+    curve_ids = eligible.groupby(list(curve_key), sort=False).ngroup().to_numpy()
+    for curve in np.unique(curve_ids):
+        rows = np.flatnonzero(curve_ids == curve)[::-1]  # last checkpoint first
+        in_flight, bracketed = 0, False
+        for row in rows:
+            if bracketed:
+                decision[row] = "not_needed"
+            elif settled[row] == "open":
+                decision[row] = "refine" if in_flight < lookahead else "waiting"
+                in_flight += 1
+            else:
+                decision[row] = settled[row]
+                bracketed = settled[row] == "not_below"
+    out = eligible.loc[:, ["state_id", *curve_key, "checkpoint_index", "successes", "trials"]].copy()
+    out["status"] = status.astype(str)
+    out["decision"] = decision.astype(str)
+    return out.reset_index(drop=True)
+
+
+def frontier_from_decisions(decisions: pd.DataFrame, curve_key: Sequence[str] = DEFAULT_CURVE_KEY) -> pd.DataFrame:
+    """Terminal frontier of each curve from finished :func:`frontier_decisions`.
+
+    Returns
+    -------
+    DataFrame
+        One row per curve: the curve key, ``frontier_status`` (``"localized"``, ``"all_below"`` or
+        ``"none"``, as :func:`kintsugi_stats.curves.analyze_curve`) and ``frontier_checkpoint`` (the
+        ``checkpoint_index`` of j* when localized, else -1).
+
+    Raises
+    ------
+    ValueError
+        If some state is still ``"refine"`` or ``"waiting"`` (the walk is not finished).
+    """
+    curve_key = list(curve_key)
+    unfinished = decisions["decision"].isin(("refine", "waiting"))
+    if unfinished.any():
+        raise ValueError(f"frontier walk not finished: state_id(s) {decisions.loc[unfinished, 'state_id'].head(5).tolist()} "
+                         f"are still {sorted(decisions.loc[unfinished, 'decision'].unique())}")
+    rows = []
+    for key, curve in decisions.sort_values([*curve_key, "checkpoint_index"]).groupby(curve_key, sort=True):
+        key = key if isinstance(key, tuple) else (key,)
+        not_below = curve.loc[curve["decision"] == "not_below", "checkpoint_index"].to_numpy()
+        last = int(curve["checkpoint_index"].iloc[-1])
+        if not_below.size == 0:
+            status, frontier = "all_below", -1
+        elif int(not_below.max()) == last:
+            status, frontier = "none", -1
+        else:
+            later = curve["checkpoint_index"].to_numpy()
+            status, frontier = "localized", int(later[later > not_below.max()].min())
+        rows.append({**dict(zip(curve_key, key)), "frontier_status": status, "frontier_checkpoint": frontier})
+    return pd.DataFrame(rows, columns=[*curve_key, "frontier_status", "frontier_checkpoint"])
 
 
 def ladder_cost(

@@ -1,0 +1,133 @@
+"""Frontier-directed ladder rule and ladder replay on recorded outcomes."""
+
+import numpy as np
+import pandas as pd
+import pytest
+from statsmodels.stats.proportion import proportion_confint
+
+from kintsugi_stats import plan_next_stage
+from kintsugi_stats.ladder import frontier_decisions, frontier_from_decisions
+from kintsugi_stats.ladder_replay import compare_with_full_ladder, full_ladder_frontiers, replay_ladder
+
+
+def curve_counts(pairs, reset_id=0, slot=0):
+    """One curve: checkpoint i has pairs[i] = (successes, trials)."""
+    return pd.DataFrame({
+        "state_id": [f"r{reset_id}s{slot}c{i}" for i in range(len(pairs))],
+        "reset_id": reset_id, "checkpoint_index": list(range(len(pairs))), "slot": slot, "eligible": True,
+        "successes": [x for x, _ in pairs], "trials": [n for _, n in pairs],
+    })
+
+
+def test_wilson_bounds_behind_the_decisions():
+    # statsmodels' Wilson interval (independent of kintsugi_stats): 2/30 can never be below τ = 0.2,
+    # 1/30 can, and 0/15 cannot yet (so at τ = 0.2 "below" needs the last budget of 5 → 15 → 30).
+    assert proportion_confint(2, 30, alpha=0.05, method="wilson")[1] > 0.2
+    assert proportion_confint(1, 30, alpha=0.05, method="wilson")[1] < 0.2
+    assert proportion_confint(0, 15, alpha=0.05, method="wilson")[1] > 0.2
+
+
+def test_decisions_walk_back_from_the_terminal_checkpoint():
+    # checkpoint: 0 (5/5 above), 1 (2/5 unresolved but cannot become below), 2 and 3 (0/30 below)
+    decisions = frontier_decisions(curve_counts([(5, 5), (2, 5), (0, 30), (0, 30)]))
+    assert decisions["decision"].tolist() == ["not_needed", "not_below", "below", "below"]
+    frontier = frontier_from_decisions(decisions)
+    assert frontier[["frontier_status", "frontier_checkpoint"]].iloc[0].tolist() == ["localized", 2]
+    # 1/15 can still become below at 30 (1/30), so it is refined, not settled
+    open_one = frontier_decisions(curve_counts([(5, 5), (1, 15), (0, 30)]))
+    assert open_one["decision"].tolist() == ["not_below", "refine", "below"]
+
+
+def test_lookahead_bounds_the_states_refined_per_curve():
+    counts = curve_counts([(0, 0)] * 6)
+    for lookahead in (1, 2, 4):
+        decisions = frontier_decisions(counts, lookahead=lookahead)["decision"].tolist()
+        assert decisions == ["waiting"] * (6 - lookahead) + ["refine"] * lookahead
+    plan = plan_next_stage(counts, rule="frontier", lookahead=2)
+    assert plan["checkpoint_index"].tolist() == [4, 5] and (plan["target_trials"] == 5).all()
+    with pytest.raises(ValueError, match="lookahead must be an integer >= 1"):
+        frontier_decisions(counts, lookahead=0)
+
+
+def test_terminal_not_below_means_no_frontier_and_nothing_else_needed():
+    decisions = frontier_decisions(curve_counts([(0, 0), (1, 5), (4, 5)]))
+    assert decisions["decision"].tolist() == ["not_needed", "not_needed", "not_below"]
+    assert frontier_from_decisions(decisions)["frontier_status"].iloc[0] == "none"
+    all_below = frontier_decisions(curve_counts([(0, 30), (1, 30)]))
+    assert frontier_from_decisions(all_below)["frontier_status"].iloc[0] == "all_below"
+    with pytest.raises(ValueError, match="frontier walk not finished"):
+        frontier_from_decisions(frontier_decisions(curve_counts([(0, 5), (0, 30)])))
+
+
+def test_one_round_moves_states_to_different_ladder_positions():
+    counts = pd.concat([curve_counts([(0, 0), (0, 15)], slot=0), curve_counts([(0, 0), (0, 5)], slot=1)])
+    plan = plan_next_stage(counts, rule="frontier", lookahead=1)
+    assert sorted(plan["stage"].tolist()) == [2, 3]
+
+
+def synthetic_campaign(rng, episodes=30, checkpoints=12):
+    """Recorded outcomes: 30 pre-drawn trials per state from curves with drops, rises and islands."""
+    rows = []
+    for episode in range(episodes):
+        frontier = rng.integers(0, checkpoints + 1)
+        p = np.where(np.arange(checkpoints) < frontier, rng.uniform(0.05, 0.9, checkpoints),
+                     rng.uniform(0.0, 0.04, checkpoints))
+        # islands and dips before the frontier; sometimes a terminal checkpoint that is not below
+        p[rng.random(checkpoints) < 0.2] *= 0.2
+        if rng.random() < 0.15:
+            p[-1] = rng.uniform(0.1, 0.5)
+        for checkpoint in range(checkpoints):
+            outcomes = rng.random(30) < p[checkpoint]
+            for trial, success in enumerate(outcomes):
+                rows.append({"state_id": f"e{episode}c{checkpoint}", "reset_id": episode // 4, "slot": episode % 4,
+                             "checkpoint_index": checkpoint, "trial_index": trial, "success": bool(success)})
+    return pd.DataFrame(rows)
+
+
+def full_ladder_table(pool, rule, tau, budgets=(5, 15, 30)):
+    """The rows a full ladder of ``rule`` would record on the pre-drawn pool (its used trial prefixes)."""
+    used = replay_ladder(pool, rule, budgets, tau).counts.set_index("state_id")["trials"]
+    return pool[pool["trial_index"] < pool["state_id"].map(used)].reset_index(drop=True)
+
+
+@pytest.mark.parametrize("lookahead", [1, 3])
+def test_frontier_rule_agrees_with_batch_ladder_at_tau_02_with_fewer_trials(lookahead):
+    rng = np.random.default_rng(20261214)
+    full = full_ladder_table(synthetic_campaign(rng), "batch", 0.2)
+    replay = replay_ladder(full, "frontier", tau=0.2, lookahead=lookahead)
+    result = compare_with_full_ladder(replay, full, tau=0.2)
+    assert result["episodes"] == 30 and result["frontiers_agree"] == 30
+    assert result["decided_states"] > 0 and result["decisions_agree"] == result["decided_states"]
+    assert result["trials"] < result["full_trials"]
+    # the frontiers of both sides span the three kinds, so the agreement is not vacuous
+    kinds = full_ladder_frontiers(replay_ladder(full, "batch", tau=0.2).counts)["frontier_status"]
+    assert set(kinds) >= {"localized", "none"}
+
+
+def test_frontier_rule_agrees_with_per_slot_ladder_where_below_comes_early():
+    # τ = 0.5: 0/5 is already below (statsmodels Wilson U = 0.434), so compare with the per-slot ladder.
+    assert proportion_confint(0, 5, alpha=0.05, method="wilson")[1] < 0.5
+    rng = np.random.default_rng(7)
+    full = full_ladder_table(synthetic_campaign(rng), "per_slot", 0.5)
+    result = compare_with_full_ladder(replay_ladder(full, "frontier", tau=0.5), full, tau=0.5)
+    assert result["frontiers_agree"] == result["episodes"] == 30
+    assert result["decisions_agree"] == result["decided_states"]
+
+
+def test_replay_refuses_a_rule_the_table_cannot_score():
+    rng = np.random.default_rng(3)
+    pool = synthetic_campaign(rng, episodes=4, checkpoints=4)
+    five_only = pool[pool["trial_index"] < 5]
+    with pytest.raises(ValueError, match="records only 5"):
+        replay_ladder(five_only, "batch", tau=0.2)
+    gap = pool[pool["trial_index"] != 2]
+    with pytest.raises(ValueError, match="trial_index values must be 0..n-1"):
+        replay_ladder(gap, "batch", tau=0.2)
+
+
+def test_batch_replay_reproduces_the_table_it_came_from():
+    rng = np.random.default_rng(11)
+    full = full_ladder_table(synthetic_campaign(rng, episodes=8), "batch", 0.2)
+    replay = replay_ladder(full, "batch", tau=0.2)
+    assert replay.trials == len(full) and replay.rounds <= 3
+    assert compare_with_full_ladder(replay, full)["status_agree"] == replay.counts.shape[0]
