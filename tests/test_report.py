@@ -16,7 +16,7 @@ from statsmodels.stats.proportion import proportion_confint
 from typer.testing import CliRunner
 
 from kintsugi_sim.cli import app
-from kintsugi_stats.report import (
+from kintsugi_stats.reporting import (
     DATA_DIR_ENV,
     GENERATOR_MARK,
     NotebookSpecError,
@@ -26,6 +26,7 @@ from kintsugi_stats.report import (
     hash_data_files,
     load_notebook_spec,
 )
+from kintsugi_stats.reporting.mathml import MathRenderError, markdown_math_to_mathml
 
 from fixtures_report import write_fixture_data
 
@@ -51,6 +52,8 @@ print("rows seen:", len(toy))
 
 # %% [markdown]
 # ## Toy heading
+#
+# The estimate $\\hat p_{\\mathrm{rec}} < \\tau$ and, in code, `$HOME` stays as typed.
 
 # %%
 fig, ax = plt.subplots()
@@ -123,7 +126,7 @@ def toy_built(tmp_path_factory):
         env=env, capture_output=True, text=True, timeout=120,
     )
     assert proc.returncode == 0, proc.stderr
-    return analyses, data, out, proc.stdout
+    return analyses, data, out, proc.stdout + proc.stderr
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -182,6 +185,63 @@ def test_cli_build_pages_index_provenance_and_skip(toy_built):
     assert 'href="01_table.html"' in index and 'href="02_skipped.html"' in index
     assert re.search(r"skipped</span> — <code>teacher_audit\.parquet</code> absent", index)
     assert digest in index and f"kintsugi {dist_version('kintsugi')}" in index
+
+
+def _external_resources(page: str) -> list[str]:
+    """Every script/stylesheet reference and JavaScript import of ``page`` that leaves the file."""
+    found = re.findall(r"<script\b[^>]*\bsrc\s*=\s*[\"']?([^\"' >]+)", page, flags=re.I)
+    found += re.findall(r"<link\b[^>]*\bhref\s*=\s*[\"']?([^\"' >]+)", page, flags=re.I)
+    found += re.findall(r"""import\(\s*["'](https?://[^"']+)""", page)
+    found += re.findall(r"@import\s+(?:url\()?[\"']?(https?://[^\"') ]+)", page)
+    return found
+
+
+def test_pages_are_self_contained_with_math_as_mathml(toy_built):
+    _, _, out, _ = toy_built
+    for name in ("01_table.html", "02_skipped.html", "index.html"):
+        page = (out / name).read_text()
+        assert _external_resources(page) == [], name
+        assert "cdnjs" not in page and "MathJax" not in page and "require.js" not in page, name
+    page = (out / "01_table.html").read_text()
+    # the formula is rendered here, as MathML the browser draws without any script
+    math = re.search(r"<math [^>]*>(.*?)</math>", page, flags=re.S)
+    assert math is not None and "<mi>τ</mi>" in math.group(1) and "<mover" in math.group(1)  # tau, hat
+    assert "\\hat p" not in page
+    assert "<code>$HOME</code>" in page  # code spans keep their dollar signs
+
+
+def test_external_resource_finder_sees_cdn_scripts():
+    # the detector itself must be able to fail: the stock nbconvert lab template loads MathJax from a CDN
+    page = '<script src="https://cdnjs.example/mathjax.js"></script><link rel="stylesheet" href="http://x/a.css">'
+    assert _external_resources(page) == ["https://cdnjs.example/mathjax.js", "http://x/a.css"]
+
+
+def test_build_output_and_pages_carry_no_kernel_transport_warning(toy_built):
+    _, _, out, output = toy_built
+    assert "without encryption" not in output and "IPKernelApp" not in output
+    assert "frozen modules" not in output  # debugpy's stderr note
+    for page in out.glob("*.html"):
+        text = page.read_text()
+        assert "without encryption" not in text and "IPKernelApp" not in text, page.name
+
+
+def test_data_hashes_come_after_the_content_collapsed(toy_built):
+    _, data, out, output = toy_built
+    page = (out / "01_table.html").read_text()
+    digest = hashlib.sha256((data / "toy.parquet").read_bytes()).hexdigest()
+    details = page.index('<details class="kintsugi-provenance">')
+    assert page.index("Toy heading") < details < page.index(digest) < page.index("</details>")
+    # progress: one line per page with its time, and the summary line
+    assert re.search(r"built\s+01_table\.html\s+\d+\.\d s", output)
+    assert re.search(r"1 built, 1 skipped of 2 pages", output)
+
+
+def test_markdown_math_conversion_rules():
+    text = markdown_math_to_mathml(r"costs \$5, $x_1$ and `$y$`, then $$\frac{a}{b}$$ and $ 3 $")
+    assert text.count("<math ") == 2 and 'display="block"' in text
+    assert r"\$5" in text and "`$y$`" in text and "$ 3 $" in text  # escaped, code, spaced: untouched
+    with pytest.raises(MathRenderError, match=r"x\^"):
+        markdown_math_to_mathml("a broken $x^$ formula")
 
 
 def test_rebuild_is_byte_identical_and_replaces_only_own_pages(toy_built, tmp_path):

@@ -21,7 +21,7 @@ def build(
         None, "--only", help="Build only notebooks whose name starts with this prefix (repeatable)."
     ),
     jobs: Optional[int] = typer.Option(None, "--jobs", min=1, help="Notebooks run at once [default: min(4, CPUs)]."),
-    timeout: float = typer.Option(600.0, "--timeout", help="Per-cell time limit in seconds."),
+    timeout: float = typer.Option(600.0, "--timeout", min=1.0, help="Per-cell time limit in seconds."),
     show_code: bool = typer.Option(False, "--show-code", help="Include the notebooks' code cells on the pages."),
 ) -> None:
     """Execute every notebook in analyses/ against DATA and write one HTML page each plus index.html.
@@ -29,20 +29,20 @@ def build(
     Notebooks whose input tables are absent are skipped with a note; a failing cell stops the build with
     the notebook and cell named, and leaves OUT untouched.
     """
-    from kintsugi_stats.report import NotebookSpecError, ReportBuildError, build_reports
+    from kintsugi_stats.reporting import MathRenderError, NotebookSpecError, ReportBuildError, build_reports
 
     try:
         result = build_reports(data, out, analyses, only=only, jobs=jobs, timeout_s=timeout,
-                               show_code=show_code)
+                               show_code=show_code, progress=True)
     except ReportBuildError as err:
         typer.secho(f"report build FAILED\n{err}", fg=typer.colors.RED, err=True)
         raise typer.Exit(code=1) from err
-    except (FileNotFoundError, NotebookSpecError) as err:
+    except MathRenderError as err:
+        typer.secho(f"report build FAILED: {err}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(code=1) from err
+    except (FileNotFoundError, NotebookSpecError, ValueError) as err:
         typer.secho(f"report build FAILED: {err}", fg=typer.colors.RED, err=True)
         raise typer.Exit(code=2) from err
-    for page in result.pages:
-        if page.status == "built":
-            typer.echo(f"  built    {page.notebook.page:<40} {page.seconds:6.1f} s")
-        else:
-            typer.echo(f"  skipped  {page.notebook.page:<40} missing {', '.join(page.missing)}")
-    typer.echo(f"wrote {result.out_dir / 'index.html'} ({len(result.pages)} pages, {result.seconds:.1f} s)")
+    built = sum(page.status == "built" for page in result.pages)
+    typer.echo(f"wrote {result.out_dir / 'index.html'}: {built} built, {len(result.pages) - built} skipped "
+               f"of {len(result.pages)} pages in {result.seconds:.1f} s")

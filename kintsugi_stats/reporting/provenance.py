@@ -1,0 +1,92 @@
+"""Provenance shown on every page: the data folder's file hashes and the software versions."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import platform
+from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version as _dist_version
+from pathlib import Path
+
+LIBRARIES_SHOWN = ("numpy", "scipy", "pandas", "pyarrow", "statsmodels", "matplotlib", "nbclient")
+"""Distributions whose versions the index page lists."""
+
+
+@dataclass(frozen=True)
+class DataFile:
+    """A file of the data folder, identified by content.
+
+    Attributes
+    ----------
+    relative_path : str
+        Path relative to the data folder, POSIX separators.
+    sha256 : str
+        Hex digest of the file's bytes (64 characters).
+    size_bytes : int
+        File size in bytes.
+    rows : int or None
+        Row count for parquet files (from the footer metadata), else ``None``.
+    """
+
+    relative_path: str
+    sha256: str
+    size_bytes: int
+    rows: int | None
+
+
+def hash_data_files(data_dir: str | os.PathLike) -> list[DataFile]:
+    """sha256, size and (for parquet) row count of every non-hidden file under ``data_dir``.
+
+    Parameters
+    ----------
+    data_dir : path-like
+
+    Returns
+    -------
+    list of DataFile
+        Sorted by relative path.
+
+    Raises
+    ------
+    FileNotFoundError
+        ``data_dir`` is not a folder.
+    """
+    data_dir = Path(data_dir)
+    if not data_dir.is_dir():
+        raise FileNotFoundError(f"data folder {data_dir} does not exist")
+    files = []
+    for path in sorted(data_dir.rglob("*")):
+        rel = path.relative_to(data_dir)
+        if not path.is_file() or any(part.startswith(".") for part in rel.parts):
+            continue
+        digest = hashlib.sha256()
+        with path.open("rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                digest.update(chunk)
+        rows = None
+        if path.suffix == ".parquet":
+            import pyarrow.parquet as pq
+
+            rows = pq.ParquetFile(path).metadata.num_rows
+        files.append(DataFile(rel.as_posix(), digest.hexdigest(), path.stat().st_size, rows))
+    return files
+
+
+def package_version() -> str:
+    """Installed version of the ``kintsugi`` distribution (``"0.0.0+unknown"`` from a bare source tree)."""
+    try:
+        return _dist_version("kintsugi")
+    except PackageNotFoundError:  # pragma: no cover
+        return "0.0.0+unknown"
+
+
+def library_versions() -> dict[str, str]:
+    """Python's and :data:`LIBRARIES_SHOWN`'s versions (``"absent"`` for one not installed)."""
+    out = {"python": platform.python_version()}
+    for lib in LIBRARIES_SHOWN:
+        try:
+            out[lib] = _dist_version(lib)
+        except PackageNotFoundError:
+            out[lib] = "absent"
+    return out

@@ -1,0 +1,175 @@
+"""Rendering: executed notebooks to HTML pages with nbconvert, plus the skipped and index pages (Jinja2).
+
+All three page kinds are self-contained: figures are PNG data URIs, styles are inlined, math is MathML
+rendered here (:mod:`kintsugi_stats.reporting.mathml`), and no page loads a script or stylesheet from
+anywhere.  Templates live in ``templates/``: ``kintsugi_page`` is an nbconvert template extending the
+``lab`` template, ``site`` holds the builder's own pages.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Sequence
+
+from markupsafe import Markup, escape
+
+from kintsugi_stats.reporting.mathml import MathMLPreprocessor
+from kintsugi_stats.reporting.notebooks import NotebookSpec
+from kintsugi_stats.reporting.provenance import DataFile, library_versions
+
+TEMPLATES_DIR = Path(__file__).resolve().parent / "templates"
+"""Folder of the builder's templates (package data)."""
+
+NOTEBOOK_TEMPLATE = "kintsugi_page"
+"""nbconvert template (a folder of :data:`TEMPLATES_DIR`) for executed notebooks."""
+
+GENERATOR_MARK = '<meta content="kintsugi report build" name="generator"/>'
+"""Marker in every page the builder writes; only files carrying it are replaced on a rebuild.
+
+Spelled as nbconvert's HTML post-processing (BeautifulSoup) writes it, attributes sorted, so that the
+notebook pages and the builder's own pages carry the identical string."""
+
+GENERATOR_CONTENT = 'content="kintsugi report build"'
+"""The part of :data:`GENERATOR_MARK` that also identifies pages of earlier builds (other attribute order)."""
+
+INDEX_PAGE = "index.html"
+
+
+@dataclass(frozen=True)
+class PageContext:
+    """What every page shows besides its own content.
+
+    Attributes
+    ----------
+    data_label : str
+        How the data folder is named on the pages (e.g. ``"data"``).
+    data_files : tuple of DataFile
+        The data folder's files with their hashes (table at the end of each page).
+    package_version : str
+        Installed ``kintsugi`` version.
+    """
+
+    data_label: str
+    data_files: tuple[DataFile, ...]
+    package_version: str
+
+
+def _code_spans(text: str) -> Markup:
+    """Escape ``text`` for HTML, turning markdown `code` spans into ``<code>`` elements."""
+    return Markup(re.sub(r"`([^`]+)`", r"<code>\1</code>", str(escape(text))))
+
+
+def _stylesheet() -> Markup:
+    return Markup((TEMPLATES_DIR / "kintsugi.css").read_text(encoding="utf-8"))
+
+
+def _template_globals(context: PageContext) -> dict:
+    return {
+        "generator_mark": Markup(GENERATOR_MARK),
+        "index_page": INDEX_PAGE,
+        "data_label": context.data_label,
+        "data_files": context.data_files,
+        "version": context.package_version,
+        "stylesheet": _stylesheet(),
+    }
+
+
+@lru_cache(maxsize=1)
+def _site_environment():
+    import jinja2
+
+    env = jinja2.Environment(
+        # the provenance macros are shared with the nbconvert template, whose folder holds them
+        loader=jinja2.FileSystemLoader([str(TEMPLATES_DIR / "site"), str(TEMPLATES_DIR / NOTEBOOK_TEMPLATE)]),
+        autoescape=True,
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        keep_trailing_newline=True,
+    )
+    env.filters["code_spans"] = _code_spans
+    return env
+
+
+def render_notebook_page(nb, spec: NotebookSpec, context: PageContext, show_code: bool = False) -> str:
+    """Render an executed notebook to a standalone HTML page.
+
+    Parameters
+    ----------
+    nb : nbformat.NotebookNode
+        The executed notebook (left unchanged).
+    spec : NotebookSpec
+    context : PageContext
+    show_code : bool
+        Include code cells' sources; by default pages show prose and outputs only (each page names its
+        ``analyses/`` source).
+
+    Returns
+    -------
+    str
+        HTML text carrying :data:`GENERATOR_MARK`, with a header line (back link, version, data folder,
+        source), the notebook's content, and the data folder's hashes collapsed at the end.
+
+    Raises
+    ------
+    kintsugi_stats.reporting.mathml.MathRenderError
+        A markdown formula cannot be converted to MathML.
+    """
+    import copy
+
+    from nbconvert import HTMLExporter
+
+    exporter = HTMLExporter(template_name=NOTEBOOK_TEMPLATE, extra_template_basedirs=[str(TEMPLATES_DIR)])
+    exporter.exclude_input = not show_code
+    exporter.exclude_input_prompt = True
+    exporter.exclude_output_prompt = True
+    exporter.register_preprocessor(MathMLPreprocessor(), enabled=True)
+    resources = {
+        "metadata": {"name": spec.title},
+        "kintsugi": {
+            **_template_globals(context),
+            "source": f"analyses/{spec.source.name}",
+            "requires": spec.requires,
+        },
+    }
+    body, _ = exporter.from_notebook_node(copy.deepcopy(nb), resources=resources)
+    return body
+
+
+def render_skipped_page(spec: NotebookSpec, missing: Sequence[str], context: PageContext) -> str:
+    """The page of a notebook that was not run because tables it needs are absent.
+
+    Parameters
+    ----------
+    spec : NotebookSpec
+    missing : sequence of str
+        The required data files that are absent.
+    context : PageContext
+
+    Returns
+    -------
+    str
+    """
+    template = _site_environment().get_template("skipped.html.j2")
+    return template.render(spec=spec, missing=list(missing), source=f"analyses/{spec.source.name}",
+                           **_template_globals(context))
+
+
+def render_index_page(pages: Sequence, context: PageContext) -> str:
+    """The index: one row per notebook (title, question, input tables, built / skipped).
+
+    Parameters
+    ----------
+    pages : sequence of PageResult
+        In notebook order.
+    context : PageContext
+
+    Returns
+    -------
+    str
+    """
+    template = _site_environment().get_template("index.html.j2")
+    return template.render(pages=list(pages), libraries=library_versions(), **_template_globals(context))

@@ -1,0 +1,45 @@
+"""The import contracts of pyproject's ``[tool.importlinter]`` hold, and they would catch a violation."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("importlinter", reason="import-linter comes with the test extra: pip install -e '.[test]'")
+
+REPO = Path(__file__).resolve().parents[1]
+LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")
+
+
+def _lint(cwd: Path, pythonpath: Path | None = None) -> subprocess.CompletedProcess:
+    env = dict(os.environ)
+    if pythonpath is not None:
+        env["PYTHONPATH"] = str(pythonpath)  # ahead of the editable install's path entry
+    return subprocess.run([str(LINT_IMPORTS), "--no-cache"], cwd=cwd, env=env, capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_the_repository_keeps_every_contract():
+    proc = _lint(REPO)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "3 kept, 0 broken" in proc.stdout
+
+
+def test_a_statistics_module_importing_the_builder_or_the_simulator_breaks_the_contracts(tmp_path):
+    shutil.copytree(REPO / "kintsugi_stats", tmp_path / "kintsugi_stats",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")
+    (tmp_path / "kintsugi_stats" / "_probe.py").write_text(
+        "import jupytext\nfrom kintsugi_stats.reporting import build_reports\nimport kintsugi_sim.seeds\n"
+    )
+    proc = _lint(tmp_path, pythonpath=tmp_path)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert "0 kept, 3 broken" in proc.stdout
+    for edge in ("kintsugi_stats._probe -> kintsugi_sim", "kintsugi_stats._probe -> jupytext",
+                 "kintsugi_stats._probe -> kintsugi_stats.reporting"):
+        assert edge in proc.stdout, edge
