@@ -43,11 +43,12 @@ from kintsugi_stats.selection import (  # noqa: E402
 )
 from kintsugi_stats.sequences import (  # noqa: E402
     ConfidenceSequence,
-    adaptive_coverage_simulation,
+    EmptyIntersectionWarning,
     beta_binomial_cs,
     betting_cs,
     running_beta_binomial_cs,
 )
+from kintsugi_stats.coverage import adaptive_coverage_simulation, coverage_table  # noqa: E402
 from kintsugi_stats.tables import (  # noqa: E402
     TABLE_NAMES,
     TableValidationError,
@@ -68,6 +69,7 @@ from kintsugi_stats.agreement import (  # noqa: E402
 )
 from kintsugi_stats.bootstrap import BootstrapResult, hierarchical_bootstrap, state_bootstrap_ci  # noqa: E402
 from kintsugi_stats.comparisons import (  # noqa: E402
+    DegenerateVarianceWarning,
     NonInferiorityResult,
     PairedDifference,
     SeedRates,
@@ -76,6 +78,7 @@ from kintsugi_stats.comparisons import (  # noqa: E402
     per_seed_rates,
 )
 from kintsugi_stats.efficiency import (  # noqa: E402
+    BudgetCensoredWarning,
     BudgetNotReachedWarning,
     EfficiencyRatio,
     budget_to_reach,

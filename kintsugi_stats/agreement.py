@@ -7,6 +7,7 @@ binary split and the mean absolute difference of p̂, each with a bootstrap CI o
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from itertools import combinations
 
@@ -14,12 +15,15 @@ import numpy as np
 import pandas as pd
 from scipy.stats import rankdata
 
-from kintsugi_stats.bootstrap import (
+from kintsugi_stats.bootstrap import percentile_bounds
+from kintsugi_stats.paper import TEACHER_AGREEMENT as PAPER_TEACHER_AGREEMENT
+from kintsugi_stats.validation import (
+    DEFAULT_RESAMPLES,
     RngLike,
+    binary_outcome,
     check_confidence,
     check_resamples,
-    binary_outcome,
-    percentile_bounds,
+    check_tau,
     require_columns,
     resolve_rng,
 )
@@ -31,19 +35,15 @@ __all__ = [
     "expert_recovery_totals",
     "pairwise_teacher_agreement",
     "PAPER_TEACHER_AGREEMENT",
+    "DegenerateAgreementWarning",
 ]
 
-#: Values the Kintsugi-VLA paper reports (Sec. V, teacher probe of 256 states x 5 attempts) for
-#: printing beside our own estimates. Reference only: nothing in this package returns them.
-PAPER_TEACHER_AGREEMENT = pd.DataFrame(
-    {
-        "expert_a": ["42", "42", "1234"],
-        "expert_b": ["1234", "2026", "2026"],
-        "spearman": [0.693, 0.210, 0.103],
-        "agreement": [0.863, 0.789, 0.793],
-        "mad": [0.205, 0.366, 0.388],
-    }
-)
+# PAPER_TEACHER_AGREEMENT (paper Sec. V-C) now lives in kintsugi_stats.paper as TEACHER_AGREEMENT; the
+# name is re-exported here for older imports.
+
+
+class DegenerateAgreementWarning(UserWarning):
+    """A metric is undefined or fixed by construction because one expert's split or ranking is constant."""
 
 _METRICS = ("spearman", "agreement", "kappa", "mad")
 
@@ -58,7 +58,8 @@ class AgreementResult:
         Point estimates: Spearman rank correlation of p̂; fraction of states on the same side of
         τ; Cohen's κ of that binary split; mean |p̂_a − p̂_b| (probability units).
     table : pandas.DataFrame
-        Tidy: one row per metric with columns ``metric, estimate, lower, upper``.
+        Tidy: one row per metric with columns ``metric, estimate, lower, upper, note``; ``note`` says
+        when a metric is undefined or fixed by construction (constant rater), else is empty.
     tau : float
     n_states : int
     n_resamples : int
@@ -111,11 +112,29 @@ def _metrics(p_a: np.ndarray, p_b: np.ndarray, tau: float) -> dict[str, np.ndarr
     return {"spearman": spearman, "agreement": agreement, "kappa": kappa, "mad": mad}
 
 
+def _degenerate_notes(p_a: np.ndarray, p_b: np.ndarray, tau: float) -> dict[str, str]:
+    """Metric -> why it is undefined or fixed by construction, for constant raters."""
+    notes = {}
+    constant_split = [name for name, p in (("p_a", p_a), ("p_b", p_b)) if np.all(p >= tau) or np.all(p < tau)]
+    if len(constant_split) == 2:
+        notes["kappa"] = f"undefined: both experts put every state on one side of tau = {tau}"
+    elif constant_split:
+        notes["kappa"] = (
+            f"0 by construction: {constant_split[0]} puts every state on one side of tau = {tau}, so its split "
+            "carries no information"
+        )
+    constant_rank = [name for name, p in (("p_a", p_a), ("p_b", p_b)) if np.ptp(p) == 0]
+    if constant_rank:
+        verb = "are" if len(constant_rank) == 2 else "is"
+        notes["spearman"] = f"undefined: {' and '.join(constant_rank)} {verb} constant across states"
+    return notes
+
+
 def teacher_agreement(
     p_a,
     p_b,
     tau: float = 0.2,
-    n_resamples: int = 2_000,
+    n_resamples: int = DEFAULT_RESAMPLES,
     confidence: float = 0.95,
     rng: RngLike = None,
 ) -> AgreementResult:
@@ -126,7 +145,7 @@ def teacher_agreement(
     p_a, p_b : array_like, shape (k,)
         Per-state p̂ of expert a and b, aligned by state (position ``i`` is the same state).
     tau : float
-        Threshold of the binary split; a state is "recoverable" for an expert if p̂ ≥ τ.
+        Threshold of the binary split in (0, 1); a state is "recoverable" for an expert if p̂ ≥ τ.
     n_resamples : int
         Bootstrap resamples over states (states drawn with replacement, pairs kept together).
     confidence : float
@@ -136,9 +155,10 @@ def teacher_agreement(
     Returns
     -------
     AgreementResult
-        κ is NaN when both experts put every state on one side (chance agreement 1); Spearman is
-        NaN when one expert's p̂ is constant. Resamples where a metric is undefined are left out of
-        that metric's CI.
+        κ is NaN when both experts put every state on one side (chance agreement 1) and exactly 0 when
+        one of them does (its split carries no information); Spearman is NaN when one expert's p̂ is
+        constant. Each case issues a :class:`DegenerateAgreementWarning` and is named in the table's
+        ``note`` column. Resamples where a metric is undefined are left out of that metric's CI.
     """
     p_a = _as_probabilities(p_a, "p_a")
     p_b = _as_probabilities(p_b, "p_b")
@@ -146,8 +166,7 @@ def teacher_agreement(
         raise ValueError(f"p_a and p_b must have one value per shared state; got {p_a.size} and {p_b.size}")
     if p_a.size < 2:
         raise ValueError(f"need at least two shared states, got {p_a.size}")
-    if not (np.isfinite(tau) and 0.0 <= tau <= 1.0):
-        raise ValueError(f"tau must lie in [0, 1], got {tau!r}")
+    tau = check_tau(tau)
     confidence = check_confidence(confidence)
     n_resamples = check_resamples(n_resamples)
     generator, seed = resolve_rng(rng)
@@ -160,10 +179,14 @@ def teacher_agreement(
         index = generator.integers(0, k, size=(min(block, n_resamples - start), k))
         for name, value in _metrics(p_a[index], p_b[index], tau).items():
             draws[name].append(value)
+    notes = _degenerate_notes(p_a, p_b, tau)
+    for metric, note in notes.items():
+        warnings.warn(f"{metric}: {note}", DegenerateAgreementWarning, stacklevel=2)
     rows = []
     for name in _METRICS:
         lower, upper = percentile_bounds(np.concatenate(draws[name]), confidence)
-        rows.append({"metric": name, "estimate": point[name], "lower": lower, "upper": upper})
+        rows.append({"metric": name, "estimate": point[name], "lower": lower, "upper": upper,
+                     "note": notes.get(name, "")})
     return AgreementResult(
         **point,
         table=pd.DataFrame(rows),
@@ -211,7 +234,7 @@ def pairwise_teacher_agreement(
     expert_col: str = "expert_id",
     state_col: str = "state_id",
     outcome: str = "success",
-    n_resamples: int = 2_000,
+    n_resamples: int = DEFAULT_RESAMPLES,
     confidence: float = 0.95,
     rng: RngLike = None,
 ) -> pd.DataFrame:
@@ -224,7 +247,7 @@ def pairwise_teacher_agreement(
     Returns
     -------
     pandas.DataFrame
-        Tidy: ``expert_a, expert_b, n_states, metric, estimate, lower, upper, seed``.
+        Tidy: ``expert_a, expert_b, n_states, metric, estimate, lower, upper, note, seed``.
     """
     rates = per_state_expert_rates(branch_outcomes, expert_col, state_col, outcome)
     experts = list(rates.columns)

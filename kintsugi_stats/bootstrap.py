@@ -6,12 +6,30 @@ and sums gathered rows; the hierarchical bootstrap turns index draws into count 
 resampled rate is a matrix product. Neither loops over resamples in Python (only over blocks of
 2 000 resamples, to bound memory).
 
-The helpers :func:`resolve_rng`, :func:`require_columns` and :func:`binary_outcome` are shared by
-the other analysis modules (agreement, comparisons, efficiency).
+Every interval names its *unit* (the column whose values are resampled: states, source episodes, ...)
+and its *estimand*:
+
+* ``"state_mean"`` (default) — the equal-weight mean over states of each state's success rate. Under an
+  adaptive ladder (5, 15 or 30 trials per state) this is the average recoverability of the states; the
+  pooled rate is not, because unresolved states near τ get more trials and weigh more.
+* ``"pooled"`` — all successes / all attempts (attempt-weighted). Equal to ``"state_mean"`` when every
+  state has the same number of attempts.
+* ``"first_stage"`` — the equal-weight state mean of each state's first ``first_trials`` trials (in
+  ``trial_col`` order). Under an adaptive ladder this is the only one of the three that is unbiased: the
+  first stage is run for every state whatever its data, whereas a state's later trials depend on its early
+  outcomes, so its stopped p̂ is biased (states that look good early stop early and keep a high p̂). The
+  measured bias of the others is in ``data/coverage.parquet`` (``ladder_estimand_coverage``).
+
+Resample the highest independent unit: attempts of a state share the state, checkpoints of a source
+episode share the episode, so e.g. ``cluster="source_episode_id", state="state_id"`` keeps whole episodes
+together and still averages per state.
+
+Shared input checks live in :mod:`kintsugi_stats.validation` (re-exported here for older imports).
 """
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -20,14 +38,36 @@ import numpy as np
 import pandas as pd
 from scipy.special import ndtr, ndtri
 
+from kintsugi_stats.validation import (  # noqa: F401  (re-exported: older imports use this module)
+    DEFAULT_RESAMPLES,
+    STATE_COLUMNS,
+    RngLike,
+    binary_outcome,
+    check_choice,
+    check_confidence,
+    check_positive_int,
+    check_resamples,
+    require_columns,
+    require_no_missing,
+    resolve_rng,
+    resolve_state_column,
+)
+
 __all__ = [
     "BootstrapResult",
+    "DroppedDrawsWarning",
+    "ESTIMANDS",
     "state_bootstrap_ci",
     "hierarchical_bootstrap",
     "resolve_rng",
 ]
 
-RngLike = int | np.random.SeedSequence | np.random.Generator | None
+#: Estimands of :func:`state_bootstrap_ci`.
+ESTIMANDS = ("state_mean", "pooled", "first_stage")
+
+
+class DroppedDrawsWarning(UserWarning):
+    """Some bootstrap resamples (or a resample's seeds) had no attempts and were left out of the interval."""
 
 #: Resample rows generated per block; bounds memory at about block x clusters x 8 bytes.
 _BLOCK_ROWS = 2_000
@@ -59,6 +99,18 @@ class BootstrapResult:
         Standard deviation of the bootstrap distribution.
     n_outer : int or None
         Hierarchical bootstrap only: number of outer units (training seeds).
+    estimand : str
+        ``"state_mean"`` or ``"pooled"`` (see the module docstring); for the hierarchical bootstrap its
+        ``statistic`` (``"seed_mean"`` or ``"pooled"``).
+    unit : str
+        What was resampled: the cluster column (e.g. ``"state_id"``, ``"source_episode_id"``), or
+        ``"training_seed x start_id"`` for the hierarchical bootstrap.
+    n_states : int or None
+        Number of distinct states behind the estimate (``state_bootstrap_ci`` only).
+    trials_vary : bool or None
+        ``state_bootstrap_ci`` only: states had different numbers of attempts (pooled ≠ state mean).
+    n_dropped_draws : int
+        Resamples left out because their statistic was undefined (no attempts).
     """
 
     estimate: float
@@ -71,89 +123,22 @@ class BootstrapResult:
     seed: int | None
     standard_error: float
     n_outer: int | None = None
+    estimand: str = "pooled"
+    unit: str = ""
+    n_states: int | None = None
+    trials_vary: bool | None = None
+    n_dropped_draws: int = 0
+
+    @property
+    def label(self) -> str:
+        """Short description for tables, e.g. ``"95 % percentile bootstrap over state_id, state_mean"``."""
+        return (
+            f"{100 * self.confidence:g} % {self.method} bootstrap over {self.unit or 'clusters'}, "
+            f"{self.estimand}"
+        )
 
 
 # --------------------------------------------------------------------------- shared helpers
-
-
-def resolve_rng(rng: RngLike) -> tuple[np.random.Generator, int | None]:
-    """Turn ``rng`` into a Generator and the seed to record.
-
-    Parameters
-    ----------
-    rng : int, numpy.random.SeedSequence, numpy.random.Generator or None
-        ``None`` draws fresh OS entropy, which is returned so the run can be repeated.
-
-    Returns
-    -------
-    generator : numpy.random.Generator
-    seed : int or None
-        SeedSequence entropy, or ``None`` for a caller-supplied Generator.
-    """
-    if isinstance(rng, np.random.Generator):
-        return rng, None
-    if rng is None:
-        seed_sequence = np.random.SeedSequence()
-    elif isinstance(rng, np.random.SeedSequence):
-        seed_sequence = rng
-    elif isinstance(rng, (int, np.integer)) and not isinstance(rng, bool) and rng >= 0:
-        seed_sequence = np.random.SeedSequence(int(rng))
-    else:
-        raise TypeError(
-            f"rng must be a non-negative int, a numpy SeedSequence, a numpy Generator or None; got {rng!r}"
-        )
-    return np.random.default_rng(seed_sequence), int(seed_sequence.entropy)
-
-
-def require_columns(table: pd.DataFrame, columns: Sequence[str], table_name: str = "table") -> None:
-    """Raise ``KeyError`` naming every column of ``columns`` missing from ``table``."""
-    if not isinstance(table, pd.DataFrame):
-        raise TypeError(f"{table_name} must be a pandas DataFrame, got {type(table).__name__}")
-    missing = [c for c in columns if c not in table.columns]
-    if missing:
-        raise KeyError(
-            f"{table_name} is missing column(s) {missing}; it has {list(table.columns)}"
-        )
-
-
-def binary_outcome(table: pd.DataFrame, column: str, table_name: str = "table") -> np.ndarray:
-    """Return ``table[column]`` as a float array of 0/1, or raise naming bad rows.
-
-    Accepts bool columns and numeric columns holding only 0 and 1. NaN/None, other values and
-    strings raise ``ValueError`` listing up to five offending row labels.
-    """
-    require_columns(table, [column], table_name)
-    values = table[column]
-    if values.isna().any():
-        rows = list(values.index[values.isna()][:5])
-        raise ValueError(f"{table_name} column {column!r} has missing outcomes at rows {rows}")
-    if pd.api.types.is_bool_dtype(values):
-        return values.to_numpy(dtype=float)
-    if not pd.api.types.is_numeric_dtype(values):
-        raise ValueError(
-            f"{table_name} column {column!r} must be bool or 0/1 numeric, got dtype {values.dtype}"
-        )
-    as_float = values.to_numpy(dtype=float)
-    bad = ~np.isin(as_float, (0.0, 1.0))
-    if bad.any():
-        rows = list(values.index[bad][:5])
-        raise ValueError(
-            f"{table_name} column {column!r} must hold only 0/1; rows {rows} have "
-            f"{list(as_float[bad][:5])}"
-        )
-    return as_float
-
-
-def check_confidence(confidence: float) -> float:
-    if not (isinstance(confidence, (int, float)) and 0.0 < confidence < 1.0):
-        raise ValueError(f"confidence must lie strictly between 0 and 1, got {confidence!r}")
-    return float(confidence)
-
-
-def check_resamples(n_resamples: int) -> int:
-    if isinstance(n_resamples, bool) or not isinstance(n_resamples, (int, np.integer)) or n_resamples < 1:
-        raise ValueError(f"n_resamples must be a positive integer, got {n_resamples!r}")
-    return int(n_resamples)
 
 
 def resample_counts(rng: np.random.Generator, n_units: int, n_resamples: int) -> np.ndarray:
@@ -186,14 +171,67 @@ def cluster_sums(
     require_columns(table, [cluster, outcome], table_name)
     if len(table) == 0:
         raise ValueError(f"{table_name} is empty; nothing to bootstrap")
-    if table[cluster].isna().any():
-        rows = list(table.index[table[cluster].isna()][:5])
-        raise ValueError(f"{table_name} column {cluster!r} has missing cluster ids at rows {rows}")
+    require_no_missing(table, [cluster], table_name)
     y = binary_outcome(table, outcome, table_name)
     codes, labels = pd.factorize(table[cluster], sort=True)
     successes = np.bincount(codes, weights=y, minlength=len(labels))
     attempts = np.bincount(codes, minlength=len(labels)).astype(float)
     return np.asarray(labels), successes, attempts
+
+
+@dataclass(frozen=True)
+class ClusterTerms:
+    """Numerator and denominator of a ratio estimand, summed per resampling unit.
+
+    The estimate over a resample is ``(w @ numerator) / (w @ denominator)`` for resampling counts ``w``.
+    ``"pooled"``: numerator = successes, denominator = attempts. ``"state_mean"``: numerator = sum of the
+    unit's per-state rates, denominator = its number of states.
+    """
+
+    labels: np.ndarray
+    numerator: np.ndarray
+    denominator: np.ndarray
+    n_states: int
+    trials_vary: bool
+
+
+def cluster_terms(
+    table: pd.DataFrame, cluster: str, state: str, outcome: str, estimand: str, table_name: str = "table"
+) -> ClusterTerms:
+    """Per-cluster terms of ``estimand`` (``"state_mean"`` or ``"pooled"``); states must nest in clusters.
+
+    Raises
+    ------
+    ValueError
+        A state appears under two clusters (the resampled unit would split it), missing ids or outcomes.
+    """
+    check_choice(estimand, ("state_mean", "pooled"), "estimand")
+    require_columns(table, [cluster, state, outcome], table_name)
+    if len(table) == 0:
+        raise ValueError(f"{table_name} is empty; nothing to bootstrap")
+    require_no_missing(table, [cluster, state], table_name)
+    y = binary_outcome(table, outcome, table_name)
+    frame = pd.DataFrame({"cluster": table[cluster].to_numpy(), "state": table[state].to_numpy(), "y": y})
+    per_state = frame.groupby("state", sort=True).agg(
+        cluster=("cluster", "first"), n_clusters=("cluster", "nunique"), successes=("y", "sum"), attempts=("y", "size")
+    )
+    split = per_state.index[per_state["n_clusters"] > 1]
+    if len(split):
+        raise ValueError(
+            f"{table_name}: states {list(split[:5])} appear under several {cluster!r} values; a state's attempts "
+            f"must stay in one resampled unit"
+        )
+    per_state["rate"] = per_state["successes"] / per_state["attempts"]
+    per_state["one"] = 1.0
+    numerator, denominator = ("rate", "one") if estimand == "state_mean" else ("successes", "attempts")
+    grouped = per_state.groupby("cluster", sort=True)[[numerator, denominator]].sum()
+    return ClusterTerms(
+        labels=grouped.index.to_numpy(),
+        numerator=grouped[numerator].to_numpy(dtype=float),
+        denominator=grouped[denominator].to_numpy(dtype=float),
+        n_states=int(len(per_state)),
+        trials_vary=bool(per_state["attempts"].nunique() > 1),
+    )
 
 
 def cell_sums(
@@ -242,13 +280,30 @@ def cell_sums(
     return np.asarray(outer_labels), np.asarray(inner_index), successes, attempts
 
 
+@dataclass(frozen=True)
+class WeightedRates:
+    """Resampled rates and how many outer units each resample had to leave out.
+
+    Attributes
+    ----------
+    rates : ndarray, shape (r,)
+        The statistic per resample; NaN where no outer unit had attempts.
+    dropped_outer : ndarray of int, shape (r,)
+        ``"seed_mean"``: drawn outer units (counted with multiplicity) without any attempt on the drawn
+        inner units, left out of that resample's mean. Always 0 for ``"pooled"``.
+    """
+
+    rates: np.ndarray
+    dropped_outer: np.ndarray
+
+
 def weighted_rates(
     successes: np.ndarray,
     attempts: np.ndarray,
     outer_weights: np.ndarray,
     inner_weights: np.ndarray,
     statistic: Literal["seed_mean", "pooled"],
-) -> np.ndarray:
+) -> WeightedRates:
     """Success-rate statistic for each pair of weight rows.
 
     Parameters
@@ -264,30 +319,42 @@ def weighted_rates(
 
     Returns
     -------
-    ndarray, shape (r,)
-        NaN where a resample has no attempts.
+    WeightedRates
+        Callers report ``dropped_outer`` (nothing is dropped silently).
     """
+    check_choice(statistic, ("seed_mean", "pooled"), "statistic")
     with np.errstate(invalid="ignore", divide="ignore"):
         if statistic == "pooled":
             numerator = ((outer_weights @ successes) * inner_weights).sum(axis=1)
             denominator = ((outer_weights @ attempts) * inner_weights).sum(axis=1)
-            return numerator / denominator
-        if statistic == "seed_mean":
-            per_outer = (inner_weights @ successes.T) / (inner_weights @ attempts.T)  # (r, s)
-            present = np.isfinite(per_outer)
-            weights = np.where(present, outer_weights, 0.0)
-            return (np.where(present, per_outer, 0.0) * weights).sum(axis=1) / weights.sum(axis=1)
-    raise ValueError(f"statistic must be 'seed_mean' or 'pooled', got {statistic!r}")
+            return WeightedRates(numerator / denominator, np.zeros(numerator.shape[0], dtype=int))
+        per_outer = (inner_weights @ successes.T) / (inner_weights @ attempts.T)  # (r, s)
+        present = np.isfinite(per_outer)
+        weights = np.where(present, outer_weights, 0.0)
+        rates = (np.where(present, per_outer, 0.0) * weights).sum(axis=1) / weights.sum(axis=1)
+        dropped = np.rint(np.where(present, 0.0, outer_weights).sum(axis=1)).astype(int)
+        return WeightedRates(rates, dropped)
 
 
 def percentile_bounds(draws: np.ndarray, confidence: float) -> tuple[float, float]:
-    """Equal-tailed percentile interval of the finite bootstrap draws."""
+    """Equal-tailed percentile interval of the finite bootstrap draws (callers report the dropped ones)."""
     finite = draws[np.isfinite(draws)]
     if finite.size == 0:
         return float("nan"), float("nan")
     alpha = 1.0 - confidence
     lower, upper = np.quantile(finite, [alpha / 2.0, 1.0 - alpha / 2.0])
     return float(lower), float(upper)
+
+
+def warn_dropped(n_dropped_draws: int, n_resamples: int, what: str, stacklevel: int = 3) -> None:
+    """Issue a :class:`DroppedDrawsWarning` when ``n_dropped_draws`` resamples were left out."""
+    if n_dropped_draws > 0:
+        warnings.warn(
+            f"{what}: {n_dropped_draws} of {n_resamples} resamples had no attempts and were left out of the "
+            "interval",
+            DroppedDrawsWarning,
+            stacklevel=stacklevel,
+        )
 
 
 def _bca_bounds(
@@ -312,26 +379,59 @@ def _bca_bounds(
 # --------------------------------------------------------------------------- public API
 
 
+def _state_column_for(table: pd.DataFrame, cluster: str, state: str | None) -> str:
+    if state is not None:
+        require_columns(table, [state], "table")
+        return state
+    if cluster in STATE_COLUMNS:
+        return cluster
+    return resolve_state_column(table, None)
+
+
+def _first_stage_rows(table: pd.DataFrame, state: str, trial_col: str, first_trials: int | None) -> pd.DataFrame:
+    """The first ``first_trials`` rows of every state in ``trial_col`` order; every state must have them."""
+    if first_trials is None:
+        raise ValueError("estimand='first_stage' needs first_trials (the ladder's first budget, e.g. 5)")
+    first_trials = check_positive_int(first_trials, "first_trials")
+    require_columns(table, [state, trial_col], "table")
+    require_no_missing(table, [state, trial_col], "table")
+    rank = table.groupby(state, sort=False)[trial_col].rank(method="first")
+    counts = table.groupby(state, sort=True).size()
+    short = counts.index[counts < first_trials]
+    if len(short):
+        raise ValueError(
+            f"estimand='first_stage' needs {first_trials} trials of every state; states {list(short[:5])} have "
+            f"{counts[short][:5].tolist()}"
+        )
+    return table[rank.to_numpy() <= first_trials]
+
+
 def state_bootstrap_ci(
     table: pd.DataFrame,
-    cluster: str = "state_id",
+    cluster: str | None = None,
     outcome: str = "success",
-    n_resamples: int = 10_000,
+    n_resamples: int = DEFAULT_RESAMPLES,
     confidence: float = 0.95,
     rng: RngLike = None,
     method: Literal["percentile", "bca"] = "percentile",
+    estimand: Literal["state_mean", "pooled", "first_stage"] = "state_mean",
+    state: str | None = None,
+    first_trials: int | None = None,
+    trial_col: str = "trial_index",
 ) -> BootstrapResult:
-    """Cluster bootstrap CI of the pooled success rate, keeping each state's attempts together.
+    """Cluster bootstrap CI of a success rate, keeping all attempts of a resampled unit together.
 
-    Each resample draws ``k`` states with replacement (``k`` = number of distinct states) and
-    pools all attempts of the drawn states: rate = sum of successes / sum of attempts.
+    Each resample draws ``k`` units of ``cluster`` with replacement (``k`` = number of distinct units)
+    and recomputes the estimand from every attempt of the drawn units.
 
     Parameters
     ----------
     table : pandas.DataFrame
         One row per attempt (e.g. branch outcomes or eval outcomes).
-    cluster : str
-        Column identifying the resampled unit (the frozen state).
+    cluster : str, optional
+        Column of the resampled (independent) unit. Default: the state column — ``state_id`` in branch
+        outcomes, ``start_id`` in eval outcomes (:func:`kintsugi_stats.validation.resolve_state_column`).
+        Pass ``"source_episode_id"`` when checkpoints of one source episode are not independent.
     outcome : str
         Bool or 0/1 column.
     n_resamples : int
@@ -341,31 +441,49 @@ def state_bootstrap_ci(
     rng : int, SeedSequence, Generator or None
         Seed; recorded in the result.
     method : {"percentile", "bca"}
-        Percentile interval, or BCa with a leave-one-state-out jackknife acceleration.
+        Percentile interval, or BCa with a leave-one-unit-out jackknife acceleration.
+    estimand : {"state_mean", "pooled", "first_stage"}
+        Equal-weight mean of per-state rates (default), successes / attempts, or the state mean of the
+        first ``first_trials`` trials of every state (unbiased under an adaptive ladder; module docstring).
+    state : str, optional
+        Column naming the states averaged by ``"state_mean"``; default ``cluster`` when it is a state
+        column, else the table's state column. States must nest in clusters.
+    first_trials : int, optional
+        ``"first_stage"`` only: trials per state run unconditionally (the ladder's first budget, e.g. 5).
+    trial_col : str
+        ``"first_stage"`` only: column ordering a state's trials (branch outcomes: ``trial_index``).
 
     Returns
     -------
     BootstrapResult
+        With ``unit`` = ``cluster`` and ``estimand`` set.
     """
     confidence = check_confidence(confidence)
     n_resamples = check_resamples(n_resamples)
-    if method not in ("percentile", "bca"):
-        raise ValueError(f"method must be 'percentile' or 'bca', got {method!r}")
+    check_choice(method, ("percentile", "bca"), "method")
+    check_choice(estimand, ESTIMANDS, "estimand")
     generator, seed = resolve_rng(rng)
-    _, successes, attempts = cluster_sums(table, cluster, outcome)
-    n_clusters = successes.size
-    estimate = successes.sum() / attempts.sum()
+    cluster = resolve_state_column(table, cluster)
+    state = _state_column_for(table, cluster, state)
+    if estimand == "first_stage":
+        table = _first_stage_rows(table, state, trial_col, first_trials)
+    elif first_trials is not None:
+        raise ValueError(f"first_trials applies to estimand='first_stage' only, got estimand={estimand!r}")
+    terms = cluster_terms(table, cluster, state, outcome, "pooled" if estimand == "pooled" else "state_mean")
+    numerator, denominator = terms.numerator, terms.denominator
+    n_clusters = numerator.size
+    estimate = numerator.sum() / denominator.sum()
     draws = np.empty(n_resamples)
     for start in range(0, n_resamples, _BLOCK_ROWS):  # blocks bound memory; each is vectorized
         rows = min(_BLOCK_ROWS, n_resamples - start)
         index = generator.integers(0, n_clusters, size=(rows, n_clusters))
-        draws[start : start + rows] = successes[index].sum(axis=1) / attempts[index].sum(axis=1)
+        draws[start : start + rows] = numerator[index].sum(axis=1) / denominator[index].sum(axis=1)
     if method == "percentile":
         lower, upper = percentile_bounds(draws, confidence)
     else:
         if n_clusters < 2:
-            raise ValueError("BCa needs at least two clusters for the jackknife")
-        jackknife = (successes.sum() - successes) / (attempts.sum() - attempts)
+            raise ValueError(f"BCa needs at least two {cluster!r} units for the jackknife, got {n_clusters}")
+        jackknife = (numerator.sum() - numerator) / (denominator.sum() - denominator)
         lower, upper = _bca_bounds(draws, estimate, jackknife, confidence)
     return BootstrapResult(
         estimate=float(estimate),
@@ -377,16 +495,20 @@ def state_bootstrap_ci(
         method=method,
         seed=seed,
         standard_error=float(np.std(draws, ddof=1)) if n_resamples > 1 else float("nan"),
+        estimand=estimand,
+        unit=cluster,
+        n_states=terms.n_states,
+        trials_vary=terms.trials_vary,
     )
 
 
 def hierarchical_bootstrap(
     table: pd.DataFrame,
     outer: str = "training_seed",
-    inner: str = "start_id",
+    inner: str | None = None,
     outcome: str = "success",
     statistic: Literal["seed_mean", "pooled"] = "seed_mean",
-    n_resamples: int = 10_000,
+    n_resamples: int = DEFAULT_RESAMPLES,
     confidence: float = 0.95,
     rng: RngLike = None,
 ) -> BootstrapResult:
@@ -396,12 +518,18 @@ def hierarchical_bootstrap(
     bootstrap), so each resample reuses the drawn states for every drawn seed, which keeps the
     state pairing between seeds. All attempts of a (seed, state) cell stay together.
 
+    Assumptions and limits: the percentile interval is a large-sample approximation in *both* factors.
+    With 2–3 seeds it is too narrow (resampling s seeds shrinks their variance by (s − 1)/s and the
+    percentile ignores the t-quantile), and resampling both factors counts the binomial noise twice; see
+    ``data/coverage.parquet``. For comparisons with few seeds use
+    :func:`kintsugi_stats.comparisons.paired_difference`, whose primary interval is a seed-level t.
+
     Parameters
     ----------
     table : pandas.DataFrame
         One row per attempt.
     outer, inner : str
-        Columns of the crossed factors.
+        Columns of the crossed factors; ``inner`` defaults to the table's state column.
     outcome : str
         Bool or 0/1 column.
     statistic : {"seed_mean", "pooled"}
@@ -413,21 +541,34 @@ def hierarchical_bootstrap(
     Returns
     -------
     BootstrapResult
-        ``n_outer`` = number of seeds, ``n_clusters`` = number of states; percentile interval.
+        ``n_outer`` = number of seeds, ``n_clusters`` = number of states; percentile interval. Resamples
+        with no attempts are left out with a :class:`DroppedDrawsWarning` and counted in
+        ``n_dropped_draws``.
     """
     confidence = check_confidence(confidence)
     n_resamples = check_resamples(n_resamples)
-    if statistic not in ("seed_mean", "pooled"):
-        raise ValueError(f"statistic must be 'seed_mean' or 'pooled', got {statistic!r}")
+    check_choice(statistic, ("seed_mean", "pooled"), "statistic")
     generator, seed = resolve_rng(rng)
+    inner = resolve_state_column(table, inner)
     _, _, successes, attempts = cell_sums(table, outer, inner, outcome)
     n_outer, n_inner = successes.shape
     estimate = weighted_rates(
         successes, attempts, np.ones((1, n_outer)), np.ones((1, n_inner)), statistic
-    )[0]
+    ).rates[0]
     outer_weights = resample_counts(generator, n_outer, n_resamples)
     inner_weights = resample_counts(generator, n_inner, n_resamples)
-    draws = weighted_rates(successes, attempts, outer_weights, inner_weights, statistic)
+    resampled = weighted_rates(successes, attempts, outer_weights, inner_weights, statistic)
+    draws = resampled.rates
+    n_dropped = int((~np.isfinite(draws)).sum())
+    warn_dropped(n_dropped, n_resamples, "hierarchical_bootstrap")
+    partial = int((resampled.dropped_outer > 0).sum())
+    if partial:
+        warnings.warn(
+            f"hierarchical_bootstrap: in {partial} of {n_resamples} resamples some drawn {outer!r} units had "
+            f"no attempts on the drawn {inner!r} units and were left out of that resample's mean",
+            DroppedDrawsWarning,
+            stacklevel=2,
+        )
     lower, upper = percentile_bounds(draws, confidence)
     return BootstrapResult(
         estimate=float(estimate),
@@ -440,4 +581,7 @@ def hierarchical_bootstrap(
         seed=seed,
         standard_error=float(np.nanstd(draws, ddof=1)) if n_resamples > 1 else float("nan"),
         n_outer=int(n_outer),
+        estimand=statistic,
+        unit=f"{outer} x {inner}",
+        n_dropped_draws=n_dropped,
     )

@@ -5,10 +5,30 @@ track, variant, matching, training_seed, start_id, attempt_index, eval_seed, con
 steps, termination``. Each variant is trained several times (``training_seed``); all variants are
 evaluated from the same frozen starts (``start_id``), so differences are paired by start.
 
-Uncertainty of a difference has two sources: which policies training happened to produce (seeds)
-and which starts were drawn (states). :func:`paired_difference` resamples both: seeds independently
-within each variant (each variant's policies are trained separately) and states jointly for the two
-variants (the pairing). It also reports a GEE estimate clustered by start.
+**The unit of replication is the training seed.** Two sources of uncertainty enter a difference: which
+policies training happened to produce (seeds) and which starts were drawn (states). Because both arms
+are evaluated on the *same* starts, the state effects are common to every seed and cancel in the
+difference; what remains is seed-to-seed variation plus binomial noise, both of which are in the spread
+of the seed-level rates. The primary interval and test therefore work on one number per trained policy —
+its success rate on the shared starts — with a t distribution of the right degrees of freedom:
+
+* ``pairing="unpaired"`` (default): Welch's t on the two arms' seed-level rates (each arm's policies are
+  trained independently), Welch–Satterthwaite degrees of freedom;
+* ``pairing="label"``: a paired t when seed ``s`` of arm a and seed ``s`` of arm b share something that
+  makes them correlated (same initialisation, same data order), ``n_pairs − 1`` degrees of freedom.
+
+It needs at least two seeds per arm and holds its level with 2–3 seeds (measured in
+``data/coverage.parquet``: ``kintsugi_stats.coverage.comparison_error_rates``). When every seed-level
+rate is identical (e.g. all at 100 %) the seed-level SD is 0 and t is undefined; the interval then falls
+back to an Agresti–Caffo normal interval on the pooled counts, with a :class:`DegenerateVarianceWarning`.
+
+Secondary outputs, labelled as such and *not* valid with few seeds:
+
+* ``"hierarchical_bootstrap"`` — seeds resampled within each arm, states jointly; assumes many seeds
+  (resampling 3 seeds shrinks their variance by 2/3, percentile quantiles are normal-like) and counts
+  binomial noise twice through the state resampling: 9–16 % false rejections at α = 5 % with 3 seeds;
+* ``"gee"`` — identity-link binomial GEE clustered by start, pooling all seeds; assumes the seeds are
+  exchangeable replicates of one policy, i.e. no seed-to-seed variation; 48–70 % false rejections.
 
 All rates and differences are in probability units; ``*_pp`` properties give percentage points.
 """
@@ -22,33 +42,56 @@ from typing import Literal
 
 import numpy as np
 import pandas as pd
-from scipy.stats import norm
+from scipy import stats
 
 from kintsugi_stats.bootstrap import (
-    RngLike,
-    check_confidence,
-    check_resamples,
-    binary_outcome,
     cell_sums,
     percentile_bounds,
-    require_columns,
     resample_counts,
-    resolve_rng,
+    warn_dropped,
     weighted_rates,
+)
+from kintsugi_stats.validation import (
+    DEFAULT_RESAMPLES,
+    RngLike,
+    binary_outcome,
+    check_choice,
+    check_confidence,
+    check_margin,
+    check_resamples,
+    require_columns,
+    require_no_missing,
+    resolve_rng,
 )
 
 __all__ = [
+    "DegenerateVarianceWarning",
     "SeedRates",
     "PairedDifference",
     "NonInferiorityResult",
     "per_seed_rates",
     "paired_difference",
     "non_inferiority",
+    "PRIMARY_METHODS",
+    "SECONDARY_METHODS",
 ]
 
 #: Columns that define *which* evaluation a row belongs to; rows from different values are never
 #: pooled silently.
 STRATUM_COLUMNS = ("protocol", "track", "matching")
+
+#: Methods that can produce the primary interval (``PairedDifference.method``).
+PRIMARY_METHODS = ("welch_t", "paired_t", "agresti_caffo_normal")
+#: Secondary outputs of :func:`paired_difference`, with the assumption each one makes.
+SECONDARY_METHODS = {
+    "hierarchical_bootstrap": "many training seeds per arm (percentile bootstrap over seeds and states)",
+    "gee": "no seed-to-seed variation (identity-link binomial GEE clustered by start, seeds pooled)",
+}
+PAIRINGS = ("unpaired", "label")
+
+
+class DegenerateVarianceWarning(UserWarning):
+    """All seed-level rates are identical: the t interval is undefined and a binomial fallback is used."""
 
 
 @dataclass(frozen=True)
@@ -71,26 +114,38 @@ class SeedRates:
 
 @dataclass(frozen=True)
 class PairedDifference:
-    """Difference ``rate(b) − rate(a)`` on shared starts.
+    """Difference ``rate(b) − rate(a)`` on shared starts, seed-level inference.
 
     Attributes
     ----------
     a, b : str
         Variants compared; the difference is b minus a.
     rate_a, rate_b, difference : float
-        Point estimates (probability units) of the chosen ``statistic``.
+        Mean over an arm's training seeds of each seed's success rate on the shared starts (every
+        trained policy weighs the same), and their difference (probability units).
     lower, upper : float
-        Hierarchical bootstrap percentile CI of the difference (seeds x states).
-    gee_difference, gee_se, gee_lower, gee_upper : float
-        Identity-link binomial GEE risk difference clustered by start, its robust (sandwich) SE
-        and Wald CI. NaN when GEE is undefined (an arm with rate 0 or 1).
+        Primary two-sided interval of the difference at level ``confidence``, produced by ``method``.
+    method : str
+        ``"welch_t"``, ``"paired_t"`` or ``"agresti_caffo_normal"`` (fallback when every seed-level rate
+        is identical).
+    se, df, p_value : float
+        Standard error of the difference, degrees of freedom of the t (``inf`` for the normal fallback)
+        and the two-sided p-value of H0: difference = 0.
+    sd_seed_a, sd_seed_b : float
+        Sample SDs (ddof = 1) of the seed-level rates of each arm (probability units).
+    seed_rates : pandas.DataFrame
+        ``variant, training_seed, successes, attempts, n_states, rate``: the seed-level rates used.
+    secondary : pandas.DataFrame
+        One row per secondary method that was run: ``method, difference, lower, upper, se, assumption``.
+        Not valid with few seeds (see the module docstring).
     n_states, n_seeds_a, n_seeds_b, n_rows_a, n_rows_b, n_rows_dropped : int
         Shared starts, seeds per arm, attempts per arm after pairing, attempts dropped because
         their pairing key was not present in both arms.
-    statistic, cov_struct, pair_on, confidence, n_resamples, seed
-        Settings used (``seed`` = SeedSequence entropy, ``None`` for a passed Generator).
+    pairing, pair_on, confidence, n_resamples, seed
+        Settings used (``seed`` = SeedSequence entropy of the bootstrap, ``None`` for a passed Generator
+        or when no bootstrap ran).
     draws : numpy.ndarray, shape (n_resamples,)
-        Bootstrap draws of the difference.
+        Hierarchical bootstrap draws of the difference (empty when it was not run).
     """
 
     a: str
@@ -100,18 +155,21 @@ class PairedDifference:
     difference: float
     lower: float
     upper: float
-    gee_difference: float
-    gee_se: float
-    gee_lower: float
-    gee_upper: float
+    method: str
+    se: float
+    df: float
+    p_value: float
+    sd_seed_a: float
+    sd_seed_b: float
+    seed_rates: pd.DataFrame
+    secondary: pd.DataFrame
     n_states: int
     n_seeds_a: int
     n_seeds_b: int
     n_rows_a: int
     n_rows_b: int
     n_rows_dropped: int
-    statistic: str
-    cov_struct: str
+    pairing: str
     pair_on: tuple[str, ...]
     confidence: float
     n_resamples: int
@@ -123,20 +181,41 @@ class PairedDifference:
         """Difference in percentage points."""
         return 100.0 * self.difference
 
+    def secondary_interval(self, method: str) -> tuple[float, float]:
+        """``(lower, upper)`` of a secondary method that was run (``KeyError`` otherwise)."""
+        rows = self.secondary[self.secondary["method"] == method]
+        if rows.empty:
+            raise KeyError(f"secondary method {method!r} was not run; ran {self.secondary['method'].tolist()}")
+        return float(rows["lower"].iloc[0]), float(rows["upper"].iloc[0])
+
     def to_frame(self) -> pd.DataFrame:
-        """Tidy frame: one row per method (``hierarchical_bootstrap``, ``gee``), percentage points."""
-        return pd.DataFrame(
-            {
-                "a": [self.a, self.a],
-                "b": [self.b, self.b],
-                "method": ["hierarchical_bootstrap", "gee"],
-                "difference_pp": [100 * self.difference, 100 * self.gee_difference],
-                "lower_pp": [100 * self.lower, 100 * self.gee_lower],
-                "upper_pp": [100 * self.upper, 100 * self.gee_upper],
-                "confidence": [self.confidence, self.confidence],
-                "n_states": [self.n_states, self.n_states],
-            }
-        )
+        """Tidy frame in percentage points: the primary row first, then the secondary rows.
+
+        Columns ``a, b, role, method, difference_pp, lower_pp, upper_pp, se_pp, df, confidence, n_states,
+        n_seeds_a, n_seeds_b, sd_seed_a_pp, sd_seed_b_pp, assumption``.
+        """
+        rows = [{
+            "role": "primary", "method": self.method, "difference": self.difference, "lower": self.lower,
+            "upper": self.upper, "se": self.se, "df": self.df,
+            "assumption": "training seeds are the independent replicates (seed-level rates on shared starts)",
+        }]
+        for row in self.secondary.itertuples(index=False):
+            rows.append({
+                "role": "secondary", "method": row.method, "difference": row.difference, "lower": row.lower,
+                "upper": row.upper, "se": row.se, "df": np.nan, "assumption": row.assumption,
+            })
+        frame = pd.DataFrame(rows)
+        for column in ("difference", "lower", "upper", "se"):
+            frame[f"{column}_pp"] = 100.0 * frame.pop(column)
+        frame.insert(0, "b", self.b)
+        frame.insert(0, "a", self.a)
+        frame["confidence"] = self.confidence
+        frame["n_states"] = self.n_states
+        frame["n_seeds_a"], frame["n_seeds_b"] = self.n_seeds_a, self.n_seeds_b
+        frame["sd_seed_a_pp"], frame["sd_seed_b_pp"] = 100.0 * self.sd_seed_a, 100.0 * self.sd_seed_b
+        order = ["a", "b", "role", "method", "difference_pp", "lower_pp", "upper_pp", "se_pp", "df", "confidence",
+                 "n_states", "n_seeds_a", "n_seeds_b", "sd_seed_a_pp", "sd_seed_b_pp", "assumption"]
+        return frame[order]
 
 
 @dataclass(frozen=True)
@@ -154,10 +233,13 @@ class NonInferiorityResult:
     non_inferior : bool
         ``lower_bound > −margin``.
     p_value : float
-        GEE: ``1 − Φ((difference + margin) / se)``. Bootstrap: share of draws ≤ −margin (a
-        bootstrap p-value, resolution 1 / n_resamples).
+        ``"t"``: ``P(T_df ≥ (difference + margin) / se)`` (normal for the fallback). Bootstrap: share of
+        draws ≤ −margin (resolution 1 / n_resamples). GEE: ``1 − Φ((difference + margin) / se)``.
     method : str
-        ``"bootstrap"`` or ``"gee"``.
+        Which method produced the bound: ``"welch_t"``, ``"paired_t"``, ``"agresti_caffo_normal"``
+        (primary) or ``"hierarchical_bootstrap"`` / ``"gee"`` (secondary, not valid with few seeds).
+    se, df : float
+        Standard error and degrees of freedom behind the bound (NaN for the bootstrap).
     """
 
     a: str
@@ -170,6 +252,8 @@ class NonInferiorityResult:
     method: str
     confidence: float
     seed: int | None
+    se: float = float("nan")
+    df: float = float("nan")
 
     @property
     def lower_bound_pp(self) -> float:
@@ -205,10 +289,7 @@ def per_seed_rates(
     """
     require_columns(table, [variant_col, seed_col, outcome], "eval outcomes")
     keys = _strata_present(table, strata) + [variant_col, seed_col]
-    for column in keys:
-        if table[column].isna().any():
-            rows = list(table.index[table[column].isna()][:5])
-            raise ValueError(f"eval outcomes column {column!r} has missing values at rows {rows}")
+    require_no_missing(table, keys, "eval outcomes")
     frame = table[keys].copy()
     frame["_y"] = binary_outcome(table, outcome, "eval outcomes")
     per_seed = (
@@ -291,14 +372,12 @@ def _gee_risk_difference(
         warnings.warn(
             "GEE risk difference undefined: an arm has success rate 0 or 1 (binomial variance 0)",
             RuntimeWarning,
-            stacklevel=3,
+            stacklevel=4,
         )
         return (float("nan"),) * 4
     groups = pd.factorize(pd.concat([rows_a[state_col], rows_b[state_col]]), sort=True)[0]
     order = np.argsort(groups, kind="stable")
     structures = {"exchangeable": sm.cov_struct.Exchangeable, "independence": sm.cov_struct.Independence}
-    if cov_struct not in structures:
-        raise ValueError(f"cov_struct must be one of {sorted(structures)}, got {cov_struct!r}")
     exog = np.column_stack([np.ones_like(arm_b), arm_b])[order]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DomainWarning)  # identity link is intended here
@@ -312,52 +391,126 @@ def _gee_risk_difference(
         fit = model.fit()
     estimate = float(fit.params[1])
     se = float(fit.bse[1])
-    z = norm.ppf(0.5 + confidence / 2.0)
+    z = stats.norm.ppf(0.5 + confidence / 2.0)
     return estimate, se, estimate - z * se, estimate + z * se
 
 
-def _paired_analysis(
-    table, a, b, variant_col, seed_col, state_col, outcome, pair_on, statistic,
-    n_resamples, confidence, cov_struct, rng, strata,
-) -> PairedDifference:
-    require_columns(table, [variant_col, seed_col, state_col, outcome, *pair_on], "eval outcomes")
-    pair_on = tuple(pair_on)
-    if state_col not in pair_on:
-        raise ValueError(f"pair_on {list(pair_on)} must include the state column {state_col!r}")
-    if statistic not in ("seed_mean", "pooled"):
-        raise ValueError(f"statistic must be 'seed_mean' or 'pooled', got {statistic!r}")
-    confidence = check_confidence(confidence)
-    n_resamples = check_resamples(n_resamples)
-    generator, seed = resolve_rng(rng)
-    rows_a, rows_b, n_dropped = _paired_rows(table, a, b, variant_col, pair_on, strata)
-    states = np.sort(pd.unique(pd.concat([rows_a[state_col], rows_b[state_col]])))
+def _seed_level_rates(rows: pd.DataFrame, variant: str, seed_col: str, state_col: str, outcome: str,
+                      states: np.ndarray) -> pd.DataFrame:
+    """One row per training seed: its equal-weight mean over the shared states of per-state rates."""
+    seeds, _, successes, attempts = cell_sums(rows, seed_col, state_col, outcome, states, "eval outcomes")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cell_rate = successes / attempts
+    measured = attempts > 0
+    n_states = measured.sum(axis=1)
+    incomplete = np.flatnonzero(n_states < states.size)
+    if incomplete.size:
+        warnings.warn(
+            f"variant {variant!r}: training seeds {seeds[incomplete].tolist()} lack attempts on "
+            f"{(states.size - n_states[incomplete]).tolist()} of the {states.size} shared starts; their rate "
+            "averages the starts they were evaluated on",
+            RuntimeWarning,
+            stacklevel=4,
+        )
+    rate = np.where(measured, cell_rate, 0.0).sum(axis=1) / n_states
+    return pd.DataFrame({
+        "variant": variant, "training_seed": seeds, "successes": successes.sum(axis=1).astype(int),
+        "attempts": attempts.sum(axis=1).astype(int), "n_states": n_states, "rate": rate,
+    })
+
+
+@dataclass(frozen=True)
+class _SeedLevelTest:
+    difference: float
+    se: float
+    df: float
+    lower: float
+    upper: float
+    p_value: float
+    method: str
+
+
+def _agresti_caffo(rates_a: pd.DataFrame, rates_b: pd.DataFrame, difference: float, confidence: float) -> _SeedLevelTest:
+    """Normal interval with Agresti–Caffo (add one success and one failure per arm) binomial SE."""
+    variance = 0.0
+    for rates in (rates_a, rates_b):
+        total = rates["attempts"].sum()
+        adjusted = (rates["successes"].sum() + 1.0) / (total + 2.0)
+        variance += adjusted * (1.0 - adjusted) / (total + 2.0)
+    se = float(np.sqrt(variance))
+    z = stats.norm.ppf(0.5 + confidence / 2.0)
+    p_value = float(2.0 * stats.norm.sf(abs(difference) / se))
+    return _SeedLevelTest(difference, se, float("inf"), difference - z * se, difference + z * se, p_value,
+                          "agresti_caffo_normal")
+
+
+def _seed_level_test(rates_a: pd.DataFrame, rates_b: pd.DataFrame, pairing: str, confidence: float,
+                     a: str, b: str) -> _SeedLevelTest:
+    """Welch or paired t on the seed-level rates (falls back to Agresti–Caffo when the SE is 0)."""
+    if pairing == "label":
+        labels_a, labels_b = set(rates_a["training_seed"]), set(rates_b["training_seed"])
+        if labels_a != labels_b:
+            raise ValueError(
+                f"pairing='label' needs the same training_seed labels in both arms; only in {a!r}: "
+                f"{sorted(labels_a - labels_b)}, only in {b!r}: {sorted(labels_b - labels_a)}"
+            )
+        x_a = rates_a.set_index("training_seed")["rate"]
+        x_b = rates_b.set_index("training_seed")["rate"].reindex(x_a.index)
+        x_a, x_b = x_a.to_numpy(), x_b.to_numpy()
+    else:
+        x_a, x_b = rates_a["rate"].to_numpy(), rates_b["rate"].to_numpy()
+    for name, values in ((a, x_a), (b, x_b)):
+        if values.size < 2:
+            raise ValueError(
+                f"variant {name!r} has {values.size} training seed(s) on the shared starts; a seed-level interval "
+                "needs at least 2 per arm (the training seed is the unit of replication)"
+            )
+    difference = float(x_b.mean() - x_a.mean())
+    if pairing == "label":
+        se = float(np.std(x_b - x_a, ddof=1) / np.sqrt(x_a.size))
+    else:
+        se = float(np.sqrt(np.var(x_a, ddof=1) / x_a.size + np.var(x_b, ddof=1) / x_b.size))
+    if not se > 1e-12:
+        warnings.warn(
+            f"{a!r} vs {b!r}: the seed-level rates have zero spread (e.g. every policy at 0 % or 100 %), so "
+            "the t interval is undefined; using an Agresti–Caffo normal interval on the pooled counts",
+            DegenerateVarianceWarning,
+            stacklevel=4,
+        )
+        return _agresti_caffo(rates_a, rates_b, difference, confidence)
+    with warnings.catch_warnings():
+        # One constant arm (e.g. every seed at 100 %) makes scipy warn about precision; se > 0 here.
+        warnings.filterwarnings("ignore", "Precision loss", RuntimeWarning)
+        if pairing == "label":
+            test, method = stats.ttest_rel(x_b, x_a), "paired_t"
+        else:
+            test, method = stats.ttest_ind(x_b, x_a, equal_var=False), "welch_t"
+    interval = test.confidence_interval(confidence)
+    return _SeedLevelTest(difference, se, float(test.df), float(interval.low), float(interval.high),
+                          float(test.pvalue), method)
+
+
+def _hierarchical_draws(rows_a, rows_b, seed_col, state_col, outcome, states, n_resamples, generator):
+    """Draws of the seed-mean difference: states resampled jointly, seeds independently within each arm."""
     _, _, successes_a, attempts_a = cell_sums(rows_a, seed_col, state_col, outcome, states, "eval outcomes")
     _, _, successes_b, attempts_b = cell_sums(rows_b, seed_col, state_col, outcome, states, "eval outcomes")
-    n_states = states.size
-
-    def rate(successes, attempts, outer_weights, inner_weights):
-        return weighted_rates(successes, attempts, outer_weights, inner_weights, statistic)
-
-    ones_states = np.ones((1, n_states))
-    rate_a = rate(successes_a, attempts_a, np.ones((1, successes_a.shape[0])), ones_states)[0]
-    rate_b = rate(successes_b, attempts_b, np.ones((1, successes_b.shape[0])), ones_states)[0]
-    state_weights = resample_counts(generator, n_states, n_resamples)
+    state_weights = resample_counts(generator, states.size, n_resamples)
     seed_weights_a = resample_counts(generator, successes_a.shape[0], n_resamples)
     seed_weights_b = resample_counts(generator, successes_b.shape[0], n_resamples)
-    draws = rate(successes_b, attempts_b, seed_weights_b, state_weights) - rate(
-        successes_a, attempts_a, seed_weights_a, state_weights
-    )
-    lower, upper = percentile_bounds(draws, confidence)
-    gee = _gee_risk_difference(rows_a, rows_b, state_col, outcome, cov_struct, confidence)
-    return PairedDifference(
-        a=a, b=b, rate_a=float(rate_a), rate_b=float(rate_b), difference=float(rate_b - rate_a),
-        lower=lower, upper=upper,
-        gee_difference=gee[0], gee_se=gee[1], gee_lower=gee[2], gee_upper=gee[3],
-        n_states=int(n_states), n_seeds_a=int(successes_a.shape[0]), n_seeds_b=int(successes_b.shape[0]),
-        n_rows_a=len(rows_a), n_rows_b=len(rows_b), n_rows_dropped=n_dropped,
-        statistic=statistic, cov_struct=cov_struct, pair_on=pair_on, confidence=confidence,
-        n_resamples=n_resamples, seed=seed, draws=draws,
-    )
+    arm_b = weighted_rates(successes_b, attempts_b, seed_weights_b, state_weights, "seed_mean")
+    arm_a = weighted_rates(successes_a, attempts_a, seed_weights_a, state_weights, "seed_mean")
+    draws = arm_b.rates - arm_a.rates
+    n_dropped = int((~np.isfinite(draws)).sum())
+    warn_dropped(n_dropped, n_resamples, "paired_difference hierarchical bootstrap", stacklevel=5)
+    partial = int(((arm_a.dropped_outer + arm_b.dropped_outer) > 0).sum())
+    if partial:
+        warnings.warn(
+            f"paired_difference hierarchical bootstrap: in {partial} of {n_resamples} resamples a drawn seed had "
+            "no attempts on the drawn starts and was left out of that resample's mean",
+            RuntimeWarning,
+            stacklevel=5,
+        )
+    return draws
 
 
 def paired_difference(
@@ -369,44 +522,96 @@ def paired_difference(
     state_col: str = "start_id",
     outcome: str = "success",
     pair_on: Sequence[str] = ("start_id",),
-    statistic: Literal["seed_mean", "pooled"] = "seed_mean",
-    n_resamples: int = 10_000,
+    pairing: Literal["unpaired", "label"] = "unpaired",
     confidence: float = 0.95,
+    secondary: Sequence[str] = ("hierarchical_bootstrap", "gee"),
+    n_resamples: int = DEFAULT_RESAMPLES,
     cov_struct: Literal["exchangeable", "independence"] = "exchangeable",
     rng: RngLike = None,
     strata: Sequence[str] = STRATUM_COLUMNS,
 ) -> PairedDifference:
     """Difference in success rate, variant b minus variant a, on shared starts.
 
+    Primary interval: a t interval on the seed-level rates (see the module docstring) — Welch for
+    independently trained arms, paired t when ``pairing="label"``.
+
     Parameters
     ----------
     table : pandas.DataFrame
-        Eval outcomes of (at least) variants a and b, one protocol/track/matching.
+        Eval outcomes of (at least) variants a and b, one protocol/track/matching, ≥ 2 training seeds
+        per arm.
     a, b : str
         Variant labels in ``variant_col``.
+    variant_col, seed_col, state_col, outcome : str
+        Column names; ``state_col`` names the frozen start (eval outcomes: ``start_id``).
     pair_on : sequence of str
         Pairing key; must contain ``state_col``. Only rows whose key occurs in both arms are
-        used, e.g. ``("start_id", "attempt_index")`` or ``("start_id", "eval_seed")`` to pair
-        attempts as well as starts.
-    statistic : {"seed_mean", "pooled"}
-        ``"seed_mean"``: mean over training seeds of the per-seed rate (each policy weighs the
-        same). ``"pooled"``: all attempts pooled.
-    n_resamples, confidence, rng
-        Hierarchical bootstrap settings: states resampled jointly for both arms, training seeds
-        resampled independently within each arm.
+        used, e.g. ``("start_id", "attempt_index")`` to pair attempts as well as starts.
+    pairing : {"unpaired", "label"}
+        ``"unpaired"``: Welch's t (arms trained independently). ``"label"``: paired t over training seeds
+        with the same ``seed_col`` label in both arms.
+    confidence : float
+        Two-sided level of every interval.
+    secondary : sequence of {"hierarchical_bootstrap", "gee"}
+        Secondary outputs to compute as well (empty for the primary only). Not valid with few seeds.
+    n_resamples : int
+        Resamples of the secondary hierarchical bootstrap.
     cov_struct : {"exchangeable", "independence"}
-        Working correlation of the GEE (clusters = starts, pooling attempts of all seeds; the
-        GEE CI therefore reflects state clustering only, not seed-to-seed variation).
+        Working correlation of the secondary GEE.
+    rng : int, SeedSequence, Generator or None
+        Seed of the secondary bootstrap, recorded as ``seed``.
     strata : sequence of str
         Columns that must hold a single value within the compared rows.
 
     Returns
     -------
     PairedDifference
+
+    Raises
+    ------
+    ValueError
+        Unknown variant, a == b, mixed strata, no shared starts, fewer than 2 seeds in an arm, unmatched
+        seed labels with ``pairing="label"``, an unknown secondary method.
     """
-    return _paired_analysis(
-        table, a, b, variant_col, seed_col, state_col, outcome, pair_on, statistic,
-        n_resamples, confidence, cov_struct, rng, strata,
+    require_columns(table, [variant_col, seed_col, state_col, outcome, *pair_on], "eval outcomes")
+    pair_on = tuple(pair_on)
+    if state_col not in pair_on:
+        raise ValueError(f"pair_on {list(pair_on)} must include the state column {state_col!r}")
+    check_choice(pairing, PAIRINGS, "pairing")
+    secondary = tuple(secondary)
+    for method in secondary:
+        check_choice(method, tuple(SECONDARY_METHODS), "secondary method")
+    confidence = check_confidence(confidence)
+    n_resamples = check_resamples(n_resamples)
+    check_choice(cov_struct, ("exchangeable", "independence"), "cov_struct")
+    require_no_missing(table, [variant_col, seed_col, state_col], "eval outcomes")
+    rows_a, rows_b, n_dropped = _paired_rows(table, a, b, variant_col, pair_on, strata)
+    states = np.sort(pd.unique(pd.concat([rows_a[state_col], rows_b[state_col]])))
+    rates_a = _seed_level_rates(rows_a, a, seed_col, state_col, outcome, states)
+    rates_b = _seed_level_rates(rows_b, b, seed_col, state_col, outcome, states)
+    primary = _seed_level_test(rates_a, rates_b, pairing, confidence, a, b)
+
+    secondary_rows, draws, seed = [], np.empty(0), None
+    if "hierarchical_bootstrap" in secondary:
+        generator, seed = resolve_rng(rng)
+        draws = _hierarchical_draws(rows_a, rows_b, seed_col, state_col, outcome, states, n_resamples, generator)
+        lower, upper = percentile_bounds(draws, confidence)
+        secondary_rows.append({"method": "hierarchical_bootstrap", "difference": primary.difference, "lower": lower,
+                               "upper": upper, "se": float(np.nanstd(draws, ddof=1))})
+    if "gee" in secondary:
+        estimate, se, lower, upper = _gee_risk_difference(rows_a, rows_b, state_col, outcome, cov_struct, confidence)
+        secondary_rows.append({"method": "gee", "difference": estimate, "lower": lower, "upper": upper, "se": se})
+    secondary_frame = pd.DataFrame(secondary_rows, columns=["method", "difference", "lower", "upper", "se"])
+    secondary_frame["assumption"] = secondary_frame["method"].map(SECONDARY_METHODS)
+    return PairedDifference(
+        a=a, b=b, rate_a=float(rates_a["rate"].mean()), rate_b=float(rates_b["rate"].mean()),
+        difference=primary.difference, lower=primary.lower, upper=primary.upper, method=primary.method,
+        se=primary.se, df=primary.df, p_value=primary.p_value,
+        sd_seed_a=float(rates_a["rate"].std(ddof=1)), sd_seed_b=float(rates_b["rate"].std(ddof=1)),
+        seed_rates=pd.concat([rates_a, rates_b], ignore_index=True), secondary=secondary_frame,
+        n_states=int(states.size), n_seeds_a=len(rates_a), n_seeds_b=len(rates_b),
+        n_rows_a=len(rows_a), n_rows_b=len(rows_b), n_rows_dropped=n_dropped,
+        pairing=pairing, pair_on=pair_on, confidence=confidence, n_resamples=n_resamples, seed=seed, draws=draws,
     )
 
 
@@ -416,7 +621,7 @@ def non_inferiority(
     b: str,
     margin: float,
     confidence: float = 0.95,
-    method: Literal["bootstrap", "gee"] = "bootstrap",
+    method: Literal["t", "bootstrap", "gee"] = "t",
     **paired_kwargs,
 ) -> NonInferiorityResult:
     """One-sided non-inferiority test of variant b against reference a: is b − a > −margin?
@@ -424,43 +629,55 @@ def non_inferiority(
     Parameters
     ----------
     table : pandas.DataFrame
-        Eval outcomes (e.g. Protocol B clean track).
+        Eval outcomes (e.g. Protocol B clean track), ≥ 2 training seeds per arm.
     a : str
         Reference variant (e.g. the nominal-only policy V0).
     b : str
         Tested variant (e.g. V3).
     margin : float
-        Largest acceptable loss, in probability units, strictly between 0 and 1 (0.05 = 5 pp).
+        Largest acceptable loss, in probability units, strictly between 0 and 1 (0.05 = 5 pp); Python
+        or NumPy number.
     confidence : float
-        One-sided level of the lower bound (0.95 → the 5th percentile / z = 1.645).
-    method : {"bootstrap", "gee"}
-        Lower bound from the hierarchical bootstrap draws or from the GEE robust SE.
+        One-sided level of the lower bound (0.95 → t quantile at 0.95).
+    method : {"t", "bootstrap", "gee"}
+        ``"t"`` (primary): the seed-level t of :func:`paired_difference` — ``difference − t_{conf, df} · se``
+        (the Agresti–Caffo normal fallback when every seed-level rate is identical, e.g. all at 100 %).
+        ``"bootstrap"`` / ``"gee"``: the secondary hierarchical bootstrap or GEE, which do not hold their
+        level with few seeds (GEE at margin 0.05: 27–33 % false claims of non-inferiority with 3 seeds).
     **paired_kwargs
-        Passed to :func:`paired_difference` (``pair_on``, ``statistic``, ``n_resamples``, ``rng``, ...).
+        Passed to :func:`paired_difference` (``pair_on``, ``pairing``, ``n_resamples``, ``rng``, ...).
 
     Returns
     -------
     NonInferiorityResult
+        ``method`` names what produced the bound.
     """
-    if not (isinstance(margin, (int, float)) and 0.0 < margin < 1.0):
-        raise ValueError(
-            f"margin must be in (0, 1) probability units, got {margin!r} (5 percentage points is 0.05)"
-        )
-    if method not in ("bootstrap", "gee"):
-        raise ValueError(f"method must be 'bootstrap' or 'gee', got {method!r}")
+    margin = check_margin(margin)
+    check_choice(method, ("t", "bootstrap", "gee"), "method")
     confidence = check_confidence(confidence)
-    result = paired_difference(table, a, b, confidence=confidence, **paired_kwargs)
-    if method == "gee":
-        difference = result.gee_difference
-        lower_bound = difference - norm.ppf(confidence) * result.gee_se
-        p_value = float(norm.sf((difference + margin) / result.gee_se))
+    secondary = {"t": (), "bootstrap": ("hierarchical_bootstrap",), "gee": ("gee",)}[method]
+    result = paired_difference(table, a, b, confidence=confidence, secondary=secondary, **paired_kwargs)
+    if method == "t":
+        difference, se, df = result.difference, result.se, result.df
+        quantile = stats.norm.ppf(confidence) if np.isinf(df) else stats.t.ppf(confidence, df)
+        lower_bound = difference - quantile * se
+        statistic = (difference + margin) / se
+        p_value = float(stats.norm.sf(statistic) if np.isinf(df) else stats.t.sf(statistic, df))
+        used = result.method
+    elif method == "gee":
+        row = result.secondary.iloc[0]
+        difference, se, df = float(row["difference"]), float(row["se"]), float("inf")
+        lower_bound = difference - stats.norm.ppf(confidence) * se
+        p_value = float(stats.norm.sf((difference + margin) / se))
+        used = "gee"
     else:
-        difference = result.difference
+        difference, se, df = result.difference, float("nan"), float("nan")
         finite = result.draws[np.isfinite(result.draws)]
         lower_bound = float(np.quantile(finite, 1.0 - confidence))
         p_value = float(np.mean(finite <= -margin))
+        used = "hierarchical_bootstrap"
     return NonInferiorityResult(
-        a=a, b=b, difference=float(difference), lower_bound=float(lower_bound), margin=float(margin),
-        non_inferior=bool(lower_bound > -margin), p_value=p_value, method=method,
-        confidence=confidence, seed=result.seed,
+        a=a, b=b, difference=float(difference), lower_bound=float(lower_bound), margin=margin,
+        non_inferior=bool(lower_bound > -margin), p_value=p_value, method=used,
+        confidence=confidence, seed=result.seed, se=float(se), df=float(df),
     )

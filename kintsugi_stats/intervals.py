@@ -3,7 +3,7 @@
 The paper (Sec. III-B, eq. 2) summarizes each checkpoint by the two-sided Wilson interval with
 z = 1.95996 and calls a checkpoint *below* τ when U < τ, *above* when L ≥ τ and *unresolved* otherwise.
 The Wilson interval is a pointwise summary: it does not keep 95 % coverage under the adaptive ladder
-(see :func:`kintsugi_stats.sequences.adaptive_coverage_simulation`); ``method="beta_binomial"`` gives
+(see :func:`kintsugi_stats.coverage.adaptive_coverage_simulation`); ``method="beta_binomial"`` gives
 the time-uniform alternative.
 """
 
@@ -15,8 +15,16 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import stats as _scipy_stats
 
+from kintsugi_stats.sequences import beta_binomial_cs
+from kintsugi_stats.validation import check_alpha, check_tau, validate_counts
+
 WILSON_Z = 1.95996
 """The paper's Wilson critical value (two-sided 95 %)."""
+
+__all__ = [
+    "WILSON_Z", "Interval", "validate_counts", "wilson_z", "wilson_interval", "proportion_interval",
+    "status_from_bounds", "threshold_status",
+]
 
 STATUS_BELOW = "below"
 STATUS_ABOVE = "above"
@@ -35,63 +43,24 @@ class Interval(NamedTuple):
     upper: np.ndarray | float
 
 
-def validate_counts(successes: ArrayLike, trials: ArrayLike, *, allow_zero_trials: bool = False):
-    """Check binomial counts and return them as broadcast ``int64`` arrays.
-
-    Parameters
-    ----------
-    successes, trials : array_like of int
-        Success counts x and trial counts n, broadcastable to one shape.
-    allow_zero_trials : bool
-        Accept n = 0 (used by callers that treat unmeasured states separately).
-
-    Returns
-    -------
-    successes, trials : ndarray of int64
-        Broadcast arrays of the common shape.
-
-    Raises
-    ------
-    ValueError
-        Naming the first offending value: non-finite, non-integer, negative, n = 0, or x > n.
-    """
-    x = np.asarray(successes)
-    n = np.asarray(trials)
-    for name, arr in (("successes", x), ("trials", n)):
-        if arr.dtype == bool:
-            raise ValueError(f"{name} must be integer counts, got a boolean array")
-        if not np.issubdtype(arr.dtype, np.number):
-            raise ValueError(f"{name} must be numeric counts, got dtype {arr.dtype}")
-        bad = ~np.isfinite(arr) if np.issubdtype(arr.dtype, np.floating) else np.zeros(arr.shape, bool)
-        if bad.any():
-            raise ValueError(f"{name} must be finite, got {arr[bad].flat[0].item()!r}")
-        non_integer = arr != np.round(arr)
-        if np.any(non_integer):
-            raise ValueError(f"{name} must be integers, got {arr[non_integer].flat[0].item()!r}")
-        if np.any(arr < 0):
-            raise ValueError(f"{name} must be non-negative, got {arr[arr < 0].flat[0].item()!r}")
-    try:
-        x, n = np.broadcast_arrays(x.astype(np.int64), n.astype(np.int64))
-    except ValueError as err:
-        raise ValueError(f"successes shape {x.shape} and trials shape {n.shape} do not broadcast") from err
-    if not allow_zero_trials and np.any(n == 0):
-        idx = np.flatnonzero(n.ravel() == 0)[0]
-        raise ValueError(f"trials must be >= 1, got trials=0 (at flat position {idx})")
-    too_many = x > n
-    if np.any(too_many):
-        idx = np.flatnonzero(too_many.ravel())[0]
-        raise ValueError(
-            f"successes must not exceed trials, got successes={x.ravel()[idx]} > trials={n.ravel()[idx]}"
-        )
-    return x, n
-
-
 def _as_output(arr: np.ndarray, scalar: bool):
     return float(arr) if scalar else arr
 
 
 def _is_scalar(*values) -> bool:
     return all(np.ndim(v) == 0 for v in values)
+
+
+def wilson_z(alpha: float) -> float:
+    """Two-sided Wilson critical value for miscoverage ``alpha``: Φ⁻¹(1 − α/2).
+
+    At α = 0.05 this returns the paper's rounded value :data:`WILSON_Z` = 1.95996 (Φ⁻¹(0.975) =
+    1.959964), so every 95 % Wilson interval in the package uses the paper's z.
+    """
+    alpha = check_alpha(alpha)
+    if alpha == 0.05:
+        return WILSON_Z
+    return float(_scipy_stats.norm.ppf(1 - alpha / 2))
 
 
 def wilson_interval(successes: ArrayLike, trials: ArrayLike, z: float = WILSON_Z) -> Interval:
@@ -145,7 +114,7 @@ def proportion_interval(
     successes, trials : array_like of int
         Counts x and n (n ≥ 1), broadcastable.
     method : str
-        ``"wilson"`` (this module, z = Φ⁻¹(1 − α/2)); ``"normal"``, ``"agresti_coull"``, ``"beta"``
+        ``"wilson"`` (this module, z = :func:`wilson_z` (α)); ``"normal"``, ``"agresti_coull"``, ``"beta"``
         (Clopper–Pearson), ``"jeffreys"``, ``"binom_test"`` (delegated to statsmodels
         ``proportion_confint``); ``"beta_binomial"`` (the time-uniform mixture confidence sequence
         of :func:`kintsugi_stats.sequences.beta_binomial_cs` evaluated at n).
@@ -159,17 +128,13 @@ def proportion_interval(
     Interval
         ``(lower, upper)``; floats for scalar input.
     """
-    if not 0 < alpha < 1:
-        raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
+    alpha = check_alpha(alpha)
     if method not in INTERVAL_METHODS:
         raise ValueError(f"unknown interval method {method!r}; choose one of {INTERVAL_METHODS}")
     scalar = _is_scalar(successes, trials)
     if method == "wilson":
-        z = float(_scipy_stats.norm.ppf(1 - alpha / 2))
-        return wilson_interval(successes, trials, z=z)
+        return wilson_interval(successes, trials, z=wilson_z(alpha))
     if method == "beta_binomial":
-        from kintsugi_stats.sequences import beta_binomial_cs
-
         cs = beta_binomial_cs(successes, trials, alpha=alpha, a=prior_a, b=prior_b)
         return Interval(_as_output(np.asarray(cs.lower), scalar), _as_output(np.asarray(cs.upper), scalar))
     from statsmodels.stats.proportion import proportion_confint
@@ -189,17 +154,12 @@ def status_from_bounds(lower: ArrayLike, upper: ArrayLike, tau: float) -> np.nda
     ndarray of str
         Same shape as the broadcast bounds.
     """
-    _check_tau(tau)
+    check_tau(tau)
     lower, upper = np.broadcast_arrays(np.asarray(lower, float), np.asarray(upper, float))
     out = np.full(lower.shape, STATUS_UNRESOLVED, dtype=object)
     out[lower >= tau] = STATUS_ABOVE
     out[upper < tau] = STATUS_BELOW
     return out.astype(str)
-
-
-def _check_tau(tau: float) -> None:
-    if not (np.ndim(tau) == 0 and 0 < float(tau) < 1):
-        raise ValueError(f"tau must be a threshold in (0, 1), got {tau!r}")
 
 
 def threshold_status(
@@ -208,7 +168,7 @@ def threshold_status(
     tau: float,
     method: str = "wilson",
     *,
-    z: float = WILSON_Z,
+    z: float | None = None,
     alpha: float = 0.05,
     prior_a: float = 1.0,
     prior_b: float = 1.0,
@@ -222,13 +182,14 @@ def threshold_status(
     tau : float
         Recoverability threshold in (0, 1).
     method : str
-        ``"wilson"`` uses the paper's interval with critical value ``z``; ``"beta_binomial"`` uses the
-        time-uniform mixture sequence at level ``alpha`` (valid under the anytime ladder); any other
-        :func:`proportion_interval` method is used at level ``alpha``.
-    z : float
-        Wilson critical value (only for ``"wilson"``).
+        ``"wilson"`` uses the paper's interval; ``"beta_binomial"`` uses the time-uniform mixture
+        sequence (valid under the anytime ladder); any other :func:`proportion_interval` method.
+        Every method works at level ``alpha``.
+    z : float, optional
+        Wilson only: an explicit critical value instead of :func:`wilson_z` (``alpha``). Giving both
+        ``z`` and a different ``alpha`` raises ``ValueError``.
     alpha : float
-        Miscoverage level for the non-Wilson methods.
+        Miscoverage level of every method (Wilson: z = Φ⁻¹(1 − α/2), the paper's 1.95996 at 0.05).
     prior_a, prior_b : float
         Beta mixing prior for ``"beta_binomial"``.
 
@@ -237,10 +198,18 @@ def threshold_status(
     ndarray of str or str
         A string for scalar input, otherwise an array of the broadcast shape.
     """
-    _check_tau(tau)
+    check_tau(tau)
+    alpha = check_alpha(alpha)
     if method == "wilson":
-        lower, upper = wilson_interval(successes, trials, z=z)
+        implied = wilson_z(alpha)
+        if z is not None and alpha != 0.05 and abs(z - implied) > 1e-4:
+            raise ValueError(
+                f"threshold_status got z={z!r} and alpha={alpha!r}, which implies z={implied:.5f}; give one of them"
+            )
+        lower, upper = wilson_interval(successes, trials, z=implied if z is None else z)
     else:
+        if z is not None:
+            raise ValueError(f"z applies to method='wilson' only; method={method!r} uses alpha")
         lower, upper = proportion_interval(
             successes, trials, method=method, alpha=alpha, prior_a=prior_a, prior_b=prior_b
         )

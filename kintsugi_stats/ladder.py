@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_stats.intervals import threshold_status
+from kintsugi_stats.validation import check_ladder_budgets
 
 LADDER_RULES = ("batch", "per_slot", "anytime", "frontier")
 DEFAULT_BATCH_KEY = ("reset_id", "checkpoint_index")
@@ -34,10 +35,7 @@ UNMEASURED = "unmeasured"
 
 
 def _check_budgets(budgets: Sequence[int]) -> tuple[int, ...]:
-    values = tuple(budgets)
-    if not values or any(int(b) != b or b < 1 for b in values) or list(values) != sorted(set(values)):
-        raise ValueError(f"budgets must be strictly increasing positive integers, got {values!r}")
-    return tuple(int(b) for b in values)
+    return check_ladder_budgets(budgets)
 
 
 def _check_counts(counts: pd.DataFrame, budgets: tuple[int, ...], batch_key: tuple[str, ...]) -> None:

@@ -15,12 +15,18 @@ in Sec. III-B). Two constructions, both in numpy/scipy:
 * :func:`betting_cs` — Waudby-Smith & Ramdas (2023, JRSSB 86(1)) hedged-capital CS with predictable
   plug-in bets, for any [0, 1]-bounded outcome.
 
-:func:`adaptive_coverage_simulation` measures what the paper warns about: Wilson intervals peeked at the
-5/15/30 ladder lose their nominal coverage, while both sequences keep it.
+:func:`kintsugi_stats.coverage.adaptive_coverage_simulation` measures what the paper warns about: Wilson
+intervals peeked at the 5/15/30 ladder lose their nominal coverage, while both sequences keep it.
+
+A running intersection can become empty: with probability ≤ α for i.i.d. trials, or because the trials are
+not i.i.d. (40 successes then 400 failures). The bounds are then held at the last non-empty ones, every
+held element is flagged in ``ConfidenceSequence.contradicted`` and an :class:`EmptyIntersectionWarning`
+is issued — a held bound is not a confidence statement about p.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,7 +35,21 @@ from numpy.typing import ArrayLike
 from scipy.optimize import brentq
 from scipy.special import betaln, expit, logit
 
-from kintsugi_stats.intervals import WILSON_Z, validate_counts, wilson_interval
+from kintsugi_stats.validation import check_alpha, validate_counts
+
+__all__ = [
+    "ConfidenceSequence",
+    "EmptyIntersectionWarning",
+    "log_mixture_martingale",
+    "beta_binomial_cs",
+    "running_beta_binomial_cs",
+    "hedged_log_capital",
+    "betting_cs",
+]
+
+
+class EmptyIntersectionWarning(UserWarning):
+    """A running intersection of confidence bounds became empty: the outcomes contradict a constant p."""
 
 
 @dataclass(frozen=True)
@@ -47,6 +67,9 @@ class ConfidenceSequence:
         Miscoverage level; the bounds hold for all n simultaneously with probability ≥ 1 − α.
     method : str
         ``"beta_binomial"`` or ``"betting"``.
+    contradicted : ndarray of bool or None
+        Running intersections only: True where the intersection of all bounds so far is empty and the
+        last non-empty bounds are held. None for bounds at given counts (no intersection taken).
     """
 
     lower: np.ndarray
@@ -54,6 +77,12 @@ class ConfidenceSequence:
     n: np.ndarray
     alpha: float
     method: str
+    contradicted: np.ndarray | None = None
+
+    @property
+    def any_contradicted(self) -> bool:
+        """True if any running intersection became empty."""
+        return bool(self.contradicted is not None and np.any(self.contradicted))
 
     def contains(self, p: float) -> np.ndarray:
         """Boolean array: does each bound contain ``p``?"""
@@ -61,8 +90,22 @@ class ConfidenceSequence:
 
 
 def _check_alpha(alpha: float) -> None:
-    if not 0 < alpha < 1:
-        raise ValueError(f"alpha must be in (0, 1), got {alpha!r}")
+    check_alpha(alpha)
+
+
+def _warn_contradicted(contradicted: np.ndarray, method: str) -> None:
+    """Warn once if any running intersection (last axis = time) became empty."""
+    empty_rows = np.atleast_2d(contradicted)
+    hit = empty_rows.any(axis=-1)
+    if hit.any():
+        first_trial = int(np.argmax(empty_rows[hit], axis=-1).min()) + 1
+        warnings.warn(
+            f"{method}: the running intersection is empty from trial {first_trial} on in {int(hit.sum())} "
+            "sequence(s); the outcomes contradict a constant success probability. The last non-empty bounds "
+            "are held and flagged in .contradicted",
+            EmptyIntersectionWarning,
+            stacklevel=3,
+        )
 
 
 def _check_prior(a: float, b: float) -> None:
@@ -199,7 +242,8 @@ def running_beta_binomial_cs(
     ConfidenceSequence
         ``lower``/``upper`` of the outcomes' shape: element t bounds p after t + 1 trials, intersected
         with all earlier bounds (still a valid CS, never wider). If the intersection becomes empty
-        (the data contradict a constant p), the last non-empty bounds are held.
+        (the data contradict a constant p), the last non-empty bounds are held, ``contradicted`` is True
+        there and an :class:`EmptyIntersectionWarning` is issued.
     """
     x = _check_outcomes(outcomes, binary=True)
     k = np.cumsum(x, axis=-1).astype(np.int64)
@@ -213,7 +257,11 @@ def running_beta_binomial_cs(
     last = nonempty.sum(axis=-1, keepdims=True) - 1  # the first bound is never empty (it contains p̂)
     lower = np.where(nonempty, lower, np.take_along_axis(lower, last, axis=-1))
     upper = np.where(nonempty, upper, np.take_along_axis(upper, last, axis=-1))
-    return ConfidenceSequence(lower=lower, upper=upper, n=np.array(n), alpha=alpha, method="beta_binomial")
+    contradicted = ~nonempty
+    _warn_contradicted(contradicted, "running_beta_binomial_cs")
+    return ConfidenceSequence(
+        lower=lower, upper=upper, n=np.array(n), alpha=alpha, method="beta_binomial", contradicted=contradicted
+    )
 
 
 def _predictable_plugin_bets(x: np.ndarray, alpha: float) -> np.ndarray:
@@ -307,8 +355,9 @@ def betting_cs(
     The CS {m : K_t(m) < 1/α} is evaluated on the grid and reported conservatively: the lower bound is
     the grid point just below the smallest retained m (0 if that is the first grid point), the upper
     bound the point just above the largest retained m (1 if the last), so grid resolution never makes
-    the sequence narrower than the continuous one. If no grid point is retained at some prefix (not seen
-    in practice), the bound collapses to the last retained interval of the running intersection.
+    the sequence narrower than the continuous one. If no grid point is retained at some prefix (the
+    outcomes contradict a constant mean), the last retained interval is held, flagged in
+    ``contradicted``, and an :class:`EmptyIntersectionWarning` is issued.
     """
     if grid_size < 2:
         raise ValueError(f"grid_size must be >= 2, got {grid_size!r}")
@@ -327,114 +376,20 @@ def betting_cs(
         lower = pd.DataFrame(np.atleast_2d(lower).T).ffill().to_numpy().T.reshape(lower.shape)
         upper = pd.DataFrame(np.atleast_2d(upper).T).ffill().to_numpy().T.reshape(upper.shape)
     n = np.broadcast_to(np.arange(1, x.shape[-1] + 1), x.shape)
-    return ConfidenceSequence(lower=lower, upper=upper, n=np.array(n), alpha=alpha, method="betting")
+    contradicted = ~any_kept
+    _warn_contradicted(contradicted, "betting_cs")
+    return ConfidenceSequence(
+        lower=lower, upper=upper, n=np.array(n), alpha=alpha, method="betting", contradicted=contradicted
+    )
 
 
-def adaptive_coverage_simulation(
-    p_values: ArrayLike = (0.02, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.7, 0.9),
-    n_replicates: int = 4000,
-    budgets: tuple[int, ...] = (5, 15, 30),
-    tau: float = 0.2,
-    alpha: float = 0.05,
-    z: float = WILSON_Z,
-    seed: int = 20260101,
-    truncation: float = 0.5,
-) -> pd.DataFrame:
-    """Coverage of Wilson intervals and confidence sequences under adaptive stopping.
+def __getattr__(name: str):
+    # The coverage simulation moved to kintsugi_stats.coverage (it needs the Wilson interval, which needs
+    # this module); resolved lazily so old imports keep working without an import cycle.
+    if name == "adaptive_coverage_simulation":
+        from kintsugi_stats.coverage import adaptive_coverage_simulation
 
-    For each true p, simulate ``n_replicates`` independent states with ``budgets[-1]`` Bernoulli(p)
-    continuations each, and stop each state by a threshold rule on τ:
-
-    * ``"wilson_ladder"``: the paper's ladder — look at the Wilson interval after ``budgets[0]``,
-      ``budgets[1]``, ... trials and stop at the first look where the status is not "unresolved";
-    * ``"beta_binomial_cs"`` / ``"betting_cs"``: the anytime ladder — look after *every* trial and stop
-      as soon as the sequence (running intersection) excludes τ.
-
-    Parameters
-    ----------
-    p_values : array_like of float
-        True recoverabilities in (0, 1).
-    n_replicates : int
-        Simulated states per p.
-    budgets : tuple of int
-        The Wilson ladder's looks (total trials); the last is every method's maximum.
-    tau, alpha, z : float
-        Threshold, CS miscoverage level, Wilson critical value.
-    seed : int
-        Seed of the :class:`numpy.random.SeedSequence`; one child stream per p.
-    truncation : float
-        Bet truncation of the betting CS.
-
-    Returns
-    -------
-    DataFrame
-        One row per (p, method): ``p``, ``method``, ``coverage_at_stop`` (the bound reported when the
-        state stops contains p), ``uniform_coverage`` (every bound looked at, up to the last budget,
-        contains p), ``mean_trials`` (trials used at stopping), ``n_replicates``, ``seed``.
-
-    Notes
-    -----
-    A sequence bound excludes p exactly when the sequence's test martingale at p has crossed 1/α, so
-    coverage of the sequences is evaluated at p itself (no grid): M_n(p) for the mixture,
-    K_t(p) from :func:`hedged_log_capital` for betting. Stopping uses the same martingales at τ.
-    """
-    p_values = np.atleast_1d(np.asarray(p_values, dtype=float))
-    if np.any((p_values <= 0) | (p_values >= 1)):
-        raise ValueError("p_values must lie strictly inside (0, 1)")
-    budgets = tuple(int(b) for b in budgets)
-    if not budgets or any(b < 1 for b in budgets) or list(budgets) != sorted(set(budgets)):
-        raise ValueError(f"budgets must be strictly increasing positive integers, got {budgets!r}")
-    if n_replicates < 1:
-        raise ValueError(f"n_replicates must be >= 1, got {n_replicates!r}")
-    n_max = budgets[-1]
-    log_threshold = np.log(1 / alpha)
-    looks = np.asarray(budgets) - 1
-    streams = np.random.SeedSequence(seed).spawn(len(p_values))
-    rows = []
-    for p, stream in zip(p_values, streams):
-        rng = np.random.default_rng(stream)
-        x = (rng.random((n_replicates, n_max)) < p).astype(np.int64)
-        k = np.cumsum(x, axis=1)
-        n = np.broadcast_to(np.arange(1, n_max + 1), k.shape)
-
-        # Wilson ladder: bounds at the looks only.
-        lo, up = wilson_interval(k[:, looks], n[:, looks], z=z)
-        resolved = (up < tau) | (lo >= tau)
-        resolved[:, -1] = True
-        stop = np.argmax(resolved, axis=1)
-        covered = (lo <= p) & (p <= up)
-        rows.append(
-            _coverage_row(p, "wilson_ladder", covered[np.arange(n_replicates), stop], covered.all(axis=1),
-                          np.asarray(budgets)[stop])
-        )
-
-        # Sequences: excluded-at-time-t indicators at p and at τ, every trial a look.
-        bb_excl_p = log_mixture_martingale(k, n, p) >= log_threshold
-        bb_excl_tau = log_mixture_martingale(k, n, tau) >= log_threshold
-        capital = hedged_log_capital(x, np.array([p, tau]), alpha=alpha, truncation=truncation)
-        for method, excl_p, excl_tau in (
-            ("beta_binomial_cs", bb_excl_p, bb_excl_tau),
-            ("betting_cs", capital[..., 0] >= log_threshold, capital[..., 1] >= log_threshold),
-        ):
-            ever_excl_p = np.logical_or.accumulate(excl_p, axis=1)  # running intersection
-            stop_flags = excl_tau.copy()
-            stop_flags[:, -1] = True
-            stop = np.argmax(stop_flags, axis=1)
-            rows.append(
-                _coverage_row(p, method, ~ever_excl_p[np.arange(n_replicates), stop], ~ever_excl_p[:, -1],
-                              stop + 1)
-            )
-    out = pd.DataFrame(rows)
-    out["n_replicates"] = n_replicates
-    out["seed"] = seed
-    return out
+        return adaptive_coverage_simulation
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def _coverage_row(p: float, method: str, covered_at_stop, covered_always, trials_used) -> dict:
-    return {
-        "p": float(p),
-        "method": method,
-        "coverage_at_stop": float(np.mean(covered_at_stop)),
-        "uniform_coverage": float(np.mean(covered_always)),
-        "mean_trials": float(np.mean(trials_used)),
-    }

@@ -142,8 +142,38 @@ def test_pairwise_agreement_builds_all_pairs_on_shared_states():
         pairwise_teacher_agreement(table[table["expert_id"] == "42"], rng=0)
 
 
-def test_paper_reference_values_are_labelled_not_computed():
-    # Printed beside our estimates in reports; this checks the transcription of paper Sec. V-A.
-    assert PAPER_TEACHER_AGREEMENT["spearman"].tolist() == [0.693, 0.210, 0.103]
-    assert PAPER_TEACHER_AGREEMENT["agreement"].tolist() == [0.863, 0.789, 0.793]
-    assert PAPER_TEACHER_AGREEMENT["mad"].tolist() == [0.205, 0.366, 0.388]
+def test_paper_reference_values_live_in_paper_module_and_are_re_exported():
+    from kintsugi_stats import paper
+
+    # One source of truth (kintsugi_stats.paper, paper Sec. V-C); the old name is the same object.
+    assert PAPER_TEACHER_AGREEMENT is paper.TEACHER_AGREEMENT
+    assert paper.TEACHER_AGREEMENT["spearman"].tolist() == [0.693, 0.210, 0.103]
+
+
+def test_audit_totals_match_paper_module_counts():
+    from kintsugi_stats.paper import TEACHER_AUDIT
+
+    totals = expert_recovery_totals(audit_table()).set_index("expert_id")
+    reference = TEACHER_AUDIT.set_index("teacher")
+    for teacher in ("42", "1234", "2026"):
+        assert totals.loc[teacher, "successes"] == reference.loc[teacher, "recoveries"]
+        assert totals.loc[teacher, "trials"] == reference.loc[teacher, "attempts"]
+
+
+def test_constant_rater_kappa_warns_and_is_noted():
+    from kintsugi_stats.agreement import DegenerateAgreementWarning
+
+    p_a = np.full(10, 0.9)  # expert a: every state above tau
+    p_b = np.linspace(0.0, 0.9, 10)
+    with pytest.warns(DegenerateAgreementWarning, match="0 by construction"):
+        result = teacher_agreement(p_a, p_b, tau=0.2, n_resamples=200, rng=0)
+    # Chance agreement = rate_b when rater a is constant, so kappa = (rate_b − rate_b)/(1 − rate_b) = 0.
+    assert result.kappa == pytest.approx(0.0)
+    notes = result.table.set_index("metric")["note"]
+    assert "0 by construction" in notes["kappa"] and "undefined" in notes["spearman"] and notes["mad"] == ""
+    with pytest.warns(DegenerateAgreementWarning, match="both experts put every state on one side"):
+        both = teacher_agreement(p_a, np.full(10, 0.5), tau=0.2, n_resamples=200, rng=0)
+    assert np.isnan(both.kappa)
+    for tau in (0.0, 1.0, np.float64(1.2)):
+        with pytest.raises(ValueError, match="tau must lie strictly between 0 and 1"):
+            teacher_agreement(p_a, p_b, tau=tau, rng=0)

@@ -10,31 +10,35 @@ from scipy import stats
 from kintsugi_stats import hierarchical_bootstrap, state_bootstrap_ci
 
 
-def _bin_counts(total: int, p: float, n_states: int, rng: np.random.Generator) -> np.ndarray:
-    """Per-state successes out of 5, Binomial(5, p), conditioned (by rejection) on the bin total."""
-    while True:
-        counts = rng.binomial(5, p, size=n_states)
-        if counts.sum() == total:
-            return counts
+from kintsugi_stats.paper import PROTOCOL_G_BINS, PROTOCOL_G_TEACHER
 
 
-def protocol_g_table(seed: int = 0) -> pd.DataFrame:
-    """Synthetic 90-state x 5-attempt table with the paper's Protocol G bin totals.
-
-    Bin totals from DESIGN.md §5 / paper Sec. V-B: hard 60/150, medium 103/150, easy 147/150
-    (30 states each). Within a bin every state shares the bin's rate, so the spread between states
-    is binomial noise plus the between-bin spread; the paper does not report within-bin dispersion.
-    """
-    rng = np.random.default_rng(seed)
-    counts = np.concatenate(
-        [_bin_counts(60, 60 / 150, 30, rng), _bin_counts(103, 103 / 150, 30, rng), _bin_counts(147, 147 / 150, 30, rng)]
-    )
+def _table_from_counts(counts) -> pd.DataFrame:
     rows = [
         {"state_id": f"g{state:03d}", "attempt_index": attempt, "success": attempt < k}
         for state, k in enumerate(counts)
         for attempt in range(5)
     ]
     return pd.DataFrame(rows)
+
+
+def _spread_counts(total: int, n_states: int, rng: np.random.Generator) -> np.ndarray:
+    """Per-state successes out of 5 summing exactly to ``total``: a random allocation of the successes."""
+    slots = rng.permutation(np.repeat(np.arange(n_states), 5))[:total]
+    return np.bincount(slots, minlength=n_states)
+
+
+def protocol_g_table(seed: int = 0) -> pd.DataFrame:
+    """90-state x 5-attempt table with the paper's Protocol G bin totals (paper Sec. V-D).
+
+    The bin totals (hard 60/150, medium 103/150, easy 147/150, 30 states each) come from
+    ``kintsugi_stats.paper.PROTOCOL_G_BINS``; the successes of a bin are allocated to its states'
+    attempt slots uniformly at random (the paper does not report per-state counts), so the totals hold
+    by construction, not by rejection sampling.
+    """
+    rng = np.random.default_rng(seed)
+    counts = np.concatenate([_spread_counts(int(k), 30, rng) for k in PROTOCOL_G_BINS["successes"]])
+    return _table_from_counts(counts)
 
 
 def crossed_table(n_seeds=4, n_states=30, attempts=3, seed=1) -> pd.DataFrame:
@@ -50,21 +54,34 @@ def crossed_table(n_seeds=4, n_states=30, attempts=3, seed=1) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def test_protocol_g_point_estimate_and_ci_width_match_paper():
-    table = protocol_g_table()
-    result = state_bootstrap_ci(table, rng=2026)
-    # 310/450 = 68.89 % (paper Sec. V-B, DESIGN.md §5).
-    assert table["success"].sum() == 310
-    assert result.estimate == pytest.approx(310 / 450)
-    assert round(100 * result.estimate, 2) == 68.89
+def _closed_form_se(counts) -> float:
+    """Exact SE of the state-bootstrap mean for equal attempts: sqrt(population variance of r_j / k)."""
+    rates = np.asarray(counts) / 5.0
+    return float(np.sqrt(rates.var(ddof=0) / rates.size))
+
+
+def test_protocol_g_interval_brackets_the_papers_width():
+    # Independent bracket for the paper's state-bootstrap interval (62.22–75.33 %, 310/450): among all
+    # per-state counts consistent with the bin totals, the least dispersed allocation gives the narrowest
+    # state-level interval and the most dispersed (states at 0/5 or 5/5) the widest. The paper's width must
+    # lie between them, and our bootstrap of each allocation must match its closed-form SE.
+    least = [2] * 30 + [4] * 13 + [3] * 17 + [5] * 27 + [4] * 3  # 60, 103, 147 successes
+    most = [5] * 12 + [0] * 18 + [5] * 20 + [3] + [0] * 9 + [5] * 29 + [2]
+    assert sum(least[:30]) == sum(most[:30]) == 60 and sum(least) == sum(most) == PROTOCOL_G_TEACHER["successes"]
+    widths = []
+    for counts in (least, most):
+        result = state_bootstrap_ci(_table_from_counts(counts), n_resamples=20_000, rng=2026)
+        assert result.estimate == pytest.approx(310 / 450)
+        assert result.standard_error == pytest.approx(_closed_form_se(counts), rel=0.03)
+        widths.append(100 * (result.upper - result.lower))
+    paper_width = PROTOCOL_G_TEACHER["ci_high_pct"] - PROTOCOL_G_TEACHER["ci_low_pct"]
+    assert widths[0] < paper_width < widths[1]
+    # A random allocation lands inside the bracket too, and the point estimate is the paper's 68.89 %.
+    result = state_bootstrap_ci(protocol_g_table(), rng=2026)
+    assert round(100 * result.estimate, 2) == PROTOCOL_G_TEACHER["pct"]
+    assert widths[0] - 0.5 < 100 * (result.upper - result.lower) < widths[1] + 0.5
     assert result.n_clusters == 90 and result.n_resamples == 10_000 and result.seed == 2026
-    # Paper: state bootstrap 62.22–75.33 % (width 13.11 pp). Our synthetic table lacks the
-    # unreported within-bin spread of true p, so it is a bit narrower (~12 pp); tolerance
-    # ±2.5 pp on the width and ±2.5 pp on each endpoint.
-    width_pp = 100 * (result.upper - result.lower)
-    assert abs(width_pp - (75.33 - 62.22)) < 2.5
-    assert abs(100 * result.lower - 62.22) < 2.5
-    assert abs(100 * result.upper - 75.33) < 2.5
+    assert result.unit == "state_id" and result.estimand == "state_mean" and result.trials_vary is False
 
 
 def test_state_bootstrap_agrees_with_scipy_on_cluster_level_statistic():
@@ -196,3 +213,78 @@ def test_hierarchical_seed_mean_weights_each_seed_equally():
         hierarchical_bootstrap(table, statistic="median", rng=0)
     with pytest.raises(KeyError, match="training_seed"):
         hierarchical_bootstrap(table.drop(columns="training_seed"), rng=0)
+
+
+def _ladder_table() -> pd.DataFrame:
+    # Three states with 5, 15 and 30 trials (hand-made): 4/5, 6/15, 3/30.
+    rows = []
+    for state, (k, n) in enumerate(((4, 5), (6, 15), (3, 30))):
+        rows += [{"state_id": f"s{state}", "source_episode_id": "e0" if state < 2 else "e1", "trial_index": t,
+                  "success": t < k} for t in range(n)]
+    return pd.DataFrame(rows)
+
+
+def test_estimands_under_unequal_trials_against_hand_computation():
+    table = _ladder_table()
+    state_mean = state_bootstrap_ci(table, n_resamples=200, rng=0)
+    pooled = state_bootstrap_ci(table, n_resamples=200, rng=0, estimand="pooled")
+    first = state_bootstrap_ci(table, n_resamples=200, rng=0, estimand="first_stage", first_trials=5)
+    assert state_mean.estimand == "state_mean" and state_mean.trials_vary is True
+    assert state_mean.estimate == pytest.approx((0.8 + 0.4 + 0.1) / 3)  # equal weight per state
+    assert pooled.estimate == pytest.approx(13 / 50)  # attempt-weighted
+    # First 5 trials of each state in trial_index order: 4/5, 5/5, 3/5.
+    assert first.estimate == pytest.approx((0.8 + 1.0 + 0.6) / 3) and first.estimand == "first_stage"
+    assert "state_id" in state_mean.label and "state_mean" in state_mean.label
+    with pytest.raises(ValueError, match="needs first_trials"):
+        state_bootstrap_ci(table, estimand="first_stage", rng=0)
+    with pytest.raises(ValueError, match=r"needs 10 trials of every state; states \['s0'\]"):
+        state_bootstrap_ci(table, estimand="first_stage", first_trials=10, rng=0)
+    with pytest.raises(ValueError, match="first_trials applies to estimand='first_stage' only"):
+        state_bootstrap_ci(table, first_trials=5, rng=0)
+    with pytest.raises(ValueError, match="estimand must be one of"):
+        state_bootstrap_ci(table, estimand="median", rng=0)
+
+
+def test_episode_unit_keeps_episodes_together_and_labels_the_unit():
+    # 6 episodes of 4 checkpoints: within an episode every checkpoint has the same rate, so resampling
+    # checkpoints as if independent understates the SE by sqrt(4) against the episode bootstrap, whose
+    # exact SE is sqrt(population variance of the episode means / 6) (closed form, equal sizes).
+    episode_rate = np.array([0.0, 0.2, 0.4, 0.6, 0.8, 1.0])
+    rows = [{"source_episode_id": e, "state_id": f"e{e}c{c}", "success": a < 5 * episode_rate[e]}
+            for e in range(6) for c in range(4) for a in range(5)]
+    table = pd.DataFrame(rows)
+    by_episode = state_bootstrap_ci(table, cluster="source_episode_id", n_resamples=20_000, rng=4)
+    by_state = state_bootstrap_ci(table, n_resamples=20_000, rng=4)
+    assert by_episode.unit == "source_episode_id" and by_episode.n_clusters == 6 and by_episode.n_states == 24
+    assert by_state.unit == "state_id" and by_state.n_clusters == 24
+    assert by_episode.standard_error == pytest.approx(np.sqrt(episode_rate.var() / 6), rel=0.03)
+    assert by_episode.standard_error == pytest.approx(2 * by_state.standard_error, rel=0.05)
+    broken = table.assign(source_episode_id=np.where(table.index % 2 == 0, 0, 1))
+    with pytest.raises(ValueError, match="appear under several 'source_episode_id' values"):
+        state_bootstrap_ci(broken, cluster="source_episode_id", rng=0)
+
+
+def test_state_column_default_is_resolved_from_the_table():
+    eval_like = protocol_g_table().rename(columns={"state_id": "start_id"})
+    assert state_bootstrap_ci(eval_like, n_resamples=50, rng=0).unit == "start_id"
+    with pytest.raises(ValueError, match="has both"):
+        state_bootstrap_ci(eval_like.assign(state_id=eval_like["start_id"]), n_resamples=50, rng=0)
+    with pytest.raises(KeyError, match="neither state column"):
+        state_bootstrap_ci(eval_like.drop(columns="start_id"), n_resamples=50, rng=0)
+
+
+def test_hierarchical_bootstrap_reports_dropped_seeds_and_draws():
+    from kintsugi_stats.bootstrap import DroppedDrawsWarning
+
+    # Seed 2 was evaluated on one start only: resamples that do not draw it leave seed 2 out; with
+    # P(start s0 not drawn among 3) = (2/3)^3 = 0.296 such resamples are common (closed form).
+    rows = [{"training_seed": 1, "start_id": f"s{j}", "success": j % 2} for j in range(3) for _ in range(2)]
+    rows += [{"training_seed": 2, "start_id": "s0", "success": 1}]
+    with pytest.warns(DroppedDrawsWarning) as caught:
+        result = hierarchical_bootstrap(pd.DataFrame(rows), n_resamples=4_000, rng=1)
+    messages = " ".join(str(w.message) for w in caught)
+    assert "no attempts on the drawn 'start_id' units" in messages and "left out of the interval" in messages
+    assert result.unit == "training_seed x start_id" and result.estimand == "seed_mean"
+    # A draw is undefined when both drawn seeds are seed 2 (1/4) and s0 is not drawn ((2/3)^3).
+    expected = 0.25 * (2 / 3) ** 3
+    assert abs(result.n_dropped_draws / 4_000 - expected) < 4 * np.sqrt(expected * (1 - expected) / 4_000)

@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from scipy import stats
 from scipy.stats import norm
 
-from kintsugi_stats import non_inferiority, paired_difference, per_seed_rates
+from kintsugi_stats import DegenerateVarianceWarning, non_inferiority, paired_difference, per_seed_rates
+from kintsugi_stats.coverage import comparison_error_rates, simulate_eval_outcomes
 
 
 def eval_table(effects=None, n_seeds=3, n_states=40, attempts=5, seed=0, protocol="A"):
@@ -54,9 +56,60 @@ def test_per_seed_rates_keeps_protocols_apart():
     assert len(per_seed_rates(table).summary) == 4  # 2 protocols x 2 variants
 
 
-def test_gee_independence_matches_hand_sandwich():
+def _seed_rates(table, variant):
+    return table[table.variant == variant].groupby("training_seed")["success"].mean().to_numpy()
+
+
+def test_primary_is_welch_t_on_seed_rates_against_hand_formula():
     table = eval_table(seed=1)
-    result = paired_difference(table, "V2", "V3", cov_struct="independence", n_resamples=500, rng=1)
+    result = paired_difference(table, "V2", "V3", secondary=())
+    r_a, r_b = _seed_rates(table, "V2"), _seed_rates(table, "V3")
+    # Welch (1947): se² = s_a²/n_a + s_b²/n_b, df = se⁴ / Σ (s²/n)² / (n − 1); t quantile from scipy.
+    v_a, v_b = r_a.var(ddof=1) / 3, r_b.var(ddof=1) / 3
+    se = np.sqrt(v_a + v_b)
+    df = (v_a + v_b) ** 2 / (v_a**2 / 2 + v_b**2 / 2)
+    d = r_b.mean() - r_a.mean()
+    half = stats.t.ppf(0.975, df) * se
+    assert result.method == "welch_t" and result.df == pytest.approx(df) and result.se == pytest.approx(se)
+    assert (result.lower, result.upper) == pytest.approx((d - half, d + half))
+    assert result.p_value == pytest.approx(2 * stats.t.sf(abs(d) / se, df))
+    assert result.sd_seed_a == pytest.approx(r_a.std(ddof=1)) and result.sd_seed_b == pytest.approx(r_b.std(ddof=1))
+    assert result.secondary.empty and result.draws.size == 0
+    frame = result.to_frame()
+    assert frame["role"].tolist() == ["primary"] and frame.loc[0, "method"] == "welch_t"
+    assert frame.loc[0, "difference_pp"] == pytest.approx(100 * d)
+
+
+def test_paired_by_label_is_paired_t():
+    table = eval_table(seed=2)
+    result = paired_difference(table, "V2", "V3", pairing="label", secondary=())
+    diffs = _seed_rates(table, "V3") - _seed_rates(table, "V2")  # seeds 0, 1, 2 paired by label
+    se = diffs.std(ddof=1) / np.sqrt(3)
+    half = stats.t.ppf(0.975, 2) * se
+    assert result.method == "paired_t" and result.df == 2
+    assert (result.lower, result.upper) == pytest.approx((diffs.mean() - half, diffs.mean() + half))
+    relabelled = table.assign(training_seed=np.where(table.variant == "V3", table.training_seed + 10, table.training_seed))
+    with pytest.raises(ValueError, match="same training_seed labels in both arms"):
+        paired_difference(relabelled, "V2", "V3", pairing="label", secondary=())
+
+
+def test_small_seed_comparison_holds_its_level_and_has_power():
+    # Reduced version of benchmarks/bench_coverage.py: 3 seeds per arm, 90 shared starts x 5 attempts,
+    # seed effect SD 0.05 (COMPARISON_MODEL). Level: false rejections <= alpha + 2 MC SE; power > 0 at 0.15.
+    rates = comparison_error_rates(sigma_seeds=(0.05,), n_replicates=150, secondary=(), seed=7)
+    by_metric = rates.set_index("metric")
+    null = by_metric.loc["false_rejection_rate"]
+    assert null["n_replicates"] == 150 and null["method"] == "welch_t"
+    assert null["rate"] <= 0.05 + 2 * np.sqrt(0.05 * 0.95 / 150)
+    assert by_metric.loc["power", "rate"] > 0.2
+    claims = by_metric.loc["false_claim_rate"]
+    assert claims["rate"] <= 0.05 + 2 * np.sqrt(0.05 * 0.95 / 150)
+    assert (rates["verdict"].isin(["holds", ""])).all()
+
+
+def test_gee_secondary_matches_hand_sandwich():
+    table = eval_table(seed=1)
+    result = paired_difference(table, "V2", "V3", cov_struct="independence", secondary=("gee",))
     a, b = table[table.variant == "V2"], table[table.variant == "V3"]
     p_a, p_b = a.success.mean(), b.success.mean()
     # Independence GEE with an arm indicator: estimate = difference of pooled means; robust SE =
@@ -64,45 +117,18 @@ def test_gee_independence_matches_hand_sandwich():
     u_a = (a.success - p_a).groupby(a.start_id).sum() / len(a)
     u_b = (b.success - p_b).groupby(b.start_id).sum() / len(b)
     hand_se = np.sqrt(((u_b - u_a) ** 2).sum())
-    assert result.gee_difference == pytest.approx(p_b - p_a, abs=1e-9)
-    assert result.gee_se == pytest.approx(hand_se, rel=1e-6)
-    assert result.gee_lower == pytest.approx(p_b - p_a - norm.ppf(0.975) * hand_se, rel=1e-6)
-    # Balanced design: seed-mean and pooled point estimates coincide with the raw difference.
-    assert result.difference == pytest.approx(p_b - p_a)
-    assert result.difference_pp == pytest.approx(100 * (p_b - p_a))
+    gee = result.secondary.set_index("method").loc["gee"]
+    assert gee["difference"] == pytest.approx(p_b - p_a, abs=1e-9)
+    assert gee["se"] == pytest.approx(hand_se, rel=1e-6)
+    assert gee["lower"] == pytest.approx(p_b - p_a - norm.ppf(0.975) * hand_se, rel=1e-6)
+    assert "no seed-to-seed variation" in gee["assumption"]
+    frame = result.to_frame()
+    assert frame["role"].tolist() == ["primary", "secondary"] and frame.loc[1, "method"] == "gee"
 
 
-def test_gee_exchangeable_is_close_to_independence():
-    table = eval_table(seed=2)
-    exch = paired_difference(table, "V2", "V3", n_resamples=200, rng=2)
-    indep = paired_difference(table, "V2", "V3", cov_struct="independence", n_resamples=200, rng=2)
-    assert exch.cov_struct == "exchangeable"
-    assert exch.gee_difference == pytest.approx(indep.gee_difference, abs=0.01)
-    assert exch.gee_se == pytest.approx(indep.gee_se, rel=0.2)
-
-
-def test_hierarchical_ci_widens_with_seed_spread_and_covers_truth():
-    # Large between-seed spread for V3 inflates the bootstrap CI; the GEE (start clusters only)
-    # does not see it.
-    table = eval_table(seed=3)
-    noisy = table.copy()
-    v3 = noisy.variant == "V3"
-    rng = np.random.default_rng(0)
-    for training_seed, shift in zip(range(3), (-0.25, 0.0, 0.25)):
-        rows = v3 & (noisy.training_seed == training_seed)
-        noisy.loc[rows, "success"] = rng.random(rows.sum()) < np.clip(0.4 + shift, 0, 1)
-    calm = paired_difference(table, "V2", "V3", n_resamples=4_000, rng=5)
-    wild = paired_difference(noisy, "V2", "V3", n_resamples=4_000, rng=5)
-    assert (wild.upper - wild.lower) > 1.5 * (calm.upper - calm.lower)
-    assert calm.lower < calm.difference < calm.upper
-    frame = calm.to_frame()
-    assert frame["method"].tolist() == ["hierarchical_bootstrap", "gee"]
-    assert frame.loc[0, "difference_pp"] == pytest.approx(100 * calm.difference)
-
-
-def test_hierarchical_ci_matches_loop_reference():
+def test_hierarchical_secondary_matches_loop_reference():
     table = eval_table(n_seeds=3, n_states=15, attempts=2, seed=6)
-    result = paired_difference(table, "V2", "V3", n_resamples=10_000, rng=6)
+    result = paired_difference(table, "V2", "V3", secondary=("hierarchical_bootstrap",), n_resamples=10_000, rng=6)
     rng = np.random.default_rng(60)
     states = np.unique(table.start_id)
     cell = {k: g.success.to_numpy(float) for k, g in table.groupby(["variant", "training_seed", "start_id"])}
@@ -114,47 +140,79 @@ def test_hierarchical_ci_matches_loop_reference():
             seeds = rng.choice(3, 3)
             rates[variant] = np.mean([np.concatenate([cell[(variant, s, j)] for j in drawn_states]).mean() for s in seeds])
         draws.append(rates["V3"] - rates["V2"])
-    assert result.lower == pytest.approx(np.quantile(draws, 0.025), abs=0.02)
-    assert result.upper == pytest.approx(np.quantile(draws, 0.975), abs=0.02)
+    lower, upper = result.secondary_interval("hierarchical_bootstrap")
+    assert lower == pytest.approx(np.quantile(draws, 0.025), abs=0.02)
+    assert upper == pytest.approx(np.quantile(draws, 0.975), abs=0.02)
+    assert result.seed == 6 and result.draws.size == 10_000
+    with pytest.raises(KeyError, match="was not run"):
+        result.secondary_interval("gee")
 
 
 def test_pairing_drops_unshared_keys():
     table = eval_table(n_states=10, seed=7)
     extra = table[(table.variant == "V3") & (table.start_id == "s00")].assign(start_id="only_v3")
     reduced = table[~((table.variant == "V2") & (table.attempt_index == 4))]
-    result = paired_difference(pd.concat([reduced, extra]), "V2", "V3", pair_on=("start_id", "attempt_index"), n_resamples=100, rng=0)
+    result = paired_difference(pd.concat([reduced, extra]), "V2", "V3", pair_on=("start_id", "attempt_index"), secondary=())
     assert result.n_states == 10
     assert result.n_rows_a == result.n_rows_b == 3 * 10 * 4
     assert result.n_rows_dropped == len(extra) + 3 * 10  # V3 attempt 4 rows lose their partner
 
 
-def test_non_inferiority_gee_and_bootstrap():
+def test_non_inferiority_t_bound_and_secondary_methods():
     table = eval_table(effects={"V0": 0.0, "V3": -0.01}, seed=8, n_states=60)
-    gee = non_inferiority(table, "V0", "V3", margin=0.05, method="gee", n_resamples=200, rng=1)
-    reference = paired_difference(table, "V0", "V3", n_resamples=200, rng=1)
-    # One-sided 95 % bound: d − z_{0.95} se, z_{0.95} = 1.6449 (normal quantile).
-    assert gee.lower_bound == pytest.approx(reference.gee_difference - 1.6448536 * reference.gee_se, rel=1e-6)
-    assert gee.non_inferior == (gee.lower_bound > -0.05)
-    assert gee.p_value == pytest.approx(norm.sf((reference.gee_difference + 0.05) / reference.gee_se))
-    boot = non_inferiority(table, "V0", "V3", margin=0.05, n_resamples=4_000, rng=2)
-    assert boot.lower_bound == pytest.approx(np.quantile(paired_difference(table, "V0", "V3", n_resamples=4_000, rng=2).draws, 0.05))
-    assert boot.lower_bound_pp == pytest.approx(100 * boot.lower_bound)
-    # Same draws (same seed): the decision flips exactly where the margin passes −lower_bound.
-    assert boot.lower_bound < 0  # true difference −1 pp, 60 states: the bound lies below zero
-    wide = non_inferiority(table, "V0", "V3", margin=-boot.lower_bound + 0.005, n_resamples=4_000, rng=2)
-    tight = non_inferiority(table, "V0", "V3", margin=-boot.lower_bound - 0.005, n_resamples=4_000, rng=2)
+    primary = paired_difference(table, "V0", "V3", secondary=())
+    result = non_inferiority(table, "V0", "V3", margin=np.float64(0.05))  # NumPy-scalar margin accepted
+    # One-sided bound d − t_{0.95, df} se and p = P(T_df ≥ (d + margin)/se) (scipy t distribution).
+    assert result.method == "welch_t" and result.df == pytest.approx(primary.df)
+    assert result.lower_bound == pytest.approx(primary.difference - stats.t.ppf(0.95, primary.df) * primary.se)
+    assert result.p_value == pytest.approx(stats.t.sf((primary.difference + 0.05) / primary.se, primary.df))
+    assert result.non_inferior == (result.lower_bound > -0.05)
+    assert result.lower_bound_pp == pytest.approx(100 * result.lower_bound)
+    wide = non_inferiority(table, "V0", "V3", margin=-result.lower_bound + 0.005)
+    tight = non_inferiority(table, "V0", "V3", margin=-result.lower_bound - 0.005)
     assert wide.non_inferior and not tight.non_inferior
+    gee = non_inferiority(table, "V0", "V3", margin=0.05, method="gee")
+    reference = paired_difference(table, "V0", "V3", secondary=("gee",)).secondary.iloc[0]
+    assert gee.method == "gee"
+    assert gee.lower_bound == pytest.approx(reference["difference"] - 1.6448536 * reference["se"], rel=1e-6)
+    boot = non_inferiority(table, "V0", "V3", margin=0.05, method="bootstrap", n_resamples=2_000, rng=2)
+    draws = paired_difference(table, "V0", "V3", secondary=("hierarchical_bootstrap",), n_resamples=2_000, rng=2).draws
+    assert boot.method == "hierarchical_bootstrap" and boot.lower_bound == pytest.approx(np.quantile(draws, 0.05))
+
+
+def test_non_inferiority_at_0_and_100_percent_gives_a_decision_with_a_warning():
+    table = eval_table(n_states=20)
+    for value in (True, False):
+        table["success"] = value
+        with pytest.warns(DegenerateVarianceWarning, match="zero spread"):
+            result = non_inferiority(table, "V2", "V3", margin=0.05)
+        # Agresti–Caffo: p̃ = (x + 1)/(n + 2) per arm, se = sqrt(Σ p̃(1 − p̃)/(n + 2)); both arms identical.
+        n = 3 * 20 * 5
+        p_tilde = (n + 1) / (n + 2) if value else 1 / (n + 2)
+        se = np.sqrt(2 * p_tilde * (1 - p_tilde) / (n + 2))
+        assert result.method == "agresti_caffo_normal" and result.se == pytest.approx(se)
+        assert result.lower_bound == pytest.approx(-norm.ppf(0.95) * se)
+        assert result.non_inferior and np.isfinite(result.p_value)
+        assert result.p_value == pytest.approx(norm.sf(0.05 / se))
+
+
+def test_too_few_seeds_raise():
+    table = eval_table(n_seeds=1, n_states=5)
+    with pytest.raises(ValueError, match="at least 2 per arm"):
+        paired_difference(table, "V2", "V3", secondary=())
 
 
 @pytest.mark.parametrize(
     ("call", "error", "message"),
     [
-        (lambda t: paired_difference(t, "V2", "V9", rng=0), ValueError, "V9"),
-        (lambda t: paired_difference(t, "V2", "V2", rng=0), ValueError, "must differ"),
-        (lambda t: paired_difference(t.drop(columns="start_id"), "V2", "V3", rng=0), KeyError, "start_id"),
-        (lambda t: paired_difference(t, "V2", "V3", pair_on=("attempt_index",), rng=0), ValueError, "start_id"),
-        (lambda t: non_inferiority(t, "V2", "V3", margin=5, rng=0), ValueError, "0.05"),
-        (lambda t: non_inferiority(t, "V2", "V3", margin=0.05, method="z", rng=0), ValueError, "method"),
+        (lambda t: paired_difference(t, "V2", "V9"), ValueError, "V9"),
+        (lambda t: paired_difference(t, "V2", "V2"), ValueError, "must differ"),
+        (lambda t: paired_difference(t.drop(columns="start_id"), "V2", "V3"), KeyError, "start_id"),
+        (lambda t: paired_difference(t, "V2", "V3", pair_on=("attempt_index",)), ValueError, "start_id"),
+        (lambda t: paired_difference(t, "V2", "V3", pairing="seed"), ValueError, "pairing"),
+        (lambda t: paired_difference(t, "V2", "V3", secondary=("mixed",)), ValueError, "secondary method"),
+        (lambda t: non_inferiority(t, "V2", "V3", margin=5), ValueError, "0.05"),
+        (lambda t: non_inferiority(t, "V2", "V3", margin=0.05, method="z"), ValueError, "method"),
         (lambda t: per_seed_rates(t.assign(success=np.where(t.index == 2, np.nan, 1.0))), ValueError, "success"),
     ],
 )
@@ -166,12 +224,21 @@ def test_bad_input_raises_naming_the_problem(call, error, message):
 def test_mixed_protocols_refuse_to_pool():
     table = pd.concat([eval_table(protocol="A", n_states=5), eval_table(protocol="B", n_states=5)])
     with pytest.raises(ValueError, match="protocol"):
-        paired_difference(table, "V2", "V3", n_resamples=10, rng=0)
+        paired_difference(table, "V2", "V3", secondary=())
 
 
 def test_gee_degenerate_arm_warns_and_returns_nan():
     table = eval_table(n_states=5)
     table.loc[table.variant == "V3", "success"] = True
     with pytest.warns(RuntimeWarning, match="rate 0 or 1"):
-        result = paired_difference(table, "V2", "V3", n_resamples=50, rng=0)
-    assert np.isnan(result.gee_difference) and np.isfinite(result.difference)
+        result = paired_difference(table, "V2", "V3", secondary=("gee",))
+    assert np.isnan(result.secondary.iloc[0]["difference"]) and np.isfinite(result.difference)
+
+
+def test_simulated_tables_follow_the_stated_model():
+    table = simulate_eval_outcomes(np.random.default_rng(3), 0.15, 0.0, n_seeds=2, n_states=400, attempts=5)
+    assert len(table) == 2 * 2 * 400 * 5
+    rates = table.groupby("variant")["success"].mean()
+    # No seed effect: arm b − arm a ≈ 0.15; binomial SE of the difference <= sqrt(2 · 0.25 / 4000) = 0.011.
+    assert rates["b"] - rates["a"] == pytest.approx(0.15, abs=0.04)
+    assert rates["a"] == pytest.approx(0.45, abs=0.04)  # E[U(0.3, 0.6)] = 0.45

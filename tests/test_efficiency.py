@@ -8,8 +8,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kintsugi_stats import BudgetNotReachedWarning, budget_to_reach, efficiency_ratio
-from kintsugi_stats.efficiency import _reach_rows
+from kintsugi_stats import BudgetCensoredWarning, BudgetNotReachedWarning, budget_to_reach, efficiency_ratio
+from kintsugi_stats.efficiency import _reach_rows, reach_status
+from kintsugi_stats.paper import EFFICIENCY_RQ
 
 # Curves built so linear interpolation reproduces the paper's Table (data efficiency):
 # demonstrations q = 34 %: uniform 1.333, targeted 0.925; frames q = 37 %: uniform 1.333, targeted 0.884.
@@ -24,11 +25,12 @@ def test_paper_r_q_arithmetic():
     demos = efficiency_ratio(BUDGETS, DEMOS_UNIFORM, BUDGETS, DEMOS_TARGETED, q=0.34)
     assert demos.budget_uniform == pytest.approx(1.333)
     assert demos.budget_targeted == pytest.approx(0.925)
-    assert round(demos.ratio, 2) == 1.44  # paper: 1.333 / 0.925 = 1.44
+    paper = EFFICIENCY_RQ.set_index("axis")
+    assert round(demos.ratio, 2) == paper.loc["demonstrations", "r_q"]  # paper: 1.333 / 0.925 = 1.44
     assert round(100 * demos.savings, 1) == 30.6  # paper Sec. V-E: "30.6 % fewer demonstrations"
     frames = efficiency_ratio(BUDGETS, FRAMES_UNIFORM, BUDGETS, FRAMES_TARGETED, q=0.37)
     assert frames.budget_targeted == pytest.approx(0.884)
-    assert round(frames.ratio, 2) == 1.51  # paper: 1.333 / 0.884 = 1.51
+    assert round(frames.ratio, 2) == paper.loc["frames", "r_q"]  # paper: 1.333 / 0.884 = 1.51
     assert round(100 * frames.savings, 1) == 33.7  # paper: "33.7 % fewer synchronized frame records"
     assert np.isnan(demos.lower) and demos.n_resamples == 0
 
@@ -37,11 +39,32 @@ def test_budget_to_reach_interpolation_cases():
     budgets = [1.0, 2.0, 4.0]
     assert budget_to_reach(budgets, [0.1, 0.3, 0.5], 0.2) == pytest.approx(1.5)  # midpoint, by hand
     assert budget_to_reach(budgets, [0.1, 0.3, 0.5], 0.3) == pytest.approx(2.0)  # reached exactly at a point
-    assert budget_to_reach(budgets, [0.4, 0.3, 0.5], 0.35) == pytest.approx(1.0)  # first point already ≥ q
     # Non-monotone curve: the infimum is the first crossing, 1 + (0.3-0.1)/(0.5-0.1) = 1.5.
     assert budget_to_reach(budgets, [0.1, 0.5, 0.2], 0.3) == pytest.approx(1.5)
     # Flat segment at the level: inf is the left end of the plateau.
     assert budget_to_reach(budgets, [0.1, 0.3, 0.3], 0.3) == pytest.approx(2.0)
+
+
+def test_left_censored_level_is_reported_as_censored_not_as_a_budget():
+    # The first point already reaches q: B(q) lies somewhere at or below budgets[0], so it is unknown.
+    with pytest.warns(BudgetCensoredWarning, match="left-censored"):
+        assert np.isnan(budget_to_reach([1.0, 2.0, 4.0], [0.4, 0.3, 0.5], 0.35))
+    with pytest.raises(ValueError, match="left-censored"):
+        budget_to_reach([1.0, 2.0, 4.0], [0.4, 0.3, 0.5], 0.35, on_unreached="raise")
+    assert reach_status([1.0, 2.0], [0.4, 0.5], 0.35) == "left_censored"
+    assert reach_status([1.0, 2.0], [0.1, 0.5], 0.35) == "reached"
+    assert reach_status([1.0, 2.0], [0.1, 0.2], 0.35) == "not_reached"
+    with pytest.warns(BudgetCensoredWarning):
+        result = efficiency_ratio([1.0, 2.0], [0.4, 0.5], [1.0, 2.0], [0.1, 0.5], q=0.35)
+    assert result.status_uniform == "left_censored" and result.status_targeted == "reached"
+    assert np.isnan(result.ratio)
+
+
+def test_zero_or_negative_budget_raises_instead_of_dividing_by_zero():
+    with pytest.raises(ValueError, match=r"must be finite and > 0; .*budgets\[0\] = 0.0"):
+        efficiency_ratio([0.0, 1.0], [0.1, 0.5], [0.0, 1.0], [0.3, 0.5], q=0.3)
+    with pytest.raises(ValueError, match="must be finite and > 0"):
+        budget_to_reach([-1.0, 1.0], [0.1, 0.5], 0.3)
 
 
 def test_unreached_level_warns_or_raises():
@@ -57,7 +80,7 @@ def test_unreached_level_warns_or_raises():
         ([1, 3, 2], [0.1, 0.2, 0.3], r"strictly increasing; budgets\[1\] = 3.0"),
         ([1, 1, 2], [0.1, 0.2, 0.3], "strictly increasing"),
         ([1, 2], [0.1, 0.2, 0.3], "equal length"),
-        ([1, 2, np.nan], [0.1, 0.2, 0.3], "budgets has non-finite"),
+        ([1, 2, np.nan], [0.1, 0.2, 0.3], r"budgets must be finite and > 0; .*budgets\[2\] = nan"),
         ([1, 2, 3], [0.1, np.inf, 0.3], "success has non-finite"),
     ],
 )
@@ -70,23 +93,27 @@ def test_vectorized_rows_equal_scalar_loop():
     rng = np.random.default_rng(0)
     budgets = np.array([0.5, 1.0, 1.5, 2.0])
     curves = rng.uniform(0, 0.6, size=(300, 4))
-    vector = _reach_rows(budgets, curves, 0.35)
+    vector, _ = _reach_rows(budgets, curves, 0.35)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", BudgetNotReachedWarning)
+        warnings.simplefilter("ignore", UserWarning)
         scalar = np.array([budget_to_reach(budgets, row, 0.35) for row in curves])
     np.testing.assert_array_equal(np.isnan(vector), np.isnan(scalar))
     np.testing.assert_allclose(vector[~np.isnan(vector)], scalar[~np.isnan(scalar)])
 
 
-def outcome_tables(rates, n_states=80, attempts=5, seed=0):
-    """One eval table per budget with per-state success counts giving exactly the given rate."""
+def outcome_tables(rates, n_states=80, attempts=5, seed=0, n_seeds=2):
+    """One eval table per budget; every training seed's successes give exactly the given rate."""
     rng = np.random.default_rng(seed)
     tables = []
     for rate in rates:
-        total = int(round(rate * n_states * attempts))
-        success = np.zeros(n_states * attempts, dtype=bool)
-        success[rng.choice(success.size, total, replace=False)] = True
-        tables.append(pd.DataFrame({"start_id": np.repeat(np.arange(n_states), attempts), "success": success}))
+        frames = []
+        for training_seed in range(n_seeds):
+            total = int(round(rate * n_states * attempts))
+            success = np.zeros(n_states * attempts, dtype=bool)
+            success[rng.choice(success.size, total, replace=False)] = True
+            frames.append(pd.DataFrame({"training_seed": training_seed,
+                                        "start_id": np.repeat(np.arange(n_states), attempts), "success": success}))
+        tables.append(pd.concat(frames, ignore_index=True))
     return tables
 
 
@@ -128,3 +155,42 @@ def test_table_errors():
     with pytest.raises(KeyError, match="start_id"):
         efficiency_ratio(budgets, None, budgets, None, 0.3, outcomes_uniform=[t.rename(columns={"start_id": "s"}) for t in tables],
                          outcomes_targeted=tables, rng=0)
+
+
+def test_bootstrap_shares_starts_across_budgets_and_curves():
+    # The same tables (one seed each) for both curves: with one set of start weights per resample, shared by
+    # every budget and both curves, the two resampled curves are identical, so every resample gives R_q = 1
+    # exactly. Resampling starts independently per budget and curve would spread it around 1.
+    budgets = [1.0, 2.0, 3.0]
+    tables = outcome_tables([0.2, 0.4, 0.6], seed=4, n_seeds=1)
+    result = efficiency_ratio(budgets, None, budgets, None, q=0.3, outcomes_uniform=tables, outcomes_targeted=tables,
+                              n_resamples=500, rng=1)
+    assert result.ratio == pytest.approx(1.0)
+    assert result.lower == pytest.approx(1.0) and result.upper == pytest.approx(1.0)
+    assert "shared by all budgets" in result.unit
+
+
+def test_bootstrap_resamples_training_seeds():
+    # Every start has the same outcome pattern within a seed, seeds differ: state resampling cannot move
+    # the curves, so all the CI width comes from resampling seeds; without a seed column it collapses.
+    def tables(rates_per_seed):
+        out = []
+        for rates in rates_per_seed:
+            out.append(pd.DataFrame([{"training_seed": s, "start_id": j, "attempt_index": a, "success": a < 10 * r}
+                                     for s, r in enumerate(rates) for j in range(20) for a in range(10)]))
+        return out
+
+    budgets = [1.0, 2.0, 3.0]
+    uniform = tables([(0.1, 0.3), (0.3, 0.5), (0.5, 0.7)])
+    targeted = tables([(0.2, 0.4), (0.4, 0.6), (0.6, 0.8)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        with_seeds = efficiency_ratio(budgets, None, budgets, None, q=0.45, outcomes_uniform=uniform,
+                                      outcomes_targeted=targeted, n_resamples=2_000, rng=2)
+        pooled = efficiency_ratio(budgets, None, budgets, None, q=0.45, outcomes_uniform=uniform,
+                                  outcomes_targeted=targeted, n_resamples=2_000, rng=2, seed_col=None)
+    # Point: S_u = 0.2/0.4/0.6 -> B_u = 2.25; S_t = 0.3/0.5/0.7 -> B_t = 1.75 (hand interpolation).
+    assert with_seeds.ratio == pytest.approx(2.25 / 1.75)
+    assert with_seeds.upper - with_seeds.lower > 0.1
+    assert pooled.upper - pooled.lower == pytest.approx(0.0)
+    assert "training_seed" in with_seeds.unit

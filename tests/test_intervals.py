@@ -8,7 +8,7 @@ from scipy import stats
 from statsmodels.stats.proportion import proportion_confint
 
 from kintsugi_stats import proportion_interval, threshold_status, wilson_interval
-from kintsugi_stats.intervals import WILSON_Z, status_from_bounds
+from kintsugi_stats.intervals import WILSON_Z, status_from_bounds, wilson_z
 
 # alpha whose two-sided normal quantile is exactly the paper's z = 1.95996.
 PAPER_ALPHA = 2 * (1 - stats.norm.cdf(WILSON_Z))
@@ -106,7 +106,7 @@ def test_bad_counts_raise_naming_the_value(successes, trials, message):
 
 
 def test_bad_tau_and_method():
-    with pytest.raises(ValueError, match="tau must be a threshold in"):
+    with pytest.raises(ValueError, match="tau must lie strictly between 0 and 1, got 1.5"):
         threshold_status(1, 5, tau=1.5)
     with pytest.raises(ValueError, match="unknown interval method 'exact'"):
         proportion_interval(1, 5, method="exact")
@@ -140,3 +140,29 @@ def test_beta_binomial_ordering_and_monotonicity(kn):
     if k < n:
         lower_next, upper_next = proportion_interval(k + 1, n, method="beta_binomial")
         assert lower_next >= lower and upper_next >= upper
+
+
+def test_threshold_status_honours_alpha_for_wilson():
+    # 4/30: Wilson upper at z = Φ⁻¹(0.975) = 1.95996 is 0.297 ≥ 0.25 (unresolved); at alpha = 0.5 the
+    # critical value is Φ⁻¹(0.75) = 0.6745 (scipy.stats.norm.ppf) and the upper bound drops to 0.184 < 0.25.
+    z_half = stats.norm.ppf(0.75)
+    assert wilson_interval(4, 30, z=z_half).upper < 0.25 < wilson_interval(4, 30).upper
+    assert threshold_status(4, 30, tau=0.25) == "unresolved"
+    assert threshold_status(4, 30, tau=0.25, alpha=0.5) == "below"
+    # The same alpha gives the same bounds as proportion_interval's Wilson and as statsmodels' Wilson.
+    from statsmodels.stats.proportion import proportion_confint
+
+    for alpha in (0.01, 0.1, 0.5):
+        ours = proportion_interval(4, 30, method="wilson", alpha=alpha)
+        reference = proportion_confint(4, 30, alpha=alpha, method="wilson")
+        assert ours.lower == pytest.approx(reference[0], abs=1e-9) and ours.upper == pytest.approx(reference[1], abs=1e-9)
+    # alpha = 0.05 keeps the paper's rounded z = 1.95996 exactly.
+    assert wilson_z(0.05) == WILSON_Z
+    with pytest.raises(ValueError, match="implies z="):
+        threshold_status(4, 30, tau=0.25, alpha=0.5, z=1.96)
+    with pytest.raises(ValueError, match="z applies to method='wilson' only"):
+        threshold_status(4, 30, tau=0.25, method="beta", z=1.96)
+
+
+def test_numpy_scalar_levels_are_accepted():
+    assert threshold_status(np.int64(4), np.int64(30), tau=np.float64(0.25), alpha=np.float32(0.5)) == "below"

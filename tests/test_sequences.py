@@ -75,7 +75,9 @@ def test_running_intersection_is_monotone_and_tighter():
 def test_empty_running_intersection_holds_last_bounds():
     # 40 successes then 400 failures: no constant p fits, the running intersection empties.
     x = np.r_[np.ones(40), np.zeros(400)]
-    for cs in (running_beta_binomial_cs(x), betting_cs(x)):
+    with pytest.warns(UserWarning, match="running intersection is empty"):
+        sequences = (running_beta_binomial_cs(x), betting_cs(x))
+    for cs in sequences:
         assert np.all(cs.lower <= cs.upper) and not np.isnan(cs.lower).any()
         assert np.all(np.diff(cs.lower) >= 0) and np.all(np.diff(cs.upper) <= 0)
 
@@ -133,7 +135,7 @@ def test_bad_outcomes_raise():
         betting_cs([0, 1, np.nan])
     with pytest.raises(ValueError, match="outcomes must be 0/1, got 0.5"):
         running_beta_binomial_cs([0, 0.5])
-    with pytest.raises(ValueError, match="alpha must be in"):
+    with pytest.raises(ValueError, match="alpha must lie strictly between 0 and 1"):
         beta_binomial_cs(1, 3, alpha=1.5)
 
 
@@ -193,3 +195,28 @@ def test_coverage_simulation_rejects_bad_budgets():
     with pytest.raises(ValueError, match="strictly increasing"):
         adaptive_coverage_simulation(budgets=(15, 5))
     assert WILSON_Z == 1.95996
+
+
+def test_empty_running_intersection_is_flagged_and_warned():
+    from kintsugi_stats.sequences import EmptyIntersectionWarning, running_beta_binomial_cs
+
+    # 40 successes then 400 failures cannot come from one constant p: after 40 trials the mixture CS
+    # excludes every p below ~0.85, after 440 every p above ~0.2, so the running intersection empties.
+    outcomes = np.r_[np.ones(40), np.zeros(400)]
+    with pytest.warns(EmptyIntersectionWarning, match="contradict a constant success probability"):
+        cs = running_beta_binomial_cs(outcomes)
+    assert cs.any_contradicted and not cs.contradicted[:40].any() and cs.contradicted[-1]
+    first = int(np.argmax(cs.contradicted))
+    # Independent check at the first flagged trial: the un-intersected bound at that n (closed form via
+    # beta_binomial_cs at the running counts) lies entirely below the running maximum of earlier lower bounds.
+    k = np.cumsum(outcomes).astype(int)
+    pointwise = beta_binomial_cs(k[: first + 1], np.arange(1, first + 2))
+    assert pointwise.upper[first] < pointwise.lower[:first].max()
+    # The held bounds stay those of the last non-empty intersection.
+    assert cs.lower[-1] == cs.lower[first - 1] and cs.upper[-1] == cs.upper[first - 1]
+    with pytest.warns(EmptyIntersectionWarning):
+        bet = betting_cs(outcomes)
+    assert bet.any_contradicted
+    # i.i.d. data at a fixed seed: no contradiction, no warning, flags all False.
+    iid = (np.random.default_rng(0).random(300) < 0.3).astype(float)
+    assert not running_beta_binomial_cs(iid).any_contradicted
