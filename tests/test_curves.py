@@ -136,39 +136,68 @@ def test_curve_table_rejects_conflicts_and_duplicates():
         curve_table(duplicated)
 
 
-# Templates for a 127-episode synthetic history (steps 0..80, episode length 100), built so that the
-# τ = 0.2 counts equal the paper's: frontier 77, islands 90, separated rise 96 (DESIGN §5).
-TEMPLATES = {
-    # name: (successes, count, localized, island, rise, crossings)
-    "localized_island_rise": ([20, 0, 15, 0, 0], 60),
-    "localized_plain": ([20, 15, 10, 0, 0], 11),
-    "none_island_rise": ([20, 0, 20], 30),
-    "none_plain": ([20, 20, 20], 20),
-    "localized_rise_only": ([10, 30, 0, 0], 6),
-}
+def _random_history(n_episodes=127, seed=2026):
+    """Seeded random curves (3–5 checkpoints, 30 trials each) with varied shapes: drops, rises, islands."""
+    rng = np.random.default_rng(seed)
+    episodes = []
+    for _ in range(n_episodes):
+        m = int(rng.integers(3, 6))
+        p = np.clip(np.cumsum(rng.normal(-0.12, 0.25, m)) + rng.uniform(0.3, 0.9), 0.0, 1.0)
+        episodes.append(rng.binomial(N, p).tolist())
+    return episodes
+
+
+def _reference_summary(successes, tau, length=100):
+    """Plain-loop reading of DESIGN §2 / paper Sec. III with statsmodels' Wilson bounds (independent code)."""
+    alpha = 2 * (1 - stats.norm.cdf(WILSON_Z))
+    bounds = [proportion_confint(x, N, alpha=alpha, method="wilson") for x in successes]
+    below = [upper < tau for _, upper in bounds]
+    j_star = None
+    for j in range(len(successes)):
+        if all(below[j:]):
+            j_star = j
+            break
+    localized = j_star is not None and j_star > 0
+    above = [x / N >= tau for x in successes]
+    crossings = sum(above[i] != above[i + 1] for i in range(len(above) - 1))
+    rise = any(bounds[i + 1][0] > bounds[i][1] for i in range(len(bounds) - 1))
+    island = any(above[i] and not all(above[:i]) for i in range(len(above)))
+    position = STEPS[j_star] / length if localized else None
+    return localized, island, rise, crossings, position
+
+
+def test_structure_summary_matches_a_reference_loop_on_random_curves():
+    episodes = _random_history()
+    curves = curve_table(branch_outcomes(episodes))
+    lengths = {f"ep{e}": 100 for e in range(len(episodes))}
+    for tau in (0.2, 0.5):
+        summary = structure_summary(curves, taus=(tau,), episode_lengths=lengths).iloc[0]
+        reference = [_reference_summary(x, tau) for x in episodes]
+        localized = sum(r[0] for r in reference)
+        islands = sum(r[1] for r in reference)
+        rises = sum(r[2] for r in reference)
+        assert 10 < localized < 117 and 10 < islands < 117  # the random history exercises every case
+        assert summary["n_episodes"] == 127
+        assert summary["frontier_count"] == localized
+        assert summary["frontier_pct"] == pytest.approx(100 * localized / 127)
+        assert summary["island_count"] == islands and summary["non_monotone_count"] == rises
+        assert summary["mean_crossings"] == pytest.approx(np.mean([r[3] for r in reference]))
+        positions = [r[4] for r in reference if r[4] is not None]
+        assert summary["frontier_position_median"] == pytest.approx(np.median(positions))
+        assert summary["frontier_position_p5"] == pytest.approx(np.quantile(positions, 0.05))
+
+
+def test_paper_structure_percentages_are_its_counts_over_127():
+    from kintsugi_stats.paper import HISTORICAL_STRUCTURE as paper
+
+    # Arithmetic on the paper's own counts (Sec. V-B): 77/127 = 60.6 %, 90/127 = 70.9 %, 96/127 = 75.6 %.
+    assert round(100 * paper["frontier_count"] / paper["episodes"], 1) == paper["frontier_pct"]
+    assert round(100 * paper["island_count"] / paper["episodes"], 1) == paper["island_pct"]
+    assert round(100 * 96 / paper["episodes"], 1) == paper["non_monotone_pct"]
 
 
 def _history():
-    episodes = []
-    for successes, count in TEMPLATES.values():
-        episodes += [successes] * count
-    return branch_outcomes(episodes)
-
-
-def test_structure_summary_reproduces_paper_percentages():
-    curves = curve_table(_history())
-    lengths = {f"ep{e}": 100 for e in range(127)}
-    summary = structure_summary(curves, taus=(0.2,), episode_lengths=lengths).iloc[0]
-    assert summary["n_episodes"] == 127
-    assert summary["frontier_count"] == 77 and round(summary["frontier_pct"], 1) == 60.6  # paper: 77 (60.6 %)
-    assert summary["island_count"] == 90 and round(summary["island_pct"], 1) == 70.9  # paper: 90 (70.9 %)
-    assert round(summary["non_monotone_pct"], 1) == 75.6  # paper: 75.6 % (96 / 127)
-    # crossings by hand: 3, 1, 2, 0, 1 per template
-    assert summary["mean_crossings"] == pytest.approx((60 * 3 + 11 * 1 + 30 * 2 + 0 + 6 * 1) / 127)
-    positions = [0.6] * 71 + [0.4] * 6  # t_{j*} / 100 for the localized templates
-    assert summary["frontier_position_median"] == pytest.approx(np.median(positions))
-    assert summary["frontier_position_p5"] == pytest.approx(np.quantile(positions, 0.05))
-    assert summary["frontier_position_p95"] == pytest.approx(np.quantile(positions, 0.95))
+    return branch_outcomes(_random_history())
 
 
 def test_structure_summary_rows_per_tau_and_lengths_lookup():
@@ -191,7 +220,8 @@ def test_cli_structure_prints_summary(tmp_path):
     path = write_table(_history(), tmp_path / "branch_outcomes.parquet", "branch_outcomes")
     result = CliRunner().invoke(app, ["stats", "structure", str(path), "--tau", "0.2"])
     assert result.exit_code == 0, result.output
-    assert "frontier_count" in result.output and "77" in result.output
+    expected = sum(_reference_summary(x, 0.2)[0] for x in _random_history())
+    assert "frontier_count" in result.output and str(expected) in result.output
     assert "batch_launches" in result.output
     broken = tmp_path / "broken.parquet"
     _history().drop(columns="success").to_parquet(broken)
