@@ -49,16 +49,19 @@ def raw_physics_rate(seconds: float = 2.0) -> tuple[float, int]:
 
 def throughput(states: pd.DataFrame, workers: int, expert, num_envs: int) -> dict:
     from kintsugi_sim.campaign import measure_recoverability
+    from kintsugi_sim.campaign_config import CampaignConfig
     from kintsugi_sim.executors import LocalPoolExecutor
 
+    warm = CampaignConfig(budgets=(1,), tau=0.2, num_envs=num_envs, unit_trials=1, campaign_seed=999,
+                          expert="external")
+    timed = CampaignConfig(budgets=(5,), tau=0.2, num_envs=num_envs, unit_trials=2 * num_envs, campaign_seed=1,
+                           expert="external")
     with LocalPoolExecutor(workers) as pool:
         # Warm every worker (process start, imports, model compile) outside the timed region: one
         # short unit per worker, submitted together so each idle worker takes one.
-        measure_recoverability(states.iloc[-4 * workers:], expert, (1,), 0.2, executor=pool,
-                               num_envs=num_envs, unit_trials=1, progress=False, campaign_seed=999)
+        measure_recoverability(states.iloc[-4 * workers:], warm, expert, executor=pool, progress=False)
         start = time.perf_counter()
-        result = measure_recoverability(states, expert, (5,), 0.2, executor=pool, num_envs=num_envs,
-                                        unit_trials=2 * num_envs, progress=False, campaign_seed=1)
+        result = measure_recoverability(states, timed, expert, executor=pool, progress=False)
         wall = time.perf_counter() - start
     return {"workers": workers, "trials": result.stats.trials, "policy_steps": result.stats.policy_steps,
             "wall_s": wall, "trials_per_s": result.stats.trials / wall,

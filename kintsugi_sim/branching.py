@@ -7,9 +7,11 @@ A continuation is a pure function of ``(snapshot, branch_seed, expert settings, 
 2. ``env.warm_up([slot], warmup_steps)`` holds the previous action and compensates the episode clock and
    command timer; a success during warm-up is recorded as ``warmup_success`` with zero policy steps;
 3. ``expert.reset([slot], [branch_seed])`` seeds the continuation randomness ν of that slot only;
-4. the expert acts for at most ``min(horizon, max_episode_steps - episode_step)`` policy steps; only the
-   first terminal event of the slot counts (``success``, ``timeout``, ``cube_dropped`` ...). Running out of
-   ``horizon`` before the native budget is recorded as ``"horizon"``.
+4. the expert acts for at most ``min(horizon, max_episode_steps - episode_step)`` policy steps (clock mode
+   ``"remaining_budget"``, the paper's) or exactly ``horizon`` policy steps whatever the episode clock
+   (clock mode ``"fixed"``: the slot's clock is rewound with ``env.rewind_clock``); only the first terminal
+   event of the slot counts (``success``, ``timeout``, ``cube_dropped`` ...). Running out of ``horizon``
+   before the native budget (or, in fixed mode, at all) is recorded as ``"horizon"``.
 
 :class:`ContinuationRunner` keeps all slots of a batched env busy: when a trial ends, the next pending
 trial is restored into the freed slot.  If the env's ``step`` accepts ``slots=`` only the live trials are
@@ -32,6 +34,8 @@ import pandas as pd
 
 #: Termination code of a continuation that used up ``horizon`` before its native episode budget.
 HORIZON_CODE = "horizon"
+#: How the episode clock bounds a continuation (see :mod:`kintsugi_sim.campaign_config`).
+CLOCK_MODES = ("remaining_budget", "fixed")
 
 #: Columns produced by the runner for each trial (the campaign adds the identity columns).
 OUTCOME_COLUMNS = (
@@ -104,14 +108,28 @@ class ContinuationRunner:
         Hold steps after a restore (5 in the paper).
     snapshot_loader : callable
         ``bytes -> Snapshot``; defaults to ``kintsugi_sim.snapshot.Snapshot.from_bytes``.
+    clock : {"remaining_budget", "fixed"}
+        ``"remaining_budget"``: at most ``min(horizon, remaining native budget)`` policy steps;
+        ``"fixed"``: exactly ``horizon`` policy steps available, the env's clock rewound after warm-up
+        (needs ``env.rewind_clock(slot, steps_left)``).
     """
 
     def __init__(self, env: Any, expert: Any, horizon: int = 240, warmup_steps: int = 5,
-                 snapshot_loader: Callable[[bytes], Any] | None = None):
+                 snapshot_loader: Callable[[bytes], Any] | None = None, clock: str = "remaining_budget"):
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1 policy step, got {horizon}")
         if warmup_steps < 0:
             raise ValueError(f"warmup_steps must be >= 0, got {warmup_steps}")
+        if clock not in CLOCK_MODES:
+            raise ValueError(f"clock must be one of {CLOCK_MODES}, got {clock!r}")
+        if clock == "fixed":
+            if not callable(getattr(env, "rewind_clock", None)):
+                raise ValueError(f"clock='fixed' needs env.rewind_clock(slot, steps_left); "
+                                 f"{type(env).__name__} has none")
+            if horizon > int(env.max_episode_steps):
+                raise ValueError(f"clock='fixed': horizon {horizon} exceeds the env's native budget "
+                                 f"{int(env.max_episode_steps)}")
+        self.clock = clock
         self.env = env
         self.expert = expert
         self.horizon = int(horizon)
@@ -166,6 +184,8 @@ class ContinuationRunner:
                 env.restore(slot, self._snapshot(spec.state_id, payloads), verify=True)
                 warm = bool(np.asarray(env.warm_up([slot], self.warmup_steps))[0])
                 self.stats.slot_steps += self.warmup_steps
+                if self.clock == "fixed":
+                    env.rewind_clock(slot, self.horizon)
                 limit = min(self.horizon, int(env.max_episode_steps) - int(env.episode_step[slot]))
                 if limit < 1 and not warm:
                     raise ValueError(
@@ -213,6 +233,8 @@ class ContinuationRunner:
                 if done_or_trunc[slot]:
                     code = str(step.termination[slot])
                     success = bool(step.success[slot]) or code == "success"
+                    if self.clock == "fixed" and code == "timeout":
+                        code = HORIZON_CODE  # the rewound clock ran out exactly at the fixed horizon
                 elif steps >= limit:
                     code, success = HORIZON_CODE, False
                 else:
@@ -277,6 +299,8 @@ class BranchWorkerFactory:
         Continuation protocol, see :class:`ContinuationRunner`.
     snapshot_loader : callable or None
         ``bytes -> Snapshot``; None uses :class:`kintsugi_sim.snapshot.Snapshot`.
+    clock : str
+        Clock mode, see :class:`ContinuationRunner`.
     """
 
     env_factory: Callable[[int, str | None], Any]
@@ -285,6 +309,7 @@ class BranchWorkerFactory:
     horizon: int = 240
     warmup_steps: int = 5
     snapshot_loader: Callable[[bytes], Any] | None = None
+    clock: str = "remaining_budget"
 
     def __call__(self) -> "BranchWorker":
         return BranchWorker(self)
@@ -303,7 +328,8 @@ class BranchWorker:
             f = self.factory
             env = f.env_factory(f.num_envs, condition_id)
             runner = ContinuationRunner(env, f.expert_factory(f.num_envs), horizon=f.horizon,
-                                        warmup_steps=f.warmup_steps, snapshot_loader=f.snapshot_loader)
+                                        warmup_steps=f.warmup_steps, snapshot_loader=f.snapshot_loader,
+                                        clock=f.clock)
             self._runners[condition_id] = runner
         return runner
 

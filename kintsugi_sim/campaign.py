@@ -16,6 +16,7 @@ import functools
 import hashlib
 import json
 import tempfile
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,9 +33,10 @@ from kintsugi_sim.branching import (
     TrialOutcome,
     TrialSpec,
 )
+from kintsugi_sim.campaign_config import EXECUTION_FIELDS, PAPER_CAMPAIGN, RULES, CampaignConfig  # noqa: F401
 from kintsugi_sim.executors import Executor, SerialExecutor
 from kintsugi_sim.seeds import branch_seeds
-from kintsugi_sim.store import TRIAL_KEY, StoreIntegrityError, TrialStore
+from kintsugi_sim.store import EXECUTION_KEY, TRIAL_KEY, StoreIntegrityError, TrialStore
 
 #: Columns of the branch-outcome table in output order (DESIGN.md §3 plus warm-up and elapsed steps).
 BRANCH_OUTCOME_COLUMNS = (
@@ -49,7 +51,11 @@ STATE_COLUMNS = (
     "checkpoint_step", "condition_id", "snapshot_bytes",
 )
 
-RULES = ("batch", "per_slot", "anytime")
+#: Columns of the per-stage campaign record (the ``branch_campaigns`` table).
+CAMPAIGN_STAGE_COLUMNS = (
+    "campaign_id", "expert_id", "ladder_stage", "budget", "states", "trials", "batch_launches", "policy_steps",
+    "work_units", "runs", "wall_time_s", "workers", "executor", "rule", "tau", "clock",
+)
 
 
 @dataclass
@@ -68,6 +74,8 @@ class BranchCampaign:
         Work done in *this* call (trials run now, policy steps, slot steps, wall time in seconds).
     resumed_trials : int
         Trials found already finished in the store when this call started.
+    stages : pandas.DataFrame
+        Per-stage campaign record (:func:`campaign_stage_table`, the ``branch_campaigns`` table).
     """
 
     outcomes: pd.DataFrame
@@ -75,6 +83,7 @@ class BranchCampaign:
     manifest: dict
     stats: RunnerStats = field(default_factory=RunnerStats)
     resumed_trials: int = 0
+    stages: pd.DataFrame = field(default_factory=pd.DataFrame)
 
 
 def branch_states(snapshots: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
@@ -161,25 +170,15 @@ def _default_planner() -> Callable[..., pd.DataFrame]:
 
 def measure_recoverability(
     states: pd.DataFrame,
-    expert_factory: Callable[[int], Any],
-    budgets: Sequence[int] = (5, 15, 30),
-    tau: float = 0.2,
-    horizon: int = 240,
+    config: CampaignConfig = PAPER_CAMPAIGN,
+    expert_factory: Callable[[int], Any] | None = None,
     *,
-    rule: str = "batch",
-    method: str | None = None,
-    warmup_steps: int = 5,
-    campaign_seed: int = 0,
-    campaign_id: str | None = None,
-    env_factory: Callable[[int, str | None], Any] = default_env_factory,
-    snapshot_loader: Callable[[bytes], Any] | None = None,
     store_dir: str | Path | None = None,
     executor: Executor | None = None,
-    num_envs: int = 8,
-    unit_trials: int | None = None,
-    planner: Callable[..., pd.DataFrame] | None = None,
     progress: bool = True,
-    max_units: int | None = None,
+    env_factory: Callable[[int, str | None], Any] = default_env_factory,
+    snapshot_loader: Callable[[bytes], Any] | None = None,
+    campaign_id: str | None = None,
 ) -> BranchCampaign:
     """Measure expert-relative recoverability of every state by the adaptive budget ladder.
 
@@ -188,69 +187,60 @@ def measure_recoverability(
     states : pandas.DataFrame
         One row per snapshot: columns :data:`STATE_COLUMNS` and optionally ``eligible`` (see
         :func:`branch_states`).
-    expert_factory : callable
-        Picklable ``num_envs -> Expert``; its ``expert_id`` is recorded.
-    budgets : sequence of int
-        Ladder of total trials per state (5, 15, 30).
-    tau : float
-        Recoverability threshold τ.
-    horizon : int
-        Maximum policy steps per continuation H (never past the remaining native budget of 250 steps).
-    rule : {"batch", "per_slot", "anytime"}
-        Refinement rule passed to ``plan_next_stage``.
-    method : str, optional
-        Interval used for the status (``"wilson"`` for batch / per-slot, ``"beta_binomial"`` for anytime
-        by default).
-    warmup_steps : int
-        Hold steps after each restore (5).
-    campaign_seed : int
-        Root of the seed schedule.
-    campaign_id : str, optional
-        Defaults to a hash of the campaign settings and state IDs.
-    env_factory : callable
-        Picklable ``(num_envs, condition_id) -> env`` run inside each worker.
+    config : CampaignConfig
+        Budgets, τ, horizon, clock mode, warm-up, rule, expert and noise, campaign seed, slots per env.
+    expert_factory : callable, optional
+        Picklable ``num_envs -> Expert``; only with ``config.expert == "external"`` (then it is required).
+        Default: ``config.expert_factory()`` (the scripted expert with the config's noise).
     store_dir : path, optional
         Trial store for resumption; a temporary directory (no resumption) when None.
     executor : Executor, optional
-        Where units run; in-process when None.
-    num_envs : int
-        Slots of each worker's environment.
-    unit_trials : int, optional
-        Trials per work unit (the atomic append granularity); default ``4 * num_envs``.
-    planner : callable, optional
-        Replacement for ``kintsugi_stats.plan_next_stage`` (same signature).
+        Where units run; in-process when None.  An exception raised while iterating its results stops
+        the campaign with every finished unit kept in the store (a rerun resumes).
     progress : bool
-        Show a tqdm bar per stage (trials/s).
-    max_units : int, optional
-        Stop after this many units have been appended in this call (simulates a kill; for tests).
+        Show a tqdm bar per stage (trials/s, policy steps/s).
+    env_factory : callable
+        Picklable ``(num_envs, condition_id) -> env`` run inside each worker.
+    snapshot_loader : callable, optional
+        ``bytes -> Snapshot``; default :meth:`kintsugi_sim.snapshot.Snapshot.from_bytes`.
+    campaign_id : str, optional
+        Defaults to a hash of the measurement settings and state IDs.
 
     Returns
     -------
     BranchCampaign
+        Outcomes, plans, manifest, this call's work counters and the per-stage campaign record
+        (``stages``: the ``branch_campaigns`` table rows, summed over every run that worked on the store).
     """
-    if rule not in RULES:
-        raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
-    budgets = tuple(int(b) for b in budgets)
-    if not budgets or any(b < 1 for b in budgets) or list(budgets) != sorted(set(budgets)):
-        raise ValueError(f"budgets must be strictly increasing positive integers, got {budgets}")
-    if not 0.0 < tau < 1.0:
-        raise ValueError(f"tau must lie in (0, 1), got {tau}")
-    method = method or ("beta_binomial" if rule == "anytime" else "wilson")
+    if not isinstance(config, CampaignConfig):
+        raise TypeError(f"config must be a CampaignConfig, got {type(config).__name__}")
+    if config.expert == "external" and expert_factory is None:
+        raise ValueError("CampaignConfig.expert='external' needs an expert_factory")
+    if config.expert != "external" and expert_factory is not None:
+        raise ValueError(f"expert_factory given but CampaignConfig.expert={config.expert!r} builds its own expert; "
+                         f"use CampaignConfig(expert='external') so the manifest does not record the wrong expert")
+    expert_factory = expert_factory or config.expert_factory()
+    budgets, tau, rule, method = config.budgets, config.tau, config.rule, config.interval_method
+    campaign_seed = config.campaign_seed
     states = _validate_states(states)
-    planner = planner or _default_planner()
+    planner = _default_planner()
     expert_id = str(getattr(expert_factory(1), "expert_id"))
 
-    manifest = {
-        "budgets": list(budgets), "tau": float(tau), "horizon": int(horizon), "rule": rule,
-        "method": method, "warmup_steps": int(warmup_steps), "campaign_seed": int(campaign_seed),
+    identity = {
+        "budgets": list(budgets), "tau": tau, "horizon": config.horizon, "rule": rule,
+        "method": method, "warmup_steps": config.warmup_steps, "campaign_seed": campaign_seed,
         "expert_id": expert_id, "expert": describe_callable(expert_factory),
         "env": describe_callable(env_factory),
         "states_digest": hashlib.sha256("\n".join(states["state_id"]).encode()).hexdigest(),
         "n_states": int(len(states)),
     }
+    if config.clock != "remaining_budget":
+        # Only non-primary clocks enter the hash, so ids of campaigns recorded before the clock option stay.
+        identity["clock"] = config.clock
     if campaign_id is None:
-        campaign_id = "c-" + hashlib.sha256(json.dumps(manifest, sort_keys=True).encode()).hexdigest()[:12]
-    manifest["campaign_id"] = campaign_id
+        campaign_id = "c-" + hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()[:12]
+    manifest = {**identity, "campaign_id": campaign_id, "config": config.measurement_dict(),
+                EXECUTION_KEY: {k: getattr(config, k) for k in EXECUTION_FIELDS}}
 
     tmp_holder = None
     if store_dir is None:
@@ -259,9 +249,10 @@ def measure_recoverability(
     store = TrialStore(store_dir, manifest)
     executor = executor or SerialExecutor()
     factory = BranchWorkerFactory(env_factory=env_factory, expert_factory=expert_factory,
-                                  num_envs=int(num_envs), horizon=int(horizon),
-                                  warmup_steps=int(warmup_steps), snapshot_loader=snapshot_loader)
-    unit_trials = int(unit_trials or 4 * num_envs)
+                                  num_envs=config.num_envs, horizon=config.horizon,
+                                  warmup_steps=config.warmup_steps, snapshot_loader=snapshot_loader,
+                                  clock=config.clock)
+    unit_trials = config.trials_per_unit
     meta = states.set_index("state_id")
     payloads = meta["snapshot_bytes"].to_dict()
 
@@ -270,77 +261,131 @@ def measure_recoverability(
     resumed = len(stored)
     totals = RunnerStats()
     plans = []
-    units_done = 0
-    interrupted = False
-    try:
-        for stage_number in range(1, len(budgets) + 1):
-            earlier = stored[stored["ladder_stage"] < stage_number]
-            counts = state_counts(states, earlier)
-            plan = planner(counts, budgets=budgets, tau=tau, method=method, rule=rule)
-            plan = plan[plan["new_trials"] > 0].copy()
-            if plan.empty:
-                break
-            if (plan["stage"] != stage_number).any():
-                raise StoreIntegrityError(
-                    f"ladder stage {stage_number} planned trials for ladder position(s) "
-                    f"{sorted(plan['stage'].unique())}: the stored counts are not on one ladder level"
-                )
-            plan["stage_run"] = stage_number
-            plans.append(plan)
-            expected = expand_plan(plan, campaign_seed, stage_number)
-            this_stage = stored[stored["ladder_stage"] == stage_number]
-            extra = _anti_join(this_stage, expected)
-            if not extra.empty:
-                raise StoreIntegrityError(
-                    f"store holds {len(extra)} stage-{stage_number} trial(s) the plan does not contain, "
-                    f"e.g. {extra[['state_id', 'trial_index']].head(5).to_dict('records')}"
-                )
-            todo = _anti_join(expected, this_stage)
-            if not todo.empty:
-                units = make_units(todo, meta, payloads, unit_trials)
-                bar = _progress_bar(len(todo), f"stage {stage_number}/{len(budgets)}", progress)
-                stage_policy_steps = 0
-                try:
-                    for _, (frame, stats) in executor.imap_unordered(factory, units):
-                        store.append(_with_identity(frame, meta, campaign_id, expert_id))
-                        _accumulate(totals, stats)
-                        stage_policy_steps += stats.policy_steps
-                        units_done += 1
-                        if bar is not None:
-                            bar.update(len(frame))
-                            elapsed = max(bar.format_dict["elapsed"], 1e-9)
-                            bar.set_postfix(policy_steps_per_s=f"{stage_policy_steps / elapsed:.0f}")
-                        if max_units is not None and units_done >= max_units:
-                            raise _Interrupted
-                finally:
+    for stage_number in range(1, len(budgets) + 1):
+        stage_started = time.perf_counter()
+        earlier = stored[stored["ladder_stage"] < stage_number]
+        counts = state_counts(states, earlier)
+        plan = planner(counts, budgets=budgets, tau=tau, method=method, rule=rule)
+        plan = plan[plan["new_trials"] > 0].copy()
+        if plan.empty:
+            break
+        if (plan["stage"] != stage_number).any():
+            raise StoreIntegrityError(
+                f"ladder stage {stage_number} planned trials for ladder position(s) "
+                f"{sorted(plan['stage'].unique())}: the stored counts are not on one ladder level"
+            )
+        plan["stage_run"] = stage_number
+        plans.append(plan)
+        expected = expand_plan(plan, campaign_seed, stage_number)
+        this_stage = stored[stored["ladder_stage"] == stage_number]
+        extra = _anti_join(this_stage, expected)
+        if not extra.empty:
+            raise StoreIntegrityError(
+                f"store holds {len(extra)} stage-{stage_number} trial(s) the plan does not contain, "
+                f"e.g. {extra[['state_id', 'trial_index']].head(5).to_dict('records')}"
+            )
+        todo = _anti_join(expected, this_stage)
+        stage_stats, units_run = RunnerStats(), 0
+        if not todo.empty:
+            units = make_units(todo, meta, payloads, unit_trials)
+            bar = _progress_bar(len(todo), f"stage {stage_number}/{len(budgets)}", progress)
+            try:
+                for _, (frame, stats) in executor.imap_unordered(factory, units):
+                    store.append(_with_identity(frame, meta, campaign_id, expert_id))
+                    _accumulate(stage_stats, stats)
+                    units_run += 1
                     if bar is not None:
-                        bar.close()
-                stored = _read(store)
-            lost = _anti_join(expected, stored[stored["ladder_stage"] == stage_number])
-            if not lost.empty:
-                raise StoreIntegrityError(
-                    f"stage {stage_number}: {len(lost)} planned trial(s) missing after the run, e.g. "
-                    f"{lost[['state_id', 'trial_index']].head(5).to_dict('records')}"
-                )
-    except _Interrupted:
-        interrupted = True
-    if not interrupted:
-        expected_all = (pd.concat([expand_plan(p, campaign_seed, int(p["stage_run"].iloc[0]))
-                                   for p in plans], ignore_index=True) if plans else
-                        pd.DataFrame(columns=["state_id", "trial_index"]))
-        report = store.check(expected_all)
-        if not report.ok:
-            raise StoreIntegrityError(f"store {store.root}: {report.describe()}")
+                        bar.update(len(frame))
+                        elapsed = max(bar.format_dict["elapsed"], 1e-9)
+                        bar.set_postfix(policy_steps_per_s=f"{stage_stats.policy_steps / elapsed:.0f}")
+            finally:
+                if bar is not None:
+                    bar.close()
+                if units_run:  # keep the timing of finished work even if the run stops here
+                    store.append_record(_stage_record(stage_number, budgets, plan, stage_stats, units_run,
+                                                      time.perf_counter() - stage_started, executor))
+            _accumulate(totals, stage_stats)
+            stored = _read(store)
+        lost = _anti_join(expected, stored[stored["ladder_stage"] == stage_number])
+        if not lost.empty:
+            raise StoreIntegrityError(
+                f"stage {stage_number}: {len(lost)} planned trial(s) missing after the run, e.g. "
+                f"{lost[['state_id', 'trial_index']].head(5).to_dict('records')}"
+            )
+    expected_all = (pd.concat([expand_plan(p, campaign_seed, int(p["stage_run"].iloc[0]))
+                               for p in plans], ignore_index=True) if plans else
+                    pd.DataFrame(columns=["state_id", "trial_index"]))
+    report = store.check(expected_all)
+    if not report.ok:
+        raise StoreIntegrityError(f"store {store.root}: {report.describe()}")
     outcomes = _finalize(_read(store))
+    stages = campaign_stage_table(outcomes, store.records(), campaign_id, expert_id, config)
     if tmp_holder is not None:
         tmp_holder.cleanup()
     plans_frame = pd.concat(plans, ignore_index=True) if plans else pd.DataFrame()
     return BranchCampaign(outcomes=outcomes, plans=plans_frame, manifest=manifest, stats=totals,
-                          resumed_trials=resumed)
+                          resumed_trials=resumed, stages=stages)
 
 
-class _Interrupted(Exception):
-    """Internal: ``max_units`` reached."""
+def _stage_record(stage: int, budgets: Sequence[int], plan: pd.DataFrame, stats: RunnerStats, units: int,
+                  wall_time_s: float, executor: Executor) -> dict:
+    """One run's work on one ladder stage (a store record; summed over runs by :func:`campaign_stage_table`)."""
+    return {
+        "kind": "stage_run", "ladder_stage": int(stage), "budget": int(budgets[stage - 1]),
+        "trials_run": int(stats.trials), "policy_steps": int(stats.policy_steps), "work_units": int(units),
+        "wall_time_s": float(wall_time_s), "workers": int(executor.num_workers),
+        "executor": type(executor).__name__, "finished_utc": pd.Timestamp.now("UTC").isoformat(),
+    }
+
+
+def campaign_stage_table(outcomes: pd.DataFrame, records: Sequence[dict], campaign_id: str, expert_id: str,
+                         config: CampaignConfig) -> pd.DataFrame:
+    """The ``branch_campaigns`` table: one row per ladder stage of a campaign.
+
+    Parameters
+    ----------
+    outcomes : pandas.DataFrame
+        The campaign's branch-outcome rows.
+    records : sequence of dict
+        ``stage_run`` records of every run that worked on the campaign's store (:meth:`TrialStore.records`).
+    campaign_id, expert_id : str
+        Identity of the campaign.
+    config : CampaignConfig
+        Its settings (clock mode, τ, rule).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns: campaign_id, expert_id, ladder_stage, budget, states, trials, batch_launches (one
+        (reset batch, checkpoint) restore per stage, ``kintsugi_stats.ladder_cost``), policy_steps,
+        work_units, runs, wall_time_s (summed over runs, seconds), workers (most used in one run),
+        executor (class names, ``;``-joined), rule, tau, clock.
+    """
+    from kintsugi_stats.ladder import ladder_cost
+
+    runs = pd.DataFrame([r for r in records if r.get("kind") == "stage_run"],
+                        columns=["ladder_stage", "budget", "trials_run", "policy_steps", "work_units",
+                                 "wall_time_s", "workers", "executor"])
+    if outcomes.empty:
+        cost = pd.DataFrame(columns=["ladder_stage", "trials", "states", "batch_launches", "policy_steps"])
+    else:
+        cost = ladder_cost(outcomes)
+        cost = cost[cost["ladder_stage"] != "total"].astype({"ladder_stage": "int64"})
+    rows = []
+    for row in cost.itertuples(index=False):
+        stage = int(row.ladder_stage)
+        mine = runs[runs["ladder_stage"] == stage]
+        rows.append({
+            "campaign_id": campaign_id, "expert_id": expert_id, "ladder_stage": stage,
+            "budget": int(config.budgets[stage - 1]), "states": int(row.states), "trials": int(row.trials),
+            "batch_launches": int(row.batch_launches), "policy_steps": int(row.policy_steps),
+            "work_units": int(mine["work_units"].sum()), "runs": int(len(mine)),
+            "wall_time_s": float(mine["wall_time_s"].sum()),
+            "workers": int(mine["workers"].max()) if len(mine) else 0,
+            "executor": ";".join(sorted(set(mine["executor"]))),
+            "rule": config.rule, "tau": config.tau, "clock": config.clock,
+        })
+    return pd.DataFrame(rows, columns=list(CAMPAIGN_STAGE_COLUMNS))
 
 
 def _accumulate(total: RunnerStats, part: RunnerStats) -> None:
@@ -464,14 +509,15 @@ def replay_trial(snapshot_bytes: bytes, branch_seed: int, expert_factory: Callab
                  *, horizon: int = 240, warmup_steps: int = 5, condition_id: str | None = None,
                  env_factory: Callable[[int, str | None], Any] = default_env_factory,
                  snapshot_loader: Callable[[bytes], Any] | None = None, slot: int = 0,
-                 num_envs: int = 1) -> TrialOutcome:
+                 num_envs: int = 1, clock: str = "remaining_budget") -> TrialOutcome:
     """Replay one continuation alone from ``(snapshot, branch_seed)`` on a fresh environment.
 
-    ``slot`` and ``num_envs`` choose where it runs; the outcome must not depend on them.
+    ``slot`` and ``num_envs`` choose where it runs; the outcome must not depend on them.  ``horizon``,
+    ``warmup_steps`` and ``clock`` are the campaign's (:class:`CampaignConfig`).
     """
     env = env_factory(num_envs, condition_id)
     runner = ContinuationRunner(env, expert_factory(num_envs), horizon=horizon,
-                                warmup_steps=warmup_steps, snapshot_loader=snapshot_loader)
+                                warmup_steps=warmup_steps, snapshot_loader=snapshot_loader, clock=clock)
     snap = runner._load(snapshot_bytes)
     state_id = getattr(snap, "state_id", "replay")
     runner._cache[state_id] = snap

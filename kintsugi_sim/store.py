@@ -4,9 +4,13 @@ Layout of a store directory::
 
     manifest.json            campaign settings; a rerun with different settings is refused
     part-<digest>.parquet    one file per finished work unit (rows of the branch-outcome table)
+    record-<stamp>.json      small run records (e.g. one run's wall time on one ladder stage)
 
 A part is written to a hidden temporary name in the same directory, flushed to disk and renamed
-(``os.replace`` is atomic on POSIX), so a kill at any instant leaves either the whole part or nothing.
+(``os.replace`` is atomic on POSIX), then the directory itself is fsynced so the rename survives a power
+loss; a kill at any instant leaves either the whole part or nothing.  The manifest's ``"execution"``
+entry (slots per env, trials per unit) is recorded but not compared on reopening: it batches the work
+and cannot change an outcome.
 Leftover temporary files of a killed writer are removed when the store is opened.  Reading concatenates
 the parts and checks the trial key: a trial recorded twice is an error, a trial missing from an expected
 plan is reported by :meth:`TrialStore.check`.
@@ -17,6 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,12 +29,17 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from kintsugi_stats.atomic_io import atomic_write_bytes
+
 #: Key of the branch-outcome table (DESIGN.md §3).
 TRIAL_KEY = ("campaign_id", "expert_id", "state_id", "trial_index")
 
 _MANIFEST = "manifest.json"
 _PART_PREFIX = "part-"
+_RECORD_PREFIX = "record-"
 _TMP_PREFIX = ".tmp-"
+#: Manifest entry holding execution-only settings (not compared when a store is reopened).
+EXECUTION_KEY = "execution"
 
 
 class StoreIntegrityError(RuntimeError):
@@ -93,10 +103,12 @@ class TrialStore:
         path = self.root / _MANIFEST
         if path.exists():
             stored = json.loads(path.read_text())
-            if stored != self.manifest:
-                keys = sorted(set(stored) | set(self.manifest))
-                diff = {k: (stored.get(k), self.manifest.get(k)) for k in keys
-                        if stored.get(k) != self.manifest.get(k)}
+            stored.pop(EXECUTION_KEY, None)
+            requested = {k: v for k, v in self.manifest.items() if k != EXECUTION_KEY}
+            if stored != requested:
+                keys = sorted(set(stored) | set(requested))
+                diff = {k: (stored.get(k), requested.get(k)) for k in keys
+                        if stored.get(k) != requested.get(k)}
                 raise StoreIntegrityError(
                     f"store {self.root} belongs to another campaign; differing manifest fields "
                     f"(stored, requested): {diff}. Use a fresh store directory."
@@ -133,12 +145,18 @@ class TrialStore:
         return path.name, stat.st_mtime_ns, stat.st_size
 
     def _atomic_write(self, path: Path, payload: bytes) -> None:
-        tmp = path.with_name(f"{_TMP_PREFIX}{path.name}.{os.getpid()}")
-        with open(tmp, "wb") as fh:
-            fh.write(payload)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        atomic_write_bytes(path, payload, tmp_prefix=_TMP_PREFIX)
+
+    def append_record(self, record: dict) -> Path:
+        """Atomically add a small JSON run record (e.g. one run's timing of one ladder stage)."""
+        stamp = f"{time.time_ns():020d}-{os.getpid()}"
+        path = self.root / f"{_RECORD_PREFIX}{stamp}.json"
+        self._atomic_write(path, json.dumps(record, sort_keys=True).encode())
+        return path
+
+    def records(self) -> list[dict]:
+        """Every run record, oldest first."""
+        return [json.loads(p.read_text()) for p in sorted(self.root.glob(f"{_RECORD_PREFIX}*.json"))]
 
     # -- reading -----------------------------------------------------------------------------------
     def parts(self) -> list[Path]:
@@ -199,3 +217,4 @@ def _duplicates(rows: pd.DataFrame) -> pd.DataFrame:
         return pd.DataFrame(columns=[*TRIAL_KEY, "parts"])
     return (rows.loc[mask].groupby(list(TRIAL_KEY), sort=True)["_part"]
             .agg(lambda p: sorted(p)).rename("parts").reset_index())
+

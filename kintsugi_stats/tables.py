@@ -31,6 +31,7 @@ import pandera.pandas as pa
 
 TABLE_NAMES = (
     "episodes", "traces", "snapshots", "branch_outcomes", "curves", "demo_manifest", "eval_outcomes",
+    "branch_campaigns",
 )
 MAX_ROWS_IN_MESSAGE = 10
 
@@ -211,6 +212,22 @@ SPECS: dict[str, TableSpec] = {
         description="derived, one row per checkpoint",
         key=CURVE_KEY,
     ),
+    "branch_campaigns": TableSpec(
+        "branch_campaigns",
+        {
+            "campaign_id": ID, "expert_id": ID, "ladder_stage": ColumnSpec("int", ge=1),
+            "budget": ColumnSpec("int", ge=1), "states": COUNT, "trials": COUNT, "batch_launches": COUNT,
+            "policy_steps": COUNT, "work_units": COUNT, "runs": COUNT,
+            "wall_time_s": ColumnSpec("float", ge=0), "workers": COUNT, "executor": ColumnSpec("str"),
+            "rule": ColumnSpec("str", isin=("batch", "per_slot", "anytime")),
+            "tau": ColumnSpec("float", ge=0, le=1),
+            "clock": ColumnSpec("str", isin=("remaining_budget", "fixed")),
+        },
+        unique=(("campaign_id", "expert_id", "ladder_stage"),),
+        row_checks=(_le("batch_launches", "trials"), _le("states", "trials")),
+        description="one row per ladder stage of a branch campaign: work done, launches, wall time (s)",
+        key=("campaign_id", "expert_id", "ladder_stage"),
+    ),
     "demo_manifest": TableSpec(
         "demo_manifest",
         {
@@ -373,13 +390,19 @@ def read_table(path: str | Path, name: str) -> pd.DataFrame:
 def write_table(df: pd.DataFrame, path: str | Path, name: str) -> Path:
     """Validate a table and write it as parquet (pyarrow, no index); parent folders are created.
 
+    The write is crash-safe (:func:`kintsugi_stats.atomic_io.atomic_replace`): a crash or error midway
+    leaves the previous file intact.
+
     Returns
     -------
     Path
         The written file.
     """
+    from kintsugi_stats.atomic_io import atomic_replace
+
     validate_table(df, name)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    df.to_parquet(path, engine="pyarrow", index=False)
+    with atomic_replace(path) as tmp:
+        df.to_parquet(tmp, engine="pyarrow", index=False)
     return path

@@ -8,6 +8,7 @@ missing trials detected, 1 worker vs 2 processes vs Ray identical.
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -23,6 +24,7 @@ from scipy.special import betaln
 from statsmodels.stats.proportion import proportion_confint
 
 from kintsugi_sim.campaign import BRANCH_OUTCOME_COLUMNS, measure_recoverability, replay_trial
+from kintsugi_sim.campaign_config import CampaignConfig
 from kintsugi_sim.executors import LocalPoolExecutor
 from kintsugi_sim.seeds import branch_seeds
 from kintsugi_sim.store import StoreIntegrityError
@@ -33,11 +35,40 @@ TAU = 0.2
 BUDGETS = (5, 15, 30)
 
 
-def run(states, **kw):
-    kw.setdefault("progress", False)
+_RUNTIME = ("store_dir", "executor", "progress", "campaign_id")
+
+
+def config(**kw) -> CampaignConfig:
     kw.setdefault("num_envs", 3)
-    return measure_recoverability(states, fake_expert_factory, BUDGETS, TAU, env_factory=fake_env_factory,
-                                  snapshot_loader=FakeSnapshot.from_bytes, **kw)
+    return CampaignConfig(budgets=BUDGETS, tau=TAU, expert="external", **kw)
+
+
+def run(states, **kw):
+    """The campaign on the fakes; ``kw`` holds CampaignConfig fields and the engine's runtime arguments."""
+    runtime = {k: kw.pop(k) for k in _RUNTIME if k in kw}
+    runtime.setdefault("progress", False)
+    return measure_recoverability(states, config(**kw), fake_expert_factory, env_factory=fake_env_factory,
+                                  snapshot_loader=FakeSnapshot.from_bytes, **runtime)
+
+
+class StopAfter:
+    """Executor wrapper that raises after ``units`` results (a campaign stopped midway)."""
+
+    def __init__(self, inner, units):
+        self.inner, self.units, self.num_workers = inner, units, inner.num_workers
+
+    def imap_unordered(self, factory, units):
+        for done, item in enumerate(self.inner.imap_unordered(factory, units), start=1):
+            yield item
+            if done >= self.units:
+                raise KeyboardInterrupt("stopped by the test")
+
+
+def run_stopped(states, units, **kw):
+    from kintsugi_sim.executors import SerialExecutor
+
+    with pytest.raises(KeyboardInterrupt):
+        run(states, executor=StopAfter(SerialExecutor(), units), **kw)
 
 
 @pytest.fixture(scope="module")
@@ -153,11 +184,15 @@ def test_single_trial_replays_alone_in_any_slot(batch_campaign, states):
 
 def test_resume_after_stop_gives_identical_rows(tmp_path, states, batch_campaign):
     store = tmp_path / "store"
-    partial = run(states, campaign_seed=3, store_dir=store, unit_trials=10, max_units=3)
-    assert 0 < len(partial.outcomes) < len(batch_campaign.outcomes)
+    run_stopped(states, 3, campaign_seed=3, store_dir=store, unit_trials=10)
+    partial = len(list(store.glob("part-*.parquet")))
+    assert partial == 3
     resumed = run(states, campaign_seed=3, store_dir=store, unit_trials=10)
-    assert resumed.resumed_trials == len(partial.outcomes)
-    assert resumed.stats.trials == len(batch_campaign.outcomes) - len(partial.outcomes)
+    assert resumed.resumed_trials == 30  # three units of 10 trials were kept
+    assert resumed.stats.trials == len(batch_campaign.outcomes) - 30
+    # The campaign record keeps the stopped run's work: stage 1 was worked on by two runs.
+    stage1 = resumed.stages.set_index("ladder_stage").loc[1]
+    assert stage1["runs"] == 2 and stage1["work_units"] == math.ceil(stage1["trials"] / 10)
     pd.testing.assert_frame_equal(resumed.outcomes, batch_campaign.outcomes)
     # A third run finds everything done and runs nothing.
     third = run(states, campaign_seed=3, store_dir=store, unit_trials=10)
@@ -174,10 +209,12 @@ def test_resume_after_sigkill_gives_identical_rows(tmp_path, states, batch_campa
         sys.path.insert(0, {str(Path(__file__).parent)!r})
         import test_branch_fakes as f
         from kintsugi_sim.campaign import measure_recoverability
-        measure_recoverability(pd.read_pickle({str(states_path)!r}), f.fake_expert_factory, (5, 15, 30), 0.2,
+        from kintsugi_sim.campaign_config import CampaignConfig
+        config = CampaignConfig(budgets=(5, 15, 30), tau=0.2, num_envs=3, unit_trials=4, campaign_seed=3,
+                                expert="external")
+        measure_recoverability(pd.read_pickle({str(states_path)!r}), config, f.fake_expert_factory,
                                env_factory=f.fake_env_factory, snapshot_loader=f.FakeSnapshot.from_bytes,
-                               store_dir={str(store)!r}, num_envs=3, unit_trials=4, progress=False,
-                               campaign_seed=3)
+                               store_dir={str(store)!r}, progress=False)
     """)
     proc = subprocess.Popen([sys.executable, "-c", script],
                             env={**os.environ, "FAKE_ENV_STEP_SLEEP_S": "0.0005"})
@@ -195,7 +232,7 @@ def test_resume_after_sigkill_gives_identical_rows(tmp_path, states, batch_campa
 
 def test_duplicate_trial_in_store_is_reported(tmp_path, states):
     store = tmp_path / "store"
-    run(states, campaign_seed=3, store_dir=store, unit_trials=10, max_units=3)
+    run_stopped(states, 3, campaign_seed=3, store_dir=store, unit_trials=10)
     part = sorted(store.glob("part-*.parquet"))[0]
     (store / "part-zzcopy.parquet").write_bytes(part.read_bytes())
     with pytest.raises(StoreIntegrityError, match="more than once"):
@@ -248,8 +285,64 @@ def test_bad_inputs_raise_clear_errors(states):
     with pytest.raises(ValueError, match="state_id"):
         run(pd.concat([states, states.iloc[:1]]))
     with pytest.raises(ValueError, match="budgets"):
-        measure_recoverability(states, fake_expert_factory, (15, 5), env_factory=fake_env_factory)
+        CampaignConfig(budgets=(15, 5))
     with pytest.raises(ValueError, match="rule"):
         run(states, rule="greedy")
     with pytest.raises(ValueError, match="tau"):
-        measure_recoverability(states, fake_expert_factory, tau=1.5, env_factory=fake_env_factory)
+        CampaignConfig(tau=1.5)
+    with pytest.raises(ValueError, match="external"):
+        measure_recoverability(states, CampaignConfig(), fake_expert_factory, env_factory=fake_env_factory)
+
+
+def test_campaign_record_matches_the_outcomes(batch_campaign):
+    from kintsugi_stats.ladder import ladder_cost
+    from kintsugi_stats.tables import validate_table
+
+    stages = validate_table(batch_campaign.stages, "branch_campaigns")
+    assert stages["ladder_stage"].tolist() == [1, 2, 3] and stages["budget"].tolist() == list(BUDGETS)
+    assert stages["trials"].sum() == len(batch_campaign.outcomes)
+    # Launches: one (reset batch, checkpoint) restore per stage, as kintsugi_stats.ladder_cost counts them.
+    cost = ladder_cost(batch_campaign.outcomes).set_index("ladder_stage")
+    assert stages["batch_launches"].tolist() == [int(cost.loc[str(k), "batch_launches"]) for k in (1, 2, 3)]
+    assert (stages["runs"] == 1).all() and (stages["wall_time_s"] > 0).all()
+    assert set(stages["executor"]) == {"SerialExecutor"} and (stages["workers"] == 1).all()
+    assert (stages["clock"] == "remaining_budget").all()
+
+
+def test_manifest_records_the_config_and_refuses_other_measurement_settings(tmp_path, states, batch_campaign):
+    import json
+
+    store = tmp_path / "store"
+    run_stopped(states, 2, campaign_seed=3, store_dir=store, unit_trials=10)
+    manifest = json.loads((store / "manifest.json").read_text())
+    assert manifest["config"]["budgets"] == list(BUDGETS) and manifest["config"]["clock"] == "remaining_budget"
+    assert manifest["execution"] == {"num_envs": 3, "unit_trials": 10}
+    # Execution settings may change on resume (they cannot change an outcome) ...
+    resumed = run(states, campaign_seed=3, store_dir=store, unit_trials=7, num_envs=2)
+    pd.testing.assert_frame_equal(resumed.outcomes, batch_campaign.outcomes)
+    # ... measurement settings may not.
+    with pytest.raises(StoreIntegrityError, match="tau"):
+        measure_recoverability(states, config(campaign_seed=3).replace(tau=0.3), fake_expert_factory,
+                               env_factory=fake_env_factory, snapshot_loader=FakeSnapshot.from_bytes,
+                               store_dir=store, progress=False)
+
+
+def test_fixed_clock_ignores_the_episode_clock(states):
+    late_states = states[states["checkpoint_step"] >= 120]
+    fixed = run(late_states, campaign_seed=3, clock="fixed").outcomes
+    assert (fixed["horizon"] == 240).all()
+    assert "timeout" not in set(fixed["termination"])
+    # Late checkpoints get the whole horizon: some continuations run past the native budget.
+    assert (fixed["checkpoint_step"] + fixed["policy_steps"] > 250).any()
+    primary = run(late_states, campaign_seed=3).outcomes
+    assert fixed["campaign_id"].iloc[0] != primary["campaign_id"].iloc[0]
+    # The same physical state at two clock readings: identical continuations under the fixed clock only.
+    early, late = FakeSnapshot(0.3, 0.0, 0), FakeSnapshot(0.3, 0.0, 245)
+    for seed in (11, 12, 13):
+        kw = dict(env_factory=fake_env_factory, snapshot_loader=FakeSnapshot.from_bytes)
+        a = replay_trial(early.to_bytes(), seed, fake_expert_factory, clock="fixed", **kw)
+        b = replay_trial(late.to_bytes(), seed, fake_expert_factory, clock="fixed", **kw)
+        assert (a.success, a.termination, a.policy_steps, a.horizon) == (
+            b.success, b.termination, b.policy_steps, b.horizon)
+        short = replay_trial(late.to_bytes(), seed, fake_expert_factory, **kw)
+        assert short.horizon == 5 and short.policy_steps <= 5

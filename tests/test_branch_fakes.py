@@ -87,6 +87,9 @@ class FakeLiftEnv:
         self.finished[slot] = False
         self.restores += 1
 
+    def rewind_clock(self, slot, steps_left):
+        self.episode_step[slot] = MAX_STEPS - int(steps_left)
+
     def _advance(self, slot, action):
         self.x[slot] += 0.02 * action + self.drift[slot]
 

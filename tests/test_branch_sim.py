@@ -11,14 +11,16 @@ import pytest
 pytest.importorskip("mujoco")
 
 from kintsugi_sim.campaign import branch_states, measure_recoverability, replay_trial  # noqa: E402
+from kintsugi_sim.campaign_config import CampaignConfig  # noqa: E402
 from kintsugi_sim.executors import LocalPoolExecutor  # noqa: E402
 from kintsugi_sim.experts.degraded import degraded_expert_factory  # noqa: E402
-from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
 from kintsugi_sim.rollouts import run_source_rollouts  # noqa: E402
 from kintsugi_stats.tables import validate_table  # noqa: E402
 
-EXPERT = functools.partial(ScriptedExpert, noise_std=0.3)
 BUDGETS = (2, 4)
+CONFIG = CampaignConfig(budgets=BUDGETS, tau=0.2, rule="per_slot", campaign_seed=1, noise_std=0.3,
+                        noise_correlation=0.0, num_envs=3, unit_trials=5)
+EXPERT = CONFIG.expert_factory()
 
 
 @pytest.fixture(scope="module")
@@ -34,8 +36,7 @@ def states():
 
 @pytest.fixture(scope="module")
 def serial(states):
-    return measure_recoverability(states, EXPERT, BUDGETS, 0.2, rule="per_slot", campaign_seed=1,
-                                  num_envs=3, unit_trials=5, progress=False)
+    return measure_recoverability(states, CONFIG, progress=False)
 
 
 def test_table_is_valid_and_protocol_respected(serial, states):
@@ -62,15 +63,14 @@ def test_single_trials_replay_alone_in_other_slots(serial, states):
 
 
 def test_one_slot_env_gives_the_same_table(serial, states):
-    single = measure_recoverability(states, EXPERT, BUDGETS, 0.2, rule="per_slot", campaign_seed=1,
-                                    num_envs=1, unit_trials=7, progress=False)
+    single = measure_recoverability(states, CONFIG.replace(num_envs=1, unit_trials=7), progress=False)
     pd.testing.assert_frame_equal(single.outcomes, serial.outcomes)
 
 
 def test_two_workers_give_the_same_table(serial, states):
     with LocalPoolExecutor(num_workers=2) as pool:
-        parallel = measure_recoverability(states, EXPERT, BUDGETS, 0.2, rule="per_slot", campaign_seed=1,
-                                          num_envs=2, unit_trials=3, executor=pool, progress=False)
+        parallel = measure_recoverability(states, CONFIG.replace(num_envs=2, unit_trials=3), executor=pool,
+                                          progress=False)
     pd.testing.assert_frame_equal(parallel.outcomes, serial.outcomes)
 
 
@@ -80,6 +80,25 @@ def test_ray_local_gives_the_same_table(serial, states):
     from kintsugi_sim.executors import RayExecutor
 
     with RayExecutor(num_workers=2) as executor:
-        result = measure_recoverability(states, EXPERT, BUDGETS, 0.2, rule="per_slot", campaign_seed=1,
-                                        num_envs=2, unit_trials=4, executor=executor, progress=False)
+        result = measure_recoverability(states, CONFIG.replace(num_envs=2, unit_trials=4), executor=executor,
+                                        progress=False)
     pd.testing.assert_frame_equal(result.outcomes, serial.outcomes)
+
+
+def test_fixed_clock_ignores_the_snapshot_clock(states):
+    import dataclasses
+
+    from kintsugi_sim.snapshot import Snapshot
+
+    late = states.sort_values("checkpoint_step").iloc[-1]
+    snap = Snapshot.from_bytes(late["snapshot_bytes"])
+    assert snap.episode_step >= 120
+    early = dataclasses.replace(snap, episode_step=10, state_id="")  # same physics, another clock reading
+    for seed in (5, 6):
+        a = replay_trial(snap.to_bytes(), seed, EXPERT, clock="fixed")
+        b = replay_trial(early.to_bytes(), seed, EXPERT, clock="fixed")
+        assert (a.success, a.termination, a.policy_steps, a.horizon) == (
+            b.success, b.termination, b.policy_steps, b.horizon)
+        assert a.horizon == 240
+        primary = replay_trial(snap.to_bytes(), seed, EXPERT)
+        assert primary.horizon == 250 - snap.episode_step and primary.policy_steps <= primary.horizon

@@ -73,10 +73,13 @@ class one_line_errors:  # noqa: N801 - used as a context manager: ``with one_lin
     ----------
     context : str, optional
         Prefix naming what was being done (e.g. ``"reading data/snapshots.parquet"``).
+    *extra_types : exception classes
+        Further exception types that mean bad input here (e.g. a store that belongs to another campaign).
     """
 
-    def __init__(self, context: str | None = None) -> None:
+    def __init__(self, context: str | None = None, *extra_types: type[BaseException]) -> None:
         self.context = context
+        self.extra_types = extra_types
 
     def __enter__(self) -> one_line_errors:
         return self
@@ -85,7 +88,7 @@ class one_line_errors:  # noqa: N801 - used as a context manager: ``with one_lin
                  tb: TracebackType | None) -> bool:
         if exc is None or os.environ.get("KINTSUGI_TRACEBACK") == "1":
             return False
-        if isinstance(exc, _input_error_types()):
+        if isinstance(exc, (*_input_error_types(), *self.extra_types)):
             message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
             fail(f"{self.context}: {message}" if self.context else str(message))
         return False

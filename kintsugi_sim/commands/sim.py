@@ -1,30 +1,82 @@
-"""``kintsugi sim ...`` commands (heavy imports stay inside the command bodies)."""
+"""``kintsugi sim ...`` commands.
+
+Every command validates its options and input files first (one-line errors, exit code 2, see
+:mod:`kintsugi_sim.commands._cli_errors`) and imports MuJoCo / Ray only inside the command body after that.
+"""
 
 from __future__ import annotations
 
+from enum import Enum
 from pathlib import Path
+from typing import Optional
 
 import typer
 
+from kintsugi_sim.commands._cli_errors import (fail, one_line_errors, parse_int_list, parse_workers, require_dir,
+                                               require_extra, require_file)
+
 app = typer.Typer(no_args_is_help=True)
+
+_SIM_MODULES = ("mujoco", "gymnasium")
+
+
+class ExecutorKind(str, Enum):
+    """Where branch work units run."""
+
+    serial = "serial"
+    local = "local"
+    ray = "ray"
+
+
+class LadderRule(str, Enum):
+    """Refinement rule of the budget ladder (``kintsugi_stats.plan_next_stage``)."""
+
+    batch = "batch"
+    per_slot = "per_slot"
+    anytime = "anytime"
+
+
+class ClockMode(str, Enum):
+    """How the episode clock bounds a continuation (see :mod:`kintsugi_sim.campaign_config`)."""
+
+    remaining_budget = "remaining_budget"
+    fixed = "fixed"
+
+
+class KeepSnapshots(str, Enum):
+    """Which source snapshots ``sim rollouts`` keeps."""
+
+    failed = "failed"
+    all = "all"
+    none = "none"
+
+
+def _check_noise(noise_std: float, noise_correlation: float | None = None) -> None:
+    if not noise_std >= 0:
+        fail(f"--noise-std must be >= 0, got {noise_std}")
+    if noise_correlation is not None and not 0.0 <= noise_correlation < 1.0:
+        fail(f"--noise-correlation must lie in [0, 1), got {noise_correlation}")
 
 
 @app.command()
 def nominal(
-    batches: int = typer.Option(7, help="Reset batches (paper: 7)."),
-    envs: int = typer.Option(32, help="Environments per batch (paper: 32)."),
-    seed: int = typer.Option(2026, help="Evaluation seed (reset and expert seeds derive from it)."),
-    noise_std: float = typer.Option(0.1, help="Scripted expert continuation noise (action units)."),
-    noise_correlation: float = typer.Option(0.0, help="AR(1) coefficient ρ of that noise (0 = i.i.d.)."),
+    batches: int = typer.Option(7, min=1, help="Reset batches (paper: 7)."),
+    envs: int = typer.Option(32, min=1, help="Environments per batch (paper: 32)."),
+    seed: int = typer.Option(2026, min=0, help="Evaluation seed (reset and expert seeds derive from it)."),
+    noise_std: float = typer.Option(0.1, help="Scripted expert continuation noise (action units, >= 0)."),
+    noise_correlation: float = typer.Option(0.0, help="AR(1) coefficient ρ of that noise, in [0, 1) (0 = i.i.d.)."),
     out: Path = typer.Option(Path("data/nominal_episodes.parquet"), help="Episodes table to write."),
 ) -> None:
     """Canonical nominal evaluation of the scripted expert; writes the episodes table and prints k/n."""
+    _check_noise(noise_std, noise_correlation)
+    require_extra("sim", *_SIM_MODULES, command="kintsugi sim")
     from kintsugi_sim.episodes import run_nominal_evaluation
     from kintsugi_stats.tables import write_table
 
-    result = run_nominal_evaluation(batches=batches, num_envs=envs, seed=seed, noise_std=noise_std,
-                                    noise_correlation=noise_correlation, progress=True)
-    write_table(result.episodes, out, "episodes")
+    with one_line_errors():
+        result = run_nominal_evaluation(batches=batches, num_envs=envs, seed=seed, noise_std=noise_std,
+                                        noise_correlation=noise_correlation, progress=True)
+        write_table(result.episodes, out, "episodes")
     counts = result.episodes["termination"].value_counts().to_dict()
     typer.echo(f"nominal success {result.successes}/{result.episodes_total} ({100 * result.success_rate:.2f} %); "
                f"terminations {counts}; wrote {out}")
@@ -35,28 +87,32 @@ def nominal(
 # so the two command groups' authors can edit the file independently.
 # ===================================================================================================
 
-from typing import Optional  # noqa: E402  (kept inside this block on purpose)
-
 
 @app.command()
 def rollouts(
-    batches: int = typer.Option(4, help="Reset batches (reset_id 0..batches-1)."),
-    envs: int = typer.Option(16, help="Slots per reset batch."),
-    seed: int = typer.Option(0, help="Campaign seed: reset and perturbation seeds derive from it."),
-    checkpoint_every: int = typer.Option(10, help="Snapshot period k in control steps."),
-    noise_std: float = typer.Option(0.3, help="Action noise of the degraded scripted expert."),
-    keep: str = typer.Option("failed", help="Snapshots to keep: failed | all | none."),
+    batches: int = typer.Option(4, min=1, help="Reset batches (reset_id 0..batches-1)."),
+    envs: int = typer.Option(16, min=1, help="Slots per reset batch."),
+    seed: int = typer.Option(0, min=0, help="Campaign seed: reset and perturbation seeds derive from it."),
+    checkpoint_every: int = typer.Option(10, min=1, help="Snapshot period k in control steps."),
+    noise_std: float = typer.Option(0.3, help="Action noise of the degraded scripted expert (>= 0)."),
+    keep: KeepSnapshots = typer.Option(KeepSnapshots.failed, help="Snapshots to keep."),
     out_dir: Path = typer.Option(Path("data"), help="Folder for source_episodes / source_traces / snapshots."),
 ) -> None:
     """Run the degraded source policy; write episodes, traces and snapshots of its failed episodes."""
+    _check_noise(noise_std)
+    if out_dir.exists() and not out_dir.is_dir():
+        fail(f"--out-dir: {out_dir} is a file, expected a folder")
+    require_extra("sim", *_SIM_MODULES, command="kintsugi sim")
     import functools
 
     from kintsugi_sim.experts.degraded import degraded_expert_factory
     from kintsugi_sim.rollouts import run_source_rollouts, write_source_rollouts
 
-    result = run_source_rollouts(functools.partial(degraded_expert_factory, noise_std=noise_std), batches, envs,
-                                 campaign_seed=seed, checkpoint_every=checkpoint_every, keep=keep, progress=True)
-    paths = write_source_rollouts(result, out_dir)
+    with one_line_errors():
+        result = run_source_rollouts(functools.partial(degraded_expert_factory, noise_std=noise_std), batches,
+                                     envs, campaign_seed=seed, checkpoint_every=checkpoint_every, keep=keep.value,
+                                     progress=True)
+        paths = write_source_rollouts(result, out_dir)
     ep = result.episodes
     failed = int((~ep["success"]).sum())
     modes = ep.loc[~ep["success"], "failure_mode"].value_counts().to_dict() if "failure_mode" in ep else {}
@@ -68,47 +124,69 @@ def rollouts(
 def branch(
     data: Path = typer.Option(Path("data"), help="Folder with source_episodes.parquet and snapshots.parquet."),
     out: Path = typer.Option(Path("data/branch_outcomes.parquet"), help="Branch outcome table to write."),
-    store: Optional[Path] = typer.Option(None, help="Resumable trial store (default: <out>.store/)."),
-    keep_store: bool = typer.Option(False, help="Keep the trial store after the table is written."),
-    executor: str = typer.Option("local", help="serial | local (process pool) | ray."),
-    workers: Optional[int] = typer.Option(None, help="Workers (default: the machine's CPUs)."),
+    campaign_out: Optional[Path] = typer.Option(
+        None, help="Per-stage campaign record (branch_campaigns table) [default: <out folder>/branch_campaigns.parquet]."),
+    store: Optional[Path] = typer.Option(None, help="Resumable trial store [default: <out>.store/]."),
+    keep_store: bool = typer.Option(False, help="Keep the trial store after the tables are written."),
+    executor: ExecutorKind = typer.Option(ExecutorKind.local, help="Where work units run (local = process pool)."),
+    workers: str = typer.Option("auto", help="Worker processes: a positive integer, or 'auto' (the machine's CPUs)."),
     ray_address: Optional[str] = typer.Option(None, help="Existing Ray cluster address (with --executor ray)."),
-    budgets: str = typer.Option("5,15,30", help="Ladder of total trials per state."),
-    tau: float = typer.Option(0.2, help="Recoverability threshold τ."),
-    horizon: int = typer.Option(240, help="Policy-step limit H per continuation."),
-    rule: str = typer.Option("batch", help="Ladder rule: batch | per_slot | anytime."),
-    seed: int = typer.Option(0, help="Campaign seed of the branch-seed schedule."),
-    noise_std: float = typer.Option(0.3, help="Continuation noise ν of the scripted expert (action units)."),
+    budgets: str = typer.Option("5,15,30", help="Ladder of total trials per state (strictly increasing)."),
+    tau: float = typer.Option(0.2, help="Recoverability threshold τ in (0, 1)."),
+    horizon: int = typer.Option(240, min=1, help="Policy-step limit H per continuation."),
+    clock: ClockMode = typer.Option(ClockMode.remaining_budget,
+                                    help="remaining_budget: at most min(H, 250 - episode step) steps (paper); "
+                                         "fixed: H steps whatever the episode clock (sensitivity variant)."),
+    rule: LadderRule = typer.Option(LadderRule.batch, help="Ladder refinement rule."),
+    seed: int = typer.Option(0, min=0, help="Campaign seed of the branch-seed schedule."),
+    noise_std: float = typer.Option(0.3, help="Continuation noise ν of the scripted expert (action units, >= 0)."),
     noise_correlation: float = typer.Option(
-        0.8, help="AR(1) coefficient ρ of the continuation noise per control step (0 = i.i.d.)."),
-    envs: int = typer.Option(8, help="Slots per worker environment."),
+        0.8, help="AR(1) coefficient ρ of the continuation noise per control step, in [0, 1) (0 = i.i.d.)."),
+    envs: int = typer.Option(8, min=1, help="Slots per worker environment."),
 ) -> None:
     """Restore-and-branch every snapshot along the budget ladder; resumable (rerun the same command)."""
-    import functools
+    from kintsugi_sim.campaign_config import CampaignConfig
+
+    ladder = parse_int_list(budgets, "--budgets", minimum=1, increasing=True)
+    num_workers = parse_workers(workers)
+    if ray_address is not None and executor is not ExecutorKind.ray:
+        fail(f"--ray-address needs --executor ray (got --executor {executor.value})")
+    with one_line_errors("invalid campaign settings"):
+        config = CampaignConfig(budgets=ladder, tau=tau, horizon=horizon, clock=clock.value, rule=rule.value,
+                                campaign_seed=seed, noise_std=noise_std, noise_correlation=noise_correlation,
+                                num_envs=envs)
+    require_dir(data, "--data")
+    snapshots_path = require_file(data / "snapshots.parquet", "snapshots table")
+    episodes_path = require_file(data / "source_episodes.parquet", "source episodes table")
+    require_extra("sim", *_SIM_MODULES, command="kintsugi sim branch")
+    if executor is ExecutorKind.ray:
+        require_extra("ray", "ray", command="kintsugi sim branch --executor ray")
     import shutil
     import time
 
     from kintsugi_sim.campaign import branch_states, measure_recoverability
     from kintsugi_sim.executors import make_executor
-    from kintsugi_sim.experts.scripted import ScriptedExpert
+    from kintsugi_sim.store import StoreIntegrityError
     from kintsugi_stats.tables import read_table, write_table
 
-    try:
-        ladder = tuple(int(b) for b in budgets.split(","))
-    except ValueError:
-        raise typer.BadParameter(f"--budgets must be comma-separated integers, got {budgets!r}") from None
-    states = branch_states(read_table(data / "snapshots.parquet", "snapshots"),
-                           read_table(data / "source_episodes.parquet", "episodes"))
+    with one_line_errors(f"reading {snapshots_path}"):
+        snapshots = read_table(snapshots_path, "snapshots")
+    with one_line_errors(f"reading {episodes_path}"):
+        episodes = read_table(episodes_path, "episodes")
+    with one_line_errors(f"joining {snapshots_path} and {episodes_path}"):
+        states = branch_states(snapshots, episodes)
     states = states[states["eligible"]]
+    if states.empty:
+        fail(f"{snapshots_path}: no snapshot belongs to a failed episode of {episodes_path}; nothing to branch")
     store = store or out.with_name(out.name + ".store")
+    campaign_out = campaign_out or out.parent / "branch_campaigns.parquet"
     started = time.perf_counter()
-    with make_executor(executor, workers, ray_address) as pool:
-        result = measure_recoverability(
-            states, functools.partial(ScriptedExpert, noise_std=noise_std, noise_correlation=noise_correlation),
-            ladder, tau, horizon, rule=rule,
-            campaign_seed=seed, store_dir=store, executor=pool, num_envs=envs, progress=True,
-        )
-    write_table(result.outcomes, out, "branch_outcomes")
+    with one_line_errors(f"trial store {store}", StoreIntegrityError):
+        with make_executor(executor.value, num_workers, ray_address) as pool:
+            result = measure_recoverability(states, config, store_dir=store, executor=pool, progress=True)
+    with one_line_errors():
+        write_table(result.outcomes, out, "branch_outcomes")
+        write_table(result.stages, campaign_out, "branch_campaigns")
     wall = time.perf_counter() - started
     if not keep_store:
         shutil.rmtree(store, ignore_errors=True)
@@ -116,4 +194,5 @@ def branch(
     typer.echo(f"{len(result.outcomes)} trials on {len(states)} states (trials per state: {per_state}); "
                f"{result.resumed_trials} resumed from the store; {result.stats.trials} run now in {wall:.1f} s "
                f"({result.stats.trials / max(wall, 1e-9):.1f} trials/s, "
-               f"{result.stats.policy_steps / max(wall, 1e-9):.0f} policy steps/s) on {pool.describe()}; wrote {out}")
+               f"{result.stats.policy_steps / max(wall, 1e-9):.0f} policy steps/s) on {pool.describe()}; "
+               f"wrote {out} and {campaign_out}")

@@ -512,6 +512,23 @@ class LiftEnv:
             solved |= result.success[slots]
         return solved
 
+    def rewind_clock(self, slot: int, steps_left: int) -> None:
+        """Give running ``slot`` exactly ``steps_left`` control steps before its native timeout.
+
+        Sets the episode clock to ``max_episode_steps - steps_left`` and extends the goal-command timer to
+        at least ``steps_left + 1`` steps, so neither a timeout nor a goal resample happens inside the next
+        ``steps_left`` steps.  Physics and the goal are untouched.  Used by the ``"fixed"`` clock mode of
+        the branch engine (a fixed policy-step horizon regardless of the snapshot's clock).
+        """
+        slot = self._check_slot(slot)
+        steps_left = int(steps_left)
+        if not 1 <= steps_left <= self.max_episode_steps:
+            raise ValueError(f"rewind_clock: steps_left must lie in [1, {self.max_episode_steps}], got {steps_left}")
+        if self.done[slot]:
+            raise RuntimeError(f"rewind_clock: slot {slot} already finished; restore or reset it first")
+        self.episode_step[slot] = self.max_episode_steps - steps_left
+        self.command_steps_left[slot] = max(int(self.command_steps_left[slot]), steps_left + 1)
+
     # ------------------------------------------------------------------ utils
     def active_slots(self) -> np.ndarray:
         """Indices of slots that are still running."""

@@ -207,6 +207,7 @@ def run_teacher_audit(states: pd.DataFrame, experts: Mapping[str, Callable[[int]
         Bootstrap resamples of the agreement CIs (over states).
     """
     from kintsugi_sim.campaign import measure_recoverability
+    from kintsugi_sim.campaign_config import CampaignConfig
     from kintsugi_stats import pairwise_teacher_agreement
 
     if len(experts) < 2:
@@ -214,11 +215,12 @@ def run_teacher_audit(states: pd.DataFrame, experts: Mapping[str, Callable[[int]
     if attempts < 1:
         raise ValueError(f"attempts must be >= 1, got {attempts}")
     states = states.assign(eligible=True)
+    config = CampaignConfig(budgets=(int(attempts),), tau=tau, horizon=horizon, campaign_seed=int(campaign_seed),
+                            num_envs=num_envs, expert="external")
     frames = []
     for label, factory in experts.items():
-        campaign = measure_recoverability(states, factory, budgets=(int(attempts),), tau=tau, horizon=horizon,
-                                          campaign_seed=int(campaign_seed), campaign_id=f"teacher-audit-{label}",
-                                          executor=executor, num_envs=num_envs, progress=progress)
+        campaign = measure_recoverability(states, config, factory, campaign_id=f"teacher-audit-{label}",
+                                          executor=executor, progress=progress)
         frames.append(campaign.outcomes.assign(teacher=str(label)))
     outcomes = pd.concat(frames, ignore_index=True)
     expected = len(states) * int(attempts)
