@@ -7,7 +7,9 @@
 #
 # The paper's numbers come from Isaac Lab (127 failed teacher and VLA episodes, Sec. V "Historical
 # trajectory structure"); ours from MuJoCo with the scripted expert. They are shown for orientation, not
-# as a target: the tasks, experts and restoration protocols differ.
+# as a target: the tasks, experts and restoration protocols differ. Failed episodes are the unit: every
+# percentage carries a Wilson 95 % interval on its episode count, ours and (where its counts give one)
+# the paper's.
 
 # %%
 REQUIRES = ["branch_outcomes.parquet", "source_episodes.parquet"]
@@ -20,6 +22,8 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_stats.curves import curve_table, structure_summary, summarize_curves
+from kintsugi_stats.intervals import wilson_interval
+from kintsugi_stats.paper import HISTORICAL_FRONTIER_COUNTS, HISTORICAL_STRUCTURE
 from kintsugi_stats.tables import read_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
@@ -36,29 +40,31 @@ print(f"{curves['source_episode_id'].nunique()} failed source episodes with bran
 # %% [markdown]
 # ## Historical structure: ours beside paper (Isaac Lab)
 #
-# Counts are episodes; percentages are of the episodes analysed. Blank paper cells: the paper reports
-# no value at that τ.
+# Counts are episodes; percentages are of the episodes analysed, with a Wilson 95 % interval on the
+# episode count in brackets. Paper cells marked † are computed from the paper's own counts (its frontier
+# counts at every τ; its 75.6 % non-monotone share is 96 of 127 episodes, the only count that rounds to
+# it); blank paper cells: the paper gives no value at that τ.
 
 # %%
-# Paper values: DESIGN.md §5 / paper Sec. V (127 failed episodes; frontier counts 0 / 77 / 126 at
-# τ = 0.1 / 0.2 / 0.5; other aggregates at τ = 0.2 only).
-PAPER = {
-    ("n_episodes", 0.1): 127, ("n_episodes", 0.2): 127, ("n_episodes", 0.5): 127,
-    ("frontier_count", 0.1): 0, ("frontier_count", 0.2): 77, ("frontier_count", 0.5): 126,
-    ("frontier_pct", 0.2): 60.6, ("non_monotone_pct", 0.2): 75.6,
-    ("island_count", 0.2): 90, ("island_pct", 0.2): 70.9,
-    ("frontier_position_median", 0.2): 0.856, ("frontier_position_p5", 0.2): 0.752,
-    ("frontier_position_p95", 0.2): 0.960, ("mean_crossings", 0.2): 3.37,
-}
+N_PAPER = HISTORICAL_STRUCTURE["episodes"]
+PAPER = {("n_episodes", tau): N_PAPER for tau in TAUS}
+PAPER.update({("frontier_count", tau): count for tau, count in HISTORICAL_FRONTIER_COUNTS.items()})
+PAPER.update({(metric, 0.2): HISTORICAL_STRUCTURE[metric] for metric in (
+    "island_count", "frontier_position_median", "frontier_position_p5", "frontier_position_p95", "mean_crossings")})
+PAPER[("non_monotone_count", 0.2)] = round(HISTORICAL_STRUCTURE["non_monotone_pct"] * N_PAPER / 100)
+assert abs(100 * PAPER[("non_monotone_count", 0.2)] / N_PAPER - HISTORICAL_STRUCTURE["non_monotone_pct"]) < 0.05
+DERIVED = {("frontier_count", 0.1), ("frontier_count", 0.5), ("non_monotone_count", 0.2)}  # † cells
+SHARES = {"frontier_pct": "frontier_count", "non_monotone_pct": "non_monotone_count", "island_pct": "island_count"}
 METRICS = {
     "n_episodes": "failed episodes analysed",
     "frontier_count": "stable frontier (count)",
-    "frontier_pct": "stable frontier (%)",
+    "frontier_pct": "stable frontier (%) [Wilson 95 %]",
     "all_below_count": "all checkpoints below τ (count)",
     "none_count": "no stable frontier (count)",
-    "non_monotone_pct": "non-monotone: separated rise (%)",
+    "non_monotone_count": "non-monotone: separated rise (count)",
+    "non_monotone_pct": "non-monotone: separated rise (%) [Wilson 95 %]",
     "island_count": "with recovery islands (count)",
-    "island_pct": "with recovery islands (%)",
+    "island_pct": "with recovery islands (%) [Wilson 95 %]",
     "frontier_position_median": "frontier position, median (t_f / episode length)",
     "frontier_position_p5": "frontier position, p5",
     "frontier_position_p95": "frontier position, p95",
@@ -66,39 +72,58 @@ METRICS = {
 }
 
 
-def cell(value) -> str:
+def share_cell(count, n, derived: bool = False) -> str:
+    """Percentage of n with its Wilson 95 % interval, e.g. '60.6 [52.0, 68.7]'."""
+    if count is None:
+        return ""
+    lower, upper = wilson_interval(int(count), int(n))
+    return f"{100 * count / n:.1f} [{100 * lower:.1f}, {100 * upper:.1f}]" + (" †" if derived else "")
+
+
+def cell(value, derived: bool = False) -> str:
     if value is None or (isinstance(value, float) and np.isnan(value)):
         return ""
-    return f"{value:.3f}".rstrip("0").rstrip(".") if isinstance(value, float) else str(value)
+    text = f"{value:.3f}".rstrip("0").rstrip(".") if isinstance(value, float) else str(value)
+    return text + (" †" if derived else "")
 
 
 rows = []
 for metric, label in METRICS.items():
     row = {"metric": label}
     for tau in TAUS:
-        row[f"ours τ={tau}"] = cell(ours.loc[tau, metric])
+        if metric in SHARES:
+            row[f"ours τ={tau}"] = share_cell(ours.loc[tau, SHARES[metric]], ours.loc[tau, "n_episodes"])
+        else:
+            row[f"ours τ={tau}"] = cell(ours.loc[tau, metric])
     for tau in TAUS:
-        row[f"paper (Isaac Lab) τ={tau}"] = cell(PAPER.get((metric, tau)))
+        if metric in SHARES:
+            key = (SHARES[metric], tau)
+            row[f"paper (Isaac Lab) τ={tau}"] = share_cell(PAPER.get(key), N_PAPER, derived=key in DERIVED)
+        else:
+            row[f"paper (Isaac Lab) τ={tau}"] = cell(PAPER.get((metric, tau)), derived=(metric, tau) in DERIVED)
     rows.append(row)
 pd.DataFrame(rows).set_index("metric")
 
 # %% [markdown]
 # ## Structure rates by threshold
 #
-# Bars: our percentages of failed episodes; ◆: the paper's (Isaac Lab) value where it reports one.
+# Bars: our percentages of failed episodes with Wilson 95 % intervals on the episode counts; ◆: the
+# paper's (Isaac Lab) value where it reports one or its counts give one. Right: where the stable
+# frontier sits, ours (histogram, our median and p5 / p95 in blue) against the paper's (black).
 
 # %%
-series = {
-    "stable frontier": ("frontier_pct", {tau: 100 * PAPER[("frontier_count", tau)] / 127 for tau in TAUS}),
-    "non-monotone": ("non_monotone_pct", {0.2: PAPER[("non_monotone_pct", 0.2)]}),
-    "recovery islands": ("island_pct", {0.2: PAPER[("island_pct", 0.2)]}),
-}
 fig, (ax, ax_pos) = plt.subplots(1, 2, figsize=(12, 4.2), gridspec_kw={"width_ratios": [3, 2]})
 width = 0.25
 x = np.arange(len(TAUS))
-for k, (label, (metric, paper)) in enumerate(series.items()):
+for k, (label, share) in enumerate({"stable frontier": "frontier_pct", "non-monotone": "non_monotone_pct",
+                                    "recovery islands": "island_pct"}.items()):
     offset = (k - 1) * width
-    ax.bar(x + offset, ours[metric].to_numpy(), width, label=f"ours: {label}")
+    count = ours[SHARES[share]].to_numpy()
+    n = ours["n_episodes"].to_numpy()
+    lower, upper = wilson_interval(count, n)
+    pct = 100 * count / n
+    ax.bar(x + offset, pct, width, yerr=[pct - 100 * lower, 100 * upper - pct], capsize=3, label=f"ours: {label}")
+    paper = {tau: 100 * PAPER[(SHARES[share], tau)] / N_PAPER for tau in TAUS if (SHARES[share], tau) in PAPER}
     px = [x[i] + offset for i, tau in enumerate(TAUS) if tau in paper]
     ax.plot(px, [paper[tau] for tau in TAUS if tau in paper], "D", color="black", ms=6,
             label="paper (Isaac Lab)" if k == 0 else None)
@@ -110,13 +135,17 @@ ax.set_title("Structure of failed-episode curves", fontsize=10)
 
 per_curve = summarize_curves(curves, tau=0.2, episode_lengths=episodes)
 positions = per_curve.loc[per_curve["frontier_status"] == "localized", "frontier_position"].astype(float)
-ax_pos.hist(positions, bins=np.linspace(0, 1, 21), color="tab:blue", alpha=0.7, label="ours")
+ax_pos.hist(positions, bins=np.linspace(0, 1, 21), color="tab:blue", alpha=0.5, label="ours")
 for q, style in (("frontier_position_p5", ":"), ("frontier_position_median", "-"), ("frontier_position_p95", ":")):
-    ax_pos.axvline(PAPER[(q, 0.2)], color="black", ls=style, lw=1)
-ax_pos.plot([], [], color="black", lw=1, label="paper (Isaac Lab) median, p5/p95")
+    ax_pos.axvline(PAPER[(q, 0.2)], color="black", ls=style, lw=1.2)
+    if np.isfinite(ours.loc[0.2, q]):
+        ax_pos.axvline(ours.loc[0.2, q], color="tab:blue", ls=style, lw=1.8)
+ax_pos.plot([], [], color="tab:blue", lw=1.8, label=f"ours median {ours.loc[0.2, 'frontier_position_median']:.2f}, p5/p95 dotted")
+ax_pos.plot([], [], color="black", lw=1.2,
+            label=f"paper (Isaac Lab) median {HISTORICAL_STRUCTURE['frontier_position_median']:.3f}, p5/p95 dotted")
 ax_pos.set_xlabel("normalized frontier position t_f / episode length")
 ax_pos.set_ylabel("episodes with a localized frontier")
 ax_pos.set_title("Frontier position at τ = 0.2", fontsize=10)
-ax_pos.legend(fontsize=8, loc="upper left")
+ax_pos.legend(fontsize=7, loc="upper left")
 fig.tight_layout()
 plt.show()

@@ -2,13 +2,14 @@
 # # Teacher agreement on shared states
 #
 # Is recoverability a property of the state or of the expert? Independently trained teachers attempt the
-# same saved states; we compare their per-state recovery estimates (Spearman ρ, binary agreement and
-# Cohen's κ at τ = 0.2, mean absolute difference), each with a bootstrap CI over states
-# (`kintsugi_stats.pairwise_teacher_agreement`).
+# same saved states; we compare their recoveries and their per-state recovery estimates (Spearman ρ,
+# binary agreement and Cohen's κ at τ = 0.2, mean absolute difference), each with a bootstrap interval
+# that resamples states (`kintsugi_stats.state_bootstrap_ci`, `kintsugi_stats.pairwise_teacher_agreement`).
 #
 # Built only when `teacher_audit.parquet` is in the data folder. The paper (Isaac Lab) audited three PPO
-# teachers (training seeds 42, 1234, 2026) on 256 states × 5 attempts; its values are listed beside ours
-# by the paper's own seed pairs, which need not correspond to our expert ids.
+# teachers (training seeds 42, 1234, 2026) on 256 states × 5 attempts; its values (`kintsugi_stats.paper`)
+# are listed beside ours in the paper's teacher order. Our teachers share a warm start, so their seeds
+# correspond to the paper's by name only.
 
 # %%
 REQUIRES = ["teacher_audit.parquet"]
@@ -20,73 +21,123 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from kintsugi_stats import PAPER_TEACHER_AGREEMENT, expert_recovery_totals, pairwise_teacher_agreement
-from kintsugi_stats.intervals import wilson_interval
+from kintsugi_stats import expert_recovery_totals, pairwise_teacher_agreement, state_bootstrap_ci
+from kintsugi_stats.labels import expert_label, paper_order, teacher_seed
+from kintsugi_stats.paper import TEACHER_AGREEMENT, TEACHER_AUDIT
 from kintsugi_stats.tables import read_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
 TAU = 0.2
 SEED = 20260105
+N_RESAMPLES = 2_000
 
 audit = read_table(DATA_DIR / "teacher_audit.parquet", "branch_outcomes")
-totals = expert_recovery_totals(audit)
-pairs = pairwise_teacher_agreement(audit, tau=TAU, n_resamples=2_000, rng=SEED)
-print(f"{audit['expert_id'].nunique()} experts, {audit['state_id'].nunique()} states, "
-      f"{len(audit)} attempts; bootstrap root seed {SEED}")
+order = paper_order(audit["expert_id"])
+label = {expert_id: expert_label(expert_id) for expert_id in order}
+n_states = audit.groupby("expert_id")["state_id"].nunique()
+print(f"{len(order)} experts, {audit['state_id'].nunique()} states, {len(audit)} attempts; "
+      f"bootstrap: {N_RESAMPLES} resamples of states, root seed {SEED}")
+pd.DataFrame({"label": list(label.values()), "expert id": list(label.keys())}).set_index("label")
 
 # %% [markdown]
 # ## Recoveries per teacher: ours beside paper (Isaac Lab)
+#
+# The interval resamples **states** (all attempts of a drawn state stay together): the attempts at one
+# state share its recoverability, so treating the 1 280 attempts as independent would make the interval
+# too narrow. The paper reports counts only.
 
 # %%
-lower, upper = wilson_interval(totals["successes"].to_numpy(), totals["trials"].to_numpy())
+totals = expert_recovery_totals(audit).set_index("expert_id").loc[order]
+seeds = np.random.SeedSequence(SEED).spawn(len(order))
+recovery_ci = {
+    expert_id: state_bootstrap_ci(audit[audit["expert_id"] == expert_id], cluster="state_id",
+                                  n_resamples=N_RESAMPLES, rng=np.random.default_rng(seed))
+    for expert_id, seed in zip(order, seeds)
+}
 ours = pd.DataFrame({
-    "teacher": totals["expert_id"],
-    "recoveries": [f"{k}/{n}" for k, n in zip(totals["successes"], totals["trials"])],
-    "rate (%)": (100 * totals["rate"]).round(1),
-    "Wilson 95 % CI (%)": [f"{100 * lo:.1f}–{100 * hi:.1f}" for lo, hi in zip(lower, upper)],
+    "teacher": [f"ours: {label[e]}" for e in order],
+    "recoveries": [f"{totals.loc[e, 'successes']}/{totals.loc[e, 'trials']}" for e in order],
+    "states × attempts": [f"{n_states[e]} × {totals.loc[e, 'trials'] / n_states[e]:g}" for e in order],
+    "rate (%)": [round(100 * totals.loc[e, "rate"], 1) for e in order],
+    "95 % CI (%), states resampled": [f"{100 * recovery_ci[e].lower:.1f}–{100 * recovery_ci[e].upper:.1f}"
+                                     for e in order],
 })
-# Paper Table "teacher acceptance" (DESIGN.md §5): probe recoveries per training seed.
 paper = pd.DataFrame({
-    "teacher": ["paper (Isaac Lab) seed 42", "paper (Isaac Lab) seed 1234", "paper (Isaac Lab) seed 2026"],
-    "recoveries": ["630/1280", "701/1280", "689/1280"],
-    "rate (%)": [49.2, 54.8, 53.8],
-    "Wilson 95 % CI (%)": ["", "", ""],
+    "teacher": "paper (Isaac Lab): PPO s" + TEACHER_AUDIT["teacher"],
+    "recoveries": TEACHER_AUDIT["recoveries"].astype(str) + "/" + TEACHER_AUDIT["attempts"].astype(str),
+    "states × attempts": "256 × 5",
+    "rate (%)": (100 * TEACHER_AUDIT["recoveries"] / TEACHER_AUDIT["attempts"]).round(1),
+    "95 % CI (%), states resampled": "not reported",
 })
 pd.concat([ours, paper], ignore_index=True).set_index("teacher")
 
 # %% [markdown]
 # ## Teacher agreement: ours beside paper (Isaac Lab)
 #
-# Estimates with 95 % percentile bootstrap CIs over states. The paper reports no κ and no CIs.
+# Estimates with 95 % percentile bootstrap intervals over states. The paper reports no κ and no intervals.
 
 # %%
-pairs["pair"] = pairs["expert_a"] + " / " + pairs["expert_b"]
+pairs = pairwise_teacher_agreement(audit, tau=TAU, n_resamples=N_RESAMPLES, rng=SEED)
+rank = {expert_id: i for i, expert_id in enumerate(order)}
+swap = pairs["expert_a"].map(rank) > pairs["expert_b"].map(rank)  # list each pair in the paper's order
+pairs.loc[swap, ["expert_a", "expert_b"]] = pairs.loc[swap, ["expert_b", "expert_a"]].to_numpy()
+pairs["pair"] = pairs["expert_a"].map(label) + " / " + pairs["expert_b"].map(label)
+pairs["order"] = pairs["expert_a"].map(rank) * len(order) + pairs["expert_b"].map(rank)
+pair_order = list(pairs.sort_values("order")["pair"].drop_duplicates())
 pairs["value"] = [f"{e:.3f} [{lo:.3f}, {hi:.3f}]" for e, lo, hi in zip(pairs["estimate"], pairs["lower"], pairs["upper"])]
-ours_wide = pairs.pivot(index="pair", columns="metric", values="value")[["spearman", "agreement", "kappa", "mad"]]
-ours_wide.insert(0, "states", pairs.groupby("pair")["n_states"].first())
-paper_wide = PAPER_TEACHER_AGREEMENT.assign(
-    pair=lambda d: "paper (Isaac Lab) " + d["expert_a"] + " / " + d["expert_b"], states=256, kappa="",
+ours_wide = pairs.pivot(index="pair", columns="metric", values="value").loc[pair_order]
+ours_wide = ours_wide[["spearman", "agreement", "kappa", "mad"]]
+ours_wide.insert(0, "states", pairs.groupby("pair")["n_states"].first().loc[pair_order])
+ours_wide.index = "ours: " + ours_wide.index
+paper_wide = TEACHER_AGREEMENT.assign(
+    pair=lambda d: "paper (Isaac Lab): PPO s" + d["expert_a"] + " / PPO s" + d["expert_b"], states=256,
+    kappa="not reported",
 ).set_index("pair")[["states", "spearman", "agreement", "kappa", "mad"]].astype(str)
 pd.concat([ours_wide, paper_wide]).rename(columns={
     "spearman": "Spearman ρ", "agreement": f"agreement at τ={TAU}", "kappa": "Cohen's κ",
     "mad": "mean |Δp̂|",
 })
 
+# %% [markdown]
+# ## Figure: recoveries and agreement, paper order 42 / 1234 / 2026
+#
+# Blue: ours with 95 % intervals over states; grey: the paper's value for the same seed or seed pair.
+# Pairs are labelled by training seed (42/1234 = PPO s42 with PPO s1234; scr. = the scripted expert).
+
 # %%
+fig, axes = plt.subplots(2, 2, figsize=(12, 7.5))
+ax = axes[0, 0]
+x = np.arange(len(order))
+rates = np.array([100 * totals.loc[e, "rate"] for e in order])
+low = np.array([100 * recovery_ci[e].lower for e in order])
+high = np.array([100 * recovery_ci[e].upper for e in order])
+ax.bar(x - 0.2, rates, 0.4, yerr=[rates - low, high - rates], capsize=3, color="tab:blue",
+       label="ours (95 % CI, states resampled)")
+paper_rate = dict(zip(TEACHER_AUDIT["teacher"].astype(int), 100 * TEACHER_AUDIT["recoveries"] / TEACHER_AUDIT["attempts"]))
+ax.bar(x + 0.2, [paper_rate.get(teacher_seed(e), np.nan) for e in order], 0.4, color="0.65",
+       label="paper (Isaac Lab)")
+ax.set_xticks(x, [label[e] for e in order])
+ax.set_ylabel("recoveries (% of attempts)")
+ax.set_ylim(0, 100)
+ax.set_title("recovery from the shared states", fontsize=10)
+
+paper_pairs = {(int(a), int(b)): row for a, b, row in zip(TEACHER_AGREEMENT["expert_a"], TEACHER_AGREEMENT["expert_b"],
+                                                          TEACHER_AGREEMENT.to_dict("records"))}
+short_pair = {p: p.replace("PPO s", "").replace("scripted", "scr.").replace(" / ", "/") for p in pair_order}
 metrics = {"spearman": "Spearman ρ", "agreement": f"agreement at τ = {TAU}", "mad": "mean |Δp̂| (probability)"}
-fig, axes = plt.subplots(1, len(metrics), figsize=(13, 3.8), sharey=False)
-our_pairs = sorted(pairs["pair"].unique())
-paper_pairs = list("paper " + PAPER_TEACHER_AGREEMENT["expert_a"] + "/" + PAPER_TEACHER_AGREEMENT["expert_b"])
-for ax, (metric, label) in zip(axes, metrics.items()):
-    m = pairs[pairs["metric"] == metric].set_index("pair").loc[our_pairs]
-    x = np.arange(len(our_pairs))
-    ax.bar(x, m["estimate"], color="tab:blue", label="ours (95 % bootstrap CI)",
+for ax, (metric, ylabel) in zip(axes.flat[1:], metrics.items()):
+    m = pairs[pairs["metric"] == metric].set_index("pair").loc[pair_order]
+    x = np.arange(len(pair_order))
+    ax.bar(x - 0.2, m["estimate"], 0.4, color="tab:blue", label="ours (95 % CI, states resampled)",
            yerr=[m["estimate"] - m["lower"], m["upper"] - m["estimate"]], capsize=3)
-    xp = len(our_pairs) + 0.5 + np.arange(len(paper_pairs))
-    ax.bar(xp, PAPER_TEACHER_AGREEMENT[metric], color="0.6", label="paper (Isaac Lab)")
-    ax.set_xticks(np.r_[x, xp], our_pairs + paper_pairs, rotation=35, ha="right", fontsize=8)
-    ax.set_ylabel(label)
-    ax.set_ylim(min(0, float(m["lower"].min()) - 0.05), 1.05)
-axes[0].legend(fontsize=8, loc="upper right")
-fig.tight_layout()
+    paper_values = [paper_pairs.get((teacher_seed(a), teacher_seed(b)), {}).get(metric, np.nan)
+                    for a, b in zip(m["expert_a"], m["expert_b"])]
+    ax.bar(x + 0.2, paper_values, 0.4, color="0.65", label="paper (Isaac Lab)")
+    ax.set_xticks(x, [short_pair[p] for p in pair_order], fontsize=8)
+    ax.set_ylabel(ylabel)
+    top = 1.05 if metric != "mad" else 1.2 * float(np.nanmax(np.r_[m["upper"], paper_values]))
+    ax.set_ylim(min(0, float(m["lower"].min()) - 0.05), top)
+    ax.set_title(f"{ylabel} per teacher pair", fontsize=10)
+fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="upper center", ncol=2, fontsize=9, frameon=False)
+fig.tight_layout(rect=(0, 0, 1, 0.95))
 plt.show()

@@ -163,6 +163,34 @@ def teacher_audit_frame(rng: np.random.Generator, n_states: int = 40, attempts: 
     return pd.DataFrame(rows)
 
 
+TEACHER_IDS = ("ppo-v1(s2026-cccccccccccc,noise=0.1)", "ppo-v1(s42-aaaaaaaaaaaa,noise=0.1)",
+               "ppo-v1(s1234-bbbbbbbbbbbb,noise=0.1)")  # not in the paper's order on purpose
+
+
+def teacher_nominal_frame(rng: np.random.Generator, n: int = 224) -> pd.DataFrame:
+    """The canonical nominal evaluation of three PPO teachers: one episodes table, ``policy_id`` per teacher."""
+    frames = []
+    for t, policy_id in enumerate(TEACHER_IDS):
+        frame = episodes_frame(rng, n, (0.99, 0.97, 1.0)[t], f"nominal-t{t}")
+        frames.append(frame.assign(policy_id=policy_id, episode_id=frame["episode_id"] + f"-t{t}"))
+    return pd.concat(frames, ignore_index=True)
+
+
+def branch_campaigns_frame(branch: pd.DataFrame) -> pd.DataFrame:
+    """The campaign's own record, one row per ladder stage, counted from the branch outcomes themselves."""
+    rows = []
+    for stage, trials in branch.groupby("ladder_stage"):
+        rows.append({
+            "campaign_id": "fixture", "expert_id": "scripted", "ladder_stage": int(stage),
+            "budget": LADDER[int(stage) - 1], "states": int(trials["state_id"].nunique()),
+            "trials": len(trials), "batch_launches": int(trials.groupby(["reset_id", "checkpoint_index"]).ngroups),
+            "policy_steps": int(trials["steps_to_success"].fillna(240).sum()), "work_units": int(stage) * 3,
+            "runs": 1, "wall_time_s": 12.5 * int(stage), "workers": 2, "executor": "local", "rule": "batch",
+            "tau": TAU, "clock": "remaining_budget",
+        })
+    return pd.DataFrame(rows)
+
+
 def budget_curves_frame(rng: np.random.Generator) -> pd.DataFrame:
     """Eval outcomes of V2 (uniform) and V3 (targeted) at normalized budgets, both matchings, 2 seeds."""
     budgets = (0.25, 0.5, 1.0, 1.5)
@@ -196,7 +224,8 @@ def budget_curves_frame(rng: np.random.Generator) -> pd.DataFrame:
 
 
 def write_fixture_data(folder: str | Path, *, with_teacher_audit: bool = True,
-                       with_budget_curves: bool = True, seed: int = FIXTURE_SEED) -> dict[str, Path]:
+                       with_budget_curves: bool = True, with_campaign_record: bool = True,
+                       with_teacher_nominal: bool = True, seed: int = FIXTURE_SEED) -> dict[str, Path]:
     """Write the fixture tables to ``folder`` as parquet and return {file name: path}.
 
     Parameters
@@ -205,12 +234,15 @@ def write_fixture_data(folder: str | Path, *, with_teacher_audit: bool = True,
         Created if needed.
     with_teacher_audit, with_budget_curves : bool
         Whether to write the optional tables (their notebooks are skipped without them).
+    with_campaign_record, with_teacher_nominal : bool
+        Whether to write ``branch_campaigns`` / ``teacher_nominal_episodes`` (pages 03 / 07 then show a
+        note in place of their section).
     seed : int
         Root seed; each table draws from its own child of ``SeedSequence(seed)``.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(6)]
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(7)]
     source = episodes_frame(rngs[1], 10, 0.5, "src", failed_ids=tuple(_PROFILES))
     tables = {
         "branch_outcomes.parquet": branch_outcomes_frame(rngs[0]),
@@ -218,6 +250,10 @@ def write_fixture_data(folder: str | Path, *, with_teacher_audit: bool = True,
         "source_traces.parquet": traces_frame(rngs[2], source),
         "nominal_episodes.parquet": episodes_frame(rngs[3], 224, 0.985, "nominal"),
     }
+    if with_campaign_record:
+        tables["branch_campaigns.parquet"] = branch_campaigns_frame(tables["branch_outcomes.parquet"])
+    if with_teacher_nominal:
+        tables["teacher_nominal_episodes.parquet"] = teacher_nominal_frame(rngs[6])
     if with_teacher_audit:
         tables["teacher_audit.parquet"] = teacher_audit_frame(rngs[4])
     if with_budget_curves:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import html
 import re
 import subprocess
 import sys
@@ -10,8 +11,10 @@ import textwrap
 from importlib.metadata import version as dist_version
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
+from scipy import stats
 from statsmodels.stats.proportion import proportion_confint
 from typer.testing import CliRunner
 
@@ -31,6 +34,7 @@ from kintsugi_stats.reporting.mathml import MathRenderError, markdown_math_to_ma
 from fixtures_report import write_fixture_data
 
 REPO = Path(__file__).resolve().parents[1]
+FIGURE = re.compile(r'<img [^>]*src="data:image/png;base64,')  # an embedded figure (the CSS has data URIs too)
 ANALYSES = REPO / "analyses"
 
 TOY_TABLE_NB = '''\
@@ -170,7 +174,7 @@ def test_cli_build_pages_index_provenance_and_skip(toy_built):
     assert GENERATOR_MARK in page
     assert digest in page
     assert f"kintsugi {dist_version('kintsugi')}" in page
-    assert "data:image/png;base64," in page  # the figure is embedded, not linked
+    assert FIGURE.search(page)  # the figure is embedded, not linked
     assert "Toy heading" in page and "rows seen: 3" in page
     assert "DATA_DIR = Path" not in page  # code is hidden by default
     # the kernel runs in this environment (its venv), not whatever `python` is first on PATH; sys.prefix
@@ -319,15 +323,21 @@ def built(tmp_path_factory):
 def test_every_analysis_page_builds_with_headings_images_and_no_errors(built):
     root, result = built
     specs = discover_notebooks(ANALYSES)
-    assert sorted(EXPECTED_HEADINGS) == sorted(s.name[:2] for s in specs)
-    assert all(p.status == "built" for p in result.pages), result.to_frame()
+    status = {p.notebook.name: p for p in result.pages}
+    assert set(EXPECTED_HEADINGS) <= {s.name[:2] for s in specs}
     for spec in specs:
+        if spec.name[:2] in EXPECTED_HEADINGS:
+            assert status[spec.name].status == "built", result.to_frame()
+        elif status[spec.name].status == "skipped":  # a later page whose tables the fixture lacks
+            assert status[spec.name].missing, spec.name
+            continue
         page = (root / "reports" / spec.page).read_text()
         # a build with an error cell raises; also keep pages free of tracebacks and stderr (warnings)
         assert "Traceback" not in page, spec.name
         assert 'data-mime-type="application/vnd.jupyter.stderr"' not in page, spec.name
-        assert "data:image/png;base64," in page, spec.name
-        for heading in EXPECTED_HEADINGS[spec.name[:2]]:
+        assert FIGURE.search(page), spec.name
+        assert _external_resources(page) == [], spec.name
+        for heading in EXPECTED_HEADINGS.get(spec.name[:2], []):
             assert heading in page, (spec.name, heading)
     index = (root / "reports" / "index.html").read_text()
     for spec in specs:
@@ -356,12 +366,80 @@ def test_pages_show_numbers_that_match_independent_counts(built):
     assert "62.22–75.33" in page
 
 
-def test_optional_notebooks_are_skipped_without_their_tables(tmp_path):
-    write_fixture_data(tmp_path / "data", with_teacher_audit=False, with_budget_curves=False)
-    result = build_reports(tmp_path / "data", tmp_path / "reports", ANALYSES, only=["05", "06"])
-    assert {p.notebook.name[:2]: p.status for p in result.pages} == {"05": "skipped", "06": "skipped"}
+def _text(page: str) -> str:
+    """The page's visible text: tags dropped, entities decoded, whitespace collapsed."""
+    body = re.sub(r"<(style|script)\b.*?</\1>", " ", page, flags=re.S)
+    return re.sub(r"\s+", " ", html.unescape(re.sub(r"<[^>]+>", " ", body)))
+
+
+def test_page_07_shows_every_teacher_in_paper_order_with_wilson_on_episodes(built):
+    root, _ = built
+    teachers = pd.read_parquet(root / "data" / "teacher_nominal_episodes.parquet")
+    text = _text((root / "reports" / "07_nominal_evaluation.html").read_text())
+    for policy, rows in teachers.groupby("policy_id"):
+        k, n = int(rows["success"].sum()), len(rows)
+        lower, upper = proportion_confint(k, n, alpha=0.05, method="wilson")  # statsmodels Wilson
+        assert f"{k}/{n}" in text and f"{100 * lower:.2f}–{100 * upper:.2f}" in text, policy
+    # the fixture lists s2026 first; the page follows the paper's order 42 / 1234 / 2026
+    assert text.index("ours: PPO s42") < text.index("ours: PPO s1234") < text.index("ours: PPO s2026")
+
+
+def test_page_05_recovery_interval_resamples_states_not_attempts(built):
+    root, _ = built
+    audit = pd.read_parquet(root / "data" / "teacher_audit.parquet")
+    text = _text((root / "reports" / "05_teacher_agreement.html").read_text())
+    assert text.index("ours: PPO s42") < text.index("ours: PPO s1234") < text.index("ours: PPO s2026")
+    assert "states resampled" in text
+    for expert, rows in audit.groupby("expert_id"):
+        seed = expert.removeprefix("ppo-seed")
+        shown = re.search(rf"ours: PPO s{seed} \d+/\d+ \d+ × 5 [\d.]+ ([\d.]+)–([\d.]+)", text)
+        assert shown is not None, expert
+        low, high = float(shown.group(1)), float(shown.group(2))
+        # independent value: scipy's bootstrap over states (per-state successes and attempts, paired)
+        per_state = rows.groupby("state_id")["success"].agg(["sum", "size"])
+        reference = stats.bootstrap(
+            (per_state["sum"].to_numpy(float), per_state["size"].to_numpy(float)),
+            lambda x, m, axis=-1: x.sum(axis=axis) / m.sum(axis=axis), paired=True, vectorized=True,
+            n_resamples=4000, method="percentile", random_state=np.random.default_rng(7),
+        ).confidence_interval
+        assert abs(low - 100 * reference.low) < 2.5 and abs(high - 100 * reference.high) < 2.5, expert
+        # attempts of one state are correlated: the state interval is wider than Wilson on 200 attempts
+        naive = proportion_confint(int(rows["success"].sum()), len(rows), method="wilson")
+        assert high - low > 100 * (naive[1] - naive[0]), expert
+
+
+def test_page_02_fills_paper_cells_from_its_counts_with_wilson(built):
+    root, _ = built
+    text = _text((root / "reports" / "02_historical_structure.html").read_text())
+    # paper Sec. V-B: stable frontiers 0 / 77 / 126 of 127 episodes at tau = 0.1 / 0.2 / 0.5
+    for count, derived in ((0, True), (77, False), (126, True)):
+        lower, upper = proportion_confint(count, 127, alpha=0.05, method="wilson")  # statsmodels
+        cell = f"{100 * count / 127:.1f} [{100 * lower:.1f}, {100 * upper:.1f}]" + (" †" if derived else "")
+        assert cell in text, cell
+    lower, upper = proportion_confint(96, 127, alpha=0.05, method="wilson")  # 75.6 % non-monotone = 96/127
+    assert f"75.6 [{100 * lower:.1f}, {100 * upper:.1f}] †" in text
+
+
+def test_page_03_shows_the_campaign_record_beside_the_paper(built):
+    root, _ = built
+    record = pd.read_parquet(root / "data" / "branch_campaigns.parquet")
+    text = _text((root / "reports" / "03_adaptive_ladder.html").read_text())
+    launches, wall = int(record["batch_launches"].sum()), record["wall_time_s"].sum()
+    assert re.search(rf"batch launches {launches} 2825 branching wall time \(s\) {wall:.0f} 17779", text)
+    assert "Monte-Carlo 95 %" in text
+
+
+def test_optional_notebooks_and_sections_without_their_tables(tmp_path):
+    write_fixture_data(tmp_path / "data", with_teacher_audit=False, with_budget_curves=False,
+                       with_campaign_record=False, with_teacher_nominal=False)
+    result = build_reports(tmp_path / "data", tmp_path / "reports", ANALYSES, only=["03", "05", "06", "07"])
+    assert {p.notebook.name[:2]: p.status for p in result.pages} == {
+        "03": "built", "05": "skipped", "06": "skipped", "07": "built"}
     index = (tmp_path / "reports" / "index.html").read_text()
     assert "teacher_audit.parquet</code> absent" in index and "budget_curves.parquet</code> absent" in index
+    assert "branch_campaigns.parquet is absent" in _text((tmp_path / "reports" / "03_adaptive_ladder.html").read_text())
+    page07 = _text((tmp_path / "reports" / "07_nominal_evaluation.html").read_text())
+    assert "teacher_nominal_episodes.parquet is absent" in page07 and "PPO s42 " not in page07.split("paper")[0]
 
 
 @pytest.mark.slow

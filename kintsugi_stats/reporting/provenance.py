@@ -27,12 +27,15 @@ class DataFile:
         File size in bytes.
     rows : int or None
         Row count for parquet files (from the footer metadata), else ``None``.
+    unreadable : bool
+        A ``.parquet`` file whose footer cannot be read (e.g. still being written); shown as such.
     """
 
     relative_path: str
     sha256: str
     size_bytes: int
     rows: int | None
+    unreadable: bool = False
 
 
 def hash_data_files(data_dir: str | os.PathLike) -> list[DataFile]:
@@ -64,12 +67,16 @@ def hash_data_files(data_dir: str | os.PathLike) -> list[DataFile]:
         with path.open("rb") as fh:
             for chunk in iter(lambda: fh.read(1 << 20), b""):
                 digest.update(chunk)
-        rows = None
+        rows, unreadable = None, False
         if path.suffix == ".parquet":
+            import pyarrow as pa
             import pyarrow.parquet as pq
 
-            rows = pq.ParquetFile(path).metadata.num_rows
-        files.append(DataFile(rel.as_posix(), digest.hexdigest(), path.stat().st_size, rows))
+            try:
+                rows = pq.ParquetFile(path).metadata.num_rows
+            except (pa.ArrowException, OSError):
+                unreadable = True  # the hash still identifies it; notebooks reading it fail on their own
+        files.append(DataFile(rel.as_posix(), digest.hexdigest(), path.stat().st_size, rows, unreadable))
     return files
 
 
