@@ -7,6 +7,10 @@ expert, so the branch engine can use either:
 * continuation noise ν is i.i.d. Gaussian of standard deviation ``noise_std`` (action units) on the six
   motion channels, drawn from one :class:`numpy.random.Generator` per slot seeded by :meth:`PPOExpert.reset`
   — the same convention as :class:`~kintsugi_sim.experts.scripted.ScriptedExpert`;
+* or, with ``sample_policy=True``, ν is **sampling from the teacher's own Gaussian policy**: every
+  control step the action is mean + σ ⊙ ξ on all seven channels, σ the actor's learned standard
+  deviation (:func:`policy_std`) and ξ standard normal from the same per-slot seeded generators — what
+  PPO training executes (its sampled gripper channel is binarized as below);
 * the gripper channel is binarized to ±1 (``< 0`` closes), as Isaac Lab's binary gripper action; training
   (:mod:`kintsugi_sim.teachers`) applies the same rule, so the teacher sees its own action convention in
   the ``prev_act`` observation entries.
@@ -31,7 +35,7 @@ from kintsugi_sim.task.env import ACTION_DIM
 from kintsugi_sim.task.observations import PRIVILEGED_DIM
 
 __all__ = ["ActorSpec", "PPOExpert", "build_actor", "load_checkpoint", "save_checkpoint", "ppo_expert_factory",
-           "binarize_gripper", "CHECKPOINT_FORMAT"]
+           "binarize_gripper", "policy_std", "CHECKPOINT_FORMAT"]
 
 #: Version tag written into ``infos["kintsugi"]["format"]``.
 CHECKPOINT_FORMAT = "kintsugi-teacher-v1"
@@ -114,6 +118,22 @@ def binarize_gripper(actions):
     gripper = actions[:, _GRIPPER]
     actions[:, _GRIPPER] = (gripper >= 0) * 2.0 - 1.0
     return actions
+
+
+def policy_std(actor) -> np.ndarray:
+    """The actor's Gaussian standard deviation per action channel, shape (7,), action units.
+
+    Read through the distribution module itself (``update`` on a zero mean, then ``std``), so both of
+    rsl-rl's parameterizations ("scalar" and "log", with their clamping) give what PPO sampled with.
+    """
+    import torch
+
+    distribution = getattr(actor, "distribution", None)
+    if distribution is None:
+        raise ValueError("actor has no Gaussian distribution head: it cannot be sampled")
+    with torch.no_grad():
+        distribution.update(torch.zeros(1, int(distribution.output_dim)))
+        return distribution.std[0].detach().cpu().numpy().astype(np.float64)
 
 
 def save_checkpoint(path: str | Path, actor, record: dict[str, Any], spec: ActorSpec,
@@ -232,16 +252,22 @@ class PPOExpert:
         Seed of the initial per-slot generators (``reset`` replaces them).
     teacher_id : str
         Identity of the weights (e.g. ``"s42-<sha12>"``); goes into ``expert_id``.
+    sample_policy : bool
+        Sample every action from the actor's own Gaussian (σ = :func:`policy_std`) instead of adding
+        ``noise_std`` noise to the mean; ``noise_std`` must then be 0.  ``expert_id`` records
+        ``sample=policy`` and σ.
 
     Use :meth:`from_checkpoint` to load a trained teacher.
     """
 
     def __init__(self, num_envs: int, actor, noise_std: float = 0.0, seed: int = 0,
-                 teacher_id: str = "untrained") -> None:
+                 teacher_id: str = "untrained", sample_policy: bool = False) -> None:
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if not np.isfinite(noise_std) or noise_std < 0:
             raise ValueError(f"noise_std must be a finite number >= 0, got {noise_std}")
+        if sample_policy and noise_std != 0:
+            raise ValueError(f"sample_policy=True draws the teacher's own Gaussian; noise_std must be 0, got {noise_std}")
         import torch
         from tensordict import TensorDict
 
@@ -251,17 +277,24 @@ class PPOExpert:
         self.actor.eval()
         self.noise_std = float(noise_std)
         self.teacher_id = str(teacher_id)
-        self.expert_id = f"ppo-v1({self.teacher_id},noise={self.noise_std:g})"
+        self.sample_policy = bool(sample_policy)
+        self.action_std = policy_std(actor) if self.sample_policy else None
+        if self.sample_policy:
+            sigma = ",".join(f"{v:.4g}" for v in self.action_std)
+            self.expert_id = f"ppo-v1({self.teacher_id},sample=policy,std=[{sigma}])"
+        else:
+            self.expert_id = f"ppo-v1({self.teacher_id},noise={self.noise_std:g})"
         self.seeds = np.random.SeedSequence(seed).generate_state(self.num_envs, np.uint32).astype(np.int64)
         self._rngs = [np.random.default_rng(int(s)) for s in self.seeds]
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, num_envs: int, noise_std: float = 0.0, seed: int = 0) -> "PPOExpert":
+    def from_checkpoint(cls, path: str | Path, num_envs: int, noise_std: float = 0.0, seed: int = 0,
+                        sample_policy: bool = False) -> "PPOExpert":
         """Load a teacher checkpoint; ``teacher_id`` is ``"s<training seed>-<first 12 hex of the file hash>"``."""
         loaded = load_checkpoint(path)
         train_seed = loaded.record.get("seed", "na")
         return cls(num_envs, loaded.actor, noise_std=noise_std, seed=seed,
-                   teacher_id=f"s{train_seed}-{loaded.sha256[:12]}")
+                   teacher_id=f"s{train_seed}-{loaded.sha256[:12]}", sample_policy=sample_policy)
 
     def reset(self, slots: np.ndarray, seeds: np.ndarray) -> None:
         """Re-seed the noise generators of ``slots`` with ``seeds`` (one non-negative int per slot)."""
@@ -276,7 +309,10 @@ class PPOExpert:
             self._rngs[slot] = np.random.default_rng(int(seed))
 
     def mean_action(self, obs: np.ndarray) -> np.ndarray:
-        """The actor's deterministic mean, shape (N, 7), float64, not clipped, gripper not binarized."""
+        """The actor's deterministic mean, shape (N, 7), float64, not clipped, gripper not binarized.
+
+        With ``sample_policy`` each row is evaluated alone, so it is bit-identical whatever the batch.
+        """
         obs = np.asarray(obs)
         if obs.ndim != 2 or obs.shape[1] != PRIVILEGED_DIM:
             raise ValueError(f"obs has shape {obs.shape}, expected (n, {PRIVILEGED_DIM})")
@@ -285,21 +321,35 @@ class PPOExpert:
         torch = self._torch
         with torch.inference_mode():
             tensor = torch.as_tensor(obs, dtype=torch.float32)
-            out = self.actor(self._tensordict({"policy": tensor}, batch_size=[len(obs)]))
+            if self.sample_policy:
+                # One row at a time: batched float32 matmuls differ in the last bits with the batch size,
+                # and a sampled continuation must not depend on which slot or unit it ran in.
+                out = torch.cat([self.actor(self._tensordict({"policy": row[None]}, batch_size=[1]))
+                                 for row in tensor])
+            else:
+                out = self.actor(self._tensordict({"policy": tensor}, batch_size=[len(obs)]))
         return out.numpy().astype(np.float64)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """Actions (N, 7) in [-1, 1] for privileged observations (N, 45): mean + seeded noise, binary gripper."""
+        """Actions (N, 7) in [-1, 1] for privileged observations (N, 45): mean + seeded noise (or a seeded
+        sample of the policy's Gaussian), binary gripper."""
         obs = np.asarray(obs)
         if obs.shape != (self.num_envs, PRIVILEGED_DIM):
             raise ValueError(f"act: obs has shape {obs.shape}, expected ({self.num_envs}, {PRIVILEGED_DIM})")
         action = self.mean_action(obs)
-        if self.noise_std > 0:
+        if self.sample_policy:
+            action += self.action_std * np.stack([rng.standard_normal(action.shape[1]) for rng in self._rngs])
+        elif self.noise_std > 0:
             action[:, _MOTION] += np.stack([rng.normal(0.0, self.noise_std, 6) for rng in self._rngs])
         binarize_gripper(action)
         return np.clip(action, -1.0, 1.0)
 
 
-def ppo_expert_factory(num_envs: int, checkpoint: str, noise_std: float = 0.0) -> PPOExpert:
-    """Picklable factory for worker processes: ``functools.partial(ppo_expert_factory, checkpoint=..., ...)``."""
-    return PPOExpert.from_checkpoint(checkpoint, num_envs, noise_std=noise_std)
+def ppo_expert_factory(num_envs: int, checkpoint: str, noise_std: float = 0.0,
+                       sample_policy: bool = False) -> PPOExpert:
+    """Picklable factory for worker processes: ``functools.partial(ppo_expert_factory, checkpoint=..., ...)``.
+
+    ``sample_policy=True`` gives the teacher-sampled branch expert (continuations sample the teacher's own
+    Gaussian policy, seeded per trial by the branch seed).
+    """
+    return PPOExpert.from_checkpoint(checkpoint, num_envs, noise_std=noise_std, sample_policy=sample_policy)
