@@ -39,12 +39,20 @@ class LadderReplay:
     rounds : int
         Planning rounds that launched trials (batch ladder: its stages).
     trials_per_round : tuple of int
+    plans : DataFrame
+        Every planned state of every round: ``round`` (1-based), ``state_id``, ``reset_id``, ``slot``,
+        ``checkpoint_index``, ``current_trials``, ``target_trials``.
     """
 
     rule: str
     counts: pd.DataFrame
     rounds: int
     trials_per_round: tuple[int, ...]
+    plans: pd.DataFrame
+
+    def launches(self, batch_key: Sequence[str] = ("reset_id", "checkpoint_index")) -> int:
+        """Batch launches: distinct (saved batch, round) restores, the paper's unit of launch cost."""
+        return int(len(self.plans[[*batch_key, "round"]].drop_duplicates())) if len(self.plans) else 0
 
     @property
     def trials(self) -> int:
@@ -105,7 +113,7 @@ def replay_ladder(
     states, sequences = _outcome_matrix(branch_outcomes)
     recorded = np.array([len(sequences[s]) for s in states["state_id"]], dtype=np.int64)
     trials = np.zeros(len(states), dtype=np.int64)
-    per_round = []
+    per_round, plans = [], []
     position = {s: i for i, s in enumerate(states["state_id"])}
 
     def counts_now() -> pd.DataFrame:
@@ -130,6 +138,8 @@ def replay_ladder(
                              f"it cannot be scored on this table")
         trials[rows] = plan["target_trials"].to_numpy()
         per_round.append(int(plan["new_trials"].sum()))
+        plans.append(plan[["state_id", "reset_id", "slot", "checkpoint_index", "current_trials", "target_trials"]]
+                     .assign(round=len(per_round)))
     else:
         raise ValueError(f"rule {rule!r} did not finish within {max_rounds} rounds")
 
@@ -143,7 +153,10 @@ def replay_ladder(
         final["status"] = np.asarray(threshold_status(final["successes"], final["trials"], tau,
                                                       method=resolved_method, alpha=alpha))
         final["decision"] = np.where(final["status"] == "below", "below", "not_below")
-    return LadderReplay(rule, final, len(per_round), tuple(per_round))
+    plans_frame = (pd.concat(plans, ignore_index=True) if plans else
+                   pd.DataFrame(columns=["state_id", "reset_id", "slot", "checkpoint_index", "current_trials",
+                                         "target_trials", "round"]))
+    return LadderReplay(rule, final, len(per_round), tuple(per_round), plans_frame)
 
 
 def full_ladder_frontiers(counts: pd.DataFrame, tau: float = 0.2, method: str = "wilson",
@@ -190,7 +203,9 @@ def compare_with_full_ladder(replay: LadderReplay, branch_outcomes: pd.DataFrame
         ``rule``, ``trials``, ``full_trials``, ``trial_ratio`` (rule / full), ``rounds``, ``states``,
         ``decided_states`` (below or not-below), ``decisions_agree`` (decided states whose below /
         not-below call equals the full ladder's), ``status_agree`` (states whose three-way status equals
-        the full ladder's), ``episodes``, ``frontiers_agree`` (same frontier status and checkpoint).
+        the full ladder's), ``episodes``, ``frontiers_agree`` (same frontier status and checkpoint),
+        ``launches`` and ``full_launches`` (distinct batch × round restores); with a ``policy_steps``
+        column also ``policy_steps`` and ``full_policy_steps`` (control steps of the trials used).
     """
     curve_key = list(curve_key)
     full = (branch_outcomes.groupby("state_id")
@@ -211,10 +226,19 @@ def compare_with_full_ladder(replay: LadderReplay, branch_outcomes: pd.DataFrame
     agree = ((both["frontier_status_full"] == both["frontier_status_rule"])
              & (both["frontier_checkpoint_full"] == both["frontier_checkpoint_rule"]))
     full_trials = int(full["trials"].sum())
+    extra = {"launches": replay.launches(),
+             "full_launches": int(len(branch_outcomes.drop_duplicates(["reset_id", "checkpoint_index",
+                                                                        "ladder_stage"])))
+             if "ladder_stage" in branch_outcomes.columns else None}
+    if "policy_steps" in branch_outcomes.columns:
+        used = branch_outcomes["trial_index"] < branch_outcomes["state_id"].map(
+            replay.counts.set_index("state_id")["trials"])
+        extra["policy_steps"] = int(branch_outcomes.loc[used, "policy_steps"].sum())
+        extra["full_policy_steps"] = int(branch_outcomes["policy_steps"].sum())
     return {
         "rule": replay.rule, "trials": replay.trials, "full_trials": full_trials,
         "trial_ratio": replay.trials / full_trials, "rounds": replay.rounds, "states": int(len(merged)),
         "decided_states": int(decided.sum()), "decisions_agree": int((decided & same_call).sum()),
         "status_agree": int((merged["status"] == merged["full_status"]).sum()),
-        "episodes": int(len(both)), "frontiers_agree": int(agree.sum()),
+        "episodes": int(len(both)), "frontiers_agree": int(agree.sum()), **extra,
     }

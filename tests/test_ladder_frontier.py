@@ -131,3 +131,20 @@ def test_batch_replay_reproduces_the_table_it_came_from():
     replay = replay_ladder(full, "batch", tau=0.2)
     assert replay.trials == len(full) and replay.rounds <= 3
     assert compare_with_full_ladder(replay, full)["status_agree"] == replay.counts.shape[0]
+
+
+def test_replay_plans_account_for_every_trial_and_launch():
+    rng = np.random.default_rng(5)
+    full = full_ladder_table(synthetic_campaign(rng, episodes=8), "batch", 0.2)
+    full["ladder_stage"] = 1 + np.searchsorted([5, 15], full["trial_index"], side="right")
+    full["policy_steps"] = 10
+    replay = replay_ladder(full, "frontier", tau=0.2, lookahead=2)
+    plans = replay.plans
+    assert int((plans["target_trials"] - plans["current_trials"]).sum()) == replay.trials
+    assert not plans.duplicated(["round", "state_id"]).any()
+    assert plans["round"].max() == replay.rounds == len(replay.trials_per_round)
+    assert replay.launches() == len(plans[["reset_id", "checkpoint_index", "round"]].drop_duplicates())
+    result = compare_with_full_ladder(replay, full)
+    # batch launches of the full ladder: distinct (reset, checkpoint, stage) of the recorded rows
+    assert result["full_launches"] == len(full[["reset_id", "checkpoint_index", "ladder_stage"]].drop_duplicates())
+    assert result["policy_steps"] == 10 * replay.trials and result["full_policy_steps"] == 10 * len(full)
