@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import typer
 
-from kintsugi_sim.commands import report, sim, stats, teacher
+from kintsugi_sim.commands import demos, policy, report, sim, stats, teacher
+from kintsugi_sim.commands import protocol_g
 from kintsugi_sim.commands._cli_errors import OneLineErrorGroup
 
 app = typer.Typer(
@@ -24,6 +25,10 @@ app.add_typer(report.app, name="report", help="Build the HTML reports from the t
 app.add_typer(stats.app, name="stats", help="Statistics on branch outcome and evaluation tables.")
 app.add_typer(sim.app, name="sim", help="The MuJoCo Franka task: nominal runs, rollouts, branching.")
 app.add_typer(teacher.app, name="teacher", help="PPO privileged teachers (rsl-rl-lib).")
+app.add_typer(protocol_g.app, name="protocol-g",
+             help="Protocol G: shifted clutter-physics pool, calibration, frozen set, teacher evaluation.")
+app.add_typer(demos.app, name="demos", help="Expert demonstrations as LeRobot datasets: record, QA.")
+app.add_typer(policy.app, name="policy", help="Visuomotor policy (LeRobot conventions): train, eval.")
 
 
 @app.command()

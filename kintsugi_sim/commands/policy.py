@@ -1,0 +1,127 @@
+"""``kintsugi policy ...``: train a visuomotor policy on a demo dataset; evaluate it in closed loop."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from kintsugi_sim.commands._cli_errors import fail, one_line_errors, require_dir, require_extra, require_file
+
+app = typer.Typer(no_args_is_help=True)
+
+
+def _overrides(text: Optional[str]) -> dict:
+    if not text:
+        return {}
+    try:
+        values = json.loads(text)
+    except json.JSONDecodeError as err:
+        fail(f"--config must be a JSON object, got {text!r} ({err.msg})")
+    if not isinstance(values, dict):
+        fail(f"--config must be a JSON object, got {text!r}")
+    return values
+
+
+@app.command()
+def train(
+    dataset: Path = typer.Option(..., help="LeRobot demonstration dataset folder."),
+    out: Path = typer.Option(..., help="Output folder (checkpoint/, loss_log.csv, pretrained_model/, manifest)."),
+    seed: int = typer.Option(42, help="Training seed."),
+    steps: int = typer.Option(4000, help="Optimizer steps."),
+    batch_size: int = typer.Option(64, help="Batch size."),
+    policy: str = typer.Option("kintsugi_cnn", help="kintsugi_cnn (CPU-sized) | act (lerobot ACT)."),
+    config: Optional[str] = typer.Option(None, help='Model config overrides as JSON, e.g. \'{"scene_size": 96}\'.'),
+    checkpoint_every: int = typer.Option(250, help="Steps between resumable checkpoints."),
+    threads: int = typer.Option(2, help="torch threads."),
+) -> None:
+    """Behaviour cloning; rerun the same command to resume from the last checkpoint."""
+    import os
+
+    require_extra("vla", "lerobot", "torch", command="kintsugi policy train")
+    require_dir(dataset, "--dataset")
+    require_file(dataset / "meta" / "info.json", "--dataset")
+    if policy not in ("kintsugi_cnn", "act"):
+        fail(f"--policy must be 'kintsugi_cnn' or 'act', got {policy!r}")
+    if steps < 1 or batch_size < 1:
+        fail(f"--steps and --batch-size must be >= 1, got {steps}, {batch_size}")
+    overrides = _overrides(config)
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from kintsugi_sim.policy.train import TrainingSettings, train_policy
+
+    settings = TrainingSettings(steps=steps, batch_size=batch_size, seed=seed, checkpoint_every=checkpoint_every,
+                                threads=threads)
+    with one_line_errors("kintsugi policy train"):
+        result = train_policy(dataset, out, settings, kind=policy, overrides=overrides, progress=True)
+    m = result.manifest
+    typer.echo(f"trained {m['optimizer_steps']} steps on {m['episodes']} episodes / {m['frames']} frames in "
+               f"{m['wall_time_s']:.0f} s (final loss {m['final_loss']:.4f}); wrote {out}")
+
+
+@app.command("eval")
+def evaluate(
+    checkpoint: Path = typer.Option(..., help="Policy folder (pretrained_model/ or a training --out folder)."),
+    out: Path = typer.Option(..., help="eval_outcomes parquet to write."),
+    episodes: int = typer.Option(64, help="Nominal starts (Protocol B clean), ignored with --snapshots."),
+    snapshots: Optional[Path] = typer.Option(None, help="snapshots parquet: evaluate from frozen states instead."),
+    attempts: int = typer.Option(1, help="Attempts per start."),
+    eval_seed: int = typer.Option(0, help="Evaluation seed (starts and attempt seeds derive from it)."),
+    envs: int = typer.Option(16, help="Slots evaluated together."),
+    image_size: Optional[int] = typer.Option(None, help="Render size (default: the training dataset's)."),
+    variant: str = typer.Option("V0", help="variant column."),
+    training_seed: Optional[int] = typer.Option(None, help="training_seed column (default: from the manifest)."),
+    protocol: str = typer.Option("B", help="protocol column (A | B | G)."),
+    track: str = typer.Option("clean", help="track column."),
+) -> None:
+    """Closed-loop evaluation; writes eval_outcomes and prints k/n."""
+    import os
+
+    require_extra("vla", "lerobot", "torch", command="kintsugi policy eval")
+    require_dir(checkpoint, "--checkpoint")
+    if snapshots is not None:
+        require_file(snapshots, "--snapshots")
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    import torch
+
+    from kintsugi_sim.policy.checkpoint import load_policy
+    from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts, snapshot_starts
+    from kintsugi_stats.tables import read_table, write_table
+
+    torch.set_num_threads(1)
+    with one_line_errors(f"kintsugi policy eval {checkpoint}"):
+        policy = load_policy(checkpoint)
+        manifest = _training_manifest(checkpoint)
+        size = image_size or _dataset_image_size(manifest)
+        seed = training_seed if training_seed is not None else int(manifest.get("seed", 0))
+        if snapshots is not None:
+            starts = snapshot_starts(read_table(snapshots, "snapshots"))
+        else:
+            starts = nominal_starts(episodes, eval_seed)
+        result = evaluate_policy(policy, starts, image_size=size, num_envs=envs, attempts=attempts,
+                                 eval_seed=eval_seed, protocol=protocol, track=track, variant=variant,
+                                 training_seed=seed, progress=True)
+        write_table(result.outcomes, out, "eval_outcomes")
+    o, s = result.outcomes, result.stats
+    typer.echo(f"success {int(o['success'].sum())}/{len(o)}; terminations {o['termination'].value_counts().to_dict()}; "
+               f"{s.policy_steps} policy steps in {s.total_s:.0f} s ({s.policy_steps / max(s.total_s, 1e-9):.0f}/s); "
+               f"wrote {out}")
+
+
+def _training_manifest(checkpoint: Path) -> dict:
+    from kintsugi_sim.policy.train import MANIFEST_NAME
+
+    for folder in (checkpoint, checkpoint.parent):
+        path = folder / MANIFEST_NAME
+        if path.is_file():
+            return json.loads(path.read_text())
+    return {}
+
+
+def _dataset_image_size(manifest: dict) -> int:
+    dataset = manifest.get("dataset")
+    if dataset and (Path(dataset) / "meta" / "info.json").is_file():
+        info = json.loads((Path(dataset) / "meta" / "info.json").read_text())
+        return int(info["features"]["observation.images.scene"]["shape"][0])
+    fail("--image-size is needed: the training manifest names no readable dataset")

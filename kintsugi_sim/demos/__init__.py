@@ -1,0 +1,1 @@
+"""Expert demonstrations for the visuomotor policy: recording, LeRobot export and dataset QA."""

@@ -1,0 +1,1 @@
+"""The visuomotor policy (LeRobot conventions), its training and closed-loop evaluation."""

@@ -1,0 +1,121 @@
+"""Training data of a demonstration dataset, decoded once into memory.
+
+The dataset is read through lerobot (``LeRobotDataset(repo_id, root=...).hf_dataset``); the images are
+decoded once and resized to the policy's input sizes, so a training step is pure tensor indexing — decoding
+PNGs per sample would cost more than the optimizer step on a CPU.  Action chunks use the same convention as
+lerobot's ``delta_timestamps`` for ``action``: frames t … t+K−1 of the same episode, padded past its end by
+repeating the last action, with ``action_is_pad`` marking the padding.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from kintsugi_sim.demos.features import ACTION_KEY, SCENE_KEY, STATE_KEY, WRIST_KEY
+
+__all__ = ["TrainingData", "load_training_data", "dataset_hash"]
+
+_DECODE_CHUNK = 1024
+
+
+@dataclass
+class TrainingData:
+    """All frames of a dataset in memory.
+
+    Attributes
+    ----------
+    scene, wrist : Tensor, uint8, shape (N, 3, S, S)
+        Views resized to the policy's sizes.
+    state : Tensor, float32, shape (N, 8)
+    chunk_index : Tensor, int64, shape (N, K)
+        Frame indices of the action chunk starting at each frame (clamped to the episode's last frame).
+    chunk_is_pad : Tensor, bool, shape (N, K)
+    action : Tensor, float32, shape (N, 7)
+    stats : dict
+        lerobot ``meta.stats`` of the dataset.
+    episodes : int
+    """
+
+    scene: torch.Tensor
+    wrist: torch.Tensor
+    state: torch.Tensor
+    action: torch.Tensor
+    chunk_index: torch.Tensor
+    chunk_is_pad: torch.Tensor
+    stats: dict
+    episodes: int
+
+    def __len__(self) -> int:
+        return int(self.state.shape[0])
+
+    def batch(self, index: torch.Tensor) -> dict[str, torch.Tensor]:
+        """A lerobot-style batch of the frames ``index`` (B,)."""
+        chunk = self.chunk_index[index]
+        return {SCENE_KEY: self.scene[index], WRIST_KEY: self.wrist[index], STATE_KEY: self.state[index],
+                ACTION_KEY: self.action[chunk], "action_is_pad": self.chunk_is_pad[index]}
+
+
+def dataset_hash(root: str | Path) -> str:
+    """SHA-256 over the dataset's ``meta/info.json`` and data parquet files (path-sorted), hex."""
+    root = Path(root)
+    digest = hashlib.sha256()
+    files = [root / "meta" / "info.json"] + sorted((root / "data").rglob("*.parquet"))
+    for path in files:
+        digest.update(str(path.relative_to(root)).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _resize(images: np.ndarray, size: int) -> torch.Tensor:
+    tensor = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)
+    if tensor.shape[-1] == size and tensor.shape[-2] == size:
+        return tensor.contiguous()
+    # The same resize the policy applies to larger inputs at inference (float [0, 1], bilinear, antialias).
+    out = F.interpolate(tensor.float() / 255.0, size=(size, size), mode="bilinear", antialias=True,
+                        align_corners=False)
+    return (out * 255.0).round().clamp(0, 255).to(torch.uint8)
+
+
+def load_training_data(root: str | Path, chunk_size: int, scene_size: int, wrist_size: int,
+                       progress: bool = False) -> TrainingData:
+    """Decode the dataset at ``root`` into a :class:`TrainingData` (see module docstring)."""
+    from kintsugi_sim.demos.export import load_dataset
+
+    dataset = load_dataset(root)
+    missing = [k for k in (SCENE_KEY, WRIST_KEY, STATE_KEY, ACTION_KEY) if k not in dataset.meta.features]
+    if missing:
+        raise ValueError(f"{root}: dataset has no feature(s) {missing}")
+    hf = dataset.hf_dataset
+    n = len(hf)
+    table = hf.with_format("numpy", columns=[STATE_KEY, ACTION_KEY, "episode_index", "frame_index"])[:]
+    images = hf.with_format("numpy", columns=[SCENE_KEY, WRIST_KEY])
+    scene, wrist = [], []
+    starts = range(0, n, _DECODE_CHUNK)
+    if progress:
+        from tqdm.auto import tqdm
+
+        starts = tqdm(starts, desc="decode frames", unit="chunk")
+    for start in starts:
+        chunk = images[start:start + _DECODE_CHUNK]
+        scene.append(_resize(chunk[SCENE_KEY], scene_size))
+        wrist.append(_resize(chunk[WRIST_KEY], wrist_size))
+    episode = table["episode_index"].astype(np.int64)
+    # Last frame of each frame's episode (frames of an episode are contiguous in a LeRobot dataset).
+    last = np.zeros(n, dtype=np.int64)
+    for ep in np.unique(episode):
+        rows = np.flatnonzero(episode == ep)
+        last[rows] = rows[-1]
+    offsets = np.arange(n)[:, None] + np.arange(chunk_size)[None, :]
+    is_pad = offsets > last[:, None]
+    chunk_index = np.minimum(offsets, last[:, None])
+    return TrainingData(scene=torch.cat(scene), wrist=torch.cat(wrist),
+                        state=torch.as_tensor(table[STATE_KEY], dtype=torch.float32),
+                        action=torch.as_tensor(table[ACTION_KEY], dtype=torch.float32),
+                        chunk_index=torch.as_tensor(chunk_index), chunk_is_pad=torch.as_tensor(is_pad),
+                        stats=dataset.meta.stats, episodes=int(len(np.unique(episode))))

@@ -1,0 +1,203 @@
+"""Closed-loop evaluation of a visuomotor policy in batched slots → ``eval_outcomes`` rows.
+
+The policy sees only what the dataset holds: both views (rendered at the dataset's image size), the 8-D
+state and the instruction.  It is queried once per executed chunk — when a slot's action queue is empty —
+and only the queried slots are rendered (rendering costs ~37 ms per synchronized pair on Mesa llvmpipe and
+dominates).  Queues are per slot and emptied at the start of every attempt.
+
+Start sets (:class:`StartSet`):
+
+* **nominal** — Protocol B clean track: start ``i`` is a nominal reset from ``reset_seeds(eval_seed, 0, n)[i]``;
+  the attempt runs until a terminal event or the 250-step timeout;
+* **snapshots** — frozen states: restore, 5 warm-up steps (clock-compensated; a success during warm-up is
+  recorded with ``termination = "warmup_success"`` and 0 steps), then at most ``horizon`` (240) policy steps,
+  never past the snapshot's remaining native 250-step budget.
+
+``eval_seed`` of an attempt is a pure function of (eval seed, start_id, attempt_index), so any two policies
+evaluated on the same start set see identical starts and seeds; a stochastic policy may use it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from kintsugi_sim.demos.features import SCENE_KEY, STATE_KEY, TASK_INSTRUCTION, WRIST_KEY
+
+__all__ = ["StartSet", "EvalStats", "EvalResult", "nominal_starts", "snapshot_starts", "evaluate_policy",
+           "WARMUP_STEPS", "SNAPSHOT_HORIZON"]
+
+WARMUP_STEPS = 5
+SNAPSHOT_HORIZON = 240
+
+
+@dataclass(frozen=True)
+class StartSet:
+    """Starts of an evaluation: ``start_ids`` and either reset seeds or serialized snapshots."""
+
+    kind: str
+    start_ids: tuple[str, ...]
+    reset_seeds: tuple[int, ...] = ()
+    snapshots: tuple[bytes, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.start_ids)
+
+
+def nominal_starts(count: int, eval_seed: int) -> StartSet:
+    """``count`` nominal resets drawn from ``eval_seed`` (start_id ``nominal-<reset seed>``)."""
+    from kintsugi_sim.seeds import reset_seeds
+
+    if count < 1:
+        raise ValueError(f"nominal start count must be >= 1, got {count}")
+    seeds = reset_seeds(eval_seed, 0, count)
+    return StartSet("nominal", tuple(f"nominal-{int(s)}" for s in seeds), reset_seeds=tuple(int(s) for s in seeds))
+
+
+def snapshot_starts(snapshots: pd.DataFrame) -> StartSet:
+    """Frozen-state starts from a ``snapshots`` table (start_id = state_id)."""
+    for column in ("state_id", "bytes"):
+        if column not in snapshots.columns:
+            raise ValueError(f"snapshots table has no {column!r} column")
+    return StartSet("snapshots", tuple(str(s) for s in snapshots["state_id"]),
+                    snapshots=tuple(bytes(b) for b in snapshots["bytes"]))
+
+
+@dataclass
+class EvalStats:
+    """Where evaluation time went (seconds) and how many policy steps / queries / renders it made."""
+
+    render_s: float = 0.0
+    physics_s: float = 0.0
+    policy_s: float = 0.0
+    total_s: float = 0.0
+    policy_steps: int = 0
+    queries: int = 0
+    renders: int = 0
+
+    def add(self, other: "EvalStats") -> None:
+        for name in self.__dataclass_fields__:
+            setattr(self, name, getattr(self, name) + getattr(other, name))
+
+
+@dataclass
+class EvalResult:
+    """Rows of ``eval_outcomes`` (plus ``policy_steps``, ``warmup_success``) and timing statistics."""
+
+    outcomes: pd.DataFrame
+    stats: EvalStats = field(default_factory=EvalStats)
+
+
+def _attempt_seed(eval_seed: int, start_id: str, attempt: int) -> int:
+    import hashlib
+
+    key = hashlib.sha256(f"{start_id}".encode()).digest()
+    words = [int.from_bytes(key[i:i + 4], "little") for i in range(0, 8, 4)]
+    return int(np.random.SeedSequence(int(eval_seed), spawn_key=(*words, int(attempt))).generate_state(1)[0])
+
+
+def _observation(env, slots: np.ndarray, torch) -> dict:
+    images = env.render(slots)
+    to_tensor = lambda a: torch.from_numpy(a).permute(0, 3, 1, 2).float().div_(255.0)  # noqa: E731
+    return {SCENE_KEY: to_tensor(images["scene"]), WRIST_KEY: to_tensor(images["wrist"]),
+            STATE_KEY: torch.as_tensor(env.vla_state()[slots], dtype=torch.float32),
+            "task": [TASK_INSTRUCTION] * len(slots)}
+
+
+def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int = 16, attempts: int = 1,
+                    eval_seed: int = 0, protocol: str = "B", track: str = "clean", variant: str = "V0",
+                    matching: str = "none", training_seed: int = 0, condition=None,
+                    horizon: int = SNAPSHOT_HORIZON, progress: bool = False) -> EvalResult:
+    """Run ``attempts`` attempts from every start; returns the ``eval_outcomes`` rows.
+
+    Parameters
+    ----------
+    policy : lerobot PreTrainedPolicy
+        Needs ``predict_action_chunk(batch) -> (B, K, 7)`` and ``config.n_action_steps``.
+    starts : StartSet
+    image_size : int
+        Render size of both views (the dataset's image size).
+    num_envs : int
+        Slots evaluated together.
+    """
+    import torch
+
+    from kintsugi_sim.snapshot import Snapshot
+    from kintsugi_sim.task.env import make_env
+
+    if attempts < 1 or num_envs < 1:
+        raise ValueError(f"need attempts >= 1 and num_envs >= 1, got {attempts}, {num_envs}")
+    jobs = [(start, attempt) for start in range(len(starts)) for attempt in range(attempts)]
+    env = make_env(min(num_envs, len(jobs)), seed=eval_seed, condition=condition, render_size=int(image_size))
+    n_exec = int(policy.config.n_action_steps)
+    stats = EvalStats()
+    rows = []
+    batches = range(0, len(jobs), env.num_envs)
+    if progress:
+        from tqdm.auto import tqdm
+
+        batches = tqdm(batches, desc="eval", unit="batch")
+    started = time.perf_counter()
+    policy.eval()
+    try:
+        for first in batches:
+            batch = jobs[first:first + env.num_envs]
+            slots = np.arange(len(batch))
+            warm_solved = np.zeros(len(batch), dtype=bool)
+            limit = np.full(len(batch), 10 ** 9)
+            if starts.kind == "nominal":
+                env.reset(seeds=[starts.reset_seeds[s] for s, _ in batch], slots=slots)
+            else:
+                for slot, (s, _) in zip(slots, batch):
+                    env.restore(int(slot), Snapshot.from_bytes(starts.snapshots[s]))
+                warm_solved = env.warm_up(slots, WARMUP_STEPS)
+                limit[:] = horizon
+            queue = [[] for _ in batch]  # chunk queues, emptied per attempt
+            steps = np.zeros(len(batch), dtype=np.int64)
+            running = ~env.done[slots]
+            termination = np.where(warm_solved, "warmup_success", "none").astype(object)
+            while running.any():
+                live = slots[running]
+                need = np.array([s for s in live if not queue[s]], dtype=np.int64)
+                if need.size:
+                    t0 = time.perf_counter()
+                    obs = _observation(env, need, torch)
+                    t1 = time.perf_counter()
+                    with torch.inference_mode():
+                        chunk = policy.predict_action_chunk(obs)[:, :n_exec].cpu().numpy().astype(np.float64)
+                    stats.render_s += t1 - t0
+                    stats.policy_s += time.perf_counter() - t1
+                    stats.queries += 1
+                    stats.renders += len(need)
+                    for k, s in enumerate(need):
+                        queue[s] = list(chunk[k])
+                actions = np.zeros((env.num_envs, 7))
+                for s in live:
+                    actions[s] = queue[s].pop(0)
+                t0 = time.perf_counter()
+                result = env.step(actions, slots=live)
+                stats.physics_s += time.perf_counter() - t0
+                steps[live] += 1
+                stats.policy_steps += len(live)
+                ended = live[(result.terminated | result.truncated)[live]]
+                termination[ended] = result.termination[ended]
+                running[ended] = False
+                over = live[running[live] & (steps[live] >= limit[live])]
+                termination[over] = "horizon"
+                running[over] = False
+            for slot, (s, attempt) in zip(slots, batch):
+                code = str(termination[slot])
+                rows.append(dict(protocol=protocol, track=track, variant=variant, matching=matching,
+                                 training_seed=int(training_seed), start_id=starts.start_ids[s],
+                                 attempt_index=int(attempt),
+                                 eval_seed=_attempt_seed(eval_seed, starts.start_ids[s], attempt),
+                                 condition_id=env.condition.condition_id,
+                                 success=code in ("success", "warmup_success"), steps=int(steps[slot]),
+                                 termination=code, warmup_success=bool(warm_solved[slot])))
+    finally:
+        env.close()
+    stats.total_s = time.perf_counter() - started
+    return EvalResult(outcomes=pd.DataFrame(rows), stats=stats)

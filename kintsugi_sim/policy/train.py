@@ -1,0 +1,197 @@
+"""Behaviour-cloning training of a visuomotor policy on a demonstration dataset; resumable.
+
+Layout of an output folder ``DIR``:
+
+* ``DIR/checkpoint/`` — the last checkpoint: ``pretrained_model/`` (lerobot ``save_pretrained``) and
+  ``training_state.pt`` (optimizer, step, RNG states); replaced atomically (write + rename) every
+  ``checkpoint_every`` steps, so a killed run continues from it when the same command is run again;
+* ``DIR/loss_log.csv`` — step, loss, motion_loss, gripper_loss, elapsed_s (one row per ``log_every`` steps);
+* ``DIR/pretrained_model/`` — the final policy (written once training is complete);
+* ``DIR/training_manifest.json`` — episodes, frames, optimizer steps, seed, wall time, dataset hash, config.
+
+Randomness: ``torch.manual_seed(seed)`` (weights, augmentation) and a ``numpy`` generator seeded with
+``seed`` (batch indices); both states are checkpointed, so a resumed run draws the same batches.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from kintsugi_sim.policy.data import TrainingData, dataset_hash, load_training_data
+
+__all__ = ["TrainingSettings", "TrainingResult", "train_policy", "build_policy", "MANIFEST_NAME"]
+
+MANIFEST_NAME = "training_manifest.json"
+_LOSS_COLUMNS = ["step", "loss", "motion_loss", "gripper_loss", "elapsed_s"]
+
+
+@dataclass(frozen=True)
+class TrainingSettings:
+    """Optimizer-loop settings (the model's own settings live in its lerobot config).
+
+    Attributes
+    ----------
+    steps : int
+        Optimizer steps in total.
+    batch_size : int
+    seed : int
+    checkpoint_every, log_every : int
+        Steps between checkpoints / loss-log rows.
+    threads : int
+        ``torch.set_num_threads``.
+    """
+
+    steps: int = 4000
+    batch_size: int = 64
+    seed: int = 0
+    checkpoint_every: int = 250
+    log_every: int = 50
+    threads: int = 2
+
+
+@dataclass
+class TrainingResult:
+    """What :func:`train_policy` produced: the policy, the manifest dict and the loss log."""
+
+    policy: object
+    manifest: dict
+    loss_log: pd.DataFrame
+    out_dir: Path
+
+
+def build_policy(kind: str, data: TrainingData | None, overrides: dict | None = None):
+    """A fresh policy of ``kind`` ("kintsugi_cnn" or "act") for the Kintsugi feature layout.
+
+    ``act`` builds lerobot's ACT with its own defaults (a ResNet-18 backbone without pretrained weights,
+    offline); it is selectable for users with more compute and is not sized for a 2-core CPU.
+    """
+    overrides = dict(overrides or {})
+    if kind == "kintsugi_cnn":
+        from kintsugi_sim.policy.config import KintsugiCNNConfig
+        from kintsugi_sim.policy.modeling import KintsugiCNNPolicy
+
+        config = KintsugiCNNConfig(device="cpu", **overrides)
+        return KintsugiCNNPolicy(config, dataset_stats=None if data is None else data.stats)
+    if kind == "act":
+        from kintsugi_sim.policy.act import build_act_policy
+
+        return build_act_policy(data, overrides)
+    raise ValueError(f"policy kind must be 'kintsugi_cnn' or 'act', got {kind!r}")
+
+
+def _atomic_dir(target: Path, write) -> None:
+    tmp = target.with_name(target.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    write(tmp)
+    old = target.with_name(target.name + ".old")
+    if target.exists():
+        os.replace(target, old)
+    os.replace(tmp, target)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _save_checkpoint(out_dir: Path, policy, optimizer, step: int, rng: np.random.Generator, log: list,
+                     elapsed: float, identity: dict) -> None:
+    def write(folder: Path) -> None:
+        policy.save_pretrained(folder / "pretrained_model")
+        torch.save({"optimizer": optimizer.state_dict(), "step": step, "numpy_rng": rng.bit_generator.state,
+                    "torch_rng": torch.get_rng_state(), "loss_log": log, "elapsed_s": elapsed,
+                    "identity": identity}, folder / "training_state.pt")
+
+    _atomic_dir(out_dir / "checkpoint", write)
+
+
+def train_policy(dataset_root: str | Path, out_dir: str | Path, settings: TrainingSettings, kind: str = "kintsugi_cnn",
+                 overrides: dict | None = None, progress: bool = False, data: TrainingData | None = None
+                 ) -> TrainingResult:
+    """Train (or resume training of) a policy; see the module docstring for the output folder.
+
+    Raises
+    ------
+    ValueError
+        If ``out_dir`` holds a checkpoint of a different dataset, seed, policy kind or model settings.
+    """
+    out_dir = Path(out_dir)
+    dataset_root = Path(dataset_root)
+    torch.set_num_threads(int(settings.threads))
+    data_digest = dataset_hash(dataset_root)
+    torch.manual_seed(settings.seed)
+    probe = build_policy(kind, None, overrides)
+    cfg = probe.config
+    identity = {"dataset_hash": data_digest, "seed": settings.seed, "kind": kind, "batch_size": settings.batch_size,
+                "overrides": json.loads(json.dumps(overrides or {}, default=list))}
+    if data is None:
+        data = load_training_data(dataset_root, cfg.chunk_size, getattr(cfg, "scene_size", 96),
+                                  getattr(cfg, "wrist_size", 96), progress=progress)
+    torch.manual_seed(settings.seed)
+    policy = build_policy(kind, data, overrides)
+    policy.train()
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=cfg.optimizer_lr if hasattr(cfg, "optimizer_lr")
+                                  else cfg.lr, weight_decay=getattr(cfg, "weight_decay", 1e-4))
+    rng = np.random.default_rng(settings.seed)
+    step, log, elapsed_before = 0, [], 0.0
+    state_path = out_dir / "checkpoint" / "training_state.pt"
+    if state_path.is_file():
+        state = torch.load(state_path, map_location="cpu", weights_only=False)
+        if state["identity"] != identity:
+            diff = sorted(k for k in identity if state["identity"].get(k) != identity[k])
+            raise ValueError(f"{state_path}: checkpoint was made with different {', '.join(diff)}; "
+                             f"use another --out or delete the folder")
+        from safetensors.torch import load_file
+
+        policy.load_state_dict(load_file(out_dir / "checkpoint" / "pretrained_model" / "model.safetensors"))
+        optimizer.load_state_dict(state["optimizer"])
+        rng.bit_generator.state = state["numpy_rng"]
+        torch.set_rng_state(state["torch_rng"])
+        step, log, elapsed_before = int(state["step"]), list(state["loss_log"]), float(state["elapsed_s"])
+    started = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=settings.steps, initial=step, desc="train", unit="step")
+    n = len(data)
+    while step < settings.steps:
+        index = torch.from_numpy(rng.integers(0, n, settings.batch_size))
+        loss, parts = policy.forward(data.batch(index))
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        step += 1
+        if step % settings.log_every == 0 or step == settings.steps:
+            elapsed = elapsed_before + time.perf_counter() - started
+            log.append([step, float(loss.detach()), parts.get("motion_loss", np.nan), parts.get("gripper_loss", np.nan),
+                        elapsed])
+            if bar is not None:
+                bar.set_postfix(loss=f"{float(loss):.4f}")
+        if bar is not None:
+            bar.update(1)
+        if step % settings.checkpoint_every == 0 and step < settings.steps:
+            _save_checkpoint(out_dir, policy, optimizer, step, rng, log, elapsed_before + time.perf_counter() - started,
+                             identity)
+    if bar is not None:
+        bar.close()
+    wall = elapsed_before + time.perf_counter() - started
+    _save_checkpoint(out_dir, policy, optimizer, step, rng, log, wall, identity)
+    loss_log = pd.DataFrame(log, columns=_LOSS_COLUMNS)
+    loss_log.to_csv(out_dir / "loss_log.csv", index=False)
+    policy.eval()
+    _atomic_dir(out_dir / "pretrained_model", lambda folder: policy.save_pretrained(folder))
+    manifest = {"policy_type": kind, "dataset": str(dataset_root), "dataset_hash": data_digest,
+                "episodes": data.episodes, "frames": len(data), "optimizer_steps": step, "seed": settings.seed,
+                "batch_size": settings.batch_size, "wall_time_s": round(wall, 2),
+                "final_loss": float(loss_log["loss"].iloc[-1]) if len(loss_log) else None,
+                "settings": asdict(settings), "overrides": identity["overrides"],
+                "torch_threads": int(settings.threads)}
+    (out_dir / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2))
+    return TrainingResult(policy=policy, manifest=manifest, loss_log=loss_log, out_dir=out_dir)
