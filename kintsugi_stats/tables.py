@@ -250,6 +250,20 @@ SPECS: dict[str, TableSpec] = {
         description="one row per policy evaluation attempt",
         key=EVAL_KEY,
     ),
+    "coverage": TableSpec(
+        "coverage",
+        {
+            "check": ID, "function": ID, "method": ID, "role": ColumnSpec("str", isin=("primary", "secondary")),
+            "model": ID, "setting": ID,
+            "metric": ColumnSpec("str", isin=("false_rejection_rate", "false_claim_rate", "coverage",
+                                              "coverage_at_stop", "power", "mean_estimate")),
+            "nominal": ColumnSpec("float", nullable=True, ge=0.0, le=1.0), "rate": PROBABILITY,
+            "mc_se": ColumnSpec("float", ge=0.0), "n_replicates": ColumnSpec("int", ge=1),
+            "verdict": ColumnSpec("str", isin=("holds", "fails", "")), "seed": COUNT,
+        },
+        unique=(("check", "function", "method", "setting", "metric"),),
+        description="measured coverage / error rates of the package's intervals and tests (bench_coverage.py)",
+    ),
 }
 
 
