@@ -1,13 +1,21 @@
 # %% [markdown]
-# # State-bootstrap intervals of recoverability
+# # Recoverability of the campaign: which unit to resample, which rate to report
 #
-# How uncertain is the pooled recovery rate once continuations of the same state are treated as
-# correlated? The state bootstrap (`kintsugi_stats.state_bootstrap_ci`, 10 000 resamples of whole
-# states, all continuations of a state kept together) beside the Wilson interval that treats every
-# continuation as independent, over the whole campaign and per source episode.
+# How uncertain is the campaign's recovery rate once the dependence in the data is respected? Three
+# layers are nested: continuations of one checkpoint share its state, and the checkpoints of one source
+# episode share that episode (its failure mode, its clock). Only source episodes are independent, so the
+# campaign-level interval resamples **whole episodes** (`kintsugi_stats.state_bootstrap_ci` with
+# `cluster="source_episode_id"`, 10 000 resamples). Beside it, for comparison: resampling states as if
+# checkpoints were independent, and the Wilson interval that treats every continuation as independent.
 #
-# Pooled rate = all successes / all continuations. Under the adaptive ladder, states that stayed
-# unresolved received more continuations and so weigh more in the pooled rate.
+# Under the adaptive ladder states got 5, 15 or 30 continuations, so *which rate* matters too:
+#
+# * **state mean** — each checkpoint weighs the same (the package's default estimand);
+# * **pooled** — all successes / all continuations, which over-weights the unresolved states near τ;
+# * **first stage** — state mean of every checkpoint's first 5 continuations, the only one of the three that
+#   is unbiased under the ladder (a state's later trials depend on its early outcomes).
+#
+# Their measured coverage under stated models is on page 08 (`data/coverage.parquet`).
 
 # %%
 REQUIRES = ["branch_outcomes.parquet"]
@@ -26,61 +34,88 @@ from kintsugi_stats.tables import read_table
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
 SEED = 20260104
 N_RESAMPLES = 10_000
+FIRST_STAGE = 5  # the ladder's first budget: every checkpoint got these continuations whatever its outcomes
 
 branch = read_table(DATA_DIR / "branch_outcomes.parquet", "branch_outcomes")
 episode_ids = sorted(branch["source_episode_id"].unique())
-streams = np.random.SeedSequence(SEED).spawn(1 + len(episode_ids))  # one child per scope, in this order
+streams = iter(np.random.SeedSequence(SEED).spawn(6 + len(episode_ids)))  # one child per interval, in order
+trials_per_state = branch.groupby("state_id").size()
+print(
+    f"{branch['source_episode_id'].nunique()} source episodes, {branch['state_id'].nunique()} checkpoints, "
+    f"{len(branch)} continuations; continuations per checkpoint: "
+    + ", ".join(f"{n}: {c}" for n, c in trials_per_state.value_counts().sort_index().items())
+)
+print(f"root seed {SEED}, {N_RESAMPLES} resamples per interval")
 
 
-def interval_row(scope: str, table: pd.DataFrame, stream) -> dict:
-    boot = state_bootstrap_ci(table, cluster="state_id", outcome="success", n_resamples=N_RESAMPLES, rng=stream)
-    k, n = int(table["success"].sum()), len(table)
-    lower, upper = wilson_interval(k, n)
-    return {
-        "scope": scope, "states": table["state_id"].nunique(), "successes": k, "continuations": n,
-        "pooled rate (%)": 100 * boot.estimate,
-        "state bootstrap 95 % CI (%)": f"{100 * boot.lower:.2f}–{100 * boot.upper:.2f}",
-        "Wilson 95 % CI (%), trials independent": f"{100 * lower:.2f}–{100 * upper:.2f}",
-        "_boot": (boot.lower, boot.upper), "_wilson": (lower, upper),
-    }
+def boot_row(label: str, **kwargs) -> dict:
+    result = state_bootstrap_ci(branch, n_resamples=N_RESAMPLES, rng=next(streams), state="state_id", **kwargs)
+    return {"interval": label, "unit resampled": result.unit, "units": result.n_clusters,
+            "estimand": result.estimand, "rate (%)": 100 * result.estimate,
+            "lower (%)": 100 * result.lower, "upper (%)": 100 * result.upper}
 
 
-rows = [interval_row("all states", branch, streams[0])]
-rows += [interval_row(e, branch[branch["source_episode_id"] == e], s) for e, s in zip(episode_ids, streams[1:])]
-intervals = pd.DataFrame(rows)
-print(f"root seed {SEED}, {N_RESAMPLES} resamples per scope")
+k, n = int(branch["success"].sum()), len(branch)
+wilson = wilson_interval(k, n)
+rows = [
+    boot_row("episode bootstrap (primary)", cluster="source_episode_id"),
+    boot_row("episode bootstrap", cluster="source_episode_id", estimand="first_stage", first_trials=FIRST_STAGE),
+    boot_row("episode bootstrap", cluster="source_episode_id", estimand="pooled"),
+    boot_row("state bootstrap, checkpoints as if independent", cluster="state_id"),
+    boot_row("state bootstrap, checkpoints as if independent", cluster="state_id", estimand="pooled"),
+    {"interval": "Wilson, continuations as if independent", "unit resampled": "continuation (none)", "units": n,
+     "estimand": "pooled", "rate (%)": 100 * k / n, "lower (%)": 100 * wilson.lower, "upper (%)": 100 * wilson.upper},
+]
+campaign = pd.DataFrame(rows)
+campaign["width (pp)"] = campaign["upper (%)"] - campaign["lower (%)"]
 
 # %% [markdown]
-# ## State-bootstrap CIs: ours beside paper (Isaac Lab)
+# ## The campaign's recovery rate, 95 % intervals
 #
 # The paper's only state-bootstrap interval is for a different quantity — its Protocol G teacher
-# evaluation (90 frozen states × 5 attempts, 310/450 = 68.89 %, 62.22–75.33 %) — shown for scale only.
+# evaluation (90 frozen states × 5 attempts, 310/450 = 68.89 %, 62.22–75.33 %, states resampled) — shown
+# for scale only.
 
 # %%
-shown = intervals.drop(columns=["_boot", "_wilson"]).copy()
-shown["pooled rate (%)"] = shown["pooled rate (%)"].round(2)
+from kintsugi_stats.paper import PROTOCOL_G_TEACHER
+
+shown = campaign.round(2)
 paper = pd.DataFrame([{
-    "scope": "paper (Isaac Lab): Protocol G teacher, 90 states × 5", "states": 90, "successes": 310,
-    "continuations": 450, "pooled rate (%)": 68.89, "state bootstrap 95 % CI (%)": "62.22–75.33",
-    "Wilson 95 % CI (%), trials independent": "",
+    "interval": "paper (Isaac Lab): Protocol G teacher", "unit resampled": "state", "units": 90,
+    "estimand": "pooled (= state mean, 5 attempts each)", "rate (%)": PROTOCOL_G_TEACHER["pct"],
+    "lower (%)": PROTOCOL_G_TEACHER["ci_low_pct"], "upper (%)": PROTOCOL_G_TEACHER["ci_high_pct"],
+    "width (pp)": round(PROTOCOL_G_TEACHER["ci_high_pct"] - PROTOCOL_G_TEACHER["ci_low_pct"], 2),
 }])
-pd.concat([shown, paper], ignore_index=True).set_index("scope")
+pd.concat([shown, paper], ignore_index=True).set_index("interval")
 
 # %% [markdown]
-# ## Intervals per source episode
+# ## Per source episode
+#
+# Within one episode the checkpoints are the only units, so these intervals resample checkpoints; they
+# are descriptive (neighbouring checkpoints of one curve are correlated, so the intervals are too narrow),
+# which is why the campaign-level interval above resamples episodes instead.
 
 # %%
-fig, ax = plt.subplots(figsize=(9, 0.45 * len(intervals) + 1.5))
-y = np.arange(len(intervals))[::-1]
-rate = intervals["pooled rate (%)"].to_numpy()
-boot = 100 * np.array(intervals["_boot"].tolist())
-wil = 100 * np.array(intervals["_wilson"].tolist())
-ax.errorbar(rate, y + 0.12, xerr=[rate - boot[:, 0], boot[:, 1] - rate], fmt="o", color="tab:blue",
-            capsize=3, label="state bootstrap 95 %")
-ax.errorbar(rate, y - 0.12, xerr=[rate - wil[:, 0], wil[:, 1] - rate], fmt="s", color="tab:gray",
-            capsize=3, ms=4, label="Wilson 95 %, continuations independent")
-ax.set_yticks(y, intervals["scope"])
-ax.set_xlabel("pooled recovery rate (% of continuations)")
+per_episode = []
+for episode in episode_ids:
+    rows_e = branch[branch["source_episode_id"] == episode]
+    result = state_bootstrap_ci(rows_e, cluster="state_id", n_resamples=N_RESAMPLES, rng=next(streams))
+    per_episode.append({"episode": episode, "checkpoints": result.n_clusters, "rate": 100 * result.estimate,
+                        "lower": 100 * result.lower, "upper": 100 * result.upper})
+per_episode = pd.DataFrame(per_episode)
+
+fig, ax = plt.subplots(figsize=(9, 0.3 * len(per_episode) + 1.8))
+y = np.arange(len(per_episode))[::-1]
+ax.errorbar(per_episode["rate"], y, xerr=[per_episode["rate"] - per_episode["lower"],
+                                          per_episode["upper"] - per_episode["rate"]],
+            fmt="o", color="tab:blue", capsize=2, ms=4, label="checkpoint bootstrap within the episode, state mean")
+primary = campaign.iloc[0]
+ax.axvspan(primary["lower (%)"], primary["upper (%)"], color="tab:orange", alpha=0.2,
+           label="campaign, episode bootstrap 95 %")
+ax.axvline(primary["rate (%)"], color="tab:orange", lw=1)
+ax.set_yticks(y, [f"{i + 1}" for i in range(len(per_episode))])
+ax.set_ylabel("source episode (sorted id)")
+ax.set_xlabel("recovery rate, mean over checkpoints (%)")
 ax.set_xlim(0, 100)
 ax.legend(fontsize=8, loc="lower right")
 fig.tight_layout()

@@ -3,8 +3,10 @@
 #
 # How much less recovery data does targeted selection need to reach a given success level?
 # R_q = B_uniform(q) / B_targeted(q) on the linearly interpolated success-vs-budget curves
-# (`kintsugi_stats.efficiency_ratio`; > 1 means targeted needs less), with a bootstrap CI that redraws
-# evaluation start states within every budget.
+# (`kintsugi_stats.efficiency_ratio`; > 1 means targeted needs less), with a bootstrap CI that resamples
+# the design's independent units: the evaluation starts, shared by every budget and both curves (one set of
+# start weights per resample), and the training seeds within each budget. A curve that already reaches q
+# at its smallest budget is *left-censored*: its B(q) is unknown and shown as such, never as that budget.
 #
 # Built only when `budget_curves.parquet` (eval outcomes with a `budget` column) is in the data folder.
 # V2 is the uniform-window variant, V3 the targeted one; q is the paper's level for each matching.
@@ -20,16 +22,20 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from kintsugi_stats import BudgetNotReachedWarning, efficiency_ratio
+from kintsugi_stats import BudgetCensoredWarning, BudgetNotReachedWarning, efficiency_ratio
+from kintsugi_stats.paper import EFFICIENCY_RQ
 from kintsugi_stats.tables import validate_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
 SEED = 20260106
 UNIFORM, TARGETED = "V2", "V3"
-# Paper Table "interpolated normalized budgets" (DESIGN.md §5): q, B_uniform, B_targeted, R_q.
+# Paper Table V (interpolated normalized budgets), from kintsugi_stats.paper: q, B_uniform, B_targeted, R_q.
+AXIS = {"difficulty": "demonstrations", "frames": "frames"}  # matching -> the paper's budget axis
+_paper = EFFICIENCY_RQ.set_index("axis")
 PAPER = {
-    "difficulty": {"axis": "demonstrations", "q": 0.34, "uniform": 1.333, "targeted": 0.925, "R_q": 1.44},
-    "frames": {"axis": "frames", "q": 0.37, "uniform": 1.333, "targeted": 0.884, "R_q": 1.51},
+    matching: {"axis": axis, "q": _paper.loc[axis, "q_pct"] / 100, "uniform": _paper.loc[axis, "uniform"],
+               "targeted": _paper.loc[axis, "targeted"], "R_q": _paper.loc[axis, "r_q"]}
+    for matching, axis in AXIS.items()
 }
 
 evals = pd.read_parquet(DATA_DIR / "budget_curves.parquet")
@@ -50,12 +56,15 @@ for matching in matchings:
     budgets = {v: np.array(sorted(rows.loc[rows["variant"] == v, "budget"].unique()), dtype=float) for v in (UNIFORM, TARGETED)}
     with warnings.catch_warnings(record=True) as caught:  # shown below as notes, not as stderr
         warnings.simplefilter("always", BudgetNotReachedWarning)
+        warnings.simplefilter("always", BudgetCensoredWarning)
         results[matching] = efficiency_ratio(
             budgets[UNIFORM], None, budgets[TARGETED], None, PAPER[matching]["q"],
             outcomes_uniform=per_budget[UNIFORM], outcomes_targeted=per_budget[TARGETED],
-            cluster="start_id", n_resamples=2_000, rng=streams[matching],
+            cluster="start_id", n_resamples=10_000, rng=streams[matching],
+            seed_col="training_seed" if "training_seed" in rows.columns else None,
         )
-    notes += [f"{matching}: {w.message}" for w in caught if issubclass(w.category, BudgetNotReachedWarning)]
+    notes += [f"{matching}: {w.message}" for w in caught
+              if issubclass(w.category, (BudgetNotReachedWarning, BudgetCensoredWarning))]
     curves[matching] = rows.groupby(["variant", "budget"])["success"].mean().rename("success").reset_index()
 print(f"bootstrap root seed {SEED}")
 for note in notes:
@@ -65,7 +74,8 @@ for note in notes:
 # ## R_q: ours beside paper (Isaac Lab)
 #
 # Budgets are in the table's `budget` units (normalized in the paper). CI: 95 % percentile bootstrap,
-# conditional on both curves reaching q.
+# conditional on both curves crossing q inside the measured budgets; with 2–3 training seeds per budget the
+# seed resampling under-states seed variance, so read the interval as a lower bound on the uncertainty.
 
 # %%
 rows = []
@@ -74,10 +84,13 @@ for matching, r in results.items():
     rows.append({"matching": matching, "source": "ours", "q (%)": 100 * r.q,
                  "B_uniform": round(r.budget_uniform, 3), "B_targeted": round(r.budget_targeted, 3),
                  "R_q": round(r.ratio, 3), "95 % CI": f"{r.lower:.2f}–{r.upper:.2f}",
-                 "unreached resamples (%)": round(100 * r.unreached_fraction, 1)})
+                 "B(q) status uniform / targeted": f"{r.status_uniform} / {r.status_targeted}",
+                 "unreached resamples (%)": round(100 * r.unreached_fraction, 1),
+                 "left-censored resamples (%)": round(100 * r.censored_fraction, 1), "resampled": r.unit})
     rows.append({"matching": matching, "source": "paper (Isaac Lab)", "q (%)": 100 * p["q"],
                  "B_uniform": p["uniform"], "B_targeted": p["targeted"], "R_q": p["R_q"], "95 % CI": "",
-                 "unreached resamples (%)": ""})
+                 "B(q) status uniform / targeted": "", "unreached resamples (%)": "",
+                 "left-censored resamples (%)": "", "resampled": ""})
 pd.DataFrame(rows).set_index(["matching", "source"])
 
 # %% [markdown]

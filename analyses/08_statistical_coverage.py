@@ -1,0 +1,86 @@
+# %% [markdown]
+# # Do the intervals and tests hold their level?
+#
+# Every interval and test the other pages use, run many times on data simulated from a stated model whose
+# truth is known: the measured coverage (share of intervals containing the truth), false-rejection rate
+# (share of tests rejecting a true null) or power, each with its Monte-Carlo standard error
+# `sqrt(r (1 − r) / n)`. A method *holds* its level when its error rate is at most nominal + 2 MC SE (or
+# its coverage at least nominal − 2 MC SE). The table is `data/coverage.parquet`, written by
+# `python benchmarks/bench_coverage.py` (seeded; `kintsugi_stats.coverage.coverage_table`).
+#
+# *Primary* rows are what the package reports by default; *secondary* rows are alternatives kept for
+# comparison (e.g. the hierarchical bootstrap and the GEE for policy comparisons with 3 training seeds).
+
+# %%
+REQUIRES = ["coverage.parquet"]
+
+import os
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from kintsugi_stats.tables import read_table
+
+DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
+coverage = read_table(DATA_DIR / "coverage.parquet", "coverage")
+print(f"{len(coverage)} measured rates from {coverage['check'].nunique()} checks; "
+      f"replicates per rate {coverage['n_replicates'].min()}–{coverage['n_replicates'].max()}; "
+      f"seeds {sorted(coverage['seed'].unique().tolist())}")
+
+# %% [markdown]
+# ## The generative models
+
+# %%
+models = coverage.drop_duplicates("check")[["check", "model"]].set_index("check")
+with pd.option_context("display.max_colwidth", None):
+    display(models)  # noqa: F821  (IPython display inside the report kernel)
+
+# %% [markdown]
+# ## Measured rates
+#
+# Rates in percent; `± 2 MC SE` is twice the Monte-Carlo standard error. Power has no nominal level; a
+# `mean_estimate` row gives the average estimate against the true value (in percent), i.e. the bias of
+# that estimand.
+
+# %%
+shown = coverage.assign(
+    rate_pct=(100 * coverage["rate"]).round(1),
+    two_mc_se_pp=(200 * coverage["mc_se"]).round(1),
+    nominal_pct=(100 * coverage["nominal"]).round(1),
+)[["check", "function", "method", "role", "setting", "metric", "nominal_pct", "rate_pct", "two_mc_se_pp",
+   "n_replicates", "verdict"]]
+shown.set_index(["check", "function", "method"])
+
+# %% [markdown]
+# ## Error rates against the nominal level
+
+# %%
+errors = coverage[coverage["metric"].isin(["false_rejection_rate", "false_claim_rate", "coverage",
+                                            "coverage_at_stop"])].reset_index(drop=True)
+miss = np.where(errors["metric"].str.startswith("coverage"), 1 - errors["rate"], errors["rate"])
+nominal_miss = np.where(errors["metric"].str.startswith("coverage"), 1 - errors["nominal"], errors["nominal"])
+labels = [f"{f}: {m} | {s}" for f, m, s in zip(errors["function"], errors["method"], errors["setting"])]
+fig, ax = plt.subplots(figsize=(10, 0.32 * len(errors) + 1.5))
+y = np.arange(len(errors))[::-1]
+colors = np.where(errors["role"] == "primary", "tab:blue", "tab:gray")
+ax.barh(y, 100 * miss, color=colors, alpha=0.8)
+ax.errorbar(100 * miss, y, xerr=200 * errors["mc_se"], fmt="none", ecolor="black", capsize=2, lw=1)
+ax.scatter(100 * nominal_miss, y, marker="|", s=200, color="tab:red", label="nominal error (α)", zorder=3)
+ax.set_yticks(y, labels, fontsize=7)
+ax.set_xlabel("error rate (%): false rejections / false claims, or 100 − coverage; bars ± 2 MC SE")
+ax.legend(handles=[plt.Rectangle((0, 0), 1, 1, color="tab:blue"), plt.Rectangle((0, 0), 1, 1, color="tab:gray"),
+                   ax.collections[-1]], labels=["primary", "secondary", "nominal error (α)"], fontsize=8,
+          loc="lower right")
+fig.tight_layout()
+plt.show()
+
+# %% [markdown]
+# ## Power of the comparisons at a true difference of 0.15
+
+# %%
+power = coverage[coverage["metric"] == "power"]
+power.assign(power_pct=(100 * power["rate"]).round(1), two_mc_se_pp=(200 * power["mc_se"]).round(1))[
+    ["function", "method", "role", "setting", "power_pct", "two_mc_se_pp", "n_replicates"]
+].set_index(["function", "method"])

@@ -1,0 +1,65 @@
+"""Measured coverage and error rates of every interval and test the reports use.
+
+Runs :func:`kintsugi_stats.coverage.coverage_table` — seeded simulations under stated generative models
+(the ``model`` column) — prints one line per check with its Monte-Carlo standard error, and writes
+
+* ``data/coverage.parquet`` (schema ``coverage`` in :mod:`kintsugi_stats.tables`; report page 08 shows it),
+* ``benchmarks/results/bench_coverage.json`` (the printed figures, settings and machine).
+
+Usage::
+
+    python benchmarks/bench_coverage.py            # full size, about 3–5 min on one core
+    python benchmarks/bench_coverage.py --scale 0.1 --out /tmp/coverage.parquet   # quick look
+
+The same ``--seed`` and ``--scale`` give an identical table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+from _results import write_results  # noqa: E402  (benchmarks/ is on sys.path when the script runs)
+
+from kintsugi_stats.coverage import coverage_table  # noqa: E402
+from kintsugi_stats.tables import write_table  # noqa: E402
+
+DEFAULT_OUT = Path(__file__).resolve().parent.parent / "data" / "coverage.parquet"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scale", type=float, default=1.0, help="multiplies every replicate count (default 1)")
+    parser.add_argument("--seed", type=int, default=20260110, help="root seed (default 20260110)")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT, help="parquet to write (default data/coverage.parquet)")
+    args = parser.parse_args(argv)
+    if not args.scale > 0:
+        print(f"error: --scale must be > 0, got {args.scale}", file=sys.stderr)
+        return 2
+
+    started = time.perf_counter()
+    table = coverage_table(scale=args.scale, seed=args.seed, progress=True)
+    seconds = time.perf_counter() - started
+    figures = {}
+    for row in table.itertuples(index=False):
+        nominal = "" if row.metric == "power" else f" (nominal {row.nominal:.3g})"
+        print(f"{row.function:>20} | {row.method:<34} | {row.setting:<50} | {row.metric:<20} "
+              f"{row.rate:6.3f} ± {row.mc_se:.3f}{nominal} n={row.n_replicates} {row.verdict}")
+        figures[f"{row.function} | {row.method} | {row.setting} | {row.metric}"] = {
+            "rate": row.rate, "mc_se": row.mc_se, "n_replicates": row.n_replicates, "verdict": row.verdict,
+        }
+    figures["wall_seconds"] = seconds
+    print(f"{len(table)} checks in {seconds:.0f} s")
+    path = write_table(table, args.out, "coverage")
+    print(f"table written to {path}")
+    write_results("bench_coverage", figures, settings={"scale": args.scale, "seed": args.seed, "out": str(args.out)})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
