@@ -1,5 +1,5 @@
 # %% [markdown]
-# # Recoverability of the campaign: which unit to resample, which rate to report
+# # State-bootstrap intervals of recoverability: which unit to resample, which rate to report
 #
 # How uncertain is the campaign's recovery rate once the dependence in the data is respected? Three
 # layers are nested: continuations of one checkpoint share its state, and the checkpoints of one source
@@ -68,9 +68,10 @@ rows = [
 ]
 campaign = pd.DataFrame(rows)
 campaign["width (pp)"] = campaign["upper (%)"] - campaign["lower (%)"]
+campaign["95 % CI (%)"] = [f"{low:.2f}–{high:.2f}" for low, high in zip(campaign["lower (%)"], campaign["upper (%)"])]
 
 # %% [markdown]
-# ## The campaign's recovery rate, 95 % intervals
+# ## State-bootstrap CIs of the campaign's recovery rate: ours beside paper (Isaac Lab)
 #
 # The paper's only state-bootstrap interval is for a different quantity — its Protocol G teacher
 # evaluation (90 frozen states × 5 attempts, 310/450 = 68.89 %, 62.22–75.33 %, states resampled) — shown
@@ -79,12 +80,12 @@ campaign["width (pp)"] = campaign["upper (%)"] - campaign["lower (%)"]
 # %%
 from kintsugi_stats.paper import PROTOCOL_G_TEACHER
 
-shown = campaign.round(2)
+shown = campaign.drop(columns=["lower (%)", "upper (%)"]).round(2)
 paper = pd.DataFrame([{
     "interval": "paper (Isaac Lab): Protocol G teacher", "unit resampled": "state", "units": 90,
     "estimand": "pooled (= state mean, 5 attempts each)", "rate (%)": PROTOCOL_G_TEACHER["pct"],
-    "lower (%)": PROTOCOL_G_TEACHER["ci_low_pct"], "upper (%)": PROTOCOL_G_TEACHER["ci_high_pct"],
     "width (pp)": round(PROTOCOL_G_TEACHER["ci_high_pct"] - PROTOCOL_G_TEACHER["ci_low_pct"], 2),
+    "95 % CI (%)": f"{PROTOCOL_G_TEACHER['ci_low_pct']:.2f}–{PROTOCOL_G_TEACHER['ci_high_pct']:.2f}",
 }])
 pd.concat([shown, paper], ignore_index=True).set_index("interval")
 
