@@ -23,6 +23,7 @@ import pandas as pd
 from numpy.typing import ArrayLike
 
 from kintsugi_stats.curves import CurveSummary
+from kintsugi_stats.validation import check_unit_interval, resolve_rng
 
 SOURCE_TAGS = ("frontier", "fallback_boundary", "episode_end")
 START_COLUMNS = ("start_kind", "target_depth", "start_step", "depth", "t_dev", "t_f", "source_tag")
@@ -107,8 +108,7 @@ def nominal_corridor(
     -------
     ProgressCorridor
     """
-    if not 0 < quantile < 1:
-        raise ValueError(f"quantile must be in (0, 1), got {quantile!r}")
+    quantile = check_unit_interval(quantile, "quantile")
     ids = pd.unique(np.asarray(successful_episode_ids))
     nominal = traces[traces["episode_id"].isin(ids)]
     if nominal.empty:
@@ -389,7 +389,7 @@ def uniform_starts(
     _check_window(t_dev, t_f, source_tag)
     if int(n) != n or n < 0:
         raise ValueError(f"n must be a non-negative integer, got {n!r}")
-    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    rng, _ = resolve_rng(rng)
     drawn = rng.uniform(0.0, 1.0, size=int(n))
     steps = _snap(t_dev + drawn * (t_f - t_dev), t_dev, t_f, checkpoint_steps)
     return _starts_frame("uniform", drawn, steps, t_dev, t_f, source_tag)
