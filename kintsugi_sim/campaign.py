@@ -261,7 +261,9 @@ def measure_recoverability(
     resumed = len(stored)
     totals = RunnerStats()
     plans = []
-    for stage_number in range(1, len(budgets) + 1):
+    # The frontier rule moves states through the ladder in rounds (each advances >= 1 state by one budget).
+    last_round = len(budgets) * len(states) if rule == "frontier" else len(budgets)
+    for stage_number in range(1, last_round + 1):
         stage_started = time.perf_counter()
         earlier = stored[stored["ladder_stage"] < stage_number]
         counts = state_counts(states, earlier)
@@ -269,7 +271,7 @@ def measure_recoverability(
         plan = plan[plan["new_trials"] > 0].copy()
         if plan.empty:
             break
-        if (plan["stage"] != stage_number).any():
+        if rule != "frontier" and (plan["stage"] != stage_number).any():
             raise StoreIntegrityError(
                 f"ladder stage {stage_number} planned trials for ladder position(s) "
                 f"{sorted(plan['stage'].unique())}: the stored counts are not on one ladder level"
@@ -288,7 +290,8 @@ def measure_recoverability(
         stage_stats, units_run = RunnerStats(), 0
         if not todo.empty:
             units = make_units(todo, meta, payloads, unit_trials)
-            bar = _progress_bar(len(todo), f"stage {stage_number}/{len(budgets)}", progress)
+            bar = _progress_bar(len(todo), f"round {stage_number}" if rule == "frontier" else
+                                f"stage {stage_number}/{len(budgets)}", progress)
             try:
                 for _, (frame, stats) in executor.imap_unordered(factory, units):
                     store.append(_with_identity(frame, meta, campaign_id, expert_id))
@@ -331,7 +334,7 @@ def _stage_record(stage: int, budgets: Sequence[int], plan: pd.DataFrame, stats:
                   wall_time_s: float, executor: Executor) -> dict:
     """One run's work on one ladder stage (a store record; summed over runs by :func:`campaign_stage_table`)."""
     return {
-        "kind": "stage_run", "ladder_stage": int(stage), "budget": int(budgets[stage - 1]),
+        "kind": "stage_run", "ladder_stage": int(stage), "budget": int(plan["target_trials"].max()),
         "trials_run": int(stats.trials), "policy_steps": int(stats.policy_steps), "work_units": int(units),
         "wall_time_s": float(wall_time_s), "workers": int(executor.num_workers),
         "executor": type(executor).__name__, "finished_utc": pd.Timestamp.now("UTC").isoformat(),
@@ -377,7 +380,10 @@ def campaign_stage_table(outcomes: pd.DataFrame, records: Sequence[dict], campai
         mine = runs[runs["ladder_stage"] == stage]
         rows.append({
             "campaign_id": campaign_id, "expert_id": expert_id, "ladder_stage": stage,
-            "budget": int(config.budgets[stage - 1]), "states": int(row.states), "trials": int(row.trials),
+            # frontier rule: ladder_stage is a round; its budget is the largest total a state reached in it
+            "budget": (int(config.budgets[stage - 1]) if config.rule != "frontier" else
+                       int(outcomes.loc[outcomes["ladder_stage"] == stage, "trial_index"].max()) + 1),
+            "states": int(row.states), "trials": int(row.trials),
             "batch_launches": int(row.batch_launches), "policy_steps": int(row.policy_steps),
             "work_units": int(mine["work_units"].sum()), "runs": int(len(mine)),
             "wall_time_s": float(mine["wall_time_s"].sum()),

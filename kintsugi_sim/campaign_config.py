@@ -33,7 +33,7 @@ from typing import Any, Callable
 
 __all__ = ["CampaignConfig", "CLOCK_MODES", "EXPERT_KINDS", "RULES", "INTERVAL_METHODS", "PAPER_CAMPAIGN"]
 
-RULES = ("batch", "per_slot", "anytime")
+RULES = ("batch", "per_slot", "anytime", "frontier")
 CLOCK_MODES = ("remaining_budget", "fixed")
 #: ``"scripted"``: the config builds the scripted expert with its noise settings; ``"external"``: the
 #: caller passes an expert factory to the engine (PPO teachers, …) and the noise fields are ignored.
@@ -65,8 +65,11 @@ class CampaignConfig:
         How the episode clock bounds a continuation.
     warmup_steps : int
         Hold steps after each restore, clocks compensated (paper: 5); 0 disables warm-up.
-    rule : {"batch", "per_slot", "anytime"}
-        Ladder refinement rule of ``kintsugi_stats.plan_next_stage``.
+    rule : {"batch", "per_slot", "anytime", "frontier"}
+        Ladder refinement rule of ``kintsugi_stats.plan_next_stage``.  ``"frontier"`` measures only what
+        each curve's terminal frontier needs (``kintsugi_stats.ladder.frontier_decisions``, lookahead 2), in
+        rounds rather than ladder stages, and leaves other checkpoints unmeasured: not for structure
+        statistics, which need every checkpoint.
     method : {"wilson", "beta_binomial"} or None
         Interval behind the status; None = ``"beta_binomial"`` for ``anytime``, else ``"wilson"``.
     expert : {"scripted", "external"}

@@ -219,7 +219,7 @@ SPECS: dict[str, TableSpec] = {
             "budget": ColumnSpec("int", ge=1), "states": COUNT, "trials": COUNT, "batch_launches": COUNT,
             "policy_steps": COUNT, "work_units": COUNT, "runs": COUNT,
             "wall_time_s": ColumnSpec("float", ge=0), "workers": COUNT, "executor": ColumnSpec("str"),
-            "rule": ColumnSpec("str", isin=("batch", "per_slot", "anytime")),
+            "rule": ColumnSpec("str", isin=("batch", "per_slot", "anytime", "frontier")),
             "tau": ColumnSpec("float", ge=0, le=1),
             "clock": ColumnSpec("str", isin=("remaining_budget", "fixed")),
         },

@@ -34,6 +34,7 @@ class LadderRule(str, Enum):
     batch = "batch"
     per_slot = "per_slot"
     anytime = "anytime"
+    frontier = "frontier"
 
 
 class ClockMode(str, Enum):
