@@ -109,7 +109,7 @@ def check_ladder_budgets(budgets: Sequence[int], name: str = "budgets") -> tuple
     try:
         values = tuple(budgets)
     except TypeError:
-        raise ValueError(f"{name} must be a sequence of positive integers, got {budgets!r}") from None
+        raise ValueError(f"{name} must be strictly increasing positive integers, got {budgets!r}") from None
     ok = bool(values) and all(
         _is_real_scalar(b) and float(b) == int(b) and int(b) >= 1 for b in values
     )

@@ -1,0 +1,90 @@
+"""Tests for kintsugi_stats.validation: one rule per kind of input, used by every statistics module."""
+
+from __future__ import annotations
+
+import inspect
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import kintsugi_stats as ks
+from kintsugi_stats import validation as v
+
+
+@pytest.mark.parametrize("check", [v.check_tau, v.check_alpha, v.check_confidence, v.check_margin])
+def test_levels_are_open_unit_interval_and_accept_numpy_scalars(check):
+    assert check(np.float64(0.2)) == 0.2 and isinstance(check(np.float32(0.5)), float)
+    for bad in (0, 1, 0.0, 1.0, -0.1, 1.5, np.nan, True, "0.2", [0.2], np.array([0.2])):
+        with pytest.raises(ValueError, match="strictly between 0 and 1"):
+            check(bad)
+
+
+def test_tau_has_one_rule_across_modules():
+    # τ = 0 or 1 puts every state on one side: rejected the same way by intervals, agreement and curves.
+    for call in (
+        lambda: ks.threshold_status(1, 5, tau=1.0),
+        lambda: ks.teacher_agreement([0.1, 0.5], [0.2, 0.6], tau=0.0, rng=0),
+        lambda: ks.analyze_curve([0, 10], [0, 1], [5, 5], tau=1.0),
+    ):
+        with pytest.raises(ValueError, match="tau must lie strictly between 0 and 1"):
+            call()
+
+
+def test_ladder_and_curve_budgets():
+    assert v.check_ladder_budgets((5, np.int64(15), 30.0)) == (5, 15, 30)
+    for bad in ((), (15, 5), (5, 5), (0, 5), (5, 7.5), None):
+        with pytest.raises(ValueError, match="strictly increasing positive integers"):
+            v.check_ladder_budgets(bad)
+    np.testing.assert_array_equal(v.check_budget_axis([0.25, 1.0]), [0.25, 1.0])
+    with pytest.raises(ValueError, match=r"budgets\[0\] = 0.0"):
+        v.check_budget_axis([0.0, 1.0])
+    with pytest.raises(ValueError, match="strictly increasing"):
+        v.check_budget_axis([1.0, 1.0])
+
+
+def test_resolve_rng_records_the_seed_and_rejects_bad_input():
+    generator, seed = v.resolve_rng(7)
+    assert seed == 7 and generator.random() == np.random.default_rng(7).random()
+    assert v.resolve_rng(np.random.default_rng(1))[1] is None
+    assert v.resolve_rng(None)[1] is not None
+    for bad in (-1, 1.5, "7", True):
+        with pytest.raises(TypeError, match="rng must be"):
+            v.resolve_rng(bad)
+
+
+def test_state_column_rule():
+    assert v.resolve_state_column(pd.DataFrame({"state_id": [1]}), None) == "state_id"
+    assert v.resolve_state_column(pd.DataFrame({"start_id": [1]}), None) == "start_id"
+    assert v.resolve_state_column(pd.DataFrame({"x": [1]}), "x") == "x"
+    with pytest.raises(ValueError, match="has both"):
+        v.resolve_state_column(pd.DataFrame({"state_id": [1], "start_id": [1]}), None)
+    with pytest.raises(KeyError, match="missing column"):
+        v.resolve_state_column(pd.DataFrame({"state_id": [1]}), "start_id")
+
+
+def test_column_checks_name_the_column_and_rows():
+    table = pd.DataFrame({"success": [1.0, np.nan, 0.0], "state_id": ["a", None, "b"]})
+    with pytest.raises(ValueError, match=r"'state_id' has missing values at rows \[1\]"):
+        v.require_no_missing(table, ["state_id"], "branch outcomes")
+    with pytest.raises(ValueError, match=r"'success' has missing outcomes at rows \[1\]"):
+        v.binary_outcome(table, "success")
+    with pytest.raises(KeyError, match=r"missing column\(s\) \['trial'\]"):
+        v.require_columns(table, ["trial"])
+
+
+def test_every_bootstrap_defaults_to_the_same_number_of_resamples():
+    for function in (ks.state_bootstrap_ci, ks.hierarchical_bootstrap, ks.teacher_agreement,
+                     ks.pairwise_teacher_agreement, ks.efficiency_ratio, ks.paired_difference):
+        assert inspect.signature(function).parameters["n_resamples"].default == v.DEFAULT_RESAMPLES, function
+    assert v.DEFAULT_RESAMPLES == 10_000  # the paper's state bootstrap (Sec. V-D)
+
+
+def test_intervals_and_sequences_share_the_count_check():
+    from kintsugi_stats.intervals import validate_counts as from_intervals
+
+    assert from_intervals is v.validate_counts
+    with pytest.raises(ValueError, match="successes must not exceed trials"):
+        ks.beta_binomial_cs(6, 5)
+    with pytest.raises(ValueError, match="successes must not exceed trials"):
+        ks.wilson_interval(6, 5)
