@@ -7,7 +7,8 @@ Everything is measured in one run on this machine and printed as ratios:
    steps × substeps as a fraction of the raw physics rate per worker);
 3. total trials used by the batch ladder (paper), the per-slot ladder and the anytime-valid
    (beta-binomial) ladder on the same states and seeds, and how often their final below / above decisions
-   agree.  Trials are pure functions of (state, trial_index seed), so every rule is walked on one shared
+   agree; then the frontier-directed rule (``kintsugi_stats.ladder_replay``) scored on the batch
+   ladder's trials, with its launches and estimated wall time beside the paper's 2 825 launches in 17 779 s.  Trials are pure functions of (state, trial_index seed), so every rule is walked on one shared
    pool of outcomes: a trial any rule needs is simulated once (through the engine's work units) and
    reused by the other rules — exactly the rows each rule's own campaign would produce.
 
@@ -112,7 +113,7 @@ def walk_ladders(states, pool_rows, rules, budgets, tau, expert, executor, campa
                                            steps=("policy_steps", "sum")).reindex(meta.index)
         status = _status(agg["x"].to_numpy(), agg["n"].to_numpy(), rule, tau)
         summary[(rule, ladder)] = {"trials": int(agg["n"].sum()), "policy_steps": int(agg["steps"].sum()),
-                                   "status": pd.Series(status, index=meta.index)}
+                                   "status": pd.Series(status, index=meta.index), "rows": rows}
     return summary, simulated
 
 
@@ -198,7 +199,33 @@ def main() -> None:
             "trials": s["trials"], "policy_steps": s["policy_steps"],
             "trials_ratio_to_batch": s["trials"] / base["trials"], "status_counts": counts,
             "same_status_as_batch": agree, "opposite_below_above": conflict}
+    figures.update(frontier_rule_figures(ladder_states, base, args.tau, two["policy_steps_per_s"]))
     write_results("bench_branch", figures, settings=vars(args))
+
+
+def frontier_rule_figures(ladder_states, base, tau, policy_steps_per_s) -> dict:
+    """The frontier-directed rule scored on the batch ladder's own trials (no simulation), beside the paper."""
+    from kintsugi_stats.ladder_replay import compare_with_full_ladder, replay_ladder
+    from kintsugi_stats.paper import HISTORICAL_CAMPAIGN
+
+    rows = base["rows"].merge(ladder_states[["state_id", "reset_id", "slot", "checkpoint_index"]], on="state_id")
+    rows["ladder_stage"] = 1 + np.searchsorted([5, 15], rows["trial_index"].to_numpy(), side="right")
+    paper = HISTORICAL_CAMPAIGN
+    print(f"\nfrontier-directed rule replayed on the batch ladder's trials (same seeds, no new simulation); "
+          f"paper: {paper['launches']:,} launches in {paper['branching_seconds']:,} s "
+          f"({paper['branching_seconds'] / paper['launches']:.1f} s per launch, Isaac Lab on a GPU)")
+    out = {}
+    for lookahead in (1, 2, 4):
+        r = compare_with_full_ladder(replay_ladder(rows, "frontier", (5, 15, 30), tau, lookahead=lookahead), rows, tau)
+        wall = r["policy_steps"] / policy_steps_per_s
+        print(f"  frontier  lookahead {lookahead}: trials {r['trials']:6d} (x{r['trial_ratio']:.2f} of batch), "
+              f"policy steps x{r['policy_steps'] / r['full_policy_steps']:.2f}, launches {r['launches']} "
+              f"(batch {r['full_launches']}), rounds {r['rounds']}, est. {wall:.0f} s on 2 workers "
+              f"(batch {r['full_policy_steps'] / policy_steps_per_s:.0f} s); frontiers agree "
+              f"{r['frontiers_agree']}/{r['episodes']}, below/not-below decisions agree "
+              f"{r['decisions_agree']}/{r['decided_states']}")
+        out[f"ladder_frontier_lookahead_{lookahead}"] = {**r, "estimated_wall_s_2_workers": wall}
+    return out
 
 
 if __name__ == "__main__":
