@@ -57,19 +57,25 @@ shown.set_index(["check", "function", "method"])
 # ## Error rates against the nominal level
 
 # %%
-errors = coverage[coverage["metric"].isin(["false_rejection_rate", "false_claim_rate", "coverage",
-                                            "coverage_at_stop"])].reset_index(drop=True)
-miss = np.where(errors["metric"].str.startswith("coverage"), 1 - errors["rate"], errors["rate"])
-nominal_miss = np.where(errors["metric"].str.startswith("coverage"), 1 - errors["nominal"], errors["nominal"])
-labels = [f"{f}: {m} | {s}" for f, m, s in zip(errors["function"], errors["method"], errors["setting"])]
-fig, ax = plt.subplots(figsize=(10, 0.32 * len(errors) + 1.5))
+is_error = coverage["metric"].isin(["false_rejection_rate", "false_claim_rate", "coverage_at_stop"])
+# a comparison's coverage of 0 is 1 − its false-rejection rate: plotted once, as the false-rejection rate
+is_error |= (coverage["metric"] == "coverage") & (coverage["function"] != "paired_difference")
+errors = coverage[is_error].reset_index(drop=True)
+as_miss = errors["metric"].str.startswith("coverage")
+miss = 100 * np.where(as_miss, 1 - errors["rate"], errors["rate"])
+nominal_miss = 100 * np.where(as_miss, 1 - errors["nominal"], errors["nominal"])
+spread = 200 * errors["mc_se"].to_numpy()
+labels = [f"{c.split(':')[0]} — {m} | {s}" for c, m, s in zip(errors["check"], errors["method"], errors["setting"])]
+fig, ax = plt.subplots(figsize=(10, 0.3 * len(errors) + 1.5))
 y = np.arange(len(errors))[::-1]
 colors = np.where(errors["role"] == "primary", "tab:blue", "tab:gray")
-ax.barh(y, 100 * miss, color=colors, alpha=0.8)
-ax.errorbar(100 * miss, y, xerr=200 * errors["mc_se"], fmt="none", ecolor="black", capsize=2, lw=1)
-ax.scatter(100 * nominal_miss, y, marker="|", s=200, color="tab:red", label="nominal error (α)", zorder=3)
+ax.barh(y, miss, color=colors, alpha=0.8)
+ax.errorbar(miss, y, xerr=[np.minimum(spread, miss), np.minimum(spread, 100 - miss)], fmt="none", ecolor="black",
+            capsize=2, lw=1)
+ax.scatter(nominal_miss, y, marker="|", s=200, color="tab:red", zorder=3)
+ax.set_xlim(0, 100)
 ax.set_yticks(y, labels, fontsize=7)
-ax.set_xlabel("error rate (%): false rejections / false claims, or 100 − coverage; bars ± 2 MC SE")
+ax.set_xlabel("error rate (%): false rejections / false claims, or 100 − coverage; whiskers ± 2 MC SE")
 ax.legend(handles=[plt.Rectangle((0, 0), 1, 1, color="tab:blue"), plt.Rectangle((0, 0), 1, 1, color="tab:gray"),
                    ax.collections[-1]], labels=["primary", "secondary", "nominal error (α)"], fontsize=8,
           loc="lower right")
