@@ -230,4 +230,4 @@ def test_cli_qa_exit_codes(tmp_path, recorded, clean_episodes):
     assert failed.exit_code == 1
     assert "ends_at_success: episode 0, frame" in failed.output
     missing = runner.invoke(app, ["demos", "qa", str(tmp_path / "nope")])
-    assert missing.exit_code == 2 and "no such folder" in missing.output
+    assert missing.exit_code == 2 and "DATASET" in missing.output and "nope" in missing.output

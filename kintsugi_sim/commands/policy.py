@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional
 
 import typer
 
@@ -27,7 +27,7 @@ def _overrides(text: Optional[str]) -> dict:
 
 @app.command()
 def train(
-    dataset: Path = typer.Option(..., help="LeRobot demonstration dataset folder."),
+    dataset: List[Path] = typer.Option(..., help="LeRobot demonstration dataset folder (repeat to join several)."),
     out: Path = typer.Option(..., help="Output folder (checkpoint/, loss_log.csv, pretrained_model/, manifest)."),
     seed: int = typer.Option(42, help="Training seed."),
     steps: int = typer.Option(4000, help="Optimizer steps."),
@@ -41,8 +41,9 @@ def train(
     import os
 
     require_extra("vla", "lerobot", "torch", command="kintsugi policy train")
-    require_dir(dataset, "--dataset")
-    require_file(dataset / "meta" / "info.json", "--dataset")
+    for root in dataset:
+        require_dir(root, "--dataset")
+        require_file(root / "meta" / "info.json", "--dataset")
     if policy not in ("kintsugi_cnn", "act"):
         fail(f"--policy must be 'kintsugi_cnn' or 'act', got {policy!r}")
     if steps < 1 or batch_size < 1:
@@ -120,7 +121,7 @@ def _training_manifest(checkpoint: Path) -> dict:
 
 
 def _dataset_image_size(manifest: dict) -> int:
-    dataset = manifest.get("dataset")
+    dataset = (manifest.get("dataset") or "").split(",")[0]
     if dataset and (Path(dataset) / "meta" / "info.json").is_file():
         info = json.loads((Path(dataset) / "meta" / "info.json").read_text())
         return int(info["features"]["observation.images.scene"]["shape"][0])

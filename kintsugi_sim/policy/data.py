@@ -19,7 +19,7 @@ import torch.nn.functional as F
 
 from kintsugi_sim.demos.features import ACTION_KEY, SCENE_KEY, STATE_KEY, WRIST_KEY
 
-__all__ = ["TrainingData", "load_training_data", "dataset_hash"]
+__all__ = ["TrainingData", "load_training_data", "load_training_datasets", "dataset_hash"]
 
 _DECODE_CHUNK = 1024
 
@@ -38,7 +38,8 @@ class TrainingData:
     chunk_is_pad : Tensor, bool, shape (N, K)
     action : Tensor, float32, shape (N, 7)
     stats : dict
-        lerobot ``meta.stats`` of the dataset.
+        ``{"observation.state": {"mean", "std"}, "action": {"mean", "std"}}`` over all frames (the same
+        quantities as lerobot's ``meta.stats``, recomputed so that several datasets can be joined).
     episodes : int
     """
 
@@ -114,8 +115,28 @@ def load_training_data(root: str | Path, chunk_size: int, scene_size: int, wrist
     offsets = np.arange(n)[:, None] + np.arange(chunk_size)[None, :]
     is_pad = offsets > last[:, None]
     chunk_index = np.minimum(offsets, last[:, None])
-    return TrainingData(scene=torch.cat(scene), wrist=torch.cat(wrist),
-                        state=torch.as_tensor(table[STATE_KEY], dtype=torch.float32),
-                        action=torch.as_tensor(table[ACTION_KEY], dtype=torch.float32),
+    state = torch.as_tensor(table[STATE_KEY], dtype=torch.float32)
+    action = torch.as_tensor(table[ACTION_KEY], dtype=torch.float32)
+    return TrainingData(scene=torch.cat(scene), wrist=torch.cat(wrist), state=state, action=action,
                         chunk_index=torch.as_tensor(chunk_index), chunk_is_pad=torch.as_tensor(is_pad),
-                        stats=dataset.meta.stats, episodes=int(len(np.unique(episode))))
+                        stats=_stats(state, action), episodes=int(len(np.unique(episode))))
+
+
+def _stats(state: torch.Tensor, action: torch.Tensor) -> dict:
+    return {STATE_KEY: {"mean": state.mean(0).numpy(), "std": state.std(0, unbiased=False).numpy()},
+            ACTION_KEY: {"mean": action.mean(0).numpy(), "std": action.std(0, unbiased=False).numpy()}}
+
+
+def load_training_datasets(roots, chunk_size: int, scene_size: int, wrist_size: int,
+                           progress: bool = False) -> TrainingData:
+    """:func:`load_training_data` of several datasets joined (chunks never cross a dataset boundary)."""
+    parts = [load_training_data(r, chunk_size, scene_size, wrist_size, progress) for r in roots]
+    if len(parts) == 1:
+        return parts[0]
+    offsets = np.cumsum([0] + [len(p) for p in parts[:-1]])
+    state, action = torch.cat([p.state for p in parts]), torch.cat([p.action for p in parts])
+    return TrainingData(scene=torch.cat([p.scene for p in parts]), wrist=torch.cat([p.wrist for p in parts]),
+                        state=state, action=action,
+                        chunk_index=torch.cat([p.chunk_index + int(o) for p, o in zip(parts, offsets)]),
+                        chunk_is_pad=torch.cat([p.chunk_is_pad for p in parts]), stats=_stats(state, action),
+                        episodes=sum(p.episodes for p in parts))

@@ -27,7 +27,7 @@ import pandas as pd
 
 from kintsugi_sim.demos.features import SCENE_KEY, STATE_KEY, TASK_INSTRUCTION, WRIST_KEY
 
-__all__ = ["StartSet", "EvalStats", "EvalResult", "nominal_starts", "snapshot_starts", "evaluate_policy",
+__all__ = ["classify_failure", "StartSet", "EvalStats", "EvalResult", "nominal_starts", "snapshot_starts", "evaluate_policy",
            "WARMUP_STEPS", "SNAPSHOT_HORIZON"]
 
 WARMUP_STEPS = 5
@@ -89,6 +89,32 @@ class EvalResult:
 
     outcomes: pd.DataFrame
     stats: EvalStats = field(default_factory=EvalStats)
+
+
+#: Failure-mode thresholds (m): "reached" = TCP within 3 cm of the cube centre at some step; "lifted" =
+#: cube centre 3 cm above its resting height; "near the goal" = within 10 cm of the goal at the end.
+_REACH_M, _LIFT_M, _NEAR_GOAL_M = 0.03, 0.03, 0.10
+
+
+def classify_failure(success: bool, min_ee_cube: float, ever_grasped: bool, max_lift: float, final_lift: float,
+                     final_grasped: bool, final_goal_dist: float) -> str:
+    """Failure mode of one attempt from its trace summary (lifts in m above the cube's resting height).
+
+    ``success``; ``never_reached_cube``; ``missed_grasp`` (reached, never both fingers on the cube);
+    ``slipped`` (grasped, never lifted 3 cm); ``dropped`` (lifted, then not held and back below 3 cm);
+    ``timeout_near_goal`` (held and lifted at the end, within 10 cm of the goal); ``timeout_carrying``.
+    """
+    if success:
+        return "success"
+    if min_ee_cube > _REACH_M:
+        return "never_reached_cube"
+    if not ever_grasped:
+        return "missed_grasp"
+    if max_lift < _LIFT_M:
+        return "slipped"
+    if final_lift < _LIFT_M and not final_grasped:
+        return "dropped"
+    return "timeout_near_goal" if final_goal_dist < _NEAR_GOAL_M else "timeout_carrying"
 
 
 def _attempt_seed(eval_seed: int, start_id: str, attempt: int) -> int:
@@ -159,6 +185,21 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
             steps = np.zeros(len(batch), dtype=np.int64)
             running = ~env.done[slots]
             termination = np.where(warm_solved, "warmup_success", "none").astype(object)
+            rest = env.condition.target_half_size
+            trace = {"min_ee_cube": np.full(len(batch), np.inf), "ever_grasped": np.zeros(len(batch), bool),
+                     "max_lift": np.full(len(batch), -np.inf), "min_goal": np.full(len(batch), np.inf)}
+            final = {}
+
+            def observe(slots_now):
+                for s in slots_now:
+                    ts = env.task_state(int(s))
+                    trace["min_ee_cube"][s] = min(trace["min_ee_cube"][s], ts.ee_cube_dist)
+                    trace["ever_grasped"][s] |= ts.grasped
+                    trace["max_lift"][s] = max(trace["max_lift"][s], ts.cube_height - rest)
+                    trace["min_goal"][s] = min(trace["min_goal"][s], ts.cube_goal_dist)
+                    final[int(s)] = ts
+
+            observe(slots)
             while running.any():
                 live = slots[running]
                 need = np.array([s for s in live if not queue[s]], dtype=np.int64)
@@ -182,6 +223,7 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
                 stats.physics_s += time.perf_counter() - t0
                 steps[live] += 1
                 stats.policy_steps += len(live)
+                observe(live)
                 ended = live[(result.terminated | result.truncated)[live]]
                 termination[ended] = result.termination[ended]
                 running[ended] = False
@@ -196,7 +238,14 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
                                  eval_seed=_attempt_seed(eval_seed, starts.start_ids[s], attempt),
                                  condition_id=env.condition.condition_id,
                                  success=code in ("success", "warmup_success"), steps=int(steps[slot]),
-                                 termination=code, warmup_success=bool(warm_solved[slot])))
+                                 termination=code, warmup_success=bool(warm_solved[slot]),
+                                 final_goal_dist=float(final[int(slot)].cube_goal_dist),
+                                 min_goal_dist=float(trace["min_goal"][slot]),
+                                 failure_mode=classify_failure(
+                                     code in ("success", "warmup_success"), trace["min_ee_cube"][slot],
+                                     bool(trace["ever_grasped"][slot]), trace["max_lift"][slot],
+                                     final[int(slot)].cube_height - rest, final[int(slot)].grasped,
+                                     final[int(slot)].cube_goal_dist)))
     finally:
         env.close()
     stats.total_s = time.perf_counter() - started

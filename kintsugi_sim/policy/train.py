@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from kintsugi_sim.policy.data import TrainingData, dataset_hash, load_training_data
+from kintsugi_sim.policy.data import TrainingData, dataset_hash, load_training_datasets
 
 __all__ = ["TrainingSettings", "TrainingResult", "train_policy", "build_policy", "MANIFEST_NAME"]
 
@@ -111,7 +111,7 @@ def _save_checkpoint(out_dir: Path, policy, optimizer, step: int, rng: np.random
     _atomic_dir(out_dir / "checkpoint", write)
 
 
-def train_policy(dataset_root: str | Path, out_dir: str | Path, settings: TrainingSettings, kind: str = "kintsugi_cnn",
+def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings: TrainingSettings, kind: str = "kintsugi_cnn",
                  overrides: dict | None = None, progress: bool = False, data: TrainingData | None = None
                  ) -> TrainingResult:
     """Train (or resume training of) a policy; see the module docstring for the output folder.
@@ -122,16 +122,16 @@ def train_policy(dataset_root: str | Path, out_dir: str | Path, settings: Traini
         If ``out_dir`` holds a checkpoint of a different dataset, seed, policy kind or model settings.
     """
     out_dir = Path(out_dir)
-    dataset_root = Path(dataset_root)
+    roots = [Path(r) for r in dataset_root] if isinstance(dataset_root, (list, tuple)) else [Path(dataset_root)]
     torch.set_num_threads(int(settings.threads))
-    data_digest = dataset_hash(dataset_root)
+    data_digest = dataset_hash(roots[0]) if len(roots) == 1 else ",".join(dataset_hash(r) for r in roots)
     torch.manual_seed(settings.seed)
     probe = build_policy(kind, None, overrides)
     cfg = probe.config
     identity = {"dataset_hash": data_digest, "seed": settings.seed, "kind": kind, "batch_size": settings.batch_size,
                 "overrides": json.loads(json.dumps(overrides or {}, default=list))}
     if data is None:
-        data = load_training_data(dataset_root, cfg.chunk_size, getattr(cfg, "scene_size", 96),
+        data = load_training_datasets(roots, cfg.chunk_size, getattr(cfg, "scene_size", 96),
                                   getattr(cfg, "wrist_size", 96), progress=progress)
     torch.manual_seed(settings.seed)
     policy = build_policy(kind, data, overrides)
@@ -187,7 +187,7 @@ def train_policy(dataset_root: str | Path, out_dir: str | Path, settings: Traini
     loss_log.to_csv(out_dir / "loss_log.csv", index=False)
     policy.eval()
     _atomic_dir(out_dir / "pretrained_model", lambda folder: policy.save_pretrained(folder))
-    manifest = {"policy_type": kind, "dataset": str(dataset_root), "dataset_hash": data_digest,
+    manifest = {"policy_type": kind, "dataset": ",".join(str(r) for r in roots), "dataset_hash": data_digest,
                 "episodes": data.episodes, "frames": len(data), "optimizer_steps": step, "seed": settings.seed,
                 "batch_size": settings.batch_size, "wall_time_s": round(wall, 2),
                 "final_loss": float(loss_log["loss"].iloc[-1]) if len(loss_log) else None,

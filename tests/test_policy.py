@@ -1,0 +1,194 @@
+"""The visuomotor policy: lerobot registry, training reduces the loss, save/load round trip, resumption,
+closed-loop evaluation table, policy rollouts whose snapshots restore exactly, bad-input errors (tiny data)."""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+
+import numpy as np
+import pandas as pd
+import pytest
+
+pytest.importorskip("lerobot")
+pytest.importorskip("mujoco")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+import torch  # noqa: E402
+
+from kintsugi_sim.demos.record import record_demos  # noqa: E402
+from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
+from kintsugi_sim.policy.config import POLICY_TYPE, KintsugiCNNConfig  # noqa: E402
+from kintsugi_sim.policy.data import load_training_data  # noqa: E402
+from kintsugi_sim.policy.modeling import KintsugiCNNPolicy  # noqa: E402
+from kintsugi_sim.policy.train import TrainingSettings, train_policy  # noqa: E402
+from kintsugi_stats.tables import validate_table, write_table  # noqa: E402
+
+SIZE = 32
+TINY = {"scene_size": 32, "wrist_size": 32, "channels": [8, 16], "keypoints": 8, "hidden_dim": 64,
+        "chunk_size": 6, "n_action_steps": 3, "lr": 3e-3}
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("policy") / "ds"
+    result = record_demos(functools.partial(ScriptedExpert, noise_std=0.2),
+                          functools.partial(ScriptedExpert, noise_std=0.0), 3, root, num_envs=3, seed=11,
+                          image_size=SIZE)
+    write_table(result.manifest, root / "demo_manifest.parquet", "demo_manifest")
+    return root
+
+
+@pytest.fixture(scope="module")
+def trained(dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("train") / "run"
+    settings = TrainingSettings(steps=20, batch_size=32, seed=3, checkpoint_every=10, log_every=1, threads=1)
+    return train_policy(dataset, out, settings, overrides=TINY)
+
+
+def test_config_is_registered_in_lerobot():
+    from lerobot.configs.policies import PreTrainedConfig
+
+    assert PreTrainedConfig.get_choice_class(POLICY_TYPE) is KintsugiCNNConfig
+    with pytest.raises(ValueError, match="n_action_steps"):
+        KintsugiCNNConfig(device="cpu", chunk_size=4, n_action_steps=5)
+
+
+def test_training_chunks_follow_lerobot_delta_timestamps(dataset):
+    from kintsugi_sim.demos.export import load_dataset
+
+    data = load_training_data(dataset, chunk_size=6, scene_size=SIZE, wrist_size=SIZE)
+    ds = load_dataset(dataset, delta_timestamps={"action": [i / 50 for i in range(6)]})
+    for index in (0, 17, len(data) - 1):
+        item = ds[index]
+        batch = data.batch(torch.tensor([index]))
+        np.testing.assert_allclose(batch["action"][0].numpy(), item["action"].numpy(), atol=1e-6)
+        assert torch.equal(batch["action_is_pad"][0], item["action_is_pad"])
+        # uint8 images in memory == lerobot's float images * 255
+        assert torch.equal(batch["observation.images.scene"][0], (item["observation.images.scene"] * 255).round().to(torch.uint8))
+
+
+def test_twenty_steps_reduce_the_loss(trained, dataset):
+    from kintsugi_sim.policy.train import build_policy
+
+    assert len(trained.loss_log) == 20
+    data = load_training_data(dataset, chunk_size=6, scene_size=SIZE, wrist_size=SIZE)
+    torch.manual_seed(3)  # train_policy builds its initial weights under the training seed
+    initial = build_policy("kintsugi_cnn", data, TINY).eval()
+    batch = data.batch(torch.arange(0, len(data), 2))  # fixed frames, no augmentation in eval mode
+    with torch.no_grad():
+        before, _ = initial.forward(batch)
+        after, _ = trained.policy.eval().forward(batch)
+    assert float(after) < 0.9 * float(before), (float(before), float(after))
+    manifest = json.loads((trained.out_dir / "training_manifest.json").read_text())
+    assert manifest["optimizer_steps"] == 20 and manifest["episodes"] == 3 and manifest["seed"] == 3
+    assert manifest["frames"] > 3 * 20  # three scripted demos of ~100 control steps each
+    assert len(manifest["dataset_hash"]) == 64
+
+
+def _obs(seed: int, batch: int = 2):
+    g = torch.Generator().manual_seed(seed)
+    return {"observation.images.scene": torch.rand(batch, 3, SIZE, SIZE, generator=g),
+            "observation.images.wrist": torch.rand(batch, 3, SIZE, SIZE, generator=g),
+            "observation.state": torch.randn(batch, 8, generator=g)}
+
+
+def test_save_load_round_trip_gives_identical_actions(trained, tmp_path):
+    from kintsugi_sim.policy.checkpoint import load_policy
+
+    policy = trained.policy
+    policy.save_pretrained(tmp_path / "saved")
+    loaded = load_policy(tmp_path / "saved")
+    obs = _obs(0)
+    assert torch.equal(policy.predict_action_chunk(obs), loaded.predict_action_chunk(obs))
+    assert torch.equal(loaded.state_std, policy.state_std) and not torch.all(loaded.state_std == 1)
+    # select_action pops a queue of n_action_steps, then queries again; reset() empties the queue.
+    loaded.reset()
+    chunk = loaded.predict_action_chunk(obs)
+    for k in range(3):
+        assert torch.equal(loaded.select_action(obs), chunk[:, k])
+    assert len(loaded._queue) == 0
+    other = _obs(1)
+    assert torch.equal(loaded.select_action(other), loaded.predict_action_chunk(other)[:, 0])
+    loaded.reset()
+    assert len(loaded._queue) == 0
+
+
+def test_resume_continues_identically(dataset, tmp_path):
+    settings = TrainingSettings(steps=12, batch_size=8, seed=5, checkpoint_every=6, log_every=1, threads=1)
+    full = train_policy(dataset, tmp_path / "full", settings, overrides=TINY)
+    half = TrainingSettings(**{**settings.__dict__, "steps": 6})
+    train_policy(dataset, tmp_path / "resumed", half, overrides=TINY)
+    resumed = train_policy(dataset, tmp_path / "resumed", settings, overrides=TINY)
+    np.testing.assert_allclose(resumed.loss_log["loss"].to_numpy(), full.loss_log["loss"].to_numpy(), rtol=1e-5)
+    for (name, a), b in zip(full.policy.state_dict().items(), resumed.policy.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=name)
+    with pytest.raises(ValueError, match="different seed"):
+        train_policy(dataset, tmp_path / "resumed", TrainingSettings(**{**settings.__dict__, "seed": 6}),
+                     overrides=TINY)
+
+
+def test_eval_harness_writes_valid_table(trained):
+    from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
+
+    starts = nominal_starts(2, eval_seed=7)
+    result = evaluate_policy(trained.policy, starts, image_size=SIZE, num_envs=2, eval_seed=7, training_seed=3)
+    table = result.outcomes
+    validate_table(table, "eval_outcomes")
+    assert len(table) == 2 and set(table["start_id"]) == set(starts.start_ids)
+    assert (table["steps"] >= 1).all() and (table["steps"] <= 250).all()
+    assert result.stats.policy_steps == int(table["steps"].sum())
+    # Queried once per executed chunk of 3 actions: queries x slots >= steps / 3, renders only when queried.
+    assert result.stats.renders == sum(int(np.ceil(s / 3)) for s in table["steps"])
+    again = evaluate_policy(trained.policy, nominal_starts(2, eval_seed=7), image_size=SIZE, num_envs=1,
+                            eval_seed=7, training_seed=3)
+    pd.testing.assert_frame_equal(table, again.outcomes)  # slot count does not change outcomes
+
+
+def test_snapshot_eval_and_policy_rollout_snapshots_restore_exactly(trained):
+    from kintsugi_sim.policy.evaluate import evaluate_policy, snapshot_starts
+    from kintsugi_sim.policy.rollout import VisuomotorSourcePolicy
+    from kintsugi_sim.rollouts import run_source_rollouts
+    from kintsugi_sim.snapshot import Snapshot
+    from kintsugi_sim.task.env import make_env
+
+    src = VisuomotorSourcePolicy(trained.policy, image_size=SIZE)
+    rollouts = run_source_rollouts(src.factory, 1, 2, campaign_seed=4, checkpoint_every=10, keep="all",
+                                   env_factory=src.env_factory)
+    snaps = rollouts.snapshots
+    assert len(snaps) >= 2 and rollouts.episodes["policy_id"].str.startswith("kintsugi_cnn").all()
+    # Replay the policy from a mid-episode snapshot in a fresh env: the trace continues exactly.
+    row = snaps[snaps["checkpoint_step"] == 10].iloc[0]
+    env = make_env(1, seed=0, render_size=SIZE)
+    snap = Snapshot.from_bytes(row["bytes"])
+    env.restore(0, snap)
+    assert env.episode_step[0] == 10
+    np.testing.assert_array_equal(env.privileged_obs()[0], snap.check_obs)
+    result = evaluate_policy(trained.policy, snapshot_starts(snaps.iloc[:2]), image_size=SIZE, num_envs=2)
+    validate_table(result.outcomes, "eval_outcomes")
+    assert (result.outcomes["steps"] <= 240).all()
+
+
+def test_cli_bad_inputs(tmp_path, trained, dataset):
+    from typer.testing import CliRunner
+
+    from kintsugi_sim.cli import app
+
+    runner = CliRunner()
+    missing = runner.invoke(app, ["policy", "train", "--dataset", str(tmp_path / "nope"), "--out", str(tmp_path / "o")])
+    assert missing.exit_code == 2 and "--dataset" in missing.output and "nope" in missing.output
+    folder = tmp_path / "other"
+    trained.policy.save_pretrained(folder)
+    config = json.loads((folder / "config.json").read_text())
+    config["type"] = "act"
+    (folder / "config.json").write_text(json.dumps(config))
+    wrong = runner.invoke(app, ["policy", "eval", "--checkpoint", str(folder), "--out", str(tmp_path / "e.parquet"),
+                                "--image-size", "32"])
+    assert wrong.exit_code == 2 and "field 'type' is 'act'" in wrong.output
+    config["type"] = POLICY_TYPE
+    config["input_features"]["observation.state"]["shape"] = [45]
+    (folder / "config.json").write_text(json.dumps(config))
+    layout = runner.invoke(app, ["policy", "eval", "--checkpoint", str(folder), "--out", str(tmp_path / "e.parquet"),
+                                 "--image-size", "32"])
+    assert layout.exit_code == 2 and "input_features.observation.state.shape" in layout.output
+    assert not (tmp_path / "e.parquet").exists()
