@@ -144,6 +144,11 @@ def branch(
     noise_correlation: float = typer.Option(
         0.8, help="AR(1) coefficient ρ of the continuation noise per control step, in [0, 1) (0 = i.i.d.)."),
     envs: int = typer.Option(8, min=1, help="Slots per worker environment."),
+    teacher: Optional[Path] = typer.Option(
+        None, help="Branch with this PPO teacher checkpoint instead of the scripted expert; continuations sample "
+                   "the teacher's own Gaussian policy per trial seed (--noise-std/--noise-correlation unused)."),
+    only_episodes: Optional[str] = typer.Option(
+        None, "--episodes", help="Comma-separated source_episode_id values to branch [default: every failed episode]."),
 ) -> None:
     """Restore-and-branch every snapshot along the budget ladder; resumable (rerun the same command)."""
     from kintsugi_sim.campaign_config import CampaignConfig
@@ -155,7 +160,15 @@ def branch(
     with one_line_errors("invalid campaign settings"):
         config = CampaignConfig(budgets=ladder, tau=tau, horizon=horizon, clock=clock.value, rule=rule.value,
                                 campaign_seed=seed, noise_std=noise_std, noise_correlation=noise_correlation,
-                                num_envs=envs)
+                                num_envs=envs, expert="scripted" if teacher is None else "external")
+    expert_factory = None
+    if teacher is not None:
+        import functools
+
+        from kintsugi_sim.experts.ppo import ppo_expert_factory
+
+        require_file(teacher, "--teacher checkpoint")
+        expert_factory = functools.partial(ppo_expert_factory, checkpoint=str(teacher), sample_policy=True)
     require_dir(data, "--data")
     snapshots_path = require_file(data / "snapshots.parquet", "snapshots table")
     episodes_path = require_file(data / "source_episodes.parquet", "source episodes table")
@@ -179,12 +192,19 @@ def branch(
     states = states[states["eligible"]]
     if states.empty:
         fail(f"{snapshots_path}: no snapshot belongs to a failed episode of {episodes_path}; nothing to branch")
+    if only_episodes is not None:
+        wanted = [e.strip() for e in only_episodes.split(",") if e.strip()]
+        unknown = sorted(set(wanted) - set(states["source_episode_id"]))
+        if not wanted or unknown:
+            fail(f"--episodes: {unknown or only_episodes!r} not among the failed source episodes of {episodes_path}")
+        states = states[states["source_episode_id"].isin(wanted)]
     store = store or out.with_name(out.name + ".store")
     campaign_out = campaign_out or out.parent / "branch_campaigns.parquet"
     started = time.perf_counter()
     with one_line_errors(f"trial store {store}", StoreIntegrityError):
         with make_executor(executor.value, num_workers, ray_address) as pool:
-            result = measure_recoverability(states, config, store_dir=store, executor=pool, progress=True)
+            result = measure_recoverability(states, config, expert_factory, store_dir=store, executor=pool,
+                                            progress=True)
     with one_line_errors():
         write_table(result.outcomes, out, "branch_outcomes")
         write_table(result.stages, campaign_out, "branch_campaigns")
