@@ -226,8 +226,10 @@ def frontier_decisions(
     ``lookahead`` = 1 is the strict backwards walk (fewest trials, most rounds); larger values measure
     earlier checkpoints speculatively, in parallel with later ones, trading trials for rounds.  The walk is
     finished when no state is ``"refine"``; a state's decision then equals the below / not-below status the
-    per-slot ladder gives it on the same trials, and the batch ladder's as well wherever "below" can only
-    be reached at the last budget (τ = 0.2 on 5 → 15 → 30: 0/15 has U = 0.204).
+    per-slot ladder gives it on the same trials.  At τ = 0.2 on 5 → 15 → 30 it also equals the batch
+    ladder's, which refines resolved states further: "below" needs all 30 trials there (0/15 has
+    U = 0.204), and any count that stopped a state as not-below (≥ 2 successes) keeps 30 trials above the
+    below line.  Elsewhere measure the agreement (:func:`kintsugi_stats.ladder_replay.compare_with_full_ladder`).
 
     Parameters
     ----------
