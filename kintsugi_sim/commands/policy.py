@@ -75,6 +75,7 @@ def evaluate(
     training_seed: Optional[int] = typer.Option(None, help="training_seed column (default: from the manifest)."),
     protocol: str = typer.Option("B", help="protocol column (A | B | G)."),
     track: str = typer.Option("clean", help="track column."),
+    n_action_steps: Optional[int] = typer.Option(None, help="Actions executed per query (default: the policy's)."),
 ) -> None:
     """Closed-loop evaluation; writes eval_outcomes and prints k/n."""
     import os
@@ -93,6 +94,10 @@ def evaluate(
     torch.set_num_threads(1)
     with one_line_errors(f"kintsugi policy eval {checkpoint}"):
         policy = load_policy(checkpoint)
+        if n_action_steps is not None:
+            if not 1 <= n_action_steps <= policy.config.chunk_size:
+                fail(f"--n-action-steps must be in [1, {policy.config.chunk_size}] (the chunk size), got {n_action_steps}")
+            policy.config.n_action_steps = n_action_steps
         manifest = _training_manifest(checkpoint)
         size = image_size or _dataset_image_size(manifest)
         seed = training_seed if training_seed is not None else int(manifest.get("seed", 0))
@@ -126,3 +131,33 @@ def _dataset_image_size(manifest: dict) -> int:
         info = json.loads((Path(dataset) / "meta" / "info.json").read_text())
         return int(info["features"]["observation.images.scene"]["shape"][0])
     fail("--image-size is needed: the training manifest names no readable dataset")
+
+
+@app.command()
+def rollouts(
+    checkpoint: Path = typer.Option(..., help="Policy folder (pretrained_model/ or a training --out folder)."),
+    batches: int = typer.Option(4, min=1, help="Reset batches (reset_id 0..batches-1)."),
+    envs: int = typer.Option(16, min=1, help="Slots per reset batch."),
+    seed: int = typer.Option(0, min=0, help="Campaign seed: reset seeds derive from it."),
+    checkpoint_every: int = typer.Option(10, min=1, help="Snapshot period k in control steps."),
+    keep: str = typer.Option("failed", help="Snapshots to keep: failed | all | none."),
+    out_dir: Path = typer.Option(Path("data/vla"), help="Folder for source_episodes / source_traces / snapshots."),
+) -> None:
+    """Source rollouts of a visuomotor policy: episodes, traces and snapshots exactly as ``sim rollouts``."""
+    import os
+
+    require_extra("vla", "lerobot", "torch", command="kintsugi policy rollouts")
+    require_dir(checkpoint, "--checkpoint")
+    if keep not in ("failed", "all", "none"):
+        fail(f"--keep must be failed, all or none, got {keep!r}")
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from kintsugi_sim.policy.rollout import policy_source_rollouts
+    from kintsugi_sim.rollouts import write_source_rollouts
+
+    with one_line_errors(f"kintsugi policy rollouts {checkpoint}"):
+        result = policy_source_rollouts(checkpoint, batches, envs, seed=seed, checkpoint_every=checkpoint_every,
+                                        keep=keep, progress=True)
+        paths = write_source_rollouts(result, out_dir)
+    ep = result.episodes
+    typer.echo(f"{len(ep)} episodes, {int((~ep['success']).sum())} failed; {len(result.snapshots)} snapshots; "
+               f"wrote {', '.join(str(p) for p in paths.values())}")

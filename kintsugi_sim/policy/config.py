@@ -47,6 +47,10 @@ class KintsugiCNNConfig(PreTrainedConfig):
         Actions predicted per query (K).
     n_action_steps : int
         Actions executed from each predicted chunk before the next query (≤ K).
+    scene_crop : tuple of float
+        Optional crop of the scene view before resizing, as fractions (top, left, height, width) of the
+        image; ``()`` = whole image.  The workspace (cube and goal ranges) covers only the middle of the
+        scene camera's image, so a crop puts more pixels on the cube and the goal at the same cost.
     crop_pad : int
         Random-shift augmentation in training: pad by this many pixels (edge) and crop back (0 = off).
     gripper_head : bool
@@ -63,6 +67,7 @@ class KintsugiCNNConfig(PreTrainedConfig):
     hidden_dim: int = 256
     chunk_size: int = 10
     n_action_steps: int = 5
+    scene_crop: tuple[float, ...] = ()
     crop_pad: int = 4
     gripper_head: bool = True
     lr: float = 1e-3
@@ -80,6 +85,11 @@ class KintsugiCNNConfig(PreTrainedConfig):
         if min(self.scene_size, self.wrist_size) < 16:
             raise ValueError(f"scene_size and wrist_size must be >= 16, got {self.scene_size}, {self.wrist_size}")
         self.channels = tuple(int(c) for c in self.channels)
+        self.scene_crop = tuple(float(c) for c in self.scene_crop)
+        if self.scene_crop and (len(self.scene_crop) != 4 or min(self.scene_crop) < 0
+                                or self.scene_crop[0] + self.scene_crop[2] > 1 or self.scene_crop[1] + self.scene_crop[3] > 1):
+            raise ValueError(f"scene_crop must be (top, left, height, width) fractions inside the image, "
+                             f"got {self.scene_crop}")
 
     def get_optimizer_preset(self) -> AdamWConfig:
         return AdamWConfig(lr=self.lr, weight_decay=self.weight_decay)

@@ -73,9 +73,9 @@ def dataset_hash(root: str | Path) -> str:
     return digest.hexdigest()
 
 
-def _resize(images: np.ndarray, size: int) -> torch.Tensor:
+def _resize(images: np.ndarray, size: int | None) -> torch.Tensor:
     tensor = torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2)
-    if tensor.shape[-1] == size and tensor.shape[-2] == size:
+    if size is None or (tensor.shape[-1] == size and tensor.shape[-2] == size):
         return tensor.contiguous()
     # The same resize the policy applies to larger inputs at inference (float [0, 1], bilinear, antialias).
     out = F.interpolate(tensor.float() / 255.0, size=(size, size), mode="bilinear", antialias=True,
@@ -83,9 +83,12 @@ def _resize(images: np.ndarray, size: int) -> torch.Tensor:
     return (out * 255.0).round().clamp(0, 255).to(torch.uint8)
 
 
-def load_training_data(root: str | Path, chunk_size: int, scene_size: int, wrist_size: int,
+def load_training_data(root: str | Path, chunk_size: int, scene_size: int | None, wrist_size: int | None,
                        progress: bool = False) -> TrainingData:
-    """Decode the dataset at ``root`` into a :class:`TrainingData` (see module docstring)."""
+    """Decode the dataset at ``root`` into a :class:`TrainingData` (see module docstring).
+
+    ``scene_size`` / ``wrist_size`` of ``None`` keep that view at the dataset's resolution.
+    """
     from kintsugi_sim.demos.export import load_dataset
 
     dataset = load_dataset(root)
@@ -127,7 +130,7 @@ def _stats(state: torch.Tensor, action: torch.Tensor) -> dict:
             ACTION_KEY: {"mean": action.mean(0).numpy(), "std": action.std(0, unbiased=False).numpy()}}
 
 
-def load_training_datasets(roots, chunk_size: int, scene_size: int, wrist_size: int,
+def load_training_datasets(roots, chunk_size: int, scene_size: int | None, wrist_size: int | None,
                            progress: bool = False) -> TrainingData:
     """:func:`load_training_data` of several datasets joined (chunks never cross a dataset boundary)."""
     parts = [load_training_data(r, chunk_size, scene_size, wrist_size, progress) for r in roots]

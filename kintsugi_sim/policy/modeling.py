@@ -7,8 +7,8 @@ feature maps is appended (appearance: open/closed hand, cube held).  The 8-D sta
 embedded; the fused MLP predicts a chunk of ``chunk_size`` actions: the six motion channels as standardized
 regression targets (MSE) and, with ``gripper_head``, the gripper as a logit (BCE) that is ±1 at inference.
 
-Batches follow lerobot's conventions: images float (B, 3, H, W) in [0, 1] (uint8 accepted), any size (resized
-to the configured size), ``observation.state`` (B, 8), ``action`` (B, K, 7) with ``action_is_pad`` (B, K).
+Batches follow lerobot's conventions: images float (B, 3, H, W) in [0, 1] (uint8 accepted), any size (the
+scene optionally cropped by ``scene_crop``, then both resized to the configured sizes), ``observation.state`` (B, 8), ``action`` (B, K, 7) with ``action_is_pad`` (B, K).
 Normalization statistics are buffers, so ``save_pretrained`` / ``from_pretrained`` carry them.
 """
 
@@ -123,7 +123,11 @@ class KintsugiCNNPolicy(PreTrainedPolicy):
         """Empty the action queue (call between attempts)."""
         self._queue: deque[Tensor] = deque(maxlen=self.config.n_action_steps)
 
-    def _prepare(self, images: Tensor, size: int, augment: bool) -> Tensor:
+    def _prepare(self, images: Tensor, size: int, augment: bool, crop: tuple = ()) -> Tensor:
+        if crop:
+            h, w = images.shape[-2:]
+            top, left = int(round(crop[0] * h)), int(round(crop[1] * w))
+            images = images[..., top:top + int(round(crop[2] * h)), left:left + int(round(crop[3] * w))]
         if images.dtype == torch.uint8:
             images = images.float() / 255.0
         if images.shape[-1] != size or images.shape[-2] != size:
@@ -139,7 +143,7 @@ class KintsugiCNNPolicy(PreTrainedPolicy):
 
     def _raw_outputs(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
         augment = self.training
-        scene = self._prepare(batch[SCENE_KEY], self.config.scene_size, augment)
+        scene = self._prepare(batch[SCENE_KEY], self.config.scene_size, augment, self.config.scene_crop)
         wrist = self._prepare(batch[WRIST_KEY], self.config.wrist_size, augment)
         state = (batch[STATE_KEY].float() - self.state_mean) / self.state_std
         fused = torch.cat([self.scene_encoder(scene), self.wrist_encoder(wrist), self.state_embed(state)], dim=1)

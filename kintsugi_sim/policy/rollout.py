@@ -15,7 +15,7 @@ import numpy as np
 
 from kintsugi_sim.policy.evaluate import _observation
 
-__all__ = ["VisuomotorSourcePolicy"]
+__all__ = ["VisuomotorSourcePolicy", "policy_source_rollouts"]
 
 
 class VisuomotorSourcePolicy:
@@ -81,3 +81,38 @@ class VisuomotorSourcePolicy:
         for s in live:
             actions[s] = self._queues[s].pop(0)
         return actions
+
+
+def policy_source_rollouts(checkpoint, batches: int, envs: int, *, seed: int = 0, checkpoint_every: int = 10,
+                           keep: str = "failed", image_size: int | None = None, progress: bool = False):
+    """Source rollouts of a saved visuomotor policy (episodes, traces, snapshots every ``checkpoint_every``).
+
+    ``image_size`` defaults to the training dataset's (read from the training manifest beside the folder).
+    Returns :class:`kintsugi_sim.rollouts.SourceRollouts`.
+    """
+    import json
+    from pathlib import Path
+
+    import torch
+
+    from kintsugi_sim.policy.checkpoint import load_policy
+    from kintsugi_sim.policy.train import MANIFEST_NAME
+    from kintsugi_sim.rollouts import run_source_rollouts
+
+    torch.set_num_threads(1)
+    checkpoint = Path(checkpoint)
+    policy = load_policy(checkpoint)
+    if image_size is None:
+        for folder in (checkpoint, checkpoint.parent):
+            if (folder / MANIFEST_NAME).is_file():
+                manifest = json.loads((folder / MANIFEST_NAME).read_text())
+                root = Path(manifest["dataset"].split(",")[0])
+                info = json.loads((root / "meta" / "info.json").read_text())
+                image_size = int(info["features"]["observation.images.scene"]["shape"][0])
+                break
+        else:
+            raise ValueError(f"{checkpoint}: no {MANIFEST_NAME} to read the image size from; pass image_size")
+    source = VisuomotorSourcePolicy(policy, image_size=image_size)
+    return run_source_rollouts(source.factory, batches, envs, campaign_seed=seed, checkpoint_every=checkpoint_every,
+                               keep=keep, progress=progress,
+                               env_factory=lambda n: source.env_factory(n, seed=seed))
