@@ -86,3 +86,13 @@ from kintsugi_stats.efficiency import (  # noqa: E402
 )
 from kintsugi_stats.matching import MatchResult, match_difficulty, match_frame_budget  # noqa: E402
 # --- end analysis (matching … efficiency) ---
+
+# --- protocol G frozen set ---
+from kintsugi_stats.frozen_set import (  # noqa: E402
+    FrozenSelection,
+    FrozenSetIntegrityError,
+    read_frozen_set,
+    select_frozen_set,
+    write_frozen_set,
+)
+# --- end protocol G frozen set ---

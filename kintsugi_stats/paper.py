@@ -21,6 +21,7 @@ __all__ = [
     "PROTOCOL_G_TEACHER",
     "PROTOCOL_G_BINS",
     "PROTOCOL_G_CONDITIONS",
+    "PROTOCOL_G_POOL",
     "VARIANT_SUCCESS_PCT",
     "EFFICIENCY_RQ",
 ]
@@ -103,6 +104,12 @@ PROTOCOL_G_CONDITIONS = pd.DataFrame(
         "recovery_attempts": [60, 60, 60, 60, 60, 60, 45, 45],
     }
 )
+
+#: Sec. IV-D / V-D: Protocol G candidate pool, calibration and frozen set; mean recovery time over the
+#: 310 successful teacher attempts (seconds of policy actions, warm-up excluded).
+PROTOCOL_G_POOL = {"states": 3016, "calibration_trials_per_state": 15, "attempts": 45240, "below_0_2": 450,
+                   "frozen_states": 90, "per_bin": 30, "nominal_successes": 31, "nominal_episodes": 32,
+                   "mean_recovery_time_s": 1.321}
 
 #: Table IV: VLA success (%) per variant; point values only (the paper gives no intervals).
 VARIANT_SUCCESS_PCT = pd.DataFrame(
