@@ -124,3 +124,20 @@ def test_branch_engine_outcome_repeats_per_seed(checkpoint, snapshot):
     np.testing.assert_equal(dataclasses.astuple(outcome),  # NaN steps_to_success compares equal here
                             dataclasses.astuple(replay_trial(blob, 101, factory, horizon=20, slot=1, num_envs=2)))
     assert outcome.policy_steps >= 1 and outcome.branch_seed == 101
+
+
+def test_branch_cli_refuses_missing_teacher_and_unknown_episodes(tmp_path):
+    from typer.testing import CliRunner
+
+    from kintsugi_sim.cli import app
+
+    runner = CliRunner()
+    result = runner.invoke(app, ["sim", "branch", "--teacher", str(tmp_path / "nope.pt"), "--out",
+                                 str(tmp_path / "b.parquet")])
+    assert result.exit_code == 2 and "--teacher checkpoint" in result.output and "Traceback" not in result.output
+    data = Path(__file__).resolve().parents[1] / "data"
+    if not (data / "snapshots.parquet").is_file():
+        pytest.skip("shipped source tables absent")
+    result = runner.invoke(app, ["sim", "branch", "--data", str(data), "--episodes", "no-such-episode",
+                                 "--out", str(tmp_path / "b.parquet")])
+    assert result.exit_code == 2 and "no-such-episode" in result.output and "Traceback" not in result.output

@@ -90,3 +90,21 @@ def test_scratch_recipe_is_isaac_lab_lift():
     assert (ppo.learning_rate, ppo.entropy_coef, ppo.init_std, ppo.desired_kl) == (1e-4, 0.006, 1.0, 0.01)
     assert (ppo.gamma, ppo.lam, ppo.num_steps_per_env, ppo.num_learning_epochs, ppo.num_mini_batches) == (
         0.98, 0.95, 24, 5, 4)
+
+
+def test_cli_train_scratch_runs_and_resumes(tmp_path):
+    from typer.testing import CliRunner
+
+    from kintsugi_sim.cli import app
+
+    runner = CliRunner()
+    args = ["teacher", "train-scratch", "--seed", "2", "--out", str(tmp_path), "--config", "scratch-smoke",
+            "--eval-every", "0", "--save-every", "1"]
+    first = runner.invoke(app, [*args, "--iterations", "1"])
+    assert first.exit_code == 0, first.output
+    assert "iterations 0 -> 1" in first.output and "no validation yet" in first.output
+    second = runner.invoke(app, [*args, "--iterations", "2"])
+    assert second.exit_code == 0 and "iterations 1 -> 2" in second.output
+    assert pd.read_csv(tmp_path / CURVE_FILE)["iteration"].tolist() == [0, 1]
+    bad = runner.invoke(app, ["teacher", "train-scratch", "--out", str(tmp_path), "--config", "nope"])
+    assert bad.exit_code == 2 and "'nope'" in bad.output and "scratch-smoke" in bad.output
