@@ -42,7 +42,8 @@ def dataset(tmp_path_factory):
 @pytest.fixture(scope="module")
 def trained(dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("train") / "run"
-    settings = TrainingSettings(steps=20, batch_size=32, seed=3, checkpoint_every=10, log_every=1, threads=1)
+    settings = TrainingSettings(steps=20, batch_size=32, seed=3, checkpoint_every=10, log_every=1, threads=1,
+                                cosine_decay=False)
     return train_policy(dataset, out, settings, overrides=TINY)
 
 
@@ -117,8 +118,9 @@ def test_save_load_round_trip_gives_identical_actions(trained, tmp_path):
 def test_resume_continues_identically(dataset, tmp_path):
     settings = TrainingSettings(steps=12, batch_size=8, seed=5, checkpoint_every=6, log_every=1, threads=1)
     full = train_policy(dataset, tmp_path / "full", settings, overrides=TINY)
-    half = TrainingSettings(**{**settings.__dict__, "steps": 6})
-    train_policy(dataset, tmp_path / "resumed", half, overrides=TINY)
+    stopped = train_policy(dataset, tmp_path / "resumed", settings, overrides=TINY, stop_at_step=6)
+    assert stopped.manifest == {"complete": False, "optimizer_steps": 6}
+    assert not (tmp_path / "resumed" / "pretrained_model").exists()
     resumed = train_policy(dataset, tmp_path / "resumed", settings, overrides=TINY)
     np.testing.assert_allclose(resumed.loss_log["loss"].to_numpy(), full.loss_log["loss"].to_numpy(), rtol=1e-5)
     for (name, a), b in zip(full.policy.state_dict().items(), resumed.policy.state_dict().values()):

@@ -48,6 +48,9 @@ class TrainingSettings:
         Steps between checkpoints / loss-log rows.
     threads : int
         ``torch.set_num_threads``.
+    cosine_decay : bool
+        Cosine learning-rate decay from the configured rate to 0 over ``steps`` (a function of the step
+        only, so a resumed run follows the same schedule).
     """
 
     steps: int = 4000
@@ -56,6 +59,7 @@ class TrainingSettings:
     checkpoint_every: int = 250
     log_every: int = 50
     threads: int = 2
+    cosine_decay: bool = True
 
 
 @dataclass
@@ -112,9 +116,13 @@ def _save_checkpoint(out_dir: Path, policy, optimizer, step: int, rng: np.random
 
 
 def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings: TrainingSettings, kind: str = "kintsugi_cnn",
-                 overrides: dict | None = None, progress: bool = False, data: TrainingData | None = None
-                 ) -> TrainingResult:
+                 overrides: dict | None = None, progress: bool = False, data: TrainingData | None = None,
+                 stop_at_step: int | None = None, time_limit_s: float | None = None) -> TrainingResult:
     """Train (or resume training of) a policy; see the module docstring for the output folder.
+
+    ``stop_at_step`` / ``time_limit_s`` end this run early (as if it were killed) after writing a
+    checkpoint; running again continues to ``settings.steps``.  The returned manifest then has
+    ``"complete": False`` and no final ``pretrained_model/`` is written.
 
     Raises
     ------
@@ -138,8 +146,8 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
     torch.manual_seed(settings.seed)
     policy = build_policy(kind, data, overrides)
     policy.train()
-    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=cfg.optimizer_lr if hasattr(cfg, "optimizer_lr")
-                                  else cfg.lr, weight_decay=getattr(cfg, "weight_decay", 1e-4))
+    base_lr = float(cfg.optimizer_lr if hasattr(cfg, "optimizer_lr") else cfg.lr)
+    optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=base_lr, weight_decay=getattr(cfg, "weight_decay", 1e-4))
     rng = np.random.default_rng(settings.seed)
     step, log, elapsed_before = 0, [], 0.0
     state_path = out_dir / "checkpoint" / "training_state.pt"
@@ -164,6 +172,10 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
         bar = tqdm(total=settings.steps, initial=step, desc="train", unit="step")
     n = len(data)
     while step < settings.steps:
+        if settings.cosine_decay:
+            scale = 0.5 * (1.0 + np.cos(np.pi * step / settings.steps))
+            for group in optimizer.param_groups:  # from the configured rate: a resumed run continues the schedule
+                group["lr"] = base_lr * scale
         index = torch.from_numpy(rng.integers(0, n, settings.batch_size))
         loss, parts = policy.forward(data.batch(index))
         optimizer.zero_grad(set_to_none=True)
@@ -181,10 +193,16 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
         if step % settings.checkpoint_every == 0 and step < settings.steps:
             _save_checkpoint(out_dir, policy, optimizer, step, rng, log, elapsed_before + time.perf_counter() - started,
                              identity)
+        out_of_time = time_limit_s is not None and time.perf_counter() - started > time_limit_s
+        if step < settings.steps and ((stop_at_step is not None and step >= stop_at_step) or out_of_time):
+            break
     if bar is not None:
         bar.close()
     wall = elapsed_before + time.perf_counter() - started
     _save_checkpoint(out_dir, policy, optimizer, step, rng, log, wall, identity)
+    if step < settings.steps:
+        return TrainingResult(policy=policy, manifest={"complete": False, "optimizer_steps": step},
+                              loss_log=pd.DataFrame(log, columns=_LOSS_COLUMNS), out_dir=out_dir)
     loss_log = pd.DataFrame(log, columns=_LOSS_COLUMNS)
     loss_log.to_csv(out_dir / "loss_log.csv", index=False)
     policy.eval()
@@ -194,6 +212,6 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
                 "batch_size": settings.batch_size, "wall_time_s": round(wall, 2),
                 "final_loss": float(loss_log["loss"].iloc[-1]) if len(loss_log) else None,
                 "settings": asdict(settings), "overrides": identity["overrides"],
-                "torch_threads": int(settings.threads)}
+                "torch_threads": int(settings.threads), "complete": True}
     (out_dir / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2))
     return TrainingResult(policy=policy, manifest=manifest, loss_log=loss_log, out_dir=out_dir)
