@@ -127,7 +127,7 @@ def toy_built(tmp_path_factory):
     env = {"PATH": "/usr/bin:/bin", "HOME": str(root), "JUPYTER_PATH": str(root / "nokernels")}
     proc = subprocess.run(
         [str(script), "report", "build", "--data", str(data), "--out", str(out), "--analyses", str(analyses)],
-        env=env, capture_output=True, text=True, timeout=120,
+        env=env, capture_output=True, text=True, timeout=600,  # generous: a loaded 2-core machine
     )
     assert proc.returncode == 0, proc.stderr
     return analyses, data, out, proc.stdout + proc.stderr
