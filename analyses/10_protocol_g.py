@@ -1,0 +1,213 @@
+# %% [markdown]
+# # Protocol G: shifted clutter–physics pool, frozen set and teacher recovery
+#
+# Does the PPO teacher (seed 42) recover from a frozen, difficulty-balanced set of states under shifted
+# clutter and physics? Eight conditions (clutter seeds 20261706–20261709 × high friction / heavy object)
+# each contribute teacher candidates (16 envs × 160 control steps, snapshots every 20 steps, two cube
+# XY/yaw perturbations of each); 15 calibration continuations bin every candidate into hard [0.2, 0.5),
+# medium [0.5, 0.8) and easy [0.8, 1]; a state-ID-hash order and a round-robin across conditions freeze
+# 30 states per bin; the teacher then gets 5 fresh attempts per frozen state under a separate seed
+# schedule, and 4 nominal-start episodes per condition. The paper's values (Isaac Lab) stand beside ours.
+#
+# MuJoCo has a single sliding-friction coefficient per contact: the target's **static** draw is written
+# into it; the **dynamic** draw is recorded (Table I below) but does not act in the simulation.
+
+# %%
+REQUIRES = [
+    "protocol_g/conditions.parquet",
+    "protocol_g/pool_episodes.parquet",
+    "protocol_g/pool_bins.parquet",
+    "protocol_g/frozen_set.parquet",
+    "protocol_g/frozen_set.parquet.sha256.json",
+    "protocol_g/teacher_eval.parquet",
+]
+
+import os
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+
+from kintsugi_stats import state_bootstrap_ci
+from kintsugi_stats.frozen_set import BINS, read_frozen_set
+from kintsugi_stats.intervals import wilson_interval
+from kintsugi_stats.paper import (PHYSICS_PROFILES, PROTOCOL_G_BINS, PROTOCOL_G_CONDITIONS, PROTOCOL_G_POOL,
+                                  PROTOCOL_G_TEACHER)
+from kintsugi_stats.tables import read_table
+
+DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data")) / "protocol_g"
+SEED = 20261708  # bootstrap seed (the evaluation campaign seed)
+N_RESAMPLES = 10_000
+BIN_NAMES = [name for name, _, _ in BINS]
+
+conditions = pd.read_parquet(DATA_DIR / "conditions.parquet")
+episodes = read_table(DATA_DIR / "pool_episodes.parquet", "episodes")
+pool = pd.read_parquet(DATA_DIR / "pool_bins.parquet")
+frozen, frozen_record = read_frozen_set(DATA_DIR / "frozen_set.parquet")  # checks the recorded SHA-256
+evaluation = read_table(DATA_DIR / "teacher_eval.parquet", "eval_outcomes")
+recovery = evaluation[evaluation["track"] == "recovery"]
+nominal = evaluation[evaluation["track"] == "nominal_start"]
+order = conditions.sort_values("round_robin_order")["condition_id"].tolist()
+print(f"{len(pool)} candidates, {len(frozen)} frozen states (sha256 {frozen_record['sha256'][:12]}…), "
+      f"{len(recovery)} recovery attempts, {len(nominal)} nominal-start episodes")
+
+# %% [markdown]
+# ## Conditions
+#
+# The target is always the task's cube at scale 1.23; the four distractors share one object family, drawn
+# from the clutter seed, at the same scale.
+
+# %%
+conditions[["condition_id", "clutter_seed", "profile", "target_family", "distractor_family", "target_scale",
+            "num_distractors"]].set_index("condition_id")
+
+# %% [markdown]
+# ## Table I — physics profiles as drawn, beside the paper's ranges
+#
+# One draw per collection episode (uniform in the profile's range). Only the static coefficient acts in
+# MuJoCo (its single sliding friction); the dynamic coefficient is drawn and recorded only.
+
+# %%
+profile_of = conditions.set_index("condition_id")["profile"]
+drawn = episodes.assign(profile=episodes["condition_id"].map(profile_of))
+
+
+def span(values: pd.Series) -> str:
+    return f"{values.min():.3f}–{values.max():.3f}"
+
+
+table_one = []
+for row in PHYSICS_PROFILES.itertuples():
+    ours = drawn[drawn["profile"] == row.profile]
+    table_one.append({
+        "profile": row.profile, "episodes drawn": len(ours),
+        "static friction (ours, drawn; acts as MuJoCo friction)": span(ours["static_friction"]),
+        "static friction (paper range)": f"{row.static_friction_low:.2f}–{row.static_friction_high:.2f}",
+        "dynamic friction (ours, drawn; recorded only)": span(ours["dynamic_friction"]),
+        "dynamic friction (paper range)": f"{row.dynamic_friction_low:.2f}–{row.dynamic_friction_high:.2f}",
+        "mass multiplier (ours, drawn)": span(ours["mass_multiplier"]),
+        "mass multiplier (paper range)": f"{row.mass_scale_low:.2f}–{row.mass_scale_high:.2f}",
+    })
+pd.DataFrame(table_one).set_index("profile").T
+
+# %% [markdown]
+# ## Calibration pool: candidates per bin and condition
+#
+# Bin of each candidate from its 15 calibration continuations; "below" (p̂ < 0.2) stays in the pool
+# records and is never selected. Paper: 3,016 candidates, 450 below 0.2.
+
+# %%
+bin_order = ["below", *BIN_NAMES]
+per_cell = (pool.groupby(["condition_id", "bin"]).size().unstack(fill_value=0)
+            .reindex(index=order, columns=bin_order, fill_value=0))
+per_kind = pool.groupby(["candidate_kind", "bin"]).size().unstack(fill_value=0).reindex(columns=bin_order,
+                                                                                        fill_value=0)
+colors = {"below": "tab:gray", "hard": "tab:red", "medium": "tab:orange", "easy": "tab:green"}
+fig, ax = plt.subplots(figsize=(9, 4))
+bottom = np.zeros(len(per_cell))
+for name in bin_order:
+    ax.bar(range(len(per_cell)), per_cell[name], bottom=bottom, color=colors[name], label=name)
+    bottom += per_cell[name].to_numpy()
+ax.set_xticks(range(len(per_cell)), [c.replace("G-", "").replace("_", " ") for c in per_cell.index], rotation=30,
+              ha="right")
+ax.set_ylabel("candidates")
+ax.set_title(f"Calibration pool: {len(pool)} candidates (paper {PROTOCOL_G_POOL['states']}); "
+             f"below 0.2: {int(per_cell['below'].sum())} (paper {PROTOCOL_G_POOL['below_0_2']})")
+ax.legend(title="bin", loc="upper left", bbox_to_anchor=(1.01, 1.0))
+fig.tight_layout()
+pool_counts = pd.concat([per_cell, per_kind]).assign(total=lambda d: d.sum(axis=1))
+pool_counts.loc["all candidates"] = per_cell.sum().tolist() + [int(per_cell.to_numpy().sum())]
+pool_counts
+
+# %% [markdown]
+# ## Table III — per condition: frozen states, nominal starts, recovery, beside the paper
+
+# %%
+paper_rows = PROTOCOL_G_CONDITIONS.assign(
+    condition_id=lambda d: [f"G-{s}-{p}" for s, p in zip(d["clutter_seed"], d["profile"])]).set_index("condition_id")
+rows = []
+for cid in order:
+    rec = recovery[recovery["condition_id"] == cid]
+    nom = nominal[nominal["condition_id"] == cid]
+    ref = paper_rows.loc[cid]
+    rows.append({
+        "condition": cid, "distractors": conditions.set_index("condition_id").loc[cid, "distractor_family"],
+        "states (ours)": int((frozen["condition_id"] == cid).sum()), "states (paper)": int(ref["states"]),
+        "nominal (ours)": f"{int(nom['success'].sum())}/{len(nom)}",
+        "nominal (paper)": f"{ref['nominal_successes']}/{ref['nominal_episodes']}",
+        "recovery (ours)": f"{int(rec['success'].sum())}/{len(rec)}",
+        "recovery (paper)": f"{ref['recovery_successes']}/{ref['recovery_attempts']}",
+    })
+rows.append({
+    "condition": "total", "distractors": "",
+    "states (ours)": len(frozen), "states (paper)": int(PROTOCOL_G_CONDITIONS["states"].sum()),
+    "nominal (ours)": f"{int(nominal['success'].sum())}/{len(nominal)}",
+    "nominal (paper)": f"{PROTOCOL_G_POOL['nominal_successes']}/{PROTOCOL_G_POOL['nominal_episodes']}",
+    "recovery (ours)": f"{int(recovery['success'].sum())}/{len(recovery)}",
+    "recovery (paper)": f"{PROTOCOL_G_TEACHER['successes']}/{PROTOCOL_G_TEACHER['attempts']}",
+})
+pd.DataFrame(rows).set_index("condition")
+
+# %% [markdown]
+# ## Recovery by difficulty bin
+#
+# Bars: successes / attempts per bin (30 states × 5 attempts when every bin is full), with the state
+# bootstrap 95 % interval (attempts of a state resampled together); diamonds: the paper.
+
+# %%
+streams = np.random.SeedSequence(SEED).spawn(1 + len(BIN_NAMES))
+paper_bins = PROTOCOL_G_BINS.set_index("bin")
+bin_rows = []
+for name, stream in zip(BIN_NAMES, streams[1:]):
+    part = recovery[recovery["bin"] == name]
+    boot = state_bootstrap_ci(part, cluster="start_id", outcome="success", n_resamples=N_RESAMPLES, rng=stream)
+    bin_rows.append({"bin": name, "states": part["start_id"].nunique(), "successes": int(part["success"].sum()),
+                     "attempts": len(part), "rate (%)": 100 * boot.estimate, "lower (%)": 100 * boot.lower,
+                     "upper (%)": 100 * boot.upper,
+                     "paper": f"{paper_bins.loc[name, 'successes']}/{paper_bins.loc[name, 'attempts']}",
+                     "paper (%)": 100 * paper_bins.loc[name, "successes"] / paper_bins.loc[name, "attempts"]})
+by_bin = pd.DataFrame(bin_rows).set_index("bin")
+fig, ax = plt.subplots(figsize=(6, 4))
+x = np.arange(len(by_bin))
+ax.bar(x, by_bin["rate (%)"], color=[colors[b] for b in by_bin.index], alpha=0.8, label="ours (MuJoCo)")
+ax.errorbar(x, by_bin["rate (%)"], yerr=[by_bin["rate (%)"] - by_bin["lower (%)"], by_bin["upper (%)"] - by_bin["rate (%)"]],
+            fmt="none", color="black", capsize=4)
+ax.scatter(x, by_bin["paper (%)"], marker="D", color="black", zorder=3, label="paper (Isaac Lab)")
+ax.set_xticks(x, [f"{b}\n[{lo}, {hi}{']' if hi == 1.0 else ')'}" for b, lo, hi in BINS])
+ax.set_ylabel("teacher recovery (%)")
+ax.set_ylim(0, 105)
+ax.legend(loc="lower right")
+fig.tight_layout()
+by_bin.round(2)
+
+# %% [markdown]
+# ## Aggregate recovery, interval and recovery time
+#
+# The aggregate is over a difficulty-balanced set that excludes candidates below 0.2, so it is not a
+# population-average recovery rate (as the paper notes). Recovery time counts policy actions only
+# (0.02 s each); warm-up successes are listed separately with zero recovery time.
+
+# %%
+boot = state_bootstrap_ci(recovery, cluster="start_id", outcome="success", n_resamples=N_RESAMPLES, rng=streams[0])
+k, n = int(recovery["success"].sum()), len(recovery)
+wl, wu = wilson_interval(k, n)
+successes = recovery[recovery["success"]]
+summary = pd.DataFrame([
+    {"": "recovery successes / attempts", "ours": f"{k}/{n} ({100 * k / n:.2f} %)",
+     "paper": f"{PROTOCOL_G_TEACHER['successes']}/{PROTOCOL_G_TEACHER['attempts']} ({PROTOCOL_G_TEACHER['pct']:.2f} %)"},
+    {"": f"state bootstrap 95 % CI ({N_RESAMPLES} resamples, seed {SEED})",
+     "ours": f"{100 * boot.lower:.2f}–{100 * boot.upper:.2f} %",
+     "paper": f"{PROTOCOL_G_TEACHER['ci_low_pct']:.2f}–{PROTOCOL_G_TEACHER['ci_high_pct']:.2f} %"},
+    {"": "Wilson 95 % CI, attempts treated as independent", "ours": f"{100 * wl:.2f}–{100 * wu:.2f} %", "paper": ""},
+    {"": "mean recovery time over successful attempts (s)",
+     "ours": f"{successes['recovery_time_s'].mean():.3f} (n = {len(successes)})",
+     "paper": f"{PROTOCOL_G_POOL['mean_recovery_time_s']:.3f}"},
+    {"": "warm-up successes (zero recovery time)", "ours": str(int(recovery["warmup_success"].sum())), "paper": ""},
+    {"": "nominal-start episodes", "ours": f"{int(nominal['success'].sum())}/{len(nominal)}",
+     "paper": f"{PROTOCOL_G_POOL['nominal_successes']}/{PROTOCOL_G_POOL['nominal_episodes']}"},
+    {"": "terminations of failed attempts",
+     "ours": ", ".join(f"{t} {c}" for t, c in recovery.loc[~recovery["success"], "termination"].value_counts().items()),
+     "paper": ""},
+]).set_index("")
+summary
