@@ -194,3 +194,33 @@ def test_cli_bad_inputs(tmp_path, trained, dataset):
                                  "--image-size", "32"])
     assert layout.exit_code == 2 and "input_features.observation.state.shape" in layout.output
     assert not (tmp_path / "e.parquet").exists()
+
+
+def test_act_is_selectable_and_round_trips(tmp_path):
+    """lerobot's ACT behind the same training loop and loader (tiny, 2 steps; not sized for CPU training)."""
+    from kintsugi_sim.policy.checkpoint import load_policy
+    from kintsugi_sim.policy.data import TrainingData
+
+    n = 12
+    g = torch.Generator().manual_seed(0)
+    data = TrainingData(scene=torch.randint(0, 255, (n, 3, SIZE, SIZE), dtype=torch.uint8, generator=g),
+                        wrist=torch.randint(0, 255, (n, 3, SIZE, SIZE), dtype=torch.uint8, generator=g),
+                        state=torch.randn(n, 8, generator=g), action=torch.rand(n, 7, generator=g) * 2 - 1,
+                        chunk_index=torch.clamp(torch.arange(n)[:, None] + torch.arange(4)[None], max=n - 1),
+                        chunk_is_pad=(torch.arange(n)[:, None] + torch.arange(4)[None]) > n - 1,
+                        stats={"observation.state": {"mean": np.zeros(8), "std": np.full(8, 2.0)},
+                               "action": {"mean": np.zeros(7), "std": np.ones(7)}}, episodes=1)
+    overrides = {"image_size": SIZE, "dim_model": 32, "n_heads": 2, "dim_feedforward": 64, "n_encoder_layers": 1,
+                 "n_decoder_layers": 1, "chunk_size": 4, "n_action_steps": 2, "use_vae": False}
+    from kintsugi_sim.policy.train import build_policy
+
+    policy = build_policy("act", data, overrides)
+    assert policy.config.type == "act" and torch.equal(policy.state_std, torch.full((8,), 2.0))
+    loss, _ = policy.forward(data.batch(torch.arange(4)))
+    loss.backward()
+    policy.save_pretrained(tmp_path / "act")
+    loaded = load_policy(tmp_path / "act")
+    obs = _obs(2)
+    chunk = loaded.predict_action_chunk(obs)
+    assert chunk.shape == (2, 4, 7) and torch.equal(chunk, policy.eval().predict_action_chunk(obs))
+    assert set(chunk[..., 6].unique().tolist()) <= {-1.0, 1.0}

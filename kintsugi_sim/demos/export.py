@@ -105,6 +105,9 @@ class DemoDatasetWriter:
         if self.episodes_written == 0:
             raise ValueError(f"no demonstration was written to {self.root}")
         self.dataset.finalize()
+        images = self.partial / "images"  # lerobot's temporary PNG folders, empty once embedded in parquet
+        if images.is_dir() and not any(p.is_file() for p in images.rglob("*")):
+            shutil.rmtree(images)
         if self.root.exists():
             shutil.rmtree(self.root)
         os.replace(self.partial, self.root)

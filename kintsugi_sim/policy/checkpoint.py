@@ -9,7 +9,7 @@ from kintsugi_sim.demos.features import ACTION_DIM, ACTION_KEY, SCENE_KEY, STATE
 
 __all__ = ["load_policy", "read_policy_config"]
 
-_KNOWN_TYPES = ("kintsugi_cnn",)
+_KNOWN_TYPES = ("kintsugi_cnn", "act")
 
 
 def read_policy_config(folder: str | Path) -> dict:
@@ -54,12 +54,15 @@ def read_policy_config(folder: str | Path) -> dict:
 
 
 def load_policy(folder: str | Path):
-    """``KintsugiCNNPolicy.from_pretrained`` of a checked folder (CPU, eval mode, strict weights)."""
+    """``from_pretrained`` of a checked folder (``kintsugi_cnn`` or ``act``; CPU, eval mode, strict weights)."""
     config = read_policy_config(folder)
-    from kintsugi_sim.policy.modeling import KintsugiCNNPolicy
+    if config["type"] == "act":
+        from kintsugi_sim.policy.act import KintsugiACTPolicy as policy_class
+    else:
+        from kintsugi_sim.policy.modeling import KintsugiCNNPolicy as policy_class
 
     try:
-        policy = KintsugiCNNPolicy.from_pretrained(config["_folder"], strict=True)
+        policy = policy_class.from_pretrained(config["_folder"], strict=True)
     except RuntimeError as err:  # safetensors keys / shapes that do not match the config
         raise ValueError(f"{config['_folder']}/model.safetensors: weights do not match config.json: "
                          f"{str(err).splitlines()[0]}") from None

@@ -117,6 +117,14 @@ def classify_failure(success: bool, min_ee_cube: float, ever_grasped: bool, max_
     return "timeout_near_goal" if final_goal_dist < _NEAR_GOAL_M else "timeout_carrying"
 
 
+def _final_positions(env, slot: int) -> dict:
+    """Cube and goal positions (m, world) at the end of an attempt: diagnostics, never policy inputs."""
+    obs = env.privileged_obs()[slot]
+    cube, goal = obs[18:21], obs[35:38]
+    return {f"{name}_{axis}": float(value) for name, vec in (("final_cube", cube), ("goal", goal))
+            for axis, value in zip("xyz", vec)}
+
+
 def _attempt_seed(eval_seed: int, start_id: str, attempt: int) -> int:
     import hashlib
 
@@ -240,6 +248,7 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
                                  success=code in ("success", "warmup_success"), steps=int(steps[slot]),
                                  termination=code, warmup_success=bool(warm_solved[slot]),
                                  final_goal_dist=float(final[int(slot)].cube_goal_dist),
+                                 **_final_positions(env, int(slot)),
                                  min_goal_dist=float(trace["min_goal"][slot]),
                                  failure_mode=classify_failure(
                                      code in ("success", "warmup_success"), trace["min_ee_cube"][slot],

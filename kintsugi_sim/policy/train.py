@@ -139,10 +139,11 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
     identity = {"dataset_hash": data_digest, "seed": settings.seed, "kind": kind, "batch_size": settings.batch_size,
                 "overrides": json.loads(json.dumps(overrides or {}, default=list))}
     if data is None:
-        # A cropped scene is kept at the dataset's resolution; the policy crops and resizes it, as at inference.
-        scene_size = None if getattr(cfg, "scene_crop", ()) else getattr(cfg, "scene_size", 96)
-        data = load_training_datasets(roots, cfg.chunk_size, scene_size, getattr(cfg, "wrist_size", 96),
-                                      progress=progress)
+        # A cropped scene (and every ACT input) is kept at the dataset's resolution; the policy crops and
+        # resizes it, as at inference.
+        scene_size = None if getattr(cfg, "scene_crop", ()) or kind == "act" else cfg.scene_size
+        wrist_size = None if kind == "act" else cfg.wrist_size
+        data = load_training_datasets(roots, cfg.chunk_size, scene_size, wrist_size, progress=progress)
     torch.manual_seed(settings.seed)
     policy = build_policy(kind, data, overrides)
     policy.train()
