@@ -118,11 +118,28 @@ def classify_failure(success: bool, min_ee_cube: float, ever_grasped: bool, max_
 
 
 def _final_positions(env, slot: int) -> dict:
-    """Cube and goal positions (m, world) at the end of an attempt: diagnostics, never policy inputs."""
+    """Cube and goal positions (m, world) at the end of an attempt: diagnostics, never policy inputs.
+
+    Also the cube-to-goal error split along the scene camera's ray through the goal (``err_along_ray_m``,
+    signed, + = towards the camera) and across it (``err_across_ray_m``): a policy that aligns the cube with
+    the goal in the image but misjudges depth leaves a large along-ray and a small across-ray error.
+    """
+    import mujoco
+
+    from kintsugi_sim.task.scene import SCENE_CAMERA
+
     obs = env.privileged_obs()[slot]
     cube, goal = obs[18:21], obs[35:38]
-    return {f"{name}_{axis}": float(value) for name, vec in (("final_cube", cube), ("goal", goal))
-            for axis, value in zip("xyz", vec)}
+    model, data = env.models[slot], env.datas[slot]
+    mujoco.mj_camlight(model, data)
+    camera = data.cam_xpos[model.camera(SCENE_CAMERA).id]
+    ray = (camera - goal) / np.linalg.norm(camera - goal)
+    error = cube - goal
+    along = float(error @ ray)
+    out = {f"{name}_{axis}": float(value) for name, vec in (("final_cube", cube), ("goal", goal))
+           for axis, value in zip("xyz", vec)}
+    out.update(err_along_ray_m=along, err_across_ray_m=float(np.linalg.norm(error - along * ray)))
+    return out
 
 
 def _attempt_seed(eval_seed: int, start_id: str, attempt: int) -> int:
