@@ -26,9 +26,14 @@ Secondary outputs, labelled as such and *not* valid with few seeds:
 
 * ``"hierarchical_bootstrap"`` — seeds resampled within each arm, states jointly; assumes many seeds
   (resampling 3 seeds shrinks their variance by 2/3, percentile quantiles are normal-like) and counts
-  binomial noise twice through the state resampling: 9–16 % false rejections at α = 5 % with 3 seeds;
+  binomial noise twice through the state resampling; with 3 seeds it rejects a true null too often once
+  the seed-to-seed SD is large;
 * ``"gee"`` — identity-link binomial GEE clustered by start, pooling all seeds; assumes the seeds are
-  exchangeable replicates of one policy, i.e. no seed-to-seed variation; 48–70 % false rejections.
+  exchangeable replicates of one policy, i.e. no seed-to-seed variation, and with any seed variation it
+  rejects a true null far more often than α.
+
+The measured false-rejection rates, coverage and power of all three under the stated model are in
+``data/coverage.parquet`` (report page 08).
 
 All rates and differences are in probability units; ``*_pp`` properties give percentage points.
 """
@@ -643,7 +648,7 @@ def non_inferiority(
         ``"t"`` (primary): the seed-level t of :func:`paired_difference` — ``difference − t_{conf, df} · se``
         (the Agresti–Caffo normal fallback when every seed-level rate is identical, e.g. all at 100 %).
         ``"bootstrap"`` / ``"gee"``: the secondary hierarchical bootstrap or GEE, which do not hold their
-        level with few seeds (GEE at margin 0.05: 27–33 % false claims of non-inferiority with 3 seeds).
+        level with few seeds (the GEE claims non-inferiority far more often than α; ``data/coverage.parquet``).
     **paired_kwargs
         Passed to :func:`paired_difference` (``pair_on``, ``pairing``, ``n_resamples``, ``rng``, ...).
 
