@@ -3,7 +3,7 @@
 Run in this order (each step reads the previous one's files under ``--dir``, default ``data/protocol_g``)::
 
     kintsugi protocol-g conditions      # conditions.parquet (profiles, families, distractor layouts)
-    kintsugi protocol-g pool            # pool.parquet, pool_episodes.parquet, work/pool_snapshots.parquet
+    kintsugi protocol-g pool            # pool.parquet, pool_snapshots.parquet, pool_episodes.parquet
     kintsugi protocol-g calibrate       # calibration_outcomes.parquet (resumable: work/calibration.store/)
     kintsugi protocol-g freeze          # frozen_set.parquet + frozen_set.sha256.json (written once)
     kintsugi protocol-g evaluate        # teacher_eval.parquet (eval_outcomes rows)

@@ -9,7 +9,8 @@ file                               content
                                    calibration counts, ``p_hat``, ``bin`` and ``selected`` live in
                                    ``pool_bins.parquet``
 ``pool_episodes.parquet``          episodes table of the collection rollouts (drawn physics included)
-``work/pool_snapshots.parquet``    state_id + snapshot bytes of every candidate (regenerated, not shipped)
+``pool_snapshots.parquet``         state_id + snapshot bytes of every candidate (shipped: physics is not
+                                   bit-portable across machines, so a regenerated pool may get other IDs)
 ``calibration_outcomes.parquet``   branch_outcomes table of the 15 calibration continuations per candidate
 ``pool_bins.parquet``              calibration counts and bins of every candidate, ``selected`` flag
 ``frozen_set.parquet`` (+ hash)    the 90 frozen states with snapshot bytes, written once
@@ -26,7 +27,7 @@ import pandas as pd
 
 
 POOL_FILE, POOL_EPISODES_FILE = "pool.parquet", "pool_episodes.parquet"
-POOL_SNAPSHOTS_FILE = "work/pool_snapshots.parquet"
+POOL_SNAPSHOTS_FILE = "pool_snapshots.parquet"
 CALIBRATION_FILE, POOL_BINS_FILE = "calibration_outcomes.parquet", "pool_bins.parquet"
 FROZEN_FILE, TEACHER_EVAL_FILE = "frozen_set.parquet", "teacher_eval.parquet"
 
