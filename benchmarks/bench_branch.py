@@ -8,7 +8,8 @@ Everything is measured in one run on this machine and printed as ratios:
 3. total trials used by the batch ladder (paper), the per-slot ladder and the anytime-valid
    (beta-binomial) ladder on the same states and seeds, and how often their final below / above decisions
    agree; then the frontier-directed rule (``kintsugi_stats.ladder_replay``) scored on the batch
-   ladder's trials, with its launches and estimated wall time beside the paper's 2 825 launches in 17 779 s.  Trials are pure functions of (state, trial_index seed), so every rule is walked on one shared
+   ladder's trials, with its launches and estimated wall time beside the paper's 2 825 launches in
+   17 779 s.  Trials are pure functions of (state, trial_index seed), so every rule is walked on one shared
    pool of outcomes: a trial any rule needs is simulated once (through the engine's work units) and
    reused by the other rules — exactly the rows each rule's own campaign would produce.
 

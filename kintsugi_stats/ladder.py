@@ -263,8 +263,9 @@ def frontier_decisions(
     eligible = counts[counts["eligible"]].sort_values([*curve_key, "checkpoint_index"], kind="stable")
     repeated = eligible.duplicated([*curve_key, "checkpoint_index"], keep=False)
     if repeated.any():
-        raise ValueError(f"curve {curve_key}={tuple(eligible.loc[repeated, list(curve_key)].iloc[0])} has checkpoint_index "
-                         f"{int(eligible.loc[repeated, 'checkpoint_index'].iloc[0])} more than once")
+        first = eligible.loc[repeated].iloc[0]
+        raise ValueError(f"curve {', '.join(f'{k}={first[k]}' for k in curve_key)} has checkpoint_index "
+                         f"{int(first['checkpoint_index'])} more than once")
     successes = eligible["successes"].to_numpy(dtype=np.int64)
     trials = eligible["trials"].to_numpy(dtype=np.int64)
     status = np.full(len(eligible), UNMEASURED, dtype=object)
@@ -313,8 +314,9 @@ def frontier_from_decisions(decisions: pd.DataFrame, curve_key: Sequence[str] = 
     curve_key = list(curve_key)
     unfinished = decisions["decision"].isin(("refine", "waiting"))
     if unfinished.any():
-        raise ValueError(f"frontier walk not finished: state_id(s) {decisions.loc[unfinished, 'state_id'].head(5).tolist()} "
-                         f"are still {sorted(decisions.loc[unfinished, 'decision'].unique())}")
+        raise ValueError(f"frontier walk not finished: state_id(s) "
+                         f"{decisions.loc[unfinished, 'state_id'].head(5).tolist()} are still "
+                         f"{sorted(decisions.loc[unfinished, 'decision'].unique())}")
     rows = []
     for key, curve in decisions.sort_values([*curve_key, "checkpoint_index"]).groupby(curve_key, sort=True):
         key = key if isinstance(key, tuple) else (key,)

@@ -148,3 +148,9 @@ def test_replay_plans_account_for_every_trial_and_launch():
     # batch launches of the full ladder: distinct (reset, checkpoint, stage) of the recorded rows
     assert result["full_launches"] == len(full[["reset_id", "checkpoint_index", "ladder_stage"]].drop_duplicates())
     assert result["policy_steps"] == 10 * replay.trials and result["full_policy_steps"] == 10 * len(full)
+
+
+def test_repeated_checkpoint_in_a_curve_is_refused():
+    counts = pd.concat([curve_counts([(0, 0)]), curve_counts([(0, 0)]).assign(state_id="other")])
+    with pytest.raises(ValueError, match="curve reset_id=0, slot=0 has checkpoint_index 0 more than once"):
+        frontier_decisions(counts)

@@ -267,7 +267,8 @@ class PPOExpert:
         if not np.isfinite(noise_std) or noise_std < 0:
             raise ValueError(f"noise_std must be a finite number >= 0, got {noise_std}")
         if sample_policy and noise_std != 0:
-            raise ValueError(f"sample_policy=True draws the teacher's own Gaussian; noise_std must be 0, got {noise_std}")
+            raise ValueError(f"sample_policy=True draws the teacher's own Gaussian; noise_std must be 0, "
+                             f"got {noise_std}")
         import torch
         from tensordict import TensorDict
 
