@@ -4,7 +4,7 @@
 # Run from the repository root with MUJOCO_GL=egl HF_HUB_OFFLINE=1.
 set -euo pipefail
 seed=$1
-steps=${2:-4000}
+steps=${2:-7000}
 config='{"scene_size": 64, "wrist_size": 64, "scene_crop": [0.0833333, 0.1666667, 0.6666667, 0.6666667]}'
 data=data/vla
 if [ ! -f "$data/v0_s$seed/training_manifest.json" ] || ! grep -q "\"optimizer_steps\": $steps," "$data/v0_s$seed/training_manifest.json"; then
