@@ -558,9 +558,9 @@ def coverage_table(scale: float = 1.0, seed: int = 20260110, progress: bool = Fa
 
     children = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(4)]
     checks = [
-        lambda: comparison_error_rates(n_replicates=count(400), n_replicates_secondary=count(60), seed=children[0]),
+        lambda: comparison_error_rates(n_replicates=count(400), n_replicates_secondary=count(200), seed=children[0]),
         lambda: ladder_estimand_coverage(n_replicates=count(300), seed=children[1]),
-        lambda: resampling_unit_coverage(n_replicates=count(300), seed=children[2]),
+        lambda: resampling_unit_coverage(n_replicates=count(500), seed=children[2]),
         lambda: wilson_ladder_coverage(n_replicates=count(2_000), seed=children[3]),
     ]
     frames = [check() for check in tqdm(checks, desc="coverage checks", disable=not progress)]
