@@ -18,10 +18,14 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import re
+
 import numpy as np
 import pandas as pd
 
 from kintsugi_sim.seeds import perturbation_seed, reset_seeds
+
+_TAG_PATTERN = re.compile(r"[a-z0-9][a-z0-9-]*")
 
 TRACE_COLUMNS = ("episode_id", "step", "cube_height", "cube_goal_dist", "ee_cube_dist", "grasped", "progress")
 
@@ -48,9 +52,28 @@ class SourceRollouts:
     snapshots: pd.DataFrame
 
 
-def episode_id_for(campaign_seed: int, condition_id: str, reset_id: int, slot: int) -> str:
-    """Stable episode ID: campaign seed, condition, reset batch and slot."""
-    return f"src{campaign_seed}-{condition_id}-r{reset_id:03d}-s{slot:02d}"
+def episode_id_for(campaign_seed: int, condition_id: str, reset_id: int, slot: int,
+                   source_tag: str = "source") -> str:
+    """Stable episode ID naming what ran: source tag, campaign seed, condition, reset batch and slot.
+
+    E.g. ``degraded-scripted-seed0-nominal-r003-s12`` for slot 12 of reset batch 3 of the degraded
+    scripted expert's rollouts under campaign seed 0.
+    """
+    if not _TAG_PATTERN.fullmatch(source_tag):
+        raise ValueError(f"source_tag must be lower-case letters, digits and '-', got {source_tag!r}")
+    return f"{source_tag}-seed{campaign_seed}-{condition_id}-r{reset_id:03d}-s{slot:02d}"
+
+
+def source_tag_of(policy: Any, policy_id: str) -> str:
+    """Short tag of a source policy for episode IDs: its ``source_tag`` attribute, else its ID's head.
+
+    ``"degraded-v1[scripted-v1(...)](...)"`` without an attribute gives ``"degraded-v1"``.
+    """
+    tag = getattr(policy, "source_tag", None)
+    if tag is None:
+        tag = re.split(r"[\[(]", policy_id, maxsplit=1)[0]
+    tag = re.sub(r"[^a-z0-9-]+", "-", str(tag).lower()).strip("-")
+    return tag or "source"
 
 
 def run_source_rollouts(
@@ -65,6 +88,7 @@ def run_source_rollouts(
     env_factory: Callable[[int], Any] | None = None,
     keep: str = "failed",
     progress: bool = False,
+    source_tag: str | None = None,
 ) -> SourceRollouts:
     """Run source rollouts and collect the episodes, traces and snapshots tables.
 
@@ -91,6 +115,8 @@ def run_source_rollouts(
         Which episodes' snapshots to keep.
     progress : bool
         Show a tqdm bar over batches.
+    source_tag : str, optional
+        Head of the episode IDs (default :func:`source_tag_of` the policy, e.g. ``"degraded-scripted"``).
     """
     if num_batches < 1 or num_envs < 1 or checkpoint_every < 1:
         raise ValueError(f"need num_batches, num_envs, checkpoint_every >= 1, got "
@@ -106,6 +132,7 @@ def run_source_rollouts(
     env = env_factory(num_envs)
     policy = policy_factory(num_envs)
     policy_id = policy_id or str(getattr(policy, "expert_id", type(policy).__name__))
+    source_tag = source_tag or source_tag_of(policy, policy_id)
     condition_id = env.condition.condition_id if hasattr(env, "condition") else "nominal"
     episodes, traces, snapshots = [], [], []
     batches = range(num_batches)
@@ -115,7 +142,7 @@ def run_source_rollouts(
         batches = tqdm(batches, desc="source rollouts", unit="batch")
     for reset_id in batches:
         ep, tr, sn = _run_batch(env, policy, reset_id, campaign_seed, checkpoint_every, condition_id,
-                                policy_id, keep)
+                                policy_id, keep, source_tag)
         episodes += ep
         traces.append(tr)
         snapshots += sn
@@ -127,7 +154,7 @@ def run_source_rollouts(
     return SourceRollouts(episodes=episodes, traces=traces, snapshots=snapshots)
 
 
-def _run_batch(env, policy, reset_id, campaign_seed, k, condition_id, policy_id, keep):
+def _run_batch(env, policy, reset_id, campaign_seed, k, condition_id, policy_id, keep, source_tag):
     n = env.num_envs
     seeds = reset_seeds(campaign_seed, reset_id, n)
     policy_seeds = np.array([perturbation_seed(campaign_seed, int(s)) for s in seeds], dtype=np.int64)
@@ -135,7 +162,7 @@ def _run_batch(env, policy, reset_id, campaign_seed, k, condition_id, policy_id,
     slots = np.arange(n)
     if hasattr(policy, "reset"):
         policy.reset(slots, policy_seeds)
-    ids = [episode_id_for(campaign_seed, condition_id, reset_id, s) for s in range(n)]
+    ids = [episode_id_for(campaign_seed, condition_id, reset_id, s, source_tag) for s in range(n)]
     trace_rows = [_trace_frame(env, slots, ids)]
     checkpoints: dict[int, list] = {s: [] for s in range(n)}
     running = np.ones(n, dtype=bool)

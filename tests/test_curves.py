@@ -226,4 +226,4 @@ def test_cli_structure_prints_summary(tmp_path):
     broken = tmp_path / "broken.parquet"
     _history().drop(columns="success").to_parquet(broken)
     result = CliRunner().invoke(app, ["stats", "structure", str(broken)])
-    assert result.exit_code == 1 and "missing required column(s) ['success']" in result.output
+    assert result.exit_code == 2 and "missing required column(s) ['success']" in result.output

@@ -33,6 +33,8 @@ def test_tables_follow_the_schemas(rollouts):
     validate_table(rollouts.snapshots, "snapshots")
     ep = rollouts.episodes
     assert len(ep) == 4 and ep["episode_id"].is_unique
+    # IDs say what produced the episode: the degraded scripted expert, campaign seed 5, reset batch 0.
+    assert ep["episode_id"].tolist() == [f"degraded-scripted-seed5-nominal-r000-s{s:02d}" for s in range(4)]
     # One trace row per control step 0..length of every episode.
     per_episode = rollouts.traces.groupby("episode_id")["step"].agg(["min", "max", "size"])
     lengths = ep.set_index("episode_id")["length_steps"]
@@ -142,3 +144,15 @@ def test_schedule_is_seeded_and_validated():
     assert a == draw_schedule(np.random.default_rng(3))
     with pytest.raises(ValueError, match="teleport"):
         draw_schedule(np.random.default_rng(0), {"teleport": 1.0})
+
+
+def test_source_tags_and_bad_tags():
+    from kintsugi_sim.rollouts import episode_id_for, source_tag_of
+
+    class Anonymous:
+        pass
+
+    assert source_tag_of(Anonymous(), "ppo-v1(s42-abc,noise=0.1)") == "ppo-v1"
+    assert source_tag_of(Anonymous(), "VLA V0 [seed 42]") == "vla-v0"
+    with pytest.raises(ValueError, match="source_tag"):
+        episode_id_for(0, "nominal", 1, 2, source_tag="Bad Tag")

@@ -4,11 +4,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kintsugi_sim.episodes import EPISODE_COLUMNS, run_nominal_evaluation
-from kintsugi_sim.experts.base import Expert
-from kintsugi_sim.experts.scripted import ScriptedExpert
-from kintsugi_sim.task.conditions import protocol_g_conditions
-from kintsugi_sim.task.env import make_env
+pytest.importorskip("mujoco", reason="simulator tests need the 'sim' extra: pip install -e '.[sim]'")
+
+from kintsugi_sim.episodes import EPISODE_COLUMNS, run_nominal_evaluation  # noqa: E402
+from kintsugi_sim.experts.base import Expert  # noqa: E402
+from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
+from kintsugi_sim.task.conditions import protocol_g_conditions  # noqa: E402
+from kintsugi_sim.task.env import make_env  # noqa: E402
 
 
 def test_reduced_nominal_evaluation_succeeds_and_writes_episodes_table():

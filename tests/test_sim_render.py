@@ -11,6 +11,7 @@ pytestmark = pytest.mark.render
 def test_scene_and_wrist_views_are_synchronized_images():
     if os.environ.get("MUJOCO_GL") not in ("egl", "osmesa"):
         pytest.skip("set MUJOCO_GL=egl or osmesa for offscreen rendering")
+    pytest.importorskip("mujoco", reason="simulator tests need the 'sim' extra: pip install -e '.[sim]'")
     from kintsugi_sim.task.env import make_env
 
     env = make_env(2, seed=0, render_size=64)

@@ -2,13 +2,16 @@
 
 import itertools
 
-import mujoco
 import numpy as np
 import pytest
 
-from kintsugi_sim.task import conditions as C
-from kintsugi_sim.task.env import make_env
-from kintsugi_sim.task.scene import (ARM_JOINTS, HOME_ARM_QPOS, TCP_SITE, build_model, franka_asset_dir,
+pytest.importorskip("mujoco", reason="simulator tests need the 'sim' extra: pip install -e '.[sim]'")
+
+import mujoco  # noqa: E402
+
+from kintsugi_sim.task import conditions as C  # noqa: E402
+from kintsugi_sim.task.env import make_env  # noqa: E402
+from kintsugi_sim.task.scene import (ARM_JOINTS, HOME_ARM_QPOS, TCP_SITE, build_model, franka_asset_dir,  # noqa: E402
                                      solve_home_configuration)
 
 

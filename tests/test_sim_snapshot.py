@@ -5,10 +5,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from kintsugi_sim.experts.scripted import ScriptedExpert
-from kintsugi_sim.snapshot import Snapshot, SnapshotMismatchError
-from kintsugi_sim.task.conditions import protocol_g_conditions
-from kintsugi_sim.task.env import make_env
+pytest.importorskip("mujoco", reason="simulator tests need the 'sim' extra: pip install -e '.[sim]'")
+
+from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
+from kintsugi_sim.snapshot import Snapshot, SnapshotMismatchError  # noqa: E402
+from kintsugi_sim.task.conditions import protocol_g_conditions  # noqa: E402
+from kintsugi_sim.task.env import make_env  # noqa: E402
 
 N = 4
 

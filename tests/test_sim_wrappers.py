@@ -2,9 +2,13 @@
 
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
-from kintsugi_sim.wrappers import LiftGymEnv
+pytest.importorskip("mujoco", reason="simulator tests need the 'sim' extra: pip install -e '.[sim]'")
+pytest.importorskip("gymnasium", reason="the Gymnasium front needs the 'sim' extra")
+
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+
+from kintsugi_sim.wrappers import LiftGymEnv  # noqa: E402
 
 
 def test_gymnasium_wrapper_passes_check_env():

@@ -7,6 +7,7 @@ import pytest
 
 torch = pytest.importorskip("torch")
 pytest.importorskip("rsl_rl")
+pytest.importorskip("mujoco", reason="simulator tests need the 'sim' extra: pip install -e '.[sim]'")
 
 from kintsugi_sim.experts.base import Expert  # noqa: E402
 from kintsugi_sim.experts.ppo import (ActorSpec, PPOExpert, build_actor, load_checkpoint,  # noqa: E402
@@ -241,7 +242,9 @@ def test_cli_train_and_eval_smoke(tmp_path):
     result = runner.invoke(app, ["teacher", "train", "--seed", "5", "--out", str(out), "--config", "smoke",
                                  "--iterations", "1"])
     assert result.exit_code == 0, result.output
-    assert "[ppo] it 1/1" in result.output and (out / "teacher_s5.pt").is_file()
+    # PPO iterations show as one tqdm bar (with ETA), not one line per iteration.
+    assert "ppo s5" in result.output and "1/1" in result.output and "[ppo] it" not in result.output
+    assert (out / "teacher_s5.pt").is_file()
     table = tmp_path / "episodes.parquet"
     result = runner.invoke(app, ["teacher", "eval", "--checkpoint", str(out / "teacher_s5.pt"), "--batches", "1",
                                  "--envs", "3", "--out", str(table)])

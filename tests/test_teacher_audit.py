@@ -9,6 +9,7 @@ from scipy.stats import spearmanr
 
 pytest.importorskip("torch")
 pytest.importorskip("rsl_rl")
+pytest.importorskip("mujoco", reason="simulator tests need the 'sim' extra: pip install -e '.[sim]'")
 
 from kintsugi_sim.campaign import STATE_COLUMNS  # noqa: E402
 from kintsugi_sim.experts.ppo import ActorSpec, build_actor, save_checkpoint  # noqa: E402

@@ -94,12 +94,19 @@ class one_line_errors:  # noqa: N801 - used as a context manager: ``with one_lin
         return False
 
 
+def _find_spec(module: str) -> Any:
+    try:
+        return importlib.util.find_spec(module)
+    except (ImportError, ValueError):  # a broken or half-removed install counts as missing
+        return None
+
+
 def require_extra(extra: str, *modules: str, command: str = "this command") -> None:
     """Fail with the install command of ``extra`` unless every module in ``modules`` is importable.
 
     Uses :func:`importlib.util.find_spec`, which locates a package without importing it.
     """
-    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    missing = [m for m in modules if _find_spec(m) is None]
     if missing:
         hint = _EXTRA_HINT.get(extra, f'pip install -e ".[{extra}]"')
         fail(f"{command} needs {', '.join(missing)} (the '{extra}' extra), which is not installed; "
@@ -110,7 +117,7 @@ def require_file(path: Path, what: str) -> Path:
     """Fail unless ``path`` is an existing file (or a parquet dataset folder when it ends in ``.parquet``)."""
     path = Path(path)
     if not path.exists():
-        fail(f"{what}: no such file {path}")
+        fail(f"{what}: {path} does not exist")
     if path.is_dir() and path.suffix != ".parquet":
         fail(f"{what}: {path} is a folder, expected a file")
     return path
@@ -120,7 +127,7 @@ def require_dir(path: Path, what: str) -> Path:
     """Fail unless ``path`` is an existing folder."""
     path = Path(path)
     if not path.is_dir():
-        fail(f"{what}: no such folder {path}")
+        fail(f"{what}: folder {path} does not exist")
     return path
 
 

@@ -139,6 +139,8 @@ class DegradedExpert:
         draw_schedule(np.random.default_rng(0), self.mode_probabilities)  # validate early
         mix = ",".join(f"{m}={self.mode_probabilities.get(m, 0):g}" for m in FAILURE_MODES)
         self.expert_id = f"degraded-v1[{base.expert_id}]({mix})"
+        #: Head of the source episode IDs, e.g. ``"degraded-scripted"`` (:func:`kintsugi_sim.rollouts.source_tag_of`).
+        self.source_tag = f"degraded-{getattr(base, 'source_tag', type(base).__name__.lower())}"
         self.schedules = [PerturbationSchedule("none", 0, 0) for _ in range(self.num_envs)]
         self.steps = np.zeros(self.num_envs, dtype=np.int64)
         self._drop_start = np.full(self.num_envs, -1, dtype=np.int64)

@@ -72,6 +72,9 @@ class ScriptedExpert:
         Seed of the initial per-slot generators (``reset`` replaces them).
     """
 
+    #: Head of source episode IDs when this expert is a source policy.
+    source_tag = "scripted"
+
     def __init__(self, num_envs: int, noise_std: float = 0.0, drop_probability: float = 0.0,
                  grasp_offset_m: float = 0.0, noise_correlation: float = 0.0, seed: int = 0) -> None:
         if noise_std < 0:

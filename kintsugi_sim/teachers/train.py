@@ -15,6 +15,7 @@ from typing import Callable
 
 import numpy as np
 import pandas as pd
+from tqdm.auto import tqdm
 
 from kintsugi_sim.experts.ppo import ActorSpec, build_actor, save_checkpoint
 from kintsugi_sim.teachers.config import TeacherConfig
@@ -84,12 +85,13 @@ def _validate(actor, config: TeacherConfig, label: str, log) -> tuple[int, int]:
     return result.successes, result.episodes_total
 
 
-def run_ppo(actor, config: TeacherConfig, seed: int, log: Callable[[str], None] = print):
+def run_ppo(actor, config: TeacherConfig, seed: int, log: Callable[[str], None] = print, progress: bool = False):
     """PPO fine-tuning of ``actor`` (in place) with rsl-rl's ``OnPolicyRunner``.
 
     The runner's actor is initialized from ``actor`` (weights and normalizer; the normalizer is then frozen)
     and its std set to ``config.ppo.init_std``; the critic's normalizer starts from the actor's statistics.
-    The first ``critic_warmup_iterations`` iterations update only the critic.
+    The first ``critic_warmup_iterations`` iterations update only the critic.  With ``progress`` a tqdm bar
+    (iterations, ETA, last return / success / steps per second) replaces the per-iteration log line.
 
     Returns
     -------
@@ -116,6 +118,7 @@ def run_ppo(actor, config: TeacherConfig, seed: int, log: Callable[[str], None] 
                 getattr(critic_norm, name).copy_(getattr(learner.obs_normalizer, name))
     rows = []
     steps_per_iteration = ppo.num_envs * ppo.num_steps_per_env
+    bar = tqdm(total=ppo.iterations, desc=f"ppo s{seed}", unit="it", dynamic_ncols=True, disable=not progress)
     for iteration in range(ppo.iterations):
         critic_only = iteration < ppo.critic_warmup_iterations
         for param in learner.parameters():
@@ -129,9 +132,16 @@ def run_ppo(actor, config: TeacherConfig, seed: int, log: Callable[[str], None] 
                      "mean_return": stats.mean_return, "mean_length": stats.mean_length,
                      "success_rate": stats.success_rate, "learning_rate": float(runner.alg.learning_rate),
                      "action_std": std, "steps_per_s": steps_per_iteration / elapsed})
-        log(f"[ppo] it {iteration + 1}/{ppo.iterations}{' (critic only)' if critic_only else ''} "
-            f"episodes {stats.episodes} return {stats.mean_return:.2f} success {stats.success_rate:.3f} "
-            f"lr {runner.alg.learning_rate:.2e} std {std:.3f} {steps_per_iteration / elapsed:.0f} steps/s")
+        if progress:
+            bar.set_postfix(ret=f"{stats.mean_return:.2f}", success=f"{stats.success_rate:.3f}",
+                            std=f"{std:.3f}", steps_per_s=f"{steps_per_iteration / elapsed:.0f}",
+                            phase="critic" if critic_only else "ppo")
+            bar.update(1)
+        else:
+            log(f"[ppo] it {iteration + 1}/{ppo.iterations}{' (critic only)' if critic_only else ''} "
+                f"episodes {stats.episodes} return {stats.mean_return:.2f} success {stats.success_rate:.3f} "
+                f"lr {runner.alg.learning_rate:.2e} std {std:.3f} {steps_per_iteration / elapsed:.0f} steps/s")
+    bar.close()
     for param in learner.parameters():
         param.requires_grad_(True)
     learner.eval()
@@ -141,7 +151,7 @@ def run_ppo(actor, config: TeacherConfig, seed: int, log: Callable[[str], None] 
 
 
 def train_teacher(seed: int, out_dir: str | Path, config: TeacherConfig,
-                  log: Callable[[str], None] = print) -> TrainResult:
+                  log: Callable[[str], None] = print, progress: bool = False) -> TrainResult:
     """Train one teacher (imitation warm start, PPO fine-tuning, validation selection) and save it.
 
     Parameters
@@ -152,7 +162,9 @@ def train_teacher(seed: int, out_dir: str | Path, config: TeacherConfig,
         Directory for ``teacher_s<seed>.pt`` and ``teacher_s<seed>_history.csv``.
     config : TeacherConfig
     log : callable
-        Receives one progress line per round / iteration.
+        Receives one progress line per imitation round, validation and PPO iteration.
+    progress : bool
+        Show the PPO iterations as a tqdm bar with ETA instead of one ``log`` line each.
     """
     import torch
 
@@ -177,7 +189,7 @@ def train_teacher(seed: int, out_dir: str | Path, config: TeacherConfig,
         critic = None
         if config.ppo.iterations > 0:
             imitation_state = {k: v.clone() for k, v in actor.state_dict().items()}
-            runner, ppo_history = run_ppo(actor, config, seed, log)
+            runner, ppo_history = run_ppo(actor, config, seed, log, progress=progress)
             critic = runner.alg.critic
             histories.append(ppo_history.assign(phase="ppo"))
             selected = "ppo"
