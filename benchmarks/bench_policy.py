@@ -15,6 +15,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import os
 import sys
 import time
@@ -67,7 +68,8 @@ def main() -> None:
     stats1 = _eval_worker(str(args.checkpoint), args.episodes, args.envs, 1, args.image_size)
     steps1 = stats1.policy_steps / stats1.total_s
     started = time.perf_counter()
-    with ProcessPoolExecutor(2) as pool:
+    # spawn, not fork: the parent already holds an EGL context and torch's thread pool
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
         futures = [pool.submit(_eval_worker, str(args.checkpoint), args.episodes, args.envs, seed, args.image_size)
                    for seed in (1, 2)]
         stats2 = [f.result() for f in futures]

@@ -182,11 +182,17 @@ def test_cli_bad_inputs(tmp_path, trained, dataset):
     folder = tmp_path / "other"
     trained.policy.save_pretrained(folder)
     config = json.loads((folder / "config.json").read_text())
-    config["type"] = "act"
+    config["type"] = "diffusion"
     (folder / "config.json").write_text(json.dumps(config))
     wrong = runner.invoke(app, ["policy", "eval", "--checkpoint", str(folder), "--out", str(tmp_path / "e.parquet"),
                                 "--image-size", "32"])
-    assert wrong.exit_code == 2 and "field 'type' is 'act'" in wrong.output
+    assert wrong.exit_code == 2 and "field 'type' is 'diffusion'" in wrong.output
+    config["type"] = "act"  # a known type whose fields do not fit this checkpoint
+    (folder / "config.json").write_text(json.dumps(config))
+    other = runner.invoke(app, ["policy", "eval", "--checkpoint", str(folder), "--out", str(tmp_path / "e.parquet"),
+                                "--image-size", "32"])
+    assert other.exit_code == 2 and "config.json: fields do not fit type 'act'" in other.output
+    assert len(other.output.strip().splitlines()) == 1
     config["type"] = POLICY_TYPE
     config["input_features"]["observation.state"]["shape"] = [45]
     (folder / "config.json").write_text(json.dumps(config))

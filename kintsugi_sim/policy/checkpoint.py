@@ -61,8 +61,13 @@ def load_policy(folder: str | Path):
     else:
         from kintsugi_sim.policy.modeling import KintsugiCNNPolicy as policy_class
 
+    from draccus.utils import DecodingError
+
     try:
         policy = policy_class.from_pretrained(config["_folder"], strict=True)
+    except DecodingError as err:  # config.json fields that the declared type does not have
+        raise ValueError(f"{config['_folder']}/config.json: fields do not fit type {config['type']!r}: "
+                         f"{str(err).splitlines()[0]}") from None
     except RuntimeError as err:  # safetensors keys / shapes that do not match the config
         raise ValueError(f"{config['_folder']}/model.safetensors: weights do not match config.json: "
                          f"{str(err).splitlines()[0]}") from None
