@@ -230,3 +230,20 @@ def test_act_is_selectable_and_round_trips(tmp_path):
     chunk = loaded.predict_action_chunk(obs)
     assert chunk.shape == (2, 4, 7) and torch.equal(chunk, policy.eval().predict_action_chunk(obs))
     assert set(chunk[..., 6].unique().tolist()) <= {-1.0, 1.0}
+
+
+def test_sim_rollouts_accepts_a_policy_checkpoint(trained, tmp_path):
+    from typer.testing import CliRunner
+
+    from kintsugi_sim.cli import app
+    from kintsugi_stats.tables import read_table
+
+    result = CliRunner().invoke(app, ["sim", "rollouts", "--policy-checkpoint", str(trained.out_dir), "--batches", "1",
+                                      "--envs", "2", "--keep", "all", "--out-dir", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    episodes = read_table(tmp_path / "source_episodes.parquet", "episodes")
+    snapshots = read_table(tmp_path / "snapshots.parquet", "snapshots")
+    assert len(episodes) == 2 and episodes["policy_id"].str.startswith("kintsugi_cnn(").all()
+    # keep=all: one snapshot every 10 control steps while the episode runs (steps 0, 10, ...)
+    expected = sum(int(np.ceil(n / 10)) for n in episodes["length_steps"])
+    assert len(snapshots) == expected and (snapshots["checkpoint_step"] % 10 == 0).all()

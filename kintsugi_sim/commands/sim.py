@@ -98,6 +98,8 @@ def rollouts(
     noise_std: float = typer.Option(0.3, help="Action noise of the degraded scripted expert (>= 0)."),
     keep: KeepSnapshots = typer.Option(KeepSnapshots.failed, help="Snapshots to keep."),
     out_dir: Path = typer.Option(Path("data"), help="Folder for source_episodes / source_traces / snapshots."),
+    policy_checkpoint: Optional[Path] = typer.Option(
+        None, help="Visuomotor policy folder (kintsugi policy train --out): roll it out instead of the degraded expert."),
 ) -> None:
     """Run the degraded source policy; write episodes, traces and snapshots of its failed episodes."""
     _check_noise(noise_std)
@@ -110,9 +112,16 @@ def rollouts(
     from kintsugi_sim.rollouts import run_source_rollouts, write_source_rollouts
 
     with one_line_errors():
-        result = run_source_rollouts(functools.partial(degraded_expert_factory, noise_std=noise_std), batches,
-                                     envs, campaign_seed=seed, checkpoint_every=checkpoint_every, keep=keep.value,
-                                     progress=True)
+        if policy_checkpoint is not None:  # a learned policy's failures as recovery sources (issue 11)
+            require_dir(policy_checkpoint, "--policy-checkpoint")
+            from kintsugi_sim.policy.rollout import policy_source_rollouts
+
+            result = policy_source_rollouts(policy_checkpoint, batches, envs, seed=seed,
+                                            checkpoint_every=checkpoint_every, keep=keep.value, progress=True)
+        else:
+            result = run_source_rollouts(functools.partial(degraded_expert_factory, noise_std=noise_std), batches,
+                                         envs, campaign_seed=seed, checkpoint_every=checkpoint_every,
+                                         keep=keep.value, progress=True)
         paths = write_source_rollouts(result, out_dir)
     ep = result.episodes
     failed = int((~ep["success"]).sum())
