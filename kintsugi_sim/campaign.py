@@ -15,6 +15,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import json
+import os
 import tempfile
 import time
 from collections.abc import Callable, Sequence
@@ -54,8 +55,10 @@ STATE_COLUMNS = (
 #: Columns of the per-stage campaign record (the ``branch_campaigns`` table).
 CAMPAIGN_STAGE_COLUMNS = (
     "campaign_id", "expert_id", "ladder_stage", "budget", "states", "trials", "batch_launches", "policy_steps",
-    "work_units", "runs", "wall_time_s", "workers", "executor", "rule", "tau", "clock",
+    "work_units", "runs", "trials_timed", "wall_time_s", "workers", "executor", "rule", "tau", "clock",
 )
+#: Seconds between the campaign record's timing slices (a killed run loses at most one slice of timing).
+RECORD_EVERY_S = 30.0
 
 
 @dataclass
@@ -258,6 +261,7 @@ def measure_recoverability(
 
     stored = _read(store)
     _check_stored(stored, campaign_id, expert_id, campaign_seed, meta)
+    run_id = f"{os.getpid()}-{time.time_ns()}"  # tells this call's timing records from other runs' ones
     resumed = len(stored)
     totals = RunnerStats()
     plans = []
@@ -287,16 +291,24 @@ def measure_recoverability(
                 f"e.g. {extra[['state_id', 'trial_index']].head(5).to_dict('records')}"
             )
         todo = _anti_join(expected, this_stage)
-        stage_stats, units_run = RunnerStats(), 0
+        stage_stats = RunnerStats()
         if not todo.empty:
             units = make_units(todo, meta, payloads, unit_trials)
             bar = _progress_bar(len(todo), f"round {stage_number}" if rule == "frontier" else
                                 f"stage {stage_number}/{len(budgets)}", progress)
+            # Timing is recorded in slices of at most RECORD_EVERY_S, so a killed run loses at most one slice.
+            window, window_units, window_started = RunnerStats(), 0, stage_started
             try:
                 for _, (frame, stats) in executor.imap_unordered(factory, units):
                     store.append(_with_identity(frame, meta, campaign_id, expert_id))
                     _accumulate(stage_stats, stats)
-                    units_run += 1
+                    _accumulate(window, stats)
+                    window_units += 1
+                    if time.perf_counter() - window_started >= RECORD_EVERY_S:
+                        now = time.perf_counter()
+                        store.append_record(_stage_record(stage_number, budgets, plan, window, window_units,
+                                                          now - window_started, executor, run_id))
+                        window, window_units, window_started = RunnerStats(), 0, now
                     if bar is not None:
                         bar.update(len(frame))
                         elapsed = max(bar.format_dict["elapsed"], 1e-9)
@@ -304,9 +316,9 @@ def measure_recoverability(
             finally:
                 if bar is not None:
                     bar.close()
-                if units_run:  # keep the timing of finished work even if the run stops here
-                    store.append_record(_stage_record(stage_number, budgets, plan, stage_stats, units_run,
-                                                      time.perf_counter() - stage_started, executor))
+                if window_units:  # keep the timing of finished work even if the run stops here
+                    store.append_record(_stage_record(stage_number, budgets, plan, window, window_units,
+                                                      time.perf_counter() - window_started, executor, run_id))
             _accumulate(totals, stage_stats)
             stored = _read(store)
         lost = _anti_join(expected, stored[stored["ladder_stage"] == stage_number])
@@ -331,10 +343,11 @@ def measure_recoverability(
 
 
 def _stage_record(stage: int, budgets: Sequence[int], plan: pd.DataFrame, stats: RunnerStats, units: int,
-                  wall_time_s: float, executor: Executor) -> dict:
-    """One run's work on one ladder stage (a store record; summed over runs by :func:`campaign_stage_table`)."""
+                  wall_time_s: float, executor: Executor, run_id: str) -> dict:
+    """Work of one time slice of one run on one ladder stage (a store record; summed by :func:`campaign_stage_table`)."""
     return {
-        "kind": "stage_run", "ladder_stage": int(stage), "budget": int(plan["target_trials"].max()),
+        "kind": "stage_run", "run_id": run_id, "ladder_stage": int(stage),
+        "budget": int(plan["target_trials"].max()),
         "trials_run": int(stats.trials), "policy_steps": int(stats.policy_steps), "work_units": int(units),
         "wall_time_s": float(wall_time_s), "workers": int(executor.num_workers),
         "executor": type(executor).__name__, "finished_utc": pd.Timestamp.now("UTC").isoformat(),
@@ -361,13 +374,15 @@ def campaign_stage_table(outcomes: pd.DataFrame, records: Sequence[dict], campai
     pandas.DataFrame
         Columns: campaign_id, expert_id, ladder_stage, budget, states, trials, batch_launches (one
         (reset batch, checkpoint) restore per stage, ``kintsugi_stats.ladder_cost``), policy_steps,
-        work_units, runs, wall_time_s (summed over runs, seconds), workers (most used in one run),
+        work_units, runs (processes that worked on the stage), trials_timed (trials whose time is in
+        wall_time_s; fewer than ``trials`` only if a run was killed within a record slice), wall_time_s
+        (summed over runs, seconds), workers (most used in one run),
         executor (class names, ``;``-joined), rule, tau, clock.
     """
     from kintsugi_stats.ladder import ladder_cost
 
     runs = pd.DataFrame([r for r in records if r.get("kind") == "stage_run"],
-                        columns=["ladder_stage", "budget", "trials_run", "policy_steps", "work_units",
+                        columns=["run_id", "ladder_stage", "budget", "trials_run", "policy_steps", "work_units",
                                  "wall_time_s", "workers", "executor"])
     if outcomes.empty:
         cost = pd.DataFrame(columns=["ladder_stage", "trials", "states", "batch_launches", "policy_steps"])
@@ -385,7 +400,8 @@ def campaign_stage_table(outcomes: pd.DataFrame, records: Sequence[dict], campai
                        int(outcomes.loc[outcomes["ladder_stage"] == stage, "trial_index"].max()) + 1),
             "states": int(row.states), "trials": int(row.trials),
             "batch_launches": int(row.batch_launches), "policy_steps": int(row.policy_steps),
-            "work_units": int(mine["work_units"].sum()), "runs": int(len(mine)),
+            "work_units": int(mine["work_units"].sum()), "runs": int(mine["run_id"].nunique() + mine["run_id"].isna().sum()),
+            "trials_timed": int(mine["trials_run"].sum()),
             "wall_time_s": float(mine["wall_time_s"].sum()),
             "workers": int(mine["workers"].max()) if len(mine) else 0,
             "executor": ";".join(sorted(set(mine["executor"]))),

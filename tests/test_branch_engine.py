@@ -193,6 +193,7 @@ def test_resume_after_stop_gives_identical_rows(tmp_path, states, batch_campaign
     # The campaign record keeps the stopped run's work: stage 1 was worked on by two runs.
     stage1 = resumed.stages.set_index("ladder_stage").loc[1]
     assert stage1["runs"] == 2 and stage1["work_units"] == math.ceil(stage1["trials"] / 10)
+    assert stage1["trials_timed"] == stage1["trials"]
     pd.testing.assert_frame_equal(resumed.outcomes, batch_campaign.outcomes)
     # A third run finds everything done and runs nothing.
     third = run(states, campaign_seed=3, store_dir=store, unit_trials=10)
@@ -305,6 +306,7 @@ def test_campaign_record_matches_the_outcomes(batch_campaign):
     cost = ladder_cost(batch_campaign.outcomes).set_index("ladder_stage")
     assert stages["batch_launches"].tolist() == [int(cost.loc[str(k), "batch_launches"]) for k in (1, 2, 3)]
     assert (stages["runs"] == 1).all() and (stages["wall_time_s"] > 0).all()
+    assert (stages["trials_timed"] == stages["trials"]).all()
     assert set(stages["executor"]) == {"SerialExecutor"} and (stages["workers"] == 1).all()
     assert (stages["clock"] == "remaining_budget").all()
 
@@ -346,3 +348,13 @@ def test_fixed_clock_ignores_the_episode_clock(states):
             b.success, b.termination, b.policy_steps, b.horizon)
         short = replay_trial(late.to_bytes(), seed, fake_expert_factory, **kw)
         assert short.horizon == 5 and short.policy_steps <= 5
+
+
+def test_timing_is_recorded_in_slices(monkeypatch, states):
+    import kintsugi_sim.campaign as campaign
+
+    monkeypatch.setattr(campaign, "RECORD_EVERY_S", 0.0)  # one record per work unit
+    result = run(states.iloc[:8], campaign_seed=3, unit_trials=10)
+    stage1 = result.stages.set_index("ladder_stage").loc[1]
+    assert stage1["runs"] == 1 and stage1["trials_timed"] == stage1["trials"] == 40
+    assert stage1["work_units"] == 4

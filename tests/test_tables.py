@@ -54,7 +54,8 @@ def valid_tables() -> dict[str, pd.DataFrame]:
         "branch_campaigns": pd.DataFrame({
             "campaign_id": ["c-1", "c-1"], "expert_id": ["scripted", "scripted"], "ladder_stage": [1, 2],
             "budget": [5, 15], "states": [10, 3], "trials": [50, 30], "batch_launches": [4, 2],
-            "policy_steps": [9000, 5000], "work_units": [2, 1], "runs": [1, 2], "wall_time_s": [12.5, 7.0],
+            "policy_steps": [9000, 5000], "work_units": [2, 1], "runs": [1, 2], "trials_timed": [50, 20],
+            "wall_time_s": [12.5, 7.0],
             "workers": [2, 2], "executor": ["LocalPoolExecutor"] * 2, "rule": ["batch"] * 2, "tau": [0.2, 0.2],
             "clock": ["remaining_budget"] * 2,
         }),
