@@ -39,7 +39,7 @@ from kintsugi_sim.executors import Executor, SerialExecutor
 from kintsugi_sim.seeds import branch_seeds
 from kintsugi_sim.store import EXECUTION_KEY, TRIAL_KEY, StoreIntegrityError, TrialStore
 
-#: Columns of the branch-outcome table in output order (DESIGN.md §3 plus warm-up and elapsed steps).
+#: Columns of the branch-outcome table in output order (docs/method.md §3 plus warm-up and elapsed steps).
 BRANCH_OUTCOME_COLUMNS = (
     "campaign_id", "expert_id", "state_id", "source_episode_id", "source_policy", "reset_id", "slot",
     "checkpoint_index", "checkpoint_step", "trial_index", "branch_seed", "ladder_stage", "horizon",

@@ -28,7 +28,7 @@ class NominalResult:
     Attributes
     ----------
     episodes : pandas.DataFrame
-        One row per counted episode, columns :data:`EPISODE_COLUMNS` (DESIGN.md §3; ``t_dev`` is null:
+        One row per counted episode, columns :data:`EPISODE_COLUMNS` (docs/method.md §3; ``t_dev`` is null:
         deviation times are computed downstream by ``kintsugi_stats.selection``).
     successes, episodes_total : int
         k and n of the k/n success count.

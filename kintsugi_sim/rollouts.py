@@ -1,4 +1,4 @@
-"""Source rollouts with checkpoints → episodes, traces and snapshots tables (DESIGN.md §3).
+"""Source rollouts with checkpoints → episodes, traces and snapshots tables (docs/method.md §3).
 
 A source policy (by default the degraded scripted expert of :mod:`kintsugi_sim.experts.degraded`; any
 object with ``act(obs) -> actions`` works, ``reset(slots, seeds)`` is called when present) runs over

@@ -31,7 +31,7 @@ import pyarrow.parquet as pq
 
 from kintsugi_stats.atomic_io import atomic_write_bytes
 
-#: Key of the branch-outcome table (DESIGN.md §3).
+#: Key of the branch-outcome table (docs/method.md §3).
 TRIAL_KEY = ("campaign_id", "expert_id", "state_id", "trial_index")
 
 _MANIFEST = "manifest.json"

@@ -1,6 +1,6 @@
 """Policy comparisons on eval-outcome tables: per-seed rates, paired differences, non-inferiority.
 
-An eval-outcome table (DESIGN.md §3) has one row per evaluation attempt with columns ``protocol,
+An eval-outcome table (docs/method.md §3) has one row per evaluation attempt with columns ``protocol,
 track, variant, matching, training_seed, start_id, attempt_index, eval_seed, condition_id, success,
 steps, termination``. Each variant is trained several times (``training_seed``); all variants are
 evaluated from the same frozen starts (``start_id``), so differences are paired by start.

@@ -1,6 +1,6 @@
 """Per-checkpoint recoverability curves: terminal frontier, crossings, separated rises, islands.
 
-Definitions follow the paper (Sec. III-C) and DESIGN.md §2, for checkpoints i = 0..m of one source episode
+Definitions follow the paper (Sec. III-C) and docs/method.md §2, for checkpoints i = 0..m of one source episode
 with Wilson bounds [L_i, U_i]:
 
 * terminal frontier: j* = min{j : U_i < τ for every i = j..m}. ``"localized"`` when j* > 0 (the frontier
@@ -219,7 +219,7 @@ def curve_table(
     Parameters
     ----------
     branch_outcomes : DataFrame
-        DESIGN §3 branch outcomes; needs at least ``campaign_id, expert_id, source_episode_id,
+        docs/method.md §3 branch outcomes; needs at least ``campaign_id, expert_id, source_episode_id,
         checkpoint_index, checkpoint_step, state_id, trial_index, success`` (validated with the
         branch-outcomes schema on those columns, including the trial key's uniqueness).
     tau : float

@@ -1,6 +1,6 @@
 """Difficulty and frame-budget matching of demonstration manifests (paper Sec. III-F).
 
-A demo manifest (DESIGN.md §3) has one row per recovery demonstration: ``demo_id, variant,
+A demo manifest (docs/method.md §3) has one row per recovery demonstration: ``demo_id, variant,
 source_episode_id, start_state_id, start_step, depth, source_tag, difficulty_bin, n_frames,
 sim_steps, seed, split``. Matching picks, per variant, the demonstrations a training run may use.
 

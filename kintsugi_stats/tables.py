@@ -1,4 +1,4 @@
-"""Schemas of the tables that connect Kintsugi's layers (DESIGN.md §3), and validated parquet I/O.
+"""Schemas of the tables that connect Kintsugi's layers (docs/method.md §3), and validated parquet I/O.
 
 Each table has one :class:`TableSpec`: typed columns (kind, nullability, range / allowed values), row-wise
 consistency checks (e.g. successes ≤ trials) and unique keys. The column checks run through pandera

@@ -1,6 +1,6 @@
 """Small, seeded stand-ins for the tables that ``kintsugi report build`` reads from ``data/``.
 
-Column sets are exactly those of DESIGN.md §3 (plus the optional ``warmup_success`` / ``wall_time_s`` on
+Column sets are exactly those of docs/method.md §3 (plus the optional ``warmup_success`` / ``wall_time_s`` on
 branch outcomes and the ``budget`` column of the R_q table).  The recoverability profiles are chosen so
 that the report's curve analyses meet every frontier case (see ``_PROFILES``).
 

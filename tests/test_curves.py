@@ -148,7 +148,7 @@ def _random_history(n_episodes=127, seed=2026):
 
 
 def _reference_summary(successes, tau, length=100):
-    """Plain-loop reading of DESIGN §2 / paper Sec. III with statsmodels' Wilson bounds (independent code)."""
+    """Plain-loop reading of docs/method.md §2 / paper Sec. III with statsmodels' Wilson bounds (independent code)."""
     alpha = 2 * (1 - stats.norm.cdf(WILSON_Z))
     bounds = [proportion_confint(x, N, alpha=alpha, method="wilson") for x in successes]
     below = [upper < tau for _, upper in bounds]

@@ -352,7 +352,7 @@ def test_pages_show_numbers_that_match_independent_counts(built):
     lower, upper = proportion_confint(k, n, alpha=0.05, method="wilson")  # statsmodels Wilson
     page = (reports / "07_nominal_evaluation.html").read_text()
     assert f"{k}/{n}" in page and f"{100 * lower:.2f}–{100 * upper:.2f}" in page
-    assert "223/224" in page  # the paper's count beside ours (DESIGN.md §5), never in its place
+    assert "223/224" in page  # the paper's count beside ours (docs/method.md §5), never in its place
 
     audit = pd.read_parquet(data / "teacher_audit.parquet")
     page = (reports / "05_teacher_agreement.html").read_text()

@@ -133,7 +133,7 @@ def test_checkpoint_round_trip_and_rejection(tmp_path):
 
 
 def test_success_bonus_closed_form():
-    # Isaac Lab lift weights (DESIGN.md §4): (1 + 15 + 16 + 5) * 0.02 s per step, / (1 - 0.98) -> 37.
+    # Isaac Lab lift weights (docs/method.md §4): (1 + 15 + 16 + 5) * 0.02 s per step, / (1 - 0.98) -> 37.
     assert default_success_bonus(0.98) == pytest.approx(37.0)
     assert default_success_bonus(0.0) == pytest.approx(0.74)
     with pytest.raises(ValueError, match="gamma"):

@@ -14,7 +14,7 @@ app = typer.Typer(no_args_is_help=True)
 
 @app.command()
 def structure(
-    table: Path = typer.Argument(..., help="Branch outcomes parquet (DESIGN.md §3)."),
+    table: Path = typer.Argument(..., help="Branch outcomes parquet (docs/method.md §3)."),
     tau: list[float] = typer.Option([0.1, 0.2, 0.5], "--tau", help="Threshold(s) τ in (0, 1); repeat for several."),
     episodes: Optional[Path] = typer.Option(
         None, "--episodes", help="Episodes parquet: its length_steps normalizes the frontier position, "

@@ -36,7 +36,7 @@ class DemoRecording:
     Attributes
     ----------
     episodes : pandas.DataFrame
-        Episodes table (DESIGN.md §3) of every attempted episode, plus ``policy_seed`` and
+        Episodes table (docs/method.md §3) of every attempted episode, plus ``policy_seed`` and
         ``dataset_episode_index`` (−1 when not kept).
     manifest : pandas.DataFrame
         ``demo_manifest`` table, one row per kept demonstration, plus ``dataset_episode_index``.

@@ -10,7 +10,7 @@
   min(240, 250 − episode step) policy steps, first terminal event only.
 * **Nominal starts** — 4 fresh episodes per condition from reset (no restore), 250-step budget.
 
-Both evaluations become ``eval_outcomes`` rows (DESIGN.md §3; protocol ``"G"``) with the extra columns
+Both evaluations become ``eval_outcomes`` rows (docs/method.md §3; protocol ``"G"``) with the extra columns
 ``warmup_success``, ``recovery_time_s`` (policy steps × 0.02 s on success, NaN otherwise) and ``bin``.
 """
 

@@ -53,7 +53,7 @@ class CandidatePool:
         dyaw_rad in rad).  ``checkpoint_index`` is the collection step / ``snapshot_every``;
         ``checkpoint_step`` the episode step of the state.
     episodes : pandas.DataFrame
-        Episodes table of the teacher rollouts (DESIGN.md §3) plus the drawn ``static_friction``,
+        Episodes table of the teacher rollouts (docs/method.md §3) plus the drawn ``static_friction``,
         ``dynamic_friction`` and ``mass_multiplier``; episodes still running when collection ends have
         termination ``"collection_end"``.
     missing_perturbations : int

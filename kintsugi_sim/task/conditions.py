@@ -1,4 +1,4 @@
-"""Task conditions: clutter layouts and per-episode physics profiles (paper Table I, DESIGN.md §4).
+"""Task conditions: clutter layouts and per-episode physics profiles (paper Table I, docs/method.md §4).
 
 A :class:`Condition` fixes everything that is shared by all episodes of one evaluation cell: the clutter
 seed (distractor layout and distractor object family), the object scale, and the physics profile from

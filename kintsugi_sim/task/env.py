@@ -85,7 +85,7 @@ class StepResult:
 
 @dataclass(frozen=True)
 class TaskState:
-    """The traces-table quantities of one slot (DESIGN.md §3).
+    """The traces-table quantities of one slot (docs/method.md §3).
 
     Attributes
     ----------

@@ -1,4 +1,4 @@
-"""Reward terms of Isaac Lab's ``Isaac-Lift-Cube-Franka-v0`` (DESIGN.md §4), for the PPO teacher.
+"""Reward terms of Isaac Lab's ``Isaac-Lift-Cube-Franka-v0`` (docs/method.md §4), for the PPO teacher.
 
 As in Isaac Lab's reward manager, each term is ``weight * value * control_period`` (0.02 s), so the sums
 are per-step rewards comparable to Isaac Lab's logs.

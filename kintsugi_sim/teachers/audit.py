@@ -37,7 +37,7 @@ class AuditResult:
     Attributes
     ----------
     outcomes : pandas.DataFrame
-        Branch-outcome rows of every expert (DESIGN.md §3 columns) plus ``teacher`` (the audit label).
+        Branch-outcome rows of every expert (docs/method.md §3 columns) plus ``teacher`` (the audit label).
     totals : pandas.DataFrame
         ``teacher, successes, trials, rate``: recoveries per expert.
     agreement : pandas.DataFrame
@@ -137,7 +137,7 @@ def states_from_source_tables(snapshots: pd.DataFrame, episodes: pd.DataFrame, n
     state at step 0 is nominal, not off-nominal) and below the 250-step budget, then draws ``n_states`` of
     them without replacement by a generator seeded from ``seed`` (after sorting by ``state_id``, so the
     draw does not depend on row order).  The snapshot column may be named ``bytes`` (snapshots table,
-    DESIGN.md §3) or ``snapshot_bytes``.
+    docs/method.md §3) or ``snapshot_bytes``.
 
     Raises
     ------
