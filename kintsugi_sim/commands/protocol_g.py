@@ -19,6 +19,7 @@ from pathlib import Path
 import typer
 
 from kintsugi_sim.commands._cli_errors import fail, one_line_errors, parse_workers, require_extra, require_file
+from kintsugi_sim.commands.sim import ExecutorKind
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -44,12 +45,10 @@ def _single_threaded() -> None:
     torch.set_num_threads(1)
 
 
-def _executor(kind: str, workers: str):
-    from kintsugi_sim.executors import EXECUTOR_KINDS, make_executor
+def _executor(kind: ExecutorKind, workers: str):
+    from kintsugi_sim.executors import make_executor
 
-    if kind not in EXECUTOR_KINDS:
-        fail(f"--executor must be one of {EXECUTOR_KINDS}, got {kind!r}")
-    return make_executor(kind, parse_workers(workers))
+    return make_executor(kind.value, parse_workers(workers))
 
 
 @app.command()
@@ -107,7 +106,7 @@ def calibrate(
     teacher: Path = typer.Option(_TEACHER, help="Teacher checkpoint."),
     noise_std: float = typer.Option(_NOISE, help="Teacher continuation noise ν (action units)."),
     trials: int = typer.Option(15, help="Calibration continuations per candidate (paper: 15)."),
-    executor: str = typer.Option("local", help="serial | local (process pool) | ray."),
+    executor: ExecutorKind = typer.Option(ExecutorKind.local, help="Where work units run (local = process pool)."),
     workers: str = typer.Option("auto", help="Workers, or 'auto' (the machine's CPUs)."),
     envs: int = typer.Option(8, help="Slots per worker environment."),
     waves: int = typer.Option(12, help="Hash-drawn subsets measured one after the other (each spans all conditions)."),
@@ -169,7 +168,7 @@ def evaluate(
     training_seed: int = typer.Option(42, help="Training seed of the teacher (eval_outcomes column)."),
     attempts: int = typer.Option(5, help="Fresh attempts per frozen state (paper: 5)."),
     nominal: int = typer.Option(4, help="Nominal-start episodes per condition (paper: 4)."),
-    executor: str = typer.Option("local", help="serial | local (process pool) | ray."),
+    executor: ExecutorKind = typer.Option(ExecutorKind.local, help="Where work units run (local = process pool)."),
     workers: str = typer.Option("auto", help="Workers, or 'auto'."),
     envs: int = typer.Option(8, help="Slots per worker environment."),
     resamples: int = typer.Option(10_000, help="State-bootstrap resamples (paper: 10 000)."),
