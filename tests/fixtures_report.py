@@ -185,7 +185,7 @@ def branch_campaigns_frame(branch: pd.DataFrame) -> pd.DataFrame:
             "budget": LADDER[int(stage) - 1], "states": int(trials["state_id"].nunique()),
             "trials": len(trials), "batch_launches": int(trials.groupby(["reset_id", "checkpoint_index"]).ngroups),
             "policy_steps": int(trials["steps_to_success"].fillna(240).sum()), "work_units": int(stage) * 3,
-            "runs": 1, "wall_time_s": 12.5 * int(stage), "workers": 2, "executor": "local", "rule": "batch",
+            "runs": 1, "trials_timed": len(trials), "wall_time_s": 12.5 * int(stage), "workers": 2, "executor": "local", "rule": "batch",
             "tau": TAU, "clock": "remaining_budget",
         })
     return pd.DataFrame(rows)
