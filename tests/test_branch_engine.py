@@ -29,7 +29,7 @@ from kintsugi_sim.executors import LocalPoolExecutor
 from kintsugi_sim.seeds import branch_seeds
 from kintsugi_sim.store import StoreIntegrityError
 
-from test_branch_fakes import FakeSnapshot, fake_env_factory, fake_expert_factory, fake_states
+from test_branch_fakes import FakeSnapshot, StopAfter, fake_env_factory, fake_expert_factory, fake_states
 
 TAU = 0.2
 BUDGETS = (5, 15, 30)
@@ -49,19 +49,6 @@ def run(states, **kw):
     runtime.setdefault("progress", False)
     return measure_recoverability(states, config(**kw), fake_expert_factory, env_factory=fake_env_factory,
                                   snapshot_loader=FakeSnapshot.from_bytes, **runtime)
-
-
-class StopAfter:
-    """Executor wrapper that raises after ``units`` results (a campaign stopped midway)."""
-
-    def __init__(self, inner, units):
-        self.inner, self.units, self.num_workers = inner, units, inner.num_workers
-
-    def imap_unordered(self, factory, units):
-        for done, item in enumerate(self.inner.imap_unordered(factory, units), start=1):
-            yield item
-            if done >= self.units:
-                raise KeyboardInterrupt("stopped by the test")
 
 
 def run_stopped(states, units, **kw):

@@ -193,3 +193,16 @@ def test_fake_env_refuses_to_step_finished_slot():
     assert result.termination[0] == "success" and result.termination[1] == "none"
     with pytest.raises(RuntimeError, match="finished slot"):
         env.step(np.zeros((2, 7)))
+
+
+class StopAfter:
+    """Executor wrapper that raises after ``units`` results (a campaign stopped midway)."""
+
+    def __init__(self, inner, units):
+        self.inner, self.units, self.num_workers = inner, units, inner.num_workers
+
+    def imap_unordered(self, factory, units):
+        for done, item in enumerate(self.inner.imap_unordered(factory, units), start=1):
+            yield item
+            if done >= self.units:
+                raise KeyboardInterrupt("stopped by the test")

@@ -17,7 +17,7 @@ from kintsugi_stats.ladder import frontier_decisions, frontier_from_decisions
 from kintsugi_stats.ladder_replay import compare_with_full_ladder, full_ladder_frontiers, replay_ladder
 from kintsugi_stats.tables import validate_table
 
-from test_branch_fakes import FakeSnapshot, fake_env_factory, fake_expert_factory, fake_states
+from test_branch_fakes import FakeSnapshot, StopAfter, fake_env_factory, fake_expert_factory, fake_states
 
 KEY = ["state_id", "trial_index"]
 
@@ -81,17 +81,6 @@ def test_frontier_campaign_record_is_a_valid_table(campaigns):
     validate_table(frontier.stages, "branch_campaigns")
     assert frontier.stages["ladder_stage"].tolist() == sorted(frontier.outcomes["ladder_stage"].unique())
     assert (frontier.stages["rule"] == "frontier").all()
-
-
-class StopAfter:
-    def __init__(self, inner, units):
-        self.inner, self.units, self.num_workers = inner, units, inner.num_workers
-
-    def imap_unordered(self, factory, units):
-        for done, item in enumerate(self.inner.imap_unordered(factory, units), start=1):
-            yield item
-            if done >= self.units:
-                raise KeyboardInterrupt("stopped by the test")
 
 
 def test_frontier_campaign_resumes_to_identical_rows(tmp_path, states, campaigns):
