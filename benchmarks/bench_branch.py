@@ -11,12 +11,19 @@ Everything is measured in one run on this machine and printed as ratios:
    ladder's trials, with its launches and estimated wall time beside the paper's 2 825 launches in
    17 779 s.  Trials are pure functions of (state, trial_index seed), so every rule is walked on one shared
    pool of outcomes: a trial any rule needs is simulated once (through the engine's work units) and
-   reused by the other rules — exactly the rows each rule's own campaign would produce.
+   reused by the other rules — exactly the rows each rule's own campaign would produce;
+4. with ``--frontier-subset``: a frontier-rule campaign that really ran on the simulator
+   (``data/branch_outcomes_frontier_subset.parquet``) against the shipped batch table on the same states —
+   trials whose outcome differs from the batch table's same (state, trial index) row, trials and policy
+   steps × batch, launches, rounds, wall time, and decision / frontier agreement.  No simulation:
+   ``--frontier-subset-only`` prints just these rows in seconds.
 
 Usage::
 
     python benchmarks/bench_branch.py --data data [--table data/branch_outcomes.parquet]
         [--throughput-states 48] [--ladder-episodes 0 (= all)]
+    python benchmarks/bench_branch.py --data data --frontier-subset data/branch_outcomes_frontier_subset.parquet \
+        --frontier-subset-only
 """
 
 from __future__ import annotations
@@ -131,7 +138,18 @@ def main() -> None:
                         help="AR(1) coefficient of the continuation noise (the shipped campaign: 0.8).")
     parser.add_argument("--tau", type=float, default=0.2)
     parser.add_argument("--seed", type=int, default=0, help="Campaign seed (0 = the shipped campaign).")
+    parser.add_argument("--frontier-subset", default=None,
+                        help="Outcome table of a frontier-rule campaign run on a subset of the shipped states.")
+    parser.add_argument("--frontier-subset-only", action="store_true",
+                        help="Only print the --frontier-subset comparison (no simulation).")
     args = parser.parse_args()
+
+    if args.frontier_subset:
+        subset = frontier_subset_figures(args.frontier_subset, args.table or f"{args.data}/branch_outcomes.parquet",
+                                         args.tau)
+        if args.frontier_subset_only:
+            write_results("bench_branch_frontier_subset", subset, settings=vars(args))
+            return
 
     from kintsugi_sim.campaign import branch_states
     from kintsugi_sim.executors import LocalPoolExecutor
@@ -162,6 +180,8 @@ def main() -> None:
                "ratio_2_workers_over_1": two["trials_per_s"] / one["trials_per_s"],
                **{f"{k}_{r['workers']}_worker": r[k] for r in (one, two)
                   for k in ("trials", "wall_s", "trials_per_s", "policy_steps_per_s")}}
+    if args.frontier_subset:
+        figures.update(subset)
     if args.skip_ladder:
         write_results("bench_branch", figures, settings=vars(args))
         return
@@ -227,6 +247,54 @@ def frontier_rule_figures(ladder_states, base, tau, policy_steps_per_s) -> dict:
               f"{r['decisions_agree']}/{r['decided_states']}")
         out[f"ladder_frontier_lookahead_{lookahead}"] = {**r, "estimated_wall_s_2_workers": wall}
     return out
+
+
+def frontier_subset_figures(subset_path: str, batch_path: str, tau: float) -> dict:
+    """A frontier-rule campaign run on the simulator, scored against the batch table on the same states.
+
+    Reads ``subset_path`` (branch outcomes of ``kintsugi sim branch --rule frontier --episodes ...``) and
+    its campaign record (``branch_campaigns_<suffix>.parquet`` beside it, when present) and the shipped
+    batch-ladder table ``batch_path``; prints one block and returns its figures.
+    """
+    from pathlib import Path
+
+    from kintsugi_stats.ladder_replay import compare_trials, compare_with_full_ladder, ladder_run_from_outcomes
+    from kintsugi_stats.tables import read_table
+
+    measured = read_table(subset_path, "branch_outcomes")
+    batch = read_table(batch_path, "branch_outcomes")
+    expert = sorted(set(measured["expert_id"]))
+    if sorted(set(batch["expert_id"])) != expert:
+        raise SystemExit(f"{subset_path} has expert_id {expert}, {batch_path} {sorted(set(batch['expert_id']))}: "
+                         "the two tables are not the same campaign settings")
+    episodes = sorted(measured["source_episode_id"].unique())
+    same_states = batch[batch["source_episode_id"].isin(episodes)]
+    states = same_states.drop_duplicates("state_id")
+    record_path = Path(subset_path).with_name(Path(subset_path).name.replace("branch_outcomes", "branch_campaigns"))
+    wall = workers = None
+    if record_path.exists() and record_path != Path(subset_path):
+        record = read_table(record_path, "branch_campaigns")
+        if set(record["rule"]) != {"frontier"} or set(record["tau"]) != {tau}:
+            raise SystemExit(f"{record_path} records rule {sorted(set(record['rule']))} at tau "
+                             f"{sorted(set(record['tau']))}, not the frontier rule at tau {tau}")
+        wall, workers = float(record["wall_time_s"].sum()), sorted(set(record["workers"]))
+    trials = compare_trials(measured, batch)
+    run = ladder_run_from_outcomes(measured, states, "frontier", (5, 15, 30), tau)
+    r = compare_with_full_ladder(run, same_states, tau)
+    print(f"\nfrontier rule run on the simulator ({subset_path}; {len(episodes)} failed episodes, "
+          f"{len(states)} states) against the batch table on the same states (tau={tau}):")
+    print(f"  trials measured {trials.measured}: {trials.found} found in the batch table, {trials.missing} not; "
+          f"differing from the batch table's row: {trials.mismatches}")
+    print(f"  trials {r['trials']} vs batch {r['full_trials']} (x{r['trial_ratio']:.2f}), policy steps "
+          f"{r['policy_steps']} vs {r['full_policy_steps']} (x{r['policy_steps'] / r['full_policy_steps']:.2f}), "
+          f"launches {r['launches']} vs {r['full_launches']}, rounds {r['rounds']} vs 3"
+          + (f", wall {wall:.1f} s on {workers} worker(s)" if wall is not None else ""))
+    print(f"  below / not-below decisions agree {r['decisions_agree']}/{r['decided_states']} decided states "
+          f"({len(states) - r['decided_states']} left not_needed); frontiers agree "
+          f"{r['frontiers_agree']}/{r['episodes']}")
+    return {"frontier_subset": {**r, "trials_found_in_batch": trials.found, "trials_missing_in_batch": trials.missing,
+                                "trial_mismatches": trials.mismatches, "wall_time_s": wall, "workers": workers,
+                                "source_episode_ids": episodes}}
 
 
 if __name__ == "__main__":

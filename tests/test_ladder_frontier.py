@@ -7,7 +7,8 @@ from statsmodels.stats.proportion import proportion_confint
 
 from kintsugi_stats import plan_next_stage
 from kintsugi_stats.ladder import frontier_decisions, frontier_from_decisions
-from kintsugi_stats.ladder_replay import compare_with_full_ladder, full_ladder_frontiers, replay_ladder
+from kintsugi_stats.ladder_replay import (compare_trials, compare_with_full_ladder, full_ladder_frontiers,
+                                         ladder_run_from_outcomes, replay_ladder)
 
 
 def curve_counts(pairs, reset_id=0, slot=0):
@@ -154,3 +155,99 @@ def test_repeated_checkpoint_in_a_curve_is_refused():
     counts = pd.concat([curve_counts([(0, 0)]), curve_counts([(0, 0)]).assign(state_id="other")])
     with pytest.raises(ValueError, match="curve reset_id=0, slot=0 has checkpoint_index 0 more than once"):
         frontier_decisions(counts)
+
+
+def run_table(checkpoint_trials):
+    """A frontier campaign's rows for one curve: checkpoint → list of (round, successes in that round, trials)."""
+    rows = []
+    for checkpoint, rounds in checkpoint_trials.items():
+        trial = 0
+        for round_, successes, trials in rounds:
+            for k in range(trials):
+                rows.append({"state_id": f"r0s0c{checkpoint}", "trial_index": trial, "success": k < successes,
+                             "ladder_stage": round_, "branch_seed": 1000 * checkpoint + trial,
+                             "steps_to_success": 7.0 if k < successes else np.nan,
+                             "termination": "success" if k < successes else "timeout", "policy_steps": 40})
+                trial += 1
+    return pd.DataFrame(rows)
+
+
+def test_run_table_becomes_the_ladder_run_it_records():
+    # lookahead 2: round 1 measures both checkpoints (5 trials); 5/5 settles checkpoint 0 as not-below,
+    # 0/5 at checkpoint 1 is refined to 15 (round 2) and 30 (round 3); checkpoint 2 is never measured.
+    states = curve_counts([(0, 0)] * 3)[["state_id", "reset_id", "slot", "checkpoint_index"]]
+    outcomes = run_table({1: [(1, 5, 5)], 2: [(1, 0, 5), (2, 0, 10), (3, 0, 15)]})
+    run = ladder_run_from_outcomes(outcomes, states, "frontier", tau=0.2, lookahead=2)
+    assert run.counts["trials"].tolist() == [0, 5, 30]
+    assert run.counts["decision"].tolist() == ["not_needed", "not_below", "below"]
+    assert run.rounds == 3 and run.trials_per_round == (10, 10, 15) and run.trials == 35
+    assert run.plans[["round", "state_id", "current_trials", "target_trials"]].values.tolist() == [
+        [1, "r0s0c1", 0, 5], [1, "r0s0c2", 0, 5], [2, "r0s0c2", 5, 15], [3, "r0s0c2", 15, 30]]
+    assert run.launches() == 4  # (checkpoint, round): (1, 1), (2, 1), (2, 2), (2, 3)
+    frontier = frontier_from_decisions(run.counts)
+    assert frontier[["frontier_status", "frontier_checkpoint"]].iloc[0].tolist() == ["localized", 2]
+    # the full ladder on the same states: checkpoint 0 (4/30) and 1 (30/30) not below, 2 (0/30) below
+    full = run_table({0: [(1, 4, 30)], 1: [(1, 30, 30)], 2: [(1, 0, 30)]}).assign(
+        reset_id=0, slot=0, checkpoint_index=lambda f: f["state_id"].str[-1].astype(int))
+    result = compare_with_full_ladder(run, full, tau=0.2)
+    assert (result["trials"], result["full_trials"], result["frontiers_agree"], result["decisions_agree"],
+            result["decided_states"]) == (35, 90, 1, 2, 2)
+
+
+def test_run_table_agrees_with_its_replay_on_a_synthetic_campaign():
+    rng = np.random.default_rng(12)
+    full = full_ladder_table(synthetic_campaign(rng, episodes=10), "batch", 0.2)
+    replay = replay_ladder(full, "frontier", tau=0.2, lookahead=2)
+    # the rows a real frontier campaign would write: each planned round's new trial indices, stage = round
+    rows = []
+    for plan in replay.plans.itertuples():
+        rows += [(plan.state_id, trial, plan.round) for trial in range(plan.current_trials, plan.target_trials)]
+    outcomes = (pd.DataFrame(rows, columns=["state_id", "trial_index", "ladder_stage"])
+                .merge(full[["state_id", "trial_index", "success"]], on=["state_id", "trial_index"]))
+    states = full.drop_duplicates("state_id")
+    run = ladder_run_from_outcomes(outcomes, states, "frontier", tau=0.2, lookahead=2)
+    merged = run.counts.merge(replay.counts, on="state_id", suffixes=("_run", "_replay"))
+    assert len(merged) == states.shape[0] and (merged["trials_run"] == merged["trials_replay"]).all()
+    assert (merged["decision_run"] == merged["decision_replay"]).all()
+    assert run.trials_per_round == replay.trials_per_round and run.launches() == replay.launches()
+    assert compare_with_full_ladder(run, full) == compare_with_full_ladder(replay, full)
+
+
+def test_run_table_errors_name_the_problem():
+    states = curve_counts([(0, 0)] * 3)[["state_id", "reset_id", "slot", "checkpoint_index"]]
+    finished = run_table({1: [(1, 5, 5)], 2: [(1, 0, 5), (2, 0, 10), (3, 0, 15)]})
+    with pytest.raises(ValueError, match="frontier walk not finished"):
+        ladder_run_from_outcomes(finished[finished["ladder_stage"] < 3], states, "frontier")
+    with pytest.raises(ValueError, match="'elsewhere', which is not in states"):
+        ladder_run_from_outcomes(pd.concat([finished, finished.iloc[:1].assign(state_id="elsewhere")]), states,
+                                 "frontier")
+    with pytest.raises(ValueError, match="trial_index values must be 0..n-1"):
+        ladder_run_from_outcomes(finished[finished["trial_index"] != 3], states, "frontier")
+    with pytest.raises(ValueError, match=r"missing column\(s\) \['ladder_stage'\]"):
+        ladder_run_from_outcomes(finished.drop(columns="ladder_stage"), states, "frontier")
+
+
+def test_compare_trials_counts_each_differing_column():
+    reference = run_table({0: [(1, 2, 5)], 1: [(1, 0, 5)]})
+    same = compare_trials(reference.iloc[:6], reference)
+    assert same.identical and (same.measured, same.found, same.missing) == (6, 6, 0)
+    assert same.mismatches == {c: 0 for c in ("branch_seed", "success", "steps_to_success", "termination",
+                                              "policy_steps")}  # NaN steps_to_success equal NaN
+    changed = reference.copy()
+    changed.loc[0, "success"] = False  # one outcome flipped, its steps_to_success left at 7.0
+    changed.loc[7, "policy_steps"] = 41
+    extra = pd.DataFrame([{**changed.iloc[0].to_dict(), "trial_index": 99}])
+    result = compare_trials(pd.concat([changed, extra], ignore_index=True), reference)
+    assert (result.measured, result.found, result.missing) == (11, 10, 1) and not result.identical
+    assert result.mismatches["success"] == 1 and result.mismatches["policy_steps"] == 1
+    assert result.mismatches["steps_to_success"] == 0 and result.mismatches["termination"] == 0
+    assert result.differing[["state_id", "trial_index"]].values.tolist() == [["r0s0c0", 0], ["r0s0c1", 2]]
+    assert result.differing.loc[1, "policy_steps_reference"] == 40
+
+
+def test_compare_trials_refuses_repeated_trials_and_missing_columns():
+    table = run_table({0: [(1, 2, 5)]})
+    with pytest.raises(ValueError, match=r"measured table has \(state_id, trial_index\) = \('r0s0c0', 0\)"):
+        compare_trials(pd.concat([table, table.iloc[:1]]), table)
+    with pytest.raises(ValueError, match=r"reference table is missing column\(s\) \['termination'\]"):
+        compare_trials(table, table.drop(columns="termination"))
