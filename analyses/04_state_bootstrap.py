@@ -10,12 +10,14 @@
 #
 # Under the adaptive ladder states got 5, 15 or 30 continuations, so *which rate* matters too:
 #
-# * **state mean** — each checkpoint weighs the same (the package's default estimand);
-# * **pooled** — all successes / all continuations, which over-weights the unresolved states near τ;
 # * **first stage** — state mean of every checkpoint's first 5 continuations, the only one of the three that
-#   is unbiased under the ladder (a state's later trials depend on its early outcomes).
+#   is unbiased under the ladder (a state's later trials depend on its early outcomes); the package's
+#   default whenever the checkpoints have different numbers of continuations, and the primary rate here;
+# * **state mean** — each checkpoint weighs the same, over all its continuations (biased upwards: states
+#   that look good early stop early and keep a high estimate);
+# * **pooled** — all successes / all continuations, which over-weights the unresolved states near τ.
 #
-# Their measured coverage under stated models is on page 08 (`data/coverage.parquet`).
+# Their measured bias and coverage under a stated model are on page 08 (`data/coverage.parquet`).
 
 # %%
 REQUIRES = ["branch_outcomes.parquet"]
@@ -51,17 +53,19 @@ print(f"root seed {SEED}, {N_RESAMPLES} resamples per interval")
 def boot_row(label: str, **kwargs) -> dict:
     result = state_bootstrap_ci(branch, n_resamples=N_RESAMPLES, rng=next(streams), state="state_id", **kwargs)
     return {"interval": label, "unit resampled": result.unit, "units": result.n_clusters,
-            "estimand": result.estimand, "rate (%)": 100 * result.estimate,
+            "estimand": result.estimand_label, "rate (%)": 100 * result.estimate,
             "lower (%)": 100 * result.lower, "upper (%)": 100 * result.upper}
 
 
 k, n = int(branch["success"].sum()), len(branch)
 wilson = wilson_interval(k, n)
-rows = [
-    boot_row("episode bootstrap (primary)", cluster="source_episode_id"),
-    boot_row("episode bootstrap", cluster="source_episode_id", estimand="first_stage", first_trials=FIRST_STAGE),
+rows = [  # first_stage is the default estimand here (continuations per checkpoint differ); named for clarity
+    boot_row("episode bootstrap (primary)", cluster="source_episode_id", estimand="first_stage",
+             first_trials=FIRST_STAGE),
+    boot_row("episode bootstrap", cluster="source_episode_id", estimand="state_mean"),
     boot_row("episode bootstrap", cluster="source_episode_id", estimand="pooled"),
-    boot_row("state bootstrap, checkpoints as if independent", cluster="state_id"),
+    boot_row("state bootstrap, checkpoints as if independent", cluster="state_id", estimand="first_stage",
+             first_trials=FIRST_STAGE),
     boot_row("state bootstrap, checkpoints as if independent", cluster="state_id", estimand="pooled"),
     {"interval": "Wilson, continuations as if independent", "unit resampled": "continuation (none)", "units": n,
      "estimand": "pooled", "rate (%)": 100 * k / n, "lower (%)": 100 * wilson.lower, "upper (%)": 100 * wilson.upper},
@@ -100,7 +104,8 @@ pd.concat([shown, paper], ignore_index=True).set_index("interval")
 per_episode = []
 for episode in episode_ids:
     rows_e = branch[branch["source_episode_id"] == episode]
-    result = state_bootstrap_ci(rows_e, cluster="state_id", n_resamples=N_RESAMPLES, rng=next(streams))
+    result = state_bootstrap_ci(rows_e, cluster="state_id", n_resamples=N_RESAMPLES, rng=next(streams),
+                                estimand="first_stage", first_trials=FIRST_STAGE)
     per_episode.append({"episode": episode, "checkpoints": result.n_clusters, "rate": 100 * result.estimate,
                         "lower": 100 * result.lower, "upper": 100 * result.upper})
 per_episode = pd.DataFrame(per_episode)
@@ -109,14 +114,14 @@ fig, ax = plt.subplots(figsize=(9, 0.3 * len(per_episode) + 1.8))
 y = np.arange(len(per_episode))[::-1]
 ax.errorbar(per_episode["rate"], y, xerr=[per_episode["rate"] - per_episode["lower"],
                                           per_episode["upper"] - per_episode["rate"]],
-            fmt="o", color="tab:blue", capsize=2, ms=4, label="checkpoint bootstrap within the episode, state mean")
+            fmt="o", color="tab:blue", capsize=2, ms=4, label="checkpoint bootstrap within the episode, first-stage state mean")
 primary = campaign.iloc[0]
 ax.axvspan(primary["lower (%)"], primary["upper (%)"], color="tab:orange", alpha=0.2,
            label="campaign, episode bootstrap 95 %")
 ax.axvline(primary["rate (%)"], color="tab:orange", lw=1)
 ax.set_yticks(y, [f"{i + 1}" for i in range(len(per_episode))])
 ax.set_ylabel("source episode (sorted id)")
-ax.set_xlabel("recovery rate, mean over checkpoints (%)")
+ax.set_xlabel("recovery rate, mean over checkpoints of the first 5 continuations (%)")
 ax.set_xlim(0, 100)
 ax.legend(fontsize=8, loc="lower right")
 fig.tight_layout()

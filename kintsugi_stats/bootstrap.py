@@ -9,16 +9,21 @@ resampled rate is a matrix product. Neither loops over resamples in Python (only
 Every interval names its *unit* (the column whose values are resampled: states, source episodes, ...)
 and its *estimand*:
 
-* ``"state_mean"`` (default) — the equal-weight mean over states of each state's success rate. Under an
-  adaptive ladder (5, 15 or 30 trials per state) this is the average recoverability of the states; the
-  pooled rate is not, because unresolved states near τ get more trials and weigh more.
-* ``"pooled"`` — all successes / all attempts (attempt-weighted). Equal to ``"state_mean"`` when every
-  state has the same number of attempts.
 * ``"first_stage"`` — the equal-weight state mean of each state's first ``first_trials`` trials (in
-  ``trial_col`` order). Under an adaptive ladder this is the only one of the three that is unbiased: the
-  first stage is run for every state whatever its data, whereas a state's later trials depend on its early
-  outcomes, so its stopped p̂ is biased (states that look good early stop early and keep a high p̂). The
-  measured bias of the others is in ``data/coverage.parquet`` (``ladder_estimand_coverage``).
+  ``trial_col`` order). **Default of** :func:`state_bootstrap_ci` **when the table has the trial-index
+  column and states have different numbers of trials** (an adaptive ladder: 5, 15 or 30 per state). It is
+  the only one of the three that is unbiased under the ladder: the first stage is run for every state
+  whatever its data, whereas a state's later trials depend on its early outcomes, so its stopped p̂ is
+  biased (states that look good early stop early and keep a high p̂, while unresolved states near τ get
+  more trials). Measured in ``data/coverage.parquet`` (``ladder_estimand_coverage``: 90 states, ladder
+  5/15/30 at τ = 0.2, true mean 0.25): first stage unbiased with 94 % coverage of a 95 % interval, the
+  state mean of all trials +3 pp with 77 %, the pooled rate −5 pp with 13 %.
+* ``"state_mean"`` — the equal-weight mean over states of each state's success rate on all its trials.
+  Default when every state has the same number of trials (then it equals both others' estimate on the
+  first stage and the pooled rate) or when the table has no trial-index column (the first stage cannot be
+  told apart).
+* ``"pooled"`` — all successes / all attempts (attempt-weighted). Equal to ``"state_mean"`` when every
+  state has the same number of attempts; under the ladder it over-weights the states that got more trials.
 
 Resample the highest independent unit: attempts of a state share the state, checkpoints of a source
 episode share the episode, so e.g. ``cluster="source_episode_id", state="state_id"`` keeps whole episodes
@@ -57,6 +62,7 @@ __all__ = [
     "BootstrapResult",
     "DroppedDrawsWarning",
     "ESTIMANDS",
+    "default_estimand",
     "state_bootstrap_ci",
     "hierarchical_bootstrap",
     "resolve_rng",
@@ -100,7 +106,8 @@ class BootstrapResult:
     n_outer : int or None
         Hierarchical bootstrap only: number of outer units (training seeds).
     estimand : str
-        ``"state_mean"`` or ``"pooled"`` (see the module docstring); for the hierarchical bootstrap its
+        ``"first_stage"``, ``"state_mean"`` or ``"pooled"`` (see the module docstring) — the one used,
+        also when :func:`state_bootstrap_ci` chose it by default; for the hierarchical bootstrap its
         ``statistic`` (``"seed_mean"`` or ``"pooled"``).
     unit : str
         What was resampled: the cluster column (e.g. ``"state_id"``, ``"source_episode_id"``), or
@@ -108,9 +115,12 @@ class BootstrapResult:
     n_states : int or None
         Number of distinct states behind the estimate (``state_bootstrap_ci`` only).
     trials_vary : bool or None
-        ``state_bootstrap_ci`` only: states had different numbers of attempts (pooled ≠ state mean).
+        ``state_bootstrap_ci`` only: states of the input table had different numbers of attempts (pooled ≠
+        state mean; with a trial-index column this makes ``"first_stage"`` the default).
     n_dropped_draws : int
         Resamples left out because their statistic was undefined (no attempts).
+    first_trials : int or None
+        ``"first_stage"`` only: the trials per state the estimate uses (the first ``first_trials`` of each).
     """
 
     estimate: float
@@ -128,13 +138,21 @@ class BootstrapResult:
     n_states: int | None = None
     trials_vary: bool | None = None
     n_dropped_draws: int = 0
+    first_trials: int | None = None
+
+    @property
+    def estimand_label(self) -> str:
+        """The estimand with its first-stage size, e.g. ``"first_stage (first 5 trials of every state)"``."""
+        if self.estimand == "first_stage" and self.first_trials is not None:
+            return f"first_stage (first {self.first_trials} trials of every state)"
+        return self.estimand
 
     @property
     def label(self) -> str:
         """Short description for tables, e.g. ``"95 % percentile bootstrap over state_id, state_mean"``."""
         return (
             f"{100 * self.confidence:g} % {self.method} bootstrap over {self.unit or 'clusters'}, "
-            f"{self.estimand}"
+            f"{self.estimand_label}"
         )
 
 
@@ -388,22 +406,46 @@ def _state_column_for(table: pd.DataFrame, cluster: str, state: str | None) -> s
     return resolve_state_column(table, None)
 
 
-def _first_stage_rows(table: pd.DataFrame, state: str, trial_col: str, first_trials: int | None) -> pd.DataFrame:
-    """The first ``first_trials`` rows of every state in ``trial_col`` order; every state must have them."""
-    if first_trials is None:
-        raise ValueError("estimand='first_stage' needs first_trials (the ladder's first budget, e.g. 5)")
-    first_trials = check_positive_int(first_trials, "first_trials")
+def _trials_per_state(table: pd.DataFrame, state: str) -> pd.Series:
+    require_no_missing(table, [state], "table")
+    return table.groupby(state, sort=True).size()
+
+
+def default_estimand(table: pd.DataFrame, state: str, trial_col: str = "trial_index") -> str:
+    """The estimand :func:`state_bootstrap_ci` uses when none is given.
+
+    ``"first_stage"`` when ``trial_col`` is a column and the states have different numbers of trials (an
+    adaptive ladder, under which only the first stage is unbiased); otherwise ``"state_mean"``.
+    """
+    if trial_col in table.columns and len(table) and _trials_per_state(table, state).nunique() > 1:
+        return "first_stage"
+    return "state_mean"
+
+
+def _first_stage_rows(
+    table: pd.DataFrame, state: str, trial_col: str, first_trials: int | None
+) -> tuple[pd.DataFrame, int]:
+    """The first ``first_trials`` rows of every state in ``trial_col`` order, and ``first_trials``.
+
+    ``first_trials=None`` takes the smallest number of trials any state got: under a ladder whose first
+    budget some state stopped at, that is the first budget. Every state must have ``first_trials`` trials.
+    """
     require_columns(table, [state, trial_col], "table")
     require_no_missing(table, [state, trial_col], "table")
-    rank = table.groupby(state, sort=False)[trial_col].rank(method="first")
-    counts = table.groupby(state, sort=True).size()
+    counts = _trials_per_state(table, state)
+    if first_trials is None:
+        if counts.empty:
+            raise ValueError("table is empty; nothing to bootstrap")
+        first_trials = int(counts.min())
+    first_trials = check_positive_int(first_trials, "first_trials")
     short = counts.index[counts < first_trials]
     if len(short):
         raise ValueError(
             f"estimand='first_stage' needs {first_trials} trials of every state; states {list(short[:5])} have "
             f"{counts[short][:5].tolist()}"
         )
-    return table[rank.to_numpy() <= first_trials]
+    rank = table.groupby(state, sort=False)[trial_col].rank(method="first")
+    return table[rank.to_numpy() <= first_trials], first_trials
 
 
 def state_bootstrap_ci(
@@ -414,7 +456,7 @@ def state_bootstrap_ci(
     confidence: float = 0.95,
     rng: RngLike = None,
     method: Literal["percentile", "bca"] = "percentile",
-    estimand: Literal["state_mean", "pooled", "first_stage"] = "state_mean",
+    estimand: Literal["first_stage", "state_mean", "pooled"] | None = None,
     state: str | None = None,
     first_trials: int | None = None,
     trial_col: str = "trial_index",
@@ -442,33 +484,54 @@ def state_bootstrap_ci(
         Seed; recorded in the result.
     method : {"percentile", "bca"}
         Percentile interval, or BCa with a leave-one-unit-out jackknife acceleration.
-    estimand : {"state_mean", "pooled", "first_stage"}
-        Equal-weight mean of per-state rates (default), successes / attempts, or the state mean of the
-        first ``first_trials`` trials of every state (unbiased under an adaptive ladder; module docstring).
+    estimand : {"first_stage", "state_mean", "pooled"}, optional
+        The state mean of the first ``first_trials`` trials of every state, the equal-weight mean of
+        per-state rates on all trials, or successes / attempts (module docstring). Default
+        (:func:`default_estimand`): ``"first_stage"`` when the table has ``trial_col`` and the states have
+        different numbers of trials — under an adaptive ladder the other two are biased (measured in
+        ``data/coverage.parquet``) — else ``"state_mean"``. The result's ``estimand`` says which was used.
     state : str, optional
         Column naming the states averaged by ``"state_mean"``; default ``cluster`` when it is a state
         column, else the table's state column. States must nest in clusters.
     first_trials : int, optional
         ``"first_stage"`` only: trials per state run unconditionally (the ladder's first budget, e.g. 5).
+        Default: the smallest number of trials any state got (the first budget when some state stopped
+        there); recorded in the result.
     trial_col : str
-        ``"first_stage"`` only: column ordering a state's trials (branch outcomes: ``trial_index``).
+        Column ordering a state's trials (branch outcomes: ``trial_index``); its presence lets the
+        default be ``"first_stage"``.
 
     Returns
     -------
     BootstrapResult
-        With ``unit`` = ``cluster`` and ``estimand`` set.
+        With ``unit`` = ``cluster``, ``estimand`` (the one used) and, for ``"first_stage"``,
+        ``first_trials`` set.
+
+    Raises
+    ------
+    ValueError
+        Unknown estimand, ``first_trials`` with another estimand, a state with fewer than ``first_trials``
+        trials, states split across clusters, missing ids or non-binary outcomes.
     """
     confidence = check_confidence(confidence)
     n_resamples = check_resamples(n_resamples)
     check_choice(method, ("percentile", "bca"), "method")
-    check_choice(estimand, ESTIMANDS, "estimand")
+    if estimand is not None:
+        check_choice(estimand, ESTIMANDS, "estimand")
     generator, seed = resolve_rng(rng)
     cluster = resolve_state_column(table, cluster)
     state = _state_column_for(table, cluster, state)
+    chosen = "given" if estimand is not None else "default"
+    if estimand is None:
+        estimand = default_estimand(table, state, trial_col)
+    trials_vary = None
     if estimand == "first_stage":
-        table = _first_stage_rows(table, state, trial_col, first_trials)
+        trials_vary = bool(_trials_per_state(table, state).nunique() > 1)  # of the input, before the cut
+        table, first_trials = _first_stage_rows(table, state, trial_col, first_trials)
     elif first_trials is not None:
-        raise ValueError(f"first_trials applies to estimand='first_stage' only, got estimand={estimand!r}")
+        why = "" if chosen == "given" else (
+            f" (the default here, since the states have equal trial counts or there is no {trial_col!r} column)")
+        raise ValueError(f"first_trials applies to estimand='first_stage' only, got estimand={estimand!r}{why}")
     terms = cluster_terms(table, cluster, state, outcome, "pooled" if estimand == "pooled" else "state_mean")
     numerator, denominator = terms.numerator, terms.denominator
     n_clusters = numerator.size
@@ -498,7 +561,8 @@ def state_bootstrap_ci(
         estimand=estimand,
         unit=cluster,
         n_states=terms.n_states,
-        trials_vary=terms.trials_vary,
+        trials_vary=terms.trials_vary if trials_vary is None else trials_vary,
+        first_trials=first_trials if estimand == "first_stage" else None,
     )
 
 

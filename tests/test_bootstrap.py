@@ -226,7 +226,7 @@ def _ladder_table() -> pd.DataFrame:
 
 def test_estimands_under_unequal_trials_against_hand_computation():
     table = _ladder_table()
-    state_mean = state_bootstrap_ci(table, n_resamples=200, rng=0)
+    state_mean = state_bootstrap_ci(table, n_resamples=200, rng=0, estimand="state_mean")
     pooled = state_bootstrap_ci(table, n_resamples=200, rng=0, estimand="pooled")
     first = state_bootstrap_ci(table, n_resamples=200, rng=0, estimand="first_stage", first_trials=5)
     assert state_mean.estimand == "state_mean" and state_mean.trials_vary is True
@@ -234,15 +234,41 @@ def test_estimands_under_unequal_trials_against_hand_computation():
     assert pooled.estimate == pytest.approx(13 / 50)  # attempt-weighted
     # First 5 trials of each state in trial_index order: 4/5, 5/5, 3/5.
     assert first.estimate == pytest.approx((0.8 + 1.0 + 0.6) / 3) and first.estimand == "first_stage"
+    assert first.first_trials == 5 and first.trials_vary is True and state_mean.first_trials is None
     assert "state_id" in state_mean.label and "state_mean" in state_mean.label
-    with pytest.raises(ValueError, match="needs first_trials"):
-        state_bootstrap_ci(table, estimand="first_stage", rng=0)
+    assert "first 5 trials of every state" in first.label
+    # Without first_trials the first stage is the smallest trial count of any state (here 5).
+    inferred = state_bootstrap_ci(table, n_resamples=200, rng=0, estimand="first_stage")
+    assert inferred.first_trials == 5 and inferred.estimate == first.estimate
     with pytest.raises(ValueError, match=r"needs 10 trials of every state; states \['s0'\]"):
         state_bootstrap_ci(table, estimand="first_stage", first_trials=10, rng=0)
     with pytest.raises(ValueError, match="first_trials applies to estimand='first_stage' only"):
-        state_bootstrap_ci(table, first_trials=5, rng=0)
+        state_bootstrap_ci(table, estimand="state_mean", first_trials=5, rng=0)
     with pytest.raises(ValueError, match="estimand must be one of"):
         state_bootstrap_ci(table, estimand="median", rng=0)
+
+
+def test_default_estimand_is_first_stage_on_a_ladder_table_and_state_mean_otherwise():
+    # Ladder-shaped table (5 / 15 / 30 trials, trial_index present): the default is the first stage, the
+    # only estimand unbiased under adaptive stopping; same numbers as asking for it by name.
+    table = _ladder_table()
+    default = state_bootstrap_ci(table, n_resamples=300, rng=1)
+    named = state_bootstrap_ci(table, n_resamples=300, rng=1, estimand="first_stage", first_trials=5)
+    assert default.estimand == "first_stage" and default.first_trials == 5
+    assert (default.estimate, default.lower, default.upper) == (named.estimate, named.lower, named.upper)
+    assert state_bootstrap_ci(table, n_resamples=50, rng=1, first_trials=5).estimand == "first_stage"
+    # Episode clustering with per-state averaging: still decided per state.
+    assert state_bootstrap_ci(table, cluster="source_episode_id", state="state_id", n_resamples=50,
+                              rng=1).estimand == "first_stage"
+    # No trial index: the first stage cannot be told apart, so the state mean of all trials as before.
+    no_index = state_bootstrap_ci(table.drop(columns="trial_index"), n_resamples=50, rng=1)
+    assert no_index.estimand == "state_mean" and no_index.trials_vary is True and no_index.first_trials is None
+    assert no_index.estimate == pytest.approx((0.8 + 0.4 + 0.1) / 3)
+    # Equal trial counts: first stage, state mean and pooled coincide; the default stays the state mean.
+    equal = table[table["trial_index"] < 5]
+    assert state_bootstrap_ci(equal, n_resamples=50, rng=1).estimand == "state_mean"
+    with pytest.raises(ValueError, match="the default here"):
+        state_bootstrap_ci(equal, first_trials=5, n_resamples=50, rng=1)
 
 
 def test_episode_unit_keeps_episodes_together_and_labels_the_unit():
