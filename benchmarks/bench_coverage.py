@@ -8,7 +8,7 @@ Runs :func:`kintsugi_stats.coverage.coverage_table` — seeded simulations under
 
 Usage::
 
-    python benchmarks/bench_coverage.py            # full size, about 3–5 min on one core
+    python benchmarks/bench_coverage.py            # full size, about 2 min of CPU on one core (4 min wall on a loaded machine)
     python benchmarks/bench_coverage.py --scale 0.1 --out /tmp/coverage.parquet   # quick look
 
 The same ``--seed`` and ``--scale`` give an identical table.
@@ -42,19 +42,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --scale must be > 0, got {args.scale}", file=sys.stderr)
         return 2
 
-    started = time.perf_counter()
-    table = coverage_table(scale=args.scale, seed=args.seed, progress=True)
-    seconds = time.perf_counter() - started
+    started, cpu_started = time.perf_counter(), time.process_time()
+    timings: dict = {}
+    table = coverage_table(scale=args.scale, seed=args.seed, progress=True, timings=timings)
+    seconds, cpu_seconds = time.perf_counter() - started, time.process_time() - cpu_started
     figures = {}
     for row in table.itertuples(index=False):
-        nominal = "" if row.metric == "power" else f" (nominal {row.nominal:.3g})"
+        nominal = f" (nominal {row.nominal:.3g})" if row.nominal == row.nominal else ""  # NaN: no nominal level
         print(f"{row.function:>20} | {row.method:<34} | {row.setting:<50} | {row.metric:<20} "
               f"{row.rate:6.3f} ± {row.mc_se:.3f}{nominal} n={row.n_replicates} {row.verdict}")
         figures[f"{row.function} | {row.method} | {row.setting} | {row.metric}"] = {
             "rate": row.rate, "mc_se": row.mc_se, "n_replicates": row.n_replicates, "verdict": row.verdict,
         }
     figures["wall_seconds"] = seconds
-    print(f"{len(table)} checks in {seconds:.0f} s")
+    figures["cpu_seconds"] = cpu_seconds
+    figures["per_check_seconds"] = timings
+    for name, spent in timings.items():
+        print(f"{name:>26}: {spent['cpu_s']:6.1f} s CPU, {spent['wall_s']:6.1f} s wall")
+    print(f"{len(table)} checks in {seconds:.0f} s wall, {cpu_seconds:.0f} s CPU (one process, OMP_NUM_THREADS=1)")
     path = write_table(table, args.out, "coverage")
     print(f"table written to {path}")
     write_results("bench_coverage", figures, settings={"scale": args.scale, "seed": args.seed, "out": str(args.out)})

@@ -7,10 +7,20 @@ at full size and ships the table as ``data/coverage.parquet``; the tests run the
 
 * :func:`adaptive_coverage_simulation` — Wilson peeked at the 5/15/30 ladder versus the two confidence
   sequences (one state, Bernoulli trials).
+* :func:`comparison_error_rates` — :func:`~kintsugi_stats.comparisons.paired_difference` (Welch t on
+  seed-level rates, and the secondary hierarchical bootstrap and GEE) and ``non_inferiority`` with 3
+  independently trained seeds per arm; :func:`paired_label_error_rates` — the paired t when seeds are
+  paired by label.
+* :func:`ladder_estimand_coverage` — :func:`~kintsugi_stats.bootstrap.state_bootstrap_ci` under the
+  adaptive ladder, per estimand (first stage, state mean, pooled); :func:`resampling_unit_coverage` — the
+  unit of resampling on clustered data.
+* :func:`efficiency_ratio_coverage` — the R_q bootstrap CI of :func:`~kintsugi_stats.efficiency.efficiency_ratio`
+  (shared starts, a seed random effect) and the share of replications whose R_q is censored.
 """
 
 from __future__ import annotations
 
+import time
 import warnings
 
 import numpy as np
@@ -19,7 +29,13 @@ from numpy.typing import ArrayLike
 
 from kintsugi_stats.intervals import WILSON_Z, wilson_interval
 from kintsugi_stats.sequences import hedged_log_capital, log_mixture_martingale
-from kintsugi_stats.validation import check_alpha, check_ladder_budgets, check_positive_int, check_tau
+from kintsugi_stats.validation import (
+    check_alpha,
+    check_budget_axis,
+    check_ladder_budgets,
+    check_positive_int,
+    check_tau,
+)
 
 __all__ = [
     "COVERAGE_COLUMNS",
@@ -27,6 +43,8 @@ __all__ = [
     "mc_standard_error",
     "simulate_eval_outcomes",
     "comparison_error_rates",
+    "paired_label_error_rates",
+    "efficiency_ratio_coverage",
     "ladder_estimand_coverage",
     "resampling_unit_coverage",
     "wilson_ladder_coverage",
@@ -197,12 +215,21 @@ def simulate_eval_outcomes(
     n_seeds: int = 3,
     n_states: int = 90,
     attempts: int = 5,
+    pair_correlation: float = 0.0,
 ) -> pd.DataFrame:
     """One eval-outcome table of arms ``"a"`` and ``"b"`` under :data:`COMPARISON_MODEL`.
 
     Rates are clipped to [0, 1]; with p_j in [0.3, 0.6], |difference| ≤ 0.15 and sigma_seed ≤ 0.1 a rate
     leaves [0, 1] only beyond 3 SD, so the true difference of the expected seed-mean rates equals
     ``true_difference`` to within 0.1 pp.
+
+    Parameters
+    ----------
+    pair_correlation : float
+        Correlation ρ in [0, 1) of the seed effects of seed ``s`` in arm a and seed ``s`` in arm b (seeds
+        paired by label, :data:`PAIRED_MODEL`): ``u = sqrt(1 − ρ) e_arm,s + sqrt(ρ) w_s``, each of ``e`` and
+        ``w`` ~ N(0, sigma_seed²), so every u keeps variance sigma_seed². 0 (default) draws exactly the
+        independent seeds of :data:`COMPARISON_MODEL`.
 
     Returns
     -------
@@ -212,6 +239,11 @@ def simulate_eval_outcomes(
     state_p = rng.uniform(0.3, 0.6, n_states)
     shift = np.array([0.0, true_difference])[:, None, None]
     seed_effect = rng.normal(0.0, sigma_seed, (2, n_seeds))[:, :, None]
+    if not 0.0 <= pair_correlation < 1.0:
+        raise ValueError(f"pair_correlation must lie in [0, 1), got {pair_correlation!r}")
+    if pair_correlation > 0.0:  # drawn after the independent part, so rho = 0 keeps the old stream
+        shared = rng.normal(0.0, sigma_seed, n_seeds)[None, :, None]
+        seed_effect = np.sqrt(1.0 - pair_correlation) * seed_effect + np.sqrt(pair_correlation) * shared
     p = np.clip(state_p[None, None, :] + shift + seed_effect, 0.0, 1.0)  # (arm, seed, state)
     success = rng.random((2, n_seeds, n_states, attempts)) < p[..., None]
     arm, seed, state, attempt = np.meshgrid(
@@ -333,6 +365,182 @@ def comparison_error_rates(
     return pd.DataFrame(rows, columns=list(COVERAGE_COLUMNS))
 
 
+PAIRED_MODEL = (
+    "per replicate: {n_states} shared starts with p_j ~ U(0.3, 0.6); arm b adds the true difference; training "
+    "seed s of arm a and seed s of arm b are paired by label and share part of their effect: u_arm,s = "
+    "sqrt(1 - rho) e_arm,s + sqrt(rho) w_s, e and w ~ N(0, sigma_seed^2), rho = {rho:g}, on the rate scale; "
+    "{attempts} Bernoulli attempts per start and seed; {n_seeds} seed pairs"
+)
+
+
+def paired_label_error_rates(
+    sigma_seeds: ArrayLike = (0.05, 0.10),
+    pair_correlation: float = 0.5,
+    n_seeds: int = 3,
+    n_states: int = 90,
+    attempts: int = 5,
+    power_difference: float = 0.15,
+    alpha: float = 0.05,
+    n_replicates: int = 400,
+    seed: int = 20260113,
+) -> pd.DataFrame:
+    """False-rejection rate, coverage and power of :func:`paired_difference` with ``pairing="label"``.
+
+    Seeds are paired by label (:data:`PAIRED_MODEL`); the primary interval is then the paired t on the
+    per-pair differences of seed-level rates, ``n_pairs − 1`` degrees of freedom. Under the null
+    (difference 0): the rate at which the two-sided (1 − α) interval excludes 0 (≤ α if the level holds)
+    and its coverage of 0; at ``power_difference``: the rejection rate. Welch's t on the same tables
+    (ignoring the pairing) is reported as a secondary row for comparison: with positively correlated pairs
+    it is conservative and less powerful.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns :data:`COVERAGE_COLUMNS`.
+    """
+    from kintsugi_stats.comparisons import paired_difference
+
+    alpha = check_alpha(alpha)
+    n_replicates = check_positive_int(n_replicates, "n_replicates")
+    confidence = 1.0 - alpha
+    model = PAIRED_MODEL.format(n_states=n_states, attempts=attempts, n_seeds=n_seeds, rho=pair_correlation)
+    check = "paired_difference (seeds paired by label): two-sided test of no difference"
+    rows = []
+    streams = np.random.SeedSequence(seed).spawn(len(np.atleast_1d(sigma_seeds)))
+    for sigma, stream in zip(np.atleast_1d(sigma_seeds).astype(float), streams):
+        null_rng, power_rng = (np.random.default_rng(s) for s in stream.spawn(2))
+        setting = f"sigma_seed={sigma:.2f}, rho={pair_correlation:g}, seed pairs={n_seeds}"
+        hits = {(method, kind): [] for method in ("paired_t", "welch_t") for kind in ("null", "power")}
+        for _ in range(n_replicates):
+            for kind, rng, delta in (("null", null_rng, 0.0), ("power", power_rng, power_difference)):
+                table = simulate_eval_outcomes(rng, delta, sigma, n_seeds, n_states, attempts,
+                                               pair_correlation=pair_correlation)
+                for pairing, method in (("label", "paired_t"), ("unpaired", "welch_t")):
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        result = paired_difference(table, "a", "b", pairing=pairing, confidence=confidence,
+                                                   secondary=(), strata=())
+                    hits[(method, kind)].append(not (result.lower <= 0.0 <= result.upper))
+        for method, role in (("paired_t", "primary"), ("welch_t", "secondary")):
+            null = np.asarray(hits[(method, "null")], dtype=float)
+            rows += [
+                _row(check, "paired_difference", method, role, model, f"{setting}, difference=0",
+                     "false_rejection_rate", alpha, null, seed),
+                _row(check, "paired_difference", method, role, model, f"{setting}, difference=0", "coverage",
+                     confidence, 1.0 - null, seed),
+                _row(check, "paired_difference", method, role, model,
+                     f"{setting}, difference={power_difference:.2f}", "power", np.nan, hits[(method, "power")], seed),
+            ]
+    return pd.DataFrame(rows, columns=list(COVERAGE_COLUMNS))
+
+
+# --------------------------------------------------------------------------- data efficiency R_q
+
+EFFICIENCY_MODEL = (
+    "per replicate: {n_starts} evaluation starts shared by every budget and both curves; for curve v at budget "
+    "B, trained policy (seed) s and start j: logit p = logit(m_v(B)) + d_j + u_v,B,s, d_j ~ N(0, {start_sd:g}^2) "
+    "(shared), u ~ N(0, sigma_seed^2) on the logit scale (each budget's policies trained separately); "
+    "{n_seeds} seeds per budget, {attempts} attempts per start and policy; budgets {budgets}, m_uniform = "
+    "{m_uniform}, m_targeted = {m_targeted}; q = {q:g}; truth: R_q of the population-mean curves "
+    "E[expit(logit m + N(0, start_sd^2 + sigma_seed^2))] (Gauss-Hermite)"
+)
+
+
+def efficiency_ratio_coverage(
+    sigma_seeds: ArrayLike = (0.0, 0.25, 0.5),
+    budgets: tuple[float, ...] = (0.25, 0.5, 1.0, 1.5),
+    median_uniform: tuple[float, ...] = (0.12, 0.22, 0.31, 0.42),
+    median_targeted: tuple[float, ...] = (0.18, 0.32, 0.40, 0.46),
+    q: float = 0.34,
+    n_starts: int = 90,
+    n_seeds: int = 3,
+    attempts: int = 5,
+    start_sd: float = 0.5,
+    n_replicates: int = 300,
+    n_resamples: int = 1_000,
+    confidence: float = 0.95,
+    seed: int = 20260114,
+) -> pd.DataFrame:
+    """Coverage of the true R_q by the :func:`efficiency_ratio` bootstrap CI, and the share of censoring.
+
+    Simulates :data:`EFFICIENCY_MODEL` (one eval-outcome table per curve and budget, starts shared) and runs
+    ``efficiency_ratio`` with outcome tables (start weights shared by all budgets and both curves, seeds
+    resampled within each budget). The truth is ``R_q`` of the population-mean success curves, each point
+    ``E[expit(logit m_v(B) + Z)]`` with ``Z ~ N(0, start_sd² + sigma_seed²)`` (80-point Gauss–Hermite), on the
+    same piecewise-linear interpolation as the estimator.
+
+    Rows per ``sigma_seed``: ``coverage`` (share of replications whose finite CI contains the true R_q; a
+    CI is finite whenever some resamples cross q inside the budgets, also when the point estimate is
+    censored) and ``censored_share`` (share of replications whose point R_q is censored — either curve
+    left-censored or never reaching q — and so reported as NaN).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns :data:`COVERAGE_COLUMNS`.
+    """
+    from kintsugi_stats.efficiency import efficiency_ratio
+
+    n_replicates = check_positive_int(n_replicates, "n_replicates")
+    budgets_array = check_budget_axis(budgets, "budgets")
+    medians = {"uniform": np.asarray(median_uniform, float), "targeted": np.asarray(median_targeted, float)}
+    for name, values in medians.items():
+        if values.shape != budgets_array.shape or np.any((values <= 0) | (values >= 1)):
+            raise ValueError(f"median_{name} must give one rate strictly inside (0, 1) per budget, got {values.tolist()}")
+    logit = {name: np.log(v / (1.0 - v)) for name, v in medians.items()}
+    model = EFFICIENCY_MODEL.format(
+        n_starts=n_starts, start_sd=start_sd, n_seeds=n_seeds, attempts=attempts,
+        budgets="/".join(f"{b:g}" for b in budgets_array), m_uniform="/".join(f"{v:g}" for v in medians["uniform"]),
+        m_targeted="/".join(f"{v:g}" for v in medians["targeted"]), q=q,
+    )
+    check = f"efficiency_ratio: bootstrap CI of R_q at q = {q:g}"
+    rows = []
+    seed_labels = np.repeat(np.arange(n_seeds), n_starts * attempts)
+    start_labels = np.tile(np.repeat(np.arange(n_starts), attempts), n_seeds)
+    streams = np.random.SeedSequence(seed).spawn(len(np.atleast_1d(sigma_seeds)))
+    for sigma, stream in zip(np.atleast_1d(sigma_seeds).astype(float), streams):
+        rng = np.random.default_rng(stream)
+        total_sd = float(np.hypot(start_sd, sigma))
+        truth_curves = {name: np.array([_population_mean_logit_normal(mu, total_sd) for mu in logit[name]])
+                        for name in logit}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            truth = efficiency_ratio(budgets_array, truth_curves["uniform"], budgets_array, truth_curves["targeted"],
+                                     q).ratio
+        if not np.isfinite(truth):
+            raise ValueError(f"the population-mean curves do not both cross q = {q} inside the budgets")
+        covered, censored = [], []
+        for _ in range(n_replicates):
+            start_effect = rng.normal(0.0, start_sd, n_starts)
+            tables = {}
+            for name in ("uniform", "targeted"):
+                tables[name] = []
+                for mu in logit[name]:
+                    seed_effect = rng.normal(0.0, sigma, n_seeds) if sigma > 0 else np.zeros(n_seeds)
+                    p = 1.0 / (1.0 + np.exp(-(mu + start_effect[None, :] + seed_effect[:, None])))  # (seed, start)
+                    success = rng.random((n_seeds, n_starts, attempts)) < p[..., None]
+                    tables[name].append(pd.DataFrame({
+                        "training_seed": seed_labels, "start_id": start_labels, "success": success.ravel(),
+                    }))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                result = efficiency_ratio(
+                    budgets_array, None, budgets_array, None, q, outcomes_uniform=tables["uniform"],
+                    outcomes_targeted=tables["targeted"], cluster="start_id", n_resamples=n_resamples,
+                    confidence=confidence, rng=int(rng.integers(2**32)),
+                )
+            censored.append(not np.isfinite(result.ratio))
+            covered.append(result.lower <= truth <= result.upper if np.isfinite(result.lower) else np.nan)
+        setting = f"sigma_seed={sigma:g} (logit), seeds/budget={n_seeds}, starts={n_starts}, true R_q={truth:.3f}"
+        rows += [
+            _row(check, "efficiency_ratio", "percentile, starts shared x seeds within budget", "primary", model,
+                 setting, "coverage", confidence, covered, seed),
+            _row(check, "efficiency_ratio", "percentile, starts shared x seeds within budget", "primary", model,
+                 setting, "censored_share", np.nan, censored, seed),
+        ]
+    return pd.DataFrame(rows, columns=list(COVERAGE_COLUMNS))
+
+
 # --------------------------------------------------------------------------- bootstrap estimand and unit
 
 LADDER_MODEL = (
@@ -357,7 +565,8 @@ def ladder_estimand_coverage(
     States near τ stay unresolved and get 15 or 30 trials, so the pooled (attempt-weighted) rate is biased
     towards them; states that look good early stop early with a high p̂, so the equal-weight mean of the
     stopped p̂ is biased upwards; the first-stage state mean (first ``budgets[0]`` trials of every state)
-    is unbiased.
+    is unbiased, which is why it is :func:`state_bootstrap_ci`'s default on such tables (a trial index and
+    unequal trial counts). Each estimand is asked for by name here so all three appear in the table.
 
     Returns
     -------
@@ -534,7 +743,9 @@ def wilson_ladder_coverage(
     return pd.DataFrame(rows, columns=list(COVERAGE_COLUMNS))
 
 
-def coverage_table(scale: float = 1.0, seed: int = 20260110, progress: bool = False) -> pd.DataFrame:
+def coverage_table(
+    scale: float = 1.0, seed: int = 20260110, progress: bool = False, timings: dict | None = None
+) -> pd.DataFrame:
     """Every coverage check the reports rely on, in one tidy frame (``data/coverage.parquet``).
 
     Parameters
@@ -545,6 +756,9 @@ def coverage_table(scale: float = 1.0, seed: int = 20260110, progress: bool = Fa
         Root seed; each check gets its own child seed (recorded in the ``seed`` column).
     progress : bool
         Show a tqdm bar over the checks.
+    timings : dict, optional
+        Filled with ``{check function name: {"cpu_s": ..., "wall_s": ...}}`` (process CPU time and wall
+        time of each check), for the benchmark's record.
 
     Returns
     -------
@@ -556,12 +770,22 @@ def coverage_table(scale: float = 1.0, seed: int = 20260110, progress: bool = Fa
     def count(n: int) -> int:
         return max(2, int(round(n * scale)))
 
-    children = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(4)]
+    # Children 0-3 are those of the first table (SeedSequence children are fixed by their index), so adding
+    # checks at the end leaves the earlier rows unchanged.
+    children = [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(6)]
     checks = [
-        lambda: comparison_error_rates(n_replicates=count(400), n_replicates_secondary=count(200), seed=children[0]),
-        lambda: ladder_estimand_coverage(n_replicates=count(300), seed=children[1]),
-        lambda: resampling_unit_coverage(n_replicates=count(500), seed=children[2]),
-        lambda: wilson_ladder_coverage(n_replicates=count(2_000), seed=children[3]),
+        ("comparison_error_rates",
+         lambda: comparison_error_rates(n_replicates=count(400), n_replicates_secondary=count(200), seed=children[0])),
+        ("ladder_estimand_coverage", lambda: ladder_estimand_coverage(n_replicates=count(300), seed=children[1])),
+        ("resampling_unit_coverage", lambda: resampling_unit_coverage(n_replicates=count(500), seed=children[2])),
+        ("wilson_ladder_coverage", lambda: wilson_ladder_coverage(n_replicates=count(2_000), seed=children[3])),
+        ("paired_label_error_rates", lambda: paired_label_error_rates(n_replicates=count(400), seed=children[4])),
+        ("efficiency_ratio_coverage", lambda: efficiency_ratio_coverage(n_replicates=count(400), seed=children[5])),
     ]
-    frames = [check() for check in tqdm(checks, desc="coverage checks", disable=not progress)]
+    frames = []
+    for name, check in tqdm(checks, desc="coverage checks", disable=not progress):
+        cpu, wall = time.process_time(), time.perf_counter()
+        frames.append(check())
+        if timings is not None:
+            timings[name] = {"cpu_s": time.process_time() - cpu, "wall_s": time.perf_counter() - wall}
     return pd.concat(frames, ignore_index=True)

@@ -16,7 +16,10 @@ are shared by every budget and both curves (one set of start weights per resampl
 and the training seeds, resampled within each (curve, budget) because each budget's policies are trained
 separately. With 2–3 seeds per budget the seed resampling under-states seed variance (see
 :func:`kintsugi_stats.bootstrap.hierarchical_bootstrap`); treat the interval as a lower bound on the
-uncertainty.
+uncertainty. Measured in ``data/coverage.parquet`` (:func:`kintsugi_stats.coverage.efficiency_ratio_coverage`:
+90 shared starts × 5 attempts, 3 seeds per budget, a logit-scale seed effect of SD σ): a 95 % interval
+covers the true R_q in 99.5 % of replications at σ = 0 (conservative), 91 % at σ = 0.25 and 86 % at
+σ = 0.5 (about 0.05 and 0.10 on the rate scale); the point R_q was censored in 0 %, 0.5 % and 7 % of them.
 """
 
 from __future__ import annotations

@@ -256,7 +256,7 @@ SPECS: dict[str, TableSpec] = {
             "check": ID, "function": ID, "method": ID, "role": ColumnSpec("str", isin=("primary", "secondary")),
             "model": ID, "setting": ID,
             "metric": ColumnSpec("str", isin=("false_rejection_rate", "false_claim_rate", "coverage",
-                                              "coverage_at_stop", "power", "mean_estimate")),
+                                              "coverage_at_stop", "power", "mean_estimate", "censored_share")),
             "nominal": ColumnSpec("float", nullable=True, ge=0.0, le=1.0), "rate": PROBABILITY,
             "mc_se": ColumnSpec("float", ge=0.0), "n_replicates": ColumnSpec("int", ge=1),
             "verdict": ColumnSpec("str", isin=("holds", "fails", "")), "seed": COUNT,

@@ -14,8 +14,10 @@ from kintsugi_stats.coverage import (
     COVERAGE_COLUMNS,
     _population_mean_logit_normal,
     _verdict,
+    efficiency_ratio_coverage,
     ladder_estimand_coverage,
     mc_standard_error,
+    paired_label_error_rates,
     resampling_unit_coverage,
     wilson_ladder_coverage,
 )
@@ -83,3 +85,65 @@ def test_bench_script_rejects_a_bad_scale(capsys):
         sys.path.pop(0)
     assert bench_coverage.main(["--scale", "0"]) == 2
     assert "--scale must be > 0" in capsys.readouterr().err
+
+
+def test_paired_by_label_t_holds_its_level_and_has_power():
+    table = paired_label_error_rates(sigma_seeds=(0.05, 0.10), n_replicates=40, seed=7)
+    validate_table(table, "coverage")
+    rows = table.set_index(["method", "setting", "metric"])
+    for sigma in ("0.05", "0.10"):
+        setting = f"sigma_seed={sigma}, rho=0.5, seed pairs=3"
+        null = rows.loc[("paired_t", f"{setting}, difference=0", "false_rejection_rate")]
+        assert null["role"] == "primary" and null["n_replicates"] == 40
+        assert null["rate"] <= 0.05 + 2 * mc_standard_error(0.05, 40)  # level: alpha + 2 MC SE at the nominal rate
+        assert rows.loc[("paired_t", f"{setting}, difference=0", "coverage"), "rate"] == pytest.approx(1 - null["rate"])
+        assert rows.loc[("paired_t", f"{setting}, difference=0.15", "power"), "rate"] > 0.1
+    # sigma_seed 0.05: the differences' SD is ~0.06, so a paired t with 2 df finds 0.15 about half the time
+    assert rows.loc[("paired_t", "sigma_seed=0.05, rho=0.5, seed pairs=3, difference=0.15", "power"), "rate"] > 0.3
+
+
+def test_pair_correlation_zero_draws_the_independent_seed_tables():
+    from kintsugi_stats.coverage import simulate_eval_outcomes
+
+    plain = simulate_eval_outcomes(np.random.default_rng(3), 0.1, 0.05)
+    explicit = simulate_eval_outcomes(np.random.default_rng(3), 0.1, 0.05, pair_correlation=0.0)
+    pd.testing.assert_frame_equal(plain, explicit)
+    with pytest.raises(ValueError, match="pair_correlation must lie in"):
+        simulate_eval_outcomes(np.random.default_rng(3), 0.1, 0.05, pair_correlation=1.0)
+
+
+def _true_rq_by_quadrature(budgets, median_u, median_t, q, total_sd):
+    # Independent truth: scipy quad of E[expit(logit m + total_sd Z)] per budget, then the first crossing
+    # of q on the straight lines between budgets (paper Eq. 4), written out here.
+    from scipy import integrate
+    from scipy.special import expit, logit
+
+    def curve(medians):
+        return [integrate.quad(lambda z: expit(logit(m) + total_sd * z) * stats.norm.pdf(z), -12, 12)[0]
+                for m in medians]
+
+    def reach(values):
+        for i in range(1, len(budgets)):
+            if values[i - 1] < q <= values[i]:
+                return budgets[i - 1] + (q - values[i - 1]) * (budgets[i] - budgets[i - 1]) / (values[i] - values[i - 1])
+        raise AssertionError("no crossing")
+
+    return reach(curve(median_u)) / reach(curve(median_t))
+
+
+def test_rq_bootstrap_coverage_rows_truth_and_censoring():
+    budgets, median_u, median_t = (0.25, 0.5, 1.0, 1.5), (0.12, 0.22, 0.31, 0.42), (0.18, 0.32, 0.40, 0.46)
+    table = efficiency_ratio_coverage(sigma_seeds=(0.0,), n_replicates=40, n_resamples=300, seed=8)
+    validate_table(table, "coverage")
+    rows = table.set_index("metric")
+    truth = _true_rq_by_quadrature(budgets, median_u, median_t, 0.34, 0.5)
+    assert f"true R_q={truth:.3f}" in rows.loc["coverage", "setting"]
+    # Without seed variation the interval (starts shared, seeds within budget) covers at least its level.
+    assert rows.loc["coverage", "rate"] >= 0.95 - 2 * mc_standard_error(0.95, 40)
+    assert rows.loc["censored_share", "rate"] <= 0.1 and rows.loc["censored_share", "verdict"] == ""
+    assert np.isnan(rows.loc["censored_share", "nominal"]) and rows.loc["coverage", "n_replicates"] == 40
+    # q just above the targeted curve's first point (0.18 median, 0.19 in the population mean): the
+    # targeted B(q) is left-censored in a large share of replications, and the table says so.
+    near = efficiency_ratio_coverage(sigma_seeds=(0.25,), q=0.2, n_replicates=30, n_resamples=200, seed=9)
+    share = near.set_index("metric").loc["censored_share", "rate"]
+    assert 0.1 < share < 0.95, share
