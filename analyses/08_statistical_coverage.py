@@ -10,6 +10,13 @@
 #
 # *Primary* rows are what the package reports by default; *secondary* rows are alternatives kept for
 # comparison (e.g. the hierarchical bootstrap and the GEE for policy comparisons with 3 training seeds).
+#
+# The checks: policy comparisons with 3 training seeds per arm (Welch t for independently trained arms,
+# paired t when seeds are paired by label) and non-inferiority; the state bootstrap under the adaptive
+# ladder for each estimand (first stage — the default when states got different numbers of trials —,
+# state mean, pooled); the unit of resampling on clustered data; the checkpoint interval under the 5/15/30
+# ladder; and the R_q bootstrap interval of page 06, whose `censored_share` row is the share of
+# replications in which the point R_q was censored (a curve crossing q before its first budget or never).
 
 # %%
 REQUIRES = ["coverage.parquet"]
@@ -40,9 +47,9 @@ with pd.option_context("display.max_colwidth", None):
 # %% [markdown]
 # ## Measured rates
 #
-# Rates in percent; `± 2 MC SE` is twice the Monte-Carlo standard error. Power has no nominal level; a
-# `mean_estimate` row gives the average estimate against the true value (in percent), i.e. the bias of
-# that estimand.
+# Rates in percent; `± 2 MC SE` is twice the Monte-Carlo standard error. Power and `censored_share` have
+# no nominal level; a `mean_estimate` row gives the average estimate against the true value (in percent),
+# i.e. the bias of that estimand.
 
 # %%
 shown = coverage.assign(
@@ -84,6 +91,8 @@ plt.show()
 
 # %% [markdown]
 # ## Power of the comparisons at a true difference of 0.15
+#
+# Same tables as the false-rejection rows above, with arm b 0.15 above arm a.
 
 # %%
 power = coverage[coverage["metric"] == "power"]

@@ -223,6 +223,62 @@ def budget_curves_frame(rng: np.random.Generator) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+# (check, function, method, role, setting, metric, nominal, rate, n_replicates): a hand-made stand-in for
+# data/coverage.parquet with every metric and both roles, so page 08 meets each of its branches.
+_COVERAGE_ROWS = (
+    ("paired_difference: two-sided test of no difference", "paired_difference", "welch_t", "primary",
+     "sigma_seed=0.05, seeds/arm=3, difference=0", "false_rejection_rate", 0.05, 0.045, 200),
+    ("paired_difference: two-sided test of no difference", "paired_difference", "welch_t", "primary",
+     "sigma_seed=0.05, seeds/arm=3, difference=0", "coverage", 0.95, 0.955, 200),
+    ("paired_difference: two-sided test of no difference", "paired_difference", "welch_t", "primary",
+     "sigma_seed=0.05, seeds/arm=3, difference=0.15", "power", np.nan, 0.62, 200),
+    ("paired_difference: two-sided test of no difference", "paired_difference", "gee", "secondary",
+     "sigma_seed=0.05, seeds/arm=3, difference=0", "false_rejection_rate", 0.05, 0.41, 100),
+    ("paired_difference (seeds paired by label): two-sided test of no difference", "paired_difference",
+     "paired_t", "primary", "sigma_seed=0.10, rho=0.5, seed pairs=3, difference=0", "false_rejection_rate",
+     0.05, 0.055, 200),
+    ("paired_difference (seeds paired by label): two-sided test of no difference", "paired_difference",
+     "paired_t", "primary", "sigma_seed=0.10, rho=0.5, seed pairs=3, difference=0.15", "power", np.nan, 0.27, 200),
+    ("non_inferiority: one-sided test at margin 0.05", "non_inferiority", "welch_t", "primary",
+     "sigma_seed=0.05, seeds/arm=3, difference=-0.05 (null boundary)", "false_claim_rate", 0.05, 0.03, 200),
+    ("state_bootstrap_ci under the adaptive ladder", "state_bootstrap_ci", "percentile, estimand=first_stage",
+     "primary", "unit=state_id", "coverage", 0.95, 0.94, 150),
+    ("state_bootstrap_ci under the adaptive ladder", "state_bootstrap_ci", "percentile, estimand=first_stage",
+     "primary", "unit=state_id", "mean_estimate", 0.25, 0.249, 150),
+    ("state_bootstrap_ci under the adaptive ladder", "state_bootstrap_ci", "percentile, estimand=pooled",
+     "secondary", "unit=state_id", "coverage", 0.95, 0.13, 150),
+    ("checkpoint interval under the 5/15/30 ladder", "wilson_interval", "wilson_ladder", "secondary", "p=0.2",
+     "coverage_at_stop", 0.95, 0.905, 1000),
+    ("efficiency_ratio: bootstrap CI of R_q at q = 0.34", "efficiency_ratio",
+     "percentile, starts shared x seeds within budget", "primary", "sigma_seed=0.25 (logit)", "coverage", 0.95,
+     0.9, 200),
+    ("efficiency_ratio: bootstrap CI of R_q at q = 0.34", "efficiency_ratio",
+     "percentile, starts shared x seeds within budget", "primary", "sigma_seed=0.25 (logit)", "censored_share",
+     np.nan, 0.02, 200),
+)
+
+
+def coverage_frame() -> pd.DataFrame:
+    """The coverage table's columns (docs/method.md §3) from :data:`_COVERAGE_ROWS`.
+
+    ``mc_se = sqrt(r (1 − r) / n)``; the verdict rule (within 2 MC SE of nominal) is restated here.
+    """
+    rows = []
+    for check, function, method, role, setting, metric, nominal, rate, n in _COVERAGE_ROWS:
+        mc_se = float(np.sqrt(rate * (1 - rate) / n))
+        if metric in ("false_rejection_rate", "false_claim_rate"):
+            verdict = "holds" if rate <= nominal + 2 * mc_se else "fails"
+        elif metric.startswith("coverage"):
+            verdict = "holds" if rate >= nominal - 2 * mc_se else "fails"
+        else:
+            verdict = ""
+        rows.append({"check": check, "function": function, "method": method, "role": role,
+                     "model": f"fixture model for {check.split(':')[0]}", "setting": setting, "metric": metric,
+                     "nominal": float(nominal), "rate": float(rate), "mc_se": mc_se, "n_replicates": int(n),
+                     "verdict": verdict, "seed": 20260612})
+    return pd.DataFrame(rows)
+
+
 def write_fixture_data(folder: str | Path, *, with_teacher_audit: bool = True,
                        with_budget_curves: bool = True, with_campaign_record: bool = True,
                        with_teacher_nominal: bool = True, seed: int = FIXTURE_SEED) -> dict[str, Path]:
@@ -249,6 +305,7 @@ def write_fixture_data(folder: str | Path, *, with_teacher_audit: bool = True,
         "source_episodes.parquet": source,
         "source_traces.parquet": traces_frame(rngs[2], source),
         "nominal_episodes.parquet": episodes_frame(rngs[3], 224, 0.985, "nominal"),
+        "coverage.parquet": coverage_frame(),
     }
     if with_campaign_record:
         tables["branch_campaigns.parquet"] = branch_campaigns_frame(tables["branch_outcomes.parquet"])

@@ -309,6 +309,8 @@ EXPECTED_HEADINGS = {
     "05": ["Teacher agreement", "paper (Isaac Lab)"],
     "06": ["R_q", "paper (Isaac Lab)"],
     "07": ["Nominal evaluation", "paper (Isaac Lab)"],
+    "08": ["Do the intervals and tests hold their level", "The generative models", "Measured rates",
+           "Power of the comparisons"],
 }
 
 
@@ -364,6 +366,19 @@ def test_pages_show_numbers_that_match_independent_counts(built):
     page = (reports / "04_state_bootstrap.html").read_text()
     assert f"{100 * branch['success'].mean():.2f}" in page  # pooled rate of all continuations
     assert "62.22–75.33" in page
+
+
+def test_page_08_shows_every_measured_rate_with_its_monte_carlo_error(built):
+    root, _ = built
+    coverage = pd.read_parquet(root / "data" / "coverage.parquet")
+    text = _text((root / "reports" / "08_statistical_coverage.html").read_text())
+    assert f"{len(coverage)} measured rates from {coverage['check'].nunique()} checks" in text
+    for row in coverage.itertuples(index=False):
+        # the page shows rate and 2 MC SE in percent; recomputed here from the binomial SD of a proportion
+        two_se = 200 * np.sqrt(row.rate * (1 - row.rate) / row.n_replicates)
+        assert f"{100 * row.rate:.1f}" in text and f"{two_se:.1f}" in text, row.setting
+        assert row.model in text
+    assert "censored_share" in text and "mean_estimate" in text
 
 
 def _text(page: str) -> str:
