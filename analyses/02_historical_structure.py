@@ -149,3 +149,95 @@ ax_pos.set_title("Frontier position at τ = 0.2", fontsize=10)
 ax_pos.legend(fontsize=7, loc="upper left")
 fig.tight_layout()
 plt.show()
+
+# %% [markdown]
+# ## Clock sensitivity: remaining budget vs a fixed 240-step horizon
+#
+# The paper's accounting gives a continuation at most 240 policy steps *within the snapshot's remaining
+# native budget of 250*, so late checkpoints get little time whatever the physical state. The labelled
+# variant (`branch_outcomes_clock_fixed.parquet`, `--clock fixed`) branches the same snapshots with the
+# same expert, seeds and ladder but gives every continuation 240 steps. Both columns below are the same
+# failed episodes (the variant's subset); percentages are of those episodes with a Wilson 95 % interval on
+# the episode count; the p̂ rows weight checkpoints equally and the success row pools trials (no interval:
+# trials of one state are not independent).
+
+# %%
+CLOCK_TABLE = DATA_DIR / "branch_outcomes_clock_fixed.parquet"
+clock_fixed = read_table(CLOCK_TABLE, "branch_outcomes") if CLOCK_TABLE.exists() else None
+if clock_fixed is None:
+    print(f"{CLOCK_TABLE.name} is absent: the clock-sensitivity section is skipped "
+          "(data/README.md, 'Clock sensitivity', has the command that makes it).")
+else:
+    from kintsugi_stats.curves import paired_threshold_shift
+
+    clock_ids = sorted(set(clock_fixed["source_episode_id"]) & failed_ids)
+    clock_tables = {"remaining budget (paper)": branch[branch["source_episode_id"].isin(clock_ids)],
+                    "fixed 240 steps": clock_fixed[clock_fixed["source_episode_id"].isin(clock_ids)]}
+    clock_curves = {name: curve_table(table) for name, table in clock_tables.items()}
+    clock_summary = {name: structure_summary(c, taus=(0.2,), episode_lengths=episodes).iloc[0]
+                     for name, c in clock_curves.items()}
+    clock_rows = {}
+    for name, s in clock_summary.items():
+        c, table = clock_curves[name], clock_tables[name]
+        n = int(s["n_episodes"])
+        clock_rows[name] = {
+            "failed episodes": str(n),
+            "stable frontier (%) [Wilson 95 %]": share_cell(s["frontier_count"], n),
+            "no stable frontier (count)": str(int(s["none_count"])),
+            "non-monotone: separated rise (%) [Wilson 95 %]": share_cell(s["non_monotone_count"], n),
+            "with recovery islands (%) [Wilson 95 %]": share_cell(s["island_count"], n),
+            "threshold crossings per curve (mean)": cell(s["mean_crossings"]),
+            "frontier position, median (p5, p95)": (
+                f"{s['frontier_position_median']:.2f} ({s['frontier_position_p5']:.2f}, "
+                f"{s['frontier_position_p95']:.2f}) over {int(s['frontier_count'])} frontiers"
+                if np.isfinite(s["frontier_position_median"]) else "—"),
+            "checkpoints": str(len(c)),
+            "checkpoint p̂, mean": f"{c['p_hat'].mean():.3f}",
+            "checkpoints with p̂ ≥ τ (%)": f"{100 * (c['p_hat'] >= 0.2).mean():.1f}",
+            "checkpoints with 0 < p̂ < 1 (%)": f"{100 * ((c['p_hat'] > 0) & (c['p_hat'] < 1)).mean():.1f}",
+            "continuation success, trials pooled (%)": f"{100 * table['success'].mean():.1f} of {len(table)}",
+        }
+    print(f"{len(clock_ids)} failed episodes branched under both clocks, τ = 0.2")
+    display(pd.DataFrame(clock_rows))
+
+# %% [markdown]
+# What share of a curve is the clock: of the checkpoints whose p̂ is below τ = 0.2 under the paper's
+# remaining-budget clock, the share that reaches τ when the same snapshot gets a fixed 240 steps
+# (`kintsugi_stats.curves.paired_threshold_shift`, checkpoints paired by state). Episodes whose whole
+# below-τ stretch is lifted carry a Wilson 95 % interval on their count.
+
+# %%
+if clock_fixed is not None:
+    shift = paired_threshold_shift(*clock_curves.values(), tau=0.2)
+    lifted, below = int(shift["lifted"].sum()), int(shift["below_reference"].sum())
+    with_below = shift["below_reference"] > 0
+    all_clock = int((with_below & (shift["lifted"] == shift["below_reference"])).sum())
+    kept = shift.loc[with_below & (shift["lifted"] < shift["below_reference"]), "source_episode_id"].tolist()
+    if "failure_mode" in episodes.columns:  # the degraded source expert's drawn perturbation, when recorded
+        modes = episodes.set_index("episode_id")["failure_mode"]
+        kept = [f"{episode_id} ({modes[episode_id]})" for episode_id in kept]
+    print(f"Of the {below} checkpoints below τ = 0.2 under the remaining-budget clock, {lifted} "
+          f"({100 * lifted / below:.0f} %) reach τ with a fixed 240-step horizon; the reverse happens at "
+          f"{int(shift['lowered'].sum())} checkpoints. In {all_clock} of {int(with_below.sum())} episodes "
+          f"({share_cell(all_clock, int(with_below.sum()))} %, Wilson 95 %) every below-τ checkpoint is lifted: there the "
+          f"unrecoverable stretch of the curve is the clock alone. Curves whose below-τ stretch survives the "
+          f"fixed clock: {', '.join(kept) or 'none'}.")
+    display(shift.set_index("source_episode_id").round(3))
+
+    fig, (ax_curve, ax_hist) = plt.subplots(1, 2, figsize=(12, 4), gridspec_kw={"width_ratios": [3, 2]})
+    for (name, c), color in zip(clock_curves.items(), ("tab:blue", "tab:orange")):
+        for k, (_, curve) in enumerate(c.groupby("source_episode_id")):
+            ax_curve.plot(curve["checkpoint_step"], curve["p_hat"], color=color, lw=0.8, alpha=0.6,
+                          label=name if k == 0 else None)
+        ax_hist.hist(c["p_hat"], bins=np.linspace(0, 1, 11), color=color, alpha=0.5, label=name)
+    ax_curve.axhline(0.2, color="black", ls=":", lw=1, label="τ = 0.2")
+    ax_curve.set_xlabel("checkpoint step t_i (control steps)")
+    ax_curve.set_ylabel("p̂")
+    ax_curve.set_title("Per-episode curves under both clocks", fontsize=10)
+    ax_curve.legend(fontsize=8)
+    ax_hist.set_xlabel("checkpoint p̂")
+    ax_hist.set_ylabel("checkpoints")
+    ax_hist.set_title("p̂ distribution", fontsize=10)
+    ax_hist.legend(fontsize=8)
+    fig.tight_layout()
+    plt.show()

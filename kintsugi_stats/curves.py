@@ -386,3 +386,80 @@ def structure_summary(
             "mean_crossings": float(per_curve["crossings"].mean()),
         })
     return pd.DataFrame(rows)
+
+
+PAIRED_INPUT_COLUMNS = ("source_episode_id", "checkpoint_index", "state_id", "successes", "trials")
+
+
+def paired_threshold_shift(reference: pd.DataFrame, variant: pd.DataFrame, tau: float = 0.2) -> pd.DataFrame:
+    """Per source episode, how the threshold indicator 1[p̂ ≥ τ] of each checkpoint moves between two campaigns.
+
+    Both campaigns branch from the same snapshots (e.g. the paper's remaining-budget clock and a fixed
+    240-step horizon); checkpoints are paired on ``(source_episode_id, checkpoint_index)`` and must be the
+    same state.  The share ``lifted / below_reference`` summed over episodes is the part of the reference
+    curves' below-τ stretch that the variant's change (the clock) accounts for.
+
+    Parameters
+    ----------
+    reference, variant : DataFrame
+        Curves tables (:func:`curve_table`) with ``source_episode_id, checkpoint_index, state_id,
+        successes, trials`` (trials ≥ 1), one campaign each (one row per episode and checkpoint).
+    tau : float
+        Threshold in (0, 1), on p̂ as for crossings and islands.
+
+    Returns
+    -------
+    DataFrame
+        One row per source episode present in both, sorted by id: ``source_episode_id``, ``checkpoints``
+        (paired), ``below_reference`` and ``below_variant`` (checkpoints with p̂ < τ), ``lifted`` (p̂ < τ in
+        the reference, ≥ τ in the variant), ``lowered`` (the reverse), ``mean_p_hat_reference`` and
+        ``mean_p_hat_variant`` (checkpoints weighted equally).  Checkpoints of only one table are left out.
+
+    Raises
+    ------
+    ValueError
+        A missing column, τ outside (0, 1), trials < 1, an (episode, checkpoint) repeated within a table,
+        a paired checkpoint whose ``state_id`` differs between the tables (names it), or no checkpoint in
+        common.
+    """
+    if not 0.0 < float(tau) < 1.0:
+        raise ValueError(f"tau must be in (0, 1), got {tau!r}")
+    key = ["source_episode_id", "checkpoint_index"]
+    for name, table in (("reference", reference), ("variant", variant)):
+        missing = [c for c in PAIRED_INPUT_COLUMNS if c not in table.columns]
+        if missing:
+            raise ValueError(f"{name} curves table is missing column(s) {missing}")
+        repeated = table.duplicated(key)
+        if repeated.any():
+            first = table.loc[repeated].iloc[0]
+            raise ValueError(f"{name} curves table has source_episode_id {first['source_episode_id']!r} "
+                             f"checkpoint_index {int(first['checkpoint_index'])} more than once (one campaign each)")
+        empty = table["trials"] < 1
+        if empty.any():
+            raise ValueError(f"{name} curves table has trials < 1 at source_episode_id "
+                             f"{table.loc[empty, 'source_episode_id'].iloc[0]!r}")
+    pairs = reference[list(PAIRED_INPUT_COLUMNS)].merge(variant[list(PAIRED_INPUT_COLUMNS)], on=key,
+                                                         suffixes=("_reference", "_variant"))
+    if pairs.empty:
+        raise ValueError("reference and variant curves have no (source_episode_id, checkpoint_index) in common")
+    other_state = pairs["state_id_reference"] != pairs["state_id_variant"]
+    if other_state.any():
+        first = pairs.loc[other_state].iloc[0]
+        raise ValueError(f"source_episode_id {first['source_episode_id']!r} checkpoint_index "
+                         f"{int(first['checkpoint_index'])}: state_id {first['state_id_reference']!r} in reference, "
+                         f"{first['state_id_variant']!r} in variant — not the same snapshot")
+    p_reference = pairs["successes_reference"] / pairs["trials_reference"]
+    p_variant = pairs["successes_variant"] / pairs["trials_variant"]
+    below_reference, below_variant = p_reference < tau, p_variant < tau
+    flags = pd.DataFrame({
+        "source_episode_id": pairs["source_episode_id"], "checkpoints": 1,
+        "below_reference": below_reference, "below_variant": below_variant,
+        "lifted": below_reference & ~below_variant, "lowered": ~below_reference & below_variant,
+        "mean_p_hat_reference": p_reference, "mean_p_hat_variant": p_variant,
+    })
+    counts = ["checkpoints", "below_reference", "below_variant", "lifted", "lowered"]
+    out = flags.groupby("source_episode_id", sort=True).agg(
+        **{c: (c, "sum") for c in counts}, mean_p_hat_reference=("mean_p_hat_reference", "mean"),
+        mean_p_hat_variant=("mean_p_hat_variant", "mean")).reset_index()
+    out[counts] = out[counts].astype(np.int64)
+    return out

@@ -227,3 +227,34 @@ def test_cli_structure_prints_summary(tmp_path):
     _history().drop(columns="success").to_parquet(broken)
     result = CliRunner().invoke(app, ["stats", "structure", str(broken)])
     assert result.exit_code == 2 and "missing required column(s) ['success']" in result.output
+
+
+def test_paired_threshold_shift_counts_checkpoints_that_cross_tau():
+    from kintsugi_stats.curves import paired_threshold_shift
+
+    # episode ep0 (30 trials each): reference 30, 3, 0 → variant 30, 15, 6 (6/30 = τ exactly: not below);
+    # episode ep1: reference 15, 9 → variant 3, 9; the variant's extra checkpoint 2 of ep1 has no pair.
+    reference = curve_table(branch_outcomes([[30, 3, 0], [15, 9]]))
+    variant = curve_table(branch_outcomes([[30, 15, 6], [3, 9, 0]]).assign(campaign_id="c2"))
+    shift = paired_threshold_shift(reference, variant, tau=0.2)
+    assert shift["source_episode_id"].tolist() == ["ep0", "ep1"]
+    assert shift[["checkpoints", "below_reference", "below_variant", "lifted", "lowered"]].values.tolist() == [
+        [3, 2, 0, 2, 0], [2, 0, 1, 0, 1]]
+    np.testing.assert_allclose(shift["mean_p_hat_reference"], [(1 + 0.1 + 0) / 3, (0.5 + 0.3) / 2])
+    np.testing.assert_allclose(shift["mean_p_hat_variant"], [(1 + 0.5 + 0.2) / 3, (0.1 + 0.3) / 2])
+
+
+def test_paired_threshold_shift_refuses_unpaired_or_ambiguous_curves():
+    from kintsugi_stats.curves import paired_threshold_shift
+
+    reference = curve_table(branch_outcomes([[30, 3]]))
+    with pytest.raises(ValueError, match="checkpoint_index 1: state_id 'ep0-1' in reference, 'other' in variant"):
+        paired_threshold_shift(reference, reference.assign(state_id=["ep0-0", "other"]))
+    with pytest.raises(ValueError, match="variant curves table has source_episode_id 'ep0' checkpoint_index 0 more"):
+        paired_threshold_shift(reference, pd.concat([reference, reference.assign(campaign_id="c2")]))
+    with pytest.raises(ValueError, match="no .* in common"):
+        paired_threshold_shift(reference, reference.assign(source_episode_id="elsewhere"))
+    with pytest.raises(ValueError, match=r"reference curves table is missing column\(s\) \['state_id'\]"):
+        paired_threshold_shift(reference.drop(columns="state_id"), reference)
+    with pytest.raises(ValueError, match="tau must be in"):
+        paired_threshold_shift(reference, reference, tau=1.0)
