@@ -174,6 +174,37 @@ def test_planted_episode_not_ending_at_success(tmp_path, clean_episodes):
     assert (failure.check, failure.episode, failure.frame) == ("ends_at_success", 0, len(bad) - 1)
 
 
+def test_hold_frames_record_the_expert_settling_and_end_at_success(tmp_path):
+    """hold_steps > 0: frames continue after the first success and are cut at the last success."""
+    hold = 4
+    result = record_demos(functools.partial(ScriptedExpert, noise_std=0.2),
+                          functools.partial(ScriptedExpert, noise_std=0.0), 2, tmp_path / "ds", num_envs=2, seed=5,
+                          image_size=SIZE, hold_steps=hold)
+    write_table(result.manifest, result.dataset_root / "demo_manifest.parquet", "demo_manifest")
+    kept = result.episodes[result.episodes["dataset_episode_index"] >= 0].drop(columns="dataset_episode_index")
+    merged = result.manifest.merge(kept, left_on="source_episode_id", right_on="episode_id")
+    # The task (and its episodes-table row) still ends at the first success; the demo runs past it.
+    assert (merged["termination"] == "success").all()
+    assert merged["hold_frames"].between(0, hold).all() and merged["hold_frames"].sum() > 0
+    assert (merged["n_frames"] == merged["length_steps"] + merged["hold_frames"]).all()
+    ds = load_dataset(result.dataset_root)
+    for _, row in merged.iterrows():
+        success = _episode_from(ds, int(row["dataset_episode_index"])).success
+        assert success[-1] and np.argmax(success) == len(success) - 1 - row["hold_frames"]
+    assert run_qa(result.dataset_root).passed
+
+
+def test_planted_hold_frames_mismatch(tmp_path, clean_episodes):
+    bad = _copy(clean_episodes[1])
+    bad.success[-3:] = True  # success two frames before the end ...
+    manifest = _manifest_for([clean_episodes[0], bad, clean_episodes[2]])
+    manifest["hold_frames"] = [0, 1, 0]  # ... but the manifest says one hold frame
+    failure = _only_failure(_qa(tmp_path, [clean_episodes[0], bad, clean_episodes[2]], manifest=manifest))
+    assert (failure.check, failure.episode, failure.frame) == ("ends_at_success", 1, len(bad) - 3)
+    manifest["hold_frames"] = [0, 2, 0]
+    assert _qa(tmp_path / "ok", [clean_episodes[0], bad, clean_episodes[2]], manifest=manifest).passed
+
+
 def test_planted_privileged_key(tmp_path, clean_episodes):
     features = dict(dataset_features(SIZE))
     features["observation.environment_state"] = {"dtype": "float32", "shape": (45,), "names": None}

@@ -67,6 +67,25 @@ def test_success_is_detected_by_step_when_cube_is_placed_at_goal():
     env.step(hold, slots=[1])  # the running slot can still be stepped alone
 
 
+def test_continue_after_success_only_for_successful_slots():
+    env = make_env(2, seed=1)
+    env.reset(seeds=[3, 4])
+    data, idx = env.datas[0], env.index
+    data.qpos[idx.cube_qpos:idx.cube_qpos + 3] = data.mocap_pos[idx.goal_mocap]
+    data.qvel[:] = 0
+    env._refresh(0)
+    hold = np.zeros((2, 7)); hold[:, 6] = 1
+    env.step(hold)
+    with pytest.raises(RuntimeError, match=r"slots \[1\] did not end in success"):
+        env.continue_after_success([1])
+    step_before = int(env.episode_step[0])
+    env.continue_after_success([0])
+    assert not env.done[0] and env.termination[0] == "none"
+    result = env.step(hold)  # both slots step again; the clock of slot 0 keeps running
+    assert result.info["stepped"].tolist() == [True, True]
+    assert env.episode_step[0] == step_before + 1
+
+
 def test_timeout_after_250_steps():
     env = make_env(1, seed=2)
     hold = np.zeros((1, 7)); hold[:, 6] = 1

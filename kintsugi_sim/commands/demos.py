@@ -22,6 +22,8 @@ def record(
     seed: int = typer.Option(0, help="Recording seed (reset and noise seeds derive from it)."),
     image_size: int = typer.Option(128, help="Height = width of both views (pixels)."),
     variant: str = typer.Option("V0", help="variant column of the demo manifest."),
+    hold_steps: int = typer.Option(20, help="Steps recorded after the first success (the expert settling at "
+                                            "the goal); cut at the last success."),
     overwrite: bool = typer.Option(False, help="Replace an existing dataset folder."),
 ) -> None:
     """Run the expert from nominal resets; keep successes as demos; write dataset + episodes + manifest."""
@@ -31,6 +33,8 @@ def record(
     require_extra("vla", "lerobot", "torch", command="kintsugi demos record")
     if expert not in ("ppo", "scripted"):
         fail(f"--expert must be 'ppo' or 'scripted', got {expert!r}")
+    if hold_steps < 0:
+        fail(f"--hold-steps must be >= 0, got {hold_steps}")
     if expert == "ppo":
         require_file(teacher, "--teacher")
     if out.exists() and not overwrite:
@@ -52,7 +56,7 @@ def record(
         labels = functools.partial(ScriptedExpert, noise_std=0.0)
     with one_line_errors("kintsugi demos record"):
         result = record_demos(executed, labels, demos, out, num_envs=envs, seed=seed, image_size=image_size,
-                              variant=variant, overwrite=overwrite, progress=True)
+                              variant=variant, hold_steps=hold_steps, overwrite=overwrite, progress=True)
         write_table(result.episodes, out / "episodes.parquet", "episodes")
         write_table(result.manifest, out / "demo_manifest.parquet", "demo_manifest")
     ep = result.episodes

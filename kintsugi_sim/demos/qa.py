@@ -7,8 +7,9 @@ Each check returns one :class:`CheckResult`; a failure names the first offending
 * ``views_synchronized`` — per episode both views are present at every frame, frame indices run 0..T−1
   and timestamps are ``frame_index / fps``; no view is frozen (a view identical to its previous frame while
   the other view changed means a dropped or stale camera frame);
-* ``ends_at_success`` — ``next.success`` and ``next.done`` are true on the last frame of each episode and
-  ``next.done`` nowhere else;
+* ``ends_at_success`` — ``next.success`` and ``next.done`` are true on the last frame of each episode,
+  ``next.done`` nowhere else, and the first success comes exactly ``hold_frames`` frames before the end
+  (the manifest's count of hold frames recorded after the first success; 0 when the column is absent);
 * ``actions_valid`` — actions and states are finite, actions in [−1, 1];
 * ``manifest_consistent`` — the demo manifest lists exactly the dataset's episodes, with matching frame counts.
 """
@@ -91,7 +92,7 @@ def run_qa(dataset_root: str | Path, manifest_path: str | Path | None = None) ->
     table = dataset.hf_dataset.with_format("numpy", columns=columns)[:]
     distinct, frozen = _check_images(dataset)
     columns_sync = _check_sync_columns(table, float(dataset.fps))
-    results += [distinct, columns_sync if not columns_sync.passed else frozen, _check_success(table),
+    results += [distinct, columns_sync if not columns_sync.passed else frozen, _check_success(table, _hold_frames(manifest)),
                 _check_actions(table), _check_manifest(table, manifest)]
     return QAReport(results)
 
@@ -164,7 +165,14 @@ def _check_sync_columns(table: dict, fps: float) -> CheckResult:
     return CheckResult("views_synchronized", True, n)
 
 
-def _check_success(table: dict) -> CheckResult:
+def _hold_frames(manifest: pd.DataFrame) -> dict[int, int]:
+    """Hold frames per dataset episode index (empty when the manifest predates hold frames)."""
+    if "hold_frames" not in manifest.columns or "dataset_episode_index" not in manifest.columns:
+        return {}
+    return {int(k): int(v) for k, v in zip(manifest["dataset_episode_index"], manifest["hold_frames"])}
+
+
+def _check_success(table: dict, hold_frames: dict[int, int]) -> CheckResult:
     episode, frame = table["episode_index"], table["frame_index"]
     success = np.asarray(table[SUCCESS_KEY]).reshape(-1).astype(bool)
     done = np.asarray(table[DONE_KEY]).reshape(-1).astype(bool)
@@ -173,10 +181,16 @@ def _check_success(table: dict) -> CheckResult:
         last = rows[-1]
         if not success[last]:
             return _fail("ends_at_success", len(episode), ep, frame[last], "last frame is not a success")
-        early = rows[:-1][done[rows[:-1]] | success[rows[:-1]]]
-        if early.size:
-            return _fail("ends_at_success", len(episode), ep, frame[early[0]],
-                         "episode is done or successful before its last frame")
+        early_done = rows[:-1][done[rows[:-1]]]
+        if early_done.size:
+            return _fail("ends_at_success", len(episode), ep, frame[early_done[0]],
+                         "episode is done before its last frame")
+        hold = hold_frames.get(int(ep), 0)
+        first_success = rows[np.argmax(success[rows])]
+        if first_success != last - hold:
+            return _fail("ends_at_success", len(episode), ep, frame[first_success],
+                         f"first success {int(last - first_success)} frames before the end, but the manifest "
+                         f"lists hold_frames={hold}")
         if not done[last]:
             return _fail("ends_at_success", len(episode), ep, frame[last], "last frame is not marked done")
     return CheckResult("ends_at_success", True, len(episode))

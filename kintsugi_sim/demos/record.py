@@ -39,7 +39,8 @@ class DemoRecording:
         Episodes table (docs/method.md §3) of every attempted episode, plus ``policy_seed`` and
         ``dataset_episode_index`` (−1 when not kept).
     manifest : pandas.DataFrame
-        ``demo_manifest`` table, one row per kept demonstration, plus ``dataset_episode_index``.
+        ``demo_manifest`` table, one row per kept demonstration, plus ``dataset_episode_index`` and
+        ``hold_frames`` (frames after the first success).
     dataset_root : pathlib.Path
         The finished LeRobot dataset folder.
     """
@@ -66,6 +67,7 @@ def record_demos(
     image_size: int = 128,
     variant: str = "V0",
     max_batches: int | None = None,
+    hold_steps: int = 0,
     overwrite: bool = False,
     progress: bool = False,
 ) -> DemoRecording:
@@ -90,11 +92,18 @@ def record_demos(
         ``variant`` column of the manifest.
     max_batches : int, optional
         Give up after this many batches (default: enough for a 50 % success rate, + 2).
+    hold_steps : int
+        Control steps the expert keeps acting after its first success (how it settles at the goal); the
+        demonstration is cut at the last success among them, so it still ends in a success state.  The
+        task itself ends at the first success; these frames only show the policy where to stop.  The
+        manifest's ``hold_frames`` column counts them per demonstration.
     """
     from kintsugi_sim.task.env import make_env
 
     if num_demos < 1 or num_envs < 1:
         raise ValueError(f"need num_demos >= 1 and num_envs >= 1, got {num_demos}, {num_envs}")
+    if hold_steps < 0:
+        raise ValueError(f"hold_steps must be >= 0, got {hold_steps}")
     max_batches = max_batches or (2 * num_demos // num_envs + 2)
     env = make_env(num_envs, seed=seed, render_size=int(image_size))
     expert, labeller = expert_factory(num_envs), label_factory(num_envs)
@@ -110,7 +119,7 @@ def record_demos(
         for reset_id in range(max_batches):
             if len(manifest) >= num_demos:
                 break
-            batch = _record_batch(env, expert, labeller, seed, reset_id)
+            batch = _record_batch(env, expert, labeller, seed, reset_id, hold_steps)
             for slot, (ep, row) in enumerate(batch):
                 row.update(policy_id=policy_id, dataset_episode_index=-1)
                 if row["success"] and len(manifest) < num_demos:
@@ -120,7 +129,8 @@ def record_demos(
                         demo_id=f"{variant}-{index:04d}", variant=variant, source_episode_id=row["episode_id"],
                         start_state_id=f"nominal-reset-{row['seed']}", start_step=0, depth=None,
                         source_tag="nominal", difficulty_bin=None, n_frames=len(ep), sim_steps=len(ep),
-                        seed=int(row["seed"]), split="train", dataset_episode_index=index))
+                        seed=int(row["seed"]), split="train", dataset_episode_index=index,
+                        hold_frames=int(row["hold_frames"])))
                     if bar is not None:
                         bar.update(1)
                 episodes.append(row)
@@ -143,7 +153,8 @@ def record_demos(
                          stats={"attempted": len(episodes), "kept": len(manifest)})
 
 
-def _record_batch(env, expert, labeller, seed: int, reset_id: int) -> list[tuple[DemoEpisode, dict]]:
+def _record_batch(env, expert, labeller, seed: int, reset_id: int,
+                  hold_steps: int = 0) -> list[tuple[DemoEpisode, dict]]:
     n = env.num_envs
     seeds = reset_seeds(seed, reset_id, n)
     policy_seeds = np.array([perturbation_seed(seed, int(s)) for s in seeds], dtype=np.int64)
@@ -156,6 +167,7 @@ def _record_batch(env, expert, labeller, seed: int, reset_id: int) -> list[tuple
     running = np.ones(n, dtype=bool)
     termination = np.full(n, "none", dtype=object)
     length = np.zeros(n, dtype=np.int64)
+    hold_left = np.full(n, -1, dtype=np.int64)  # -1: not yet successful; else hold steps still to record
     while running.any():
         live = np.flatnonzero(running)
         images = env.render(live)
@@ -170,19 +182,35 @@ def _record_batch(env, expert, labeller, seed: int, reset_id: int) -> list[tuple
             frames["state"][s].append(state[s])
             frames["action"][s].append(label[s])
             frames["success"][s].append(bool(result.success[s]))
+        holding = live[hold_left[live] >= 0]
+        hold_left[holding] -= 1
         ended = live[(result.terminated | result.truncated)[live]]
-        termination[ended] = result.termination[ended]
-        length[ended] = env.episode_step[ended]
-        running[ended] = False
+        first = ended[hold_left[ended] < 0]  # the episode's own end: its row records this one
+        termination[first] = result.termination[first]
+        length[first] = env.episode_step[first]
+        solved = first[result.termination[first] == "success"]
+        hold_left[solved] = hold_steps
+        # Keep holding while steps are left and the slot only ended by succeeding again.
+        again = ended[(hold_left[ended] > 0) & (result.termination[ended] == "success")]
+        stop = np.setdiff1d(ended, again)
+        stop = np.union1d(stop, holding[hold_left[holding] == 0])
+        running[stop] = False
+        if again.size:
+            env.continue_after_success(again)
+        # A holding slot still running (it left the success ball) needs no call: it was never finished.
     out = []
     for s in range(n):
-        ep = DemoEpisode(scene=np.stack(frames["scene"][s]), wrist=np.stack(frames["wrist"][s]),
-                         state=np.asarray(frames["state"][s], dtype=np.float32),
-                         action=np.asarray(frames["action"][s], dtype=np.float32),
-                         success=np.asarray(frames["success"][s], dtype=bool))
+        success = np.asarray(frames["success"][s], dtype=bool)
+        # Hold frames end at the last success, so every demonstration still ends in a success state.
+        keep = int(np.flatnonzero(success)[-1]) + 1 if success.any() else len(success)
+        ep = DemoEpisode(scene=np.stack(frames["scene"][s][:keep]), wrist=np.stack(frames["wrist"][s][:keep]),
+                         state=np.asarray(frames["state"][s][:keep], dtype=np.float32),
+                         action=np.asarray(frames["action"][s][:keep], dtype=np.float32),
+                         success=success[:keep])
+        hold_frames = keep - 1 - int(np.argmax(success)) if success.any() else 0
         row = dict(episode_id=demo_episode_id(seed, reset_id, s), reset_id=int(reset_id), slot=int(s),
                    seed=int(seeds[s]), condition_id=env.condition.condition_id,
                    success=bool(termination[s] == "success"), length_steps=int(length[s]),
-                   termination=str(termination[s]), policy_seed=int(policy_seeds[s]))
+                   termination=str(termination[s]), policy_seed=int(policy_seeds[s]), hold_frames=hold_frames)
         out.append((ep, row))
     return out

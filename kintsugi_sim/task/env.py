@@ -529,6 +529,21 @@ class LiftEnv:
         self.episode_step[slot] = self.max_episode_steps - steps_left
         self.command_steps_left[slot] = max(int(self.command_steps_left[slot]), steps_left + 1)
 
+    def continue_after_success(self, slots: Sequence[int]) -> None:
+        """Let slots that just finished with ``"success"`` keep stepping (demonstration hold frames).
+
+        The task ends at the first success; a demonstration recorder may still want the expert's next
+        steps at the goal (how it settles there).  Only slots whose termination is ``"success"`` can be
+        continued; their clocks keep running, so the native timeout still applies.
+        """
+        slots = self._check_slots(slots)
+        not_success = slots[self.termination[slots] != "success"]
+        if not_success.size:
+            raise RuntimeError(f"continue_after_success: slots {not_success.tolist()} did not end in success "
+                               f"({self.termination[not_success].tolist()})")
+        self.done[slots] = False
+        self.termination[slots] = "none"
+
     # ------------------------------------------------------------------ utils
     def active_slots(self) -> np.ndarray:
         """Indices of slots that are still running."""

@@ -51,6 +51,7 @@ FINGER_BODIES = (f"{ROBOT_PREFIX}panda0_leftfinger", f"{ROBOT_PREFIX}panda0_righ
 TCP_SITE = f"{ROBOT_PREFIX}tcp"
 CUBE_BODY, CUBE_GEOM, CUBE_JOINT = "cube", "cube_geom", "cube_free"
 GOAL_BODY = "goal"
+GOAL_MARKER_RADIUS_M = 0.05  # = TaskConfig().success_max_goal_dist_m: the marker shows the success ball
 SCENE_CAMERA, WRIST_CAMERA = "scene_cam", f"{ROBOT_PREFIX}wrist_cam"
 TABLE_GEOM = "table"
 #: Table top extent (world x, y half-ranges around its centre), metres.
@@ -225,8 +226,10 @@ def build_spec(condition: Condition) -> mujoco.MjSpec:
                          d_mass, priority=1)
 
     goal = world.add_body(name=GOAL_BODY, mocap=True, pos=[0.5, 0.0, 0.35])
-    goal.add_geom(name="goal_marker", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.02, 0, 0],
-                  rgba=[0.1, 0.9, 0.2, 0.5], contype=0, conaffinity=0)
+    # Drawn as the success ball itself (TaskConfig.success_max_goal_dist_m), translucent so the cube stays
+    # visible inside it: a 2 cm marker was 3-4 px in a 96 px scene view and V0 did not find it (issue 11).
+    goal.add_geom(name="goal_marker", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[GOAL_MARKER_RADIUS_M, 0, 0],
+                  rgba=[0.1, 0.9, 0.2, 0.3], contype=0, conaffinity=0)
 
     world.add_camera(name=SCENE_CAMERA, pos=[1.45, 0.0, 0.75], quat=_look_at_quat([1.45, 0, 0.75], [0.45, 0, 0.1]),
                      fovy=55.0)
