@@ -8,6 +8,11 @@ from nominal resets.  At every control step each running slot is rendered (scene
 while the recorded label is the same expert's noise-free action on the same observation
 (``label_policy``), so the policy imitates the expert, not its noise.
 
+*Hold frames*: the task ends at the first success, but the expert may keep acting for ``hold_steps`` more
+steps (it settles inside the success ball); the demonstration is cut at the last success among them.  Without
+them the demonstrations hold only a frame or two within the goal's 5 cm ball, and a cloned policy has never
+seen where to stop (measured in issue 11: carrying failures that pass the goal and drift away).
+
 Only successful episodes become demonstrations; every attempted episode is a row of the episodes table.
 Seeds: slot ``s`` of batch ``b`` resets from ``reset_seeds(seed, b, num_envs)[s]`` and its expert noise is
 seeded by ``perturbation_seed(seed, reset_seed)``, so the same arguments give the same dataset.
