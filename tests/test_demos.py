@@ -18,6 +18,7 @@ from kintsugi_sim.demos.features import (ACTION_KEY, FPS, SCENE_KEY, STATE_KEY, 
                                          WRIST_KEY, dataset_features)
 from kintsugi_sim.demos.qa import CHECKS, run_qa  # noqa: E402
 from kintsugi_sim.demos.record import record_demos  # noqa: E402
+from kintsugi_sim.demos.strip import strip_hold_frames  # noqa: E402
 from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
 from kintsugi_stats.tables import read_table, write_table  # noqa: E402
 
@@ -192,6 +193,19 @@ def test_hold_frames_record_the_expert_settling_and_end_at_success(tmp_path):
         success = _episode_from(ds, int(row["dataset_episode_index"])).success
         assert success[-1] and np.argmax(success) == len(success) - 1 - row["hold_frames"]
     assert run_qa(result.dataset_root).passed
+    # The ablation copy: the same demos cut at their first success, otherwise identical frames.
+    stripped = strip_hold_frames(result.dataset_root, tmp_path / "stripped")
+    assert run_qa(stripped).passed
+    short = read_table(stripped / "demo_manifest.parquet", "demo_manifest")
+    assert (short["hold_frames"] == 0).all()
+    assert (short["n_frames"].to_numpy() == result.manifest["n_frames"].to_numpy()
+            - result.manifest["hold_frames"].to_numpy()).all()
+    cut = load_dataset(stripped)
+    for index, n in zip(short["dataset_episode_index"], short["n_frames"]):
+        a, b = _episode_from(ds, int(index)), _episode_from(cut, int(index))
+        assert len(b) == n and b.success[-1] and not b.success[:-1].any()
+        np.testing.assert_array_equal(a.scene[:n], b.scene)
+        np.testing.assert_array_equal(a.action[:n], b.action)
 
 
 def test_planted_hold_frames_mismatch(tmp_path, clean_episodes):
@@ -262,3 +276,19 @@ def test_cli_qa_exit_codes(tmp_path, recorded, clean_episodes):
     assert "ends_at_success: episode 0, frame" in failed.output
     missing = runner.invoke(app, ["demos", "qa", str(tmp_path / "nope")])
     assert missing.exit_code == 2 and "DATASET" in missing.output and "nope" in missing.output
+
+
+def test_cli_strip_hold(tmp_path, recorded):
+    from typer.testing import CliRunner
+
+    from kintsugi_sim.cli import app
+
+    runner = CliRunner()
+    out = tmp_path / "cut"
+    ok = runner.invoke(app, ["demos", "strip-hold", str(recorded.dataset_root), "--out", str(out)])
+    assert ok.exit_code == 0, ok.output
+    assert run_qa(out).passed
+    again = runner.invoke(app, ["demos", "strip-hold", str(recorded.dataset_root), "--out", str(out)])
+    assert again.exit_code == 2 and "already exists" in again.output
+    missing = runner.invoke(app, ["demos", "strip-hold", str(tmp_path / "nope"), "--out", str(tmp_path / "x")])
+    assert missing.exit_code == 2 and "nope" in missing.output and not (tmp_path / "x").exists()

@@ -85,3 +85,25 @@ def qa(
             typer.echo(f"FAIL {line}", err=True)
         raise typer.Exit(code=1)
     typer.echo(f"all {len(report.table)} checks passed")
+
+
+@app.command("strip-hold")
+def strip_hold(
+    dataset: Path = typer.Argument(..., help="Dataset folder recorded with hold frames."),
+    out: Path = typer.Option(..., help="Dataset folder to create: the same demos cut at their first success."),
+    overwrite: bool = typer.Option(False, help="Replace an existing dataset folder."),
+) -> None:
+    """Copy a dataset without its hold frames (the hold-frame ablation on otherwise identical demos)."""
+    require_extra("vla", "lerobot", command="kintsugi demos strip-hold")
+    require_dir(dataset, "DATASET")
+    require_file(dataset / "demo_manifest.parquet", "DATASET/demo_manifest.parquet")
+    if out.exists() and not overwrite:
+        fail(f"--out: {out} already exists (pass --overwrite to replace it)")
+    import os
+
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from kintsugi_sim.demos.strip import strip_hold_frames
+
+    with one_line_errors(f"kintsugi demos strip-hold {dataset}"):
+        root = strip_hold_frames(dataset, out, overwrite=overwrite)
+    typer.echo(f"wrote {root} (demos cut at their first success)")
