@@ -4,7 +4,9 @@ Prints (and writes ``benchmarks/results/bench_policy.json``):
 
 * synchronized scene + wrist pairs rendered per second (one process);
 * closed-loop evaluation: share of wall time in rendering vs physics vs policy inference, policy steps/s
-  with 1 worker and with 2 workers (processes evaluating disjoint start batches), and the 2-worker ratio;
+  with 1 worker and with 2 workers on the same start set (``kintsugi policy eval --workers 2``:
+  :func:`kintsugi_sim.policy.parallel_eval.evaluate_checkpoint_parallel`, process start and policy loading
+  included; its table is checked equal to the 1-worker one), and the 2-worker ratio;
 * training optimizer steps/s at batch 64 on the in-memory data.
 
 Usage::
@@ -15,11 +17,9 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -27,25 +27,25 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
-def _eval_worker(checkpoint: str, episodes: int, envs: int, eval_seed: int, image_size: int):
+def _eval_one_worker(checkpoint: str, episodes: int, envs: int, eval_seed: int, image_size: int):
     import torch
 
-    from kintsugi_sim.policy.checkpoint import load_policy
     from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
+    from kintsugi_sim.policy.load import load_any_policy
 
     torch.set_num_threads(1)
-    policy = load_policy(checkpoint)
-    result = evaluate_policy(policy, nominal_starts(episodes, eval_seed), image_size=image_size, num_envs=envs,
-                             eval_seed=eval_seed)
-    return result.stats
+    policy = load_any_policy(checkpoint)
+    return evaluate_policy(policy, nominal_starts(episodes, eval_seed), image_size=image_size, num_envs=envs,
+                           eval_seed=eval_seed)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--checkpoint", type=Path, required=True, help="Trained policy folder.")
     parser.add_argument("--dataset", type=Path, required=True, help="Demonstration dataset (training benchmark).")
-    parser.add_argument("--episodes", type=int, default=16, help="Evaluation episodes per worker.")
-    parser.add_argument("--envs", type=int, default=16, help="Slots per worker.")
+    parser.add_argument("--episodes", type=int, default=32,
+                        help="Evaluation episodes (the same start set on 1 and on 2 workers).")
+    parser.add_argument("--envs", type=int, default=16, help="Slots per batch (per worker).")
     parser.add_argument("--image-size", type=int, default=96)
     parser.add_argument("--train-steps", type=int, default=60)
     args = parser.parse_args()
@@ -65,16 +65,16 @@ def main() -> None:
     pairs_per_s = 40 / (time.perf_counter() - started)
     env.close()
 
-    stats1 = _eval_worker(str(args.checkpoint), args.episodes, args.envs, 1, args.image_size)
+    one = _eval_one_worker(str(args.checkpoint), args.episodes, args.envs, 1, args.image_size)
+    stats1 = one.stats
     steps1 = stats1.policy_steps / stats1.total_s
-    started = time.perf_counter()
-    # spawn, not fork: the parent already holds an EGL context and torch's thread pool
-    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(_eval_worker, str(args.checkpoint), args.episodes, args.envs, seed, args.image_size)
-                   for seed in (1, 2)]
-        stats2 = [f.result() for f in futures]
-    wall2 = time.perf_counter() - started
-    steps2 = sum(s.policy_steps for s in stats2) / wall2
+    from kintsugi_sim.policy.evaluate import nominal_starts
+    from kintsugi_sim.policy.parallel_eval import evaluate_checkpoint_parallel
+
+    two = evaluate_checkpoint_parallel(args.checkpoint, nominal_starts(args.episodes, 1), workers=2,
+                                       image_size=args.image_size, num_envs=args.envs, eval_seed=1)
+    steps2 = two.stats.policy_steps / two.stats.total_s
+    tables_equal = bool(one.outcomes.equals(two.outcomes))
 
     torch.set_num_threads(2)
     probe = build_policy("kintsugi_cnn", None, {})
@@ -105,13 +105,15 @@ def main() -> None:
         "eval_share_other": 1 - (stats1.render_s + stats1.physics_s + stats1.policy_s) / total,
         "eval_renders_per_policy_step": stats1.renders / stats1.policy_steps,
         "eval_policy_steps_per_s_1_worker": steps1, "eval_policy_steps_per_s_2_workers": steps2,
-        "eval_2_workers_over_1": steps2 / steps1, "train_steps_per_s_batch64": train_steps_per_s,
+        "eval_2_workers_over_1": steps2 / steps1, "eval_2_worker_table_equals_1_worker": tables_equal,
+        "train_steps_per_s_batch64": train_steps_per_s,
     }
     print(f"rendering: {pairs_per_s:.1f} synchronized pairs/s ({args.image_size}x{args.image_size})")
     print(f"eval time shares (1 worker): render {figures['eval_share_render']:.2f}, physics "
           f"{figures['eval_share_physics']:.2f}, policy {figures['eval_share_policy']:.2f}, other "
           f"{figures['eval_share_other']:.2f}; {figures['eval_renders_per_policy_step']:.2f} renders per policy step")
-    print(f"eval policy steps/s: 1 worker {steps1:.0f}, 2 workers {steps2:.0f} ({steps2 / steps1:.2f}x; goal >= 200/s)")
+    print(f"eval policy steps/s on {args.episodes} starts: 1 worker {steps1:.0f}, 2 workers {steps2:.0f} "
+          f"({steps2 / steps1:.2f}x; goal >= 200/s; 2-worker table == 1-worker table: {tables_equal})")
     print(f"training: {train_steps_per_s:.1f} optimizer steps/s at batch 64 (goal >= 10)")
     write_results("bench_policy", figures, settings={k: str(v) for k, v in vars(args).items()})
 

@@ -147,6 +147,51 @@ def test_eval_harness_writes_valid_table(trained):
     pd.testing.assert_frame_equal(table, again.outcomes)  # slot count does not change outcomes
 
 
+def test_eval_on_two_workers_gives_the_one_worker_table(trained, tmp_path):
+    """``policy eval --workers 2`` (spawned processes, whole batches each) writes the 1-worker table exactly."""
+    from typer.testing import CliRunner
+
+    from kintsugi_sim.cli import app
+    from kintsugi_sim.policy.evaluate import nominal_starts
+    from kintsugi_sim.policy.parallel_eval import batch_count, evaluate_checkpoint_parallel
+    from kintsugi_stats.tables import read_table
+
+    runner = CliRunner()
+    tables = {}
+    # 2 starts x 2 attempts in 1-slot batches: 4 batches, so a worker reuses its env across batches
+    for workers in ("1", "2"):
+        out = tmp_path / f"workers{workers}.parquet"
+        result = runner.invoke(app, ["policy", "eval", "--checkpoint", str(trained.out_dir), "--out", str(out),
+                                     "--episodes", "2", "--attempts", "2", "--envs", "1", "--eval-seed", "5",
+                                     "--image-size", str(SIZE), "--workers", workers])
+        assert result.exit_code == 0, result.output
+        tables[workers] = read_table(out, "eval_outcomes")
+    one, two = (tables[w].sort_values(["start_id", "attempt_index"]).reset_index(drop=True) for w in ("1", "2"))
+    pd.testing.assert_frame_equal(one, two, check_exact=True)
+    pd.testing.assert_frame_equal(tables["1"], tables["2"], check_exact=True)  # same row order too
+    assert len(one) == 4 and one["eval_seed"].nunique() == 4
+    # the API directly: one batch of 2 slots + one of 1 on 2 workers, equal to evaluate_policy in-process
+    starts = nominal_starts(3, eval_seed=8)
+    assert batch_count(starts, 1, 2) == 2
+    parallel = evaluate_checkpoint_parallel(trained.out_dir, starts, workers=2, image_size=SIZE, num_envs=2,
+                                            eval_seed=8, training_seed=3)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the workers (and the 1-worker CLI path) run
+    try:
+        from kintsugi_sim.policy.checkpoint import load_policy
+        from kintsugi_sim.policy.evaluate import evaluate_policy
+
+        serial = evaluate_policy(load_policy(trained.out_dir), starts, image_size=SIZE, num_envs=2, eval_seed=8,
+                                 training_seed=3)
+    finally:
+        torch.set_num_threads(threads)
+    pd.testing.assert_frame_equal(parallel.outcomes, serial.outcomes, check_exact=True)
+    assert parallel.stats.policy_steps == int(parallel.outcomes["steps"].sum())
+    bad = runner.invoke(app, ["policy", "eval", "--checkpoint", str(trained.out_dir), "--out",
+                              str(tmp_path / "bad.parquet"), "--workers", "0"])
+    assert bad.exit_code == 2 and "--workers" in bad.output and not (tmp_path / "bad.parquet").exists()
+
+
 def test_snapshot_eval_and_policy_rollout_snapshots_restore_exactly(trained):
     from kintsugi_sim.policy.evaluate import evaluate_policy, snapshot_starts
     from kintsugi_sim.policy.rollout import VisuomotorSourcePolicy

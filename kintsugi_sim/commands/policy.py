@@ -8,7 +8,8 @@ from typing import List, Optional
 
 import typer
 
-from kintsugi_sim.commands._cli_errors import fail, one_line_errors, require_dir, require_extra, require_file
+from kintsugi_sim.commands._cli_errors import (fail, one_line_errors, parse_workers, require_dir, require_extra,
+                                               require_file)
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -32,10 +33,13 @@ def train(
     seed: int = typer.Option(42, help="Training seed."),
     steps: int = typer.Option(4000, help="Optimizer steps."),
     batch_size: int = typer.Option(64, help="Batch size."),
-    policy: str = typer.Option("kintsugi_cnn", help="kintsugi_cnn (CPU-sized) | act (lerobot ACT)."),
+    policy: str = typer.Option("kintsugi_cnn", help="kintsugi_cnn (CPU-sized) | act (lerobot ACT) | smolvla "
+                                                    "(lerobot SmolVLA from --pretrained)."),
     config: Optional[str] = typer.Option(None, help='Model config overrides as JSON, e.g. \'{"scene_size": 96}\'.'),
     checkpoint_every: int = typer.Option(250, help="Steps between resumable checkpoints."),
     threads: int = typer.Option(2, help="torch threads."),
+    pretrained: Optional[Path] = typer.Option(None, help="--policy smolvla: a local copy of lerobot/smolvla_base "
+                                                         "or a Hugging Face cache holding it (never downloaded)."),
 ) -> None:
     """Behaviour cloning; rerun the same command to resume from the last checkpoint."""
     import os
@@ -44,11 +48,15 @@ def train(
     for root in dataset:
         require_dir(root, "--dataset")
         require_file(root / "meta" / "info.json", "--dataset")
-    if policy not in ("kintsugi_cnn", "act"):
-        fail(f"--policy must be 'kintsugi_cnn' or 'act', got {policy!r}")
+    if policy not in ("kintsugi_cnn", "act", "smolvla"):
+        fail(f"--policy must be 'kintsugi_cnn', 'act' or 'smolvla', got {policy!r}")
     if steps < 1 or batch_size < 1:
         fail(f"--steps and --batch-size must be >= 1, got {steps}, {batch_size}")
     overrides = _overrides(config)
+    if policy == "smolvla":
+        overrides = _smolvla_overrides(pretrained, overrides, dataset[0])
+    elif pretrained is not None:
+        fail(f"--pretrained is only used with --policy smolvla, got --policy {policy}")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from kintsugi_sim.policy.train import TrainingSettings, train_policy
 
@@ -76,6 +84,7 @@ def evaluate(
     protocol: str = typer.Option("B", help="protocol column (A | B | G)."),
     track: str = typer.Option("clean", help="track column."),
     n_action_steps: Optional[int] = typer.Option(None, help="Actions executed per query (default: the policy's)."),
+    workers: str = typer.Option("1", help="Worker processes (or 'auto'); the table is the same for any count."),
 ) -> None:
     """Closed-loop evaluation; writes eval_outcomes and prints k/n."""
     import os
@@ -84,16 +93,27 @@ def evaluate(
     require_dir(checkpoint, "--checkpoint")
     if snapshots is not None:
         require_file(snapshots, "--snapshots")
+    n_workers = parse_workers(workers)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from kintsugi_sim.policy.load import policy_type
+
+    if policy_type(checkpoint) == "smolvla":
+        from kintsugi_sim.policy.smolvla import SMOLVLA_MODULES
+
+        require_extra("smolvla", *SMOLVLA_MODULES, command="kintsugi policy eval (a SmolVLA checkpoint)")
     import torch
 
-    from kintsugi_sim.policy.checkpoint import load_policy
     from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts, snapshot_starts
+    from kintsugi_sim.policy.load import load_any_policy
     from kintsugi_stats.tables import read_table, write_table
 
     torch.set_num_threads(1)
+    if n_workers is None:
+        from kintsugi_sim.executors import default_num_workers
+
+        n_workers = default_num_workers()
     with one_line_errors(f"kintsugi policy eval {checkpoint}"):
-        policy = load_policy(checkpoint)
+        policy = load_any_policy(checkpoint)
         if n_action_steps is not None:
             if not 1 <= n_action_steps <= policy.config.chunk_size:
                 fail(f"--n-action-steps must be in [1, {policy.config.chunk_size}] (the chunk size), got {n_action_steps}")
@@ -105,14 +125,41 @@ def evaluate(
             starts = snapshot_starts(read_table(snapshots, "snapshots"))
         else:
             starts = nominal_starts(episodes, eval_seed)
-        result = evaluate_policy(policy, starts, image_size=size, num_envs=envs, attempts=attempts,
-                                 eval_seed=eval_seed, protocol=protocol, track=track, variant=variant,
-                                 training_seed=seed, progress=True)
+        if n_workers == 1:
+            result = evaluate_policy(policy, starts, image_size=size, num_envs=envs, attempts=attempts,
+                                     eval_seed=eval_seed, protocol=protocol, track=track, variant=variant,
+                                     training_seed=seed, progress=True)
+        else:
+            from kintsugi_sim.policy.parallel_eval import evaluate_checkpoint_parallel
+
+            del policy  # each worker loads its own copy
+            result = evaluate_checkpoint_parallel(checkpoint, starts, workers=n_workers, image_size=size,
+                                                  num_envs=envs, attempts=attempts, eval_seed=eval_seed,
+                                                  n_action_steps=n_action_steps, threads=1, progress=True,
+                                                  protocol=protocol, track=track, variant=variant,
+                                                  training_seed=seed)
         write_table(result.outcomes, out, "eval_outcomes")
     o, s = result.outcomes, result.stats
     typer.echo(f"success {int(o['success'].sum())}/{len(o)}; terminations {o['termination'].value_counts().to_dict()}; "
                f"{s.policy_steps} policy steps in {s.total_s:.0f} s ({s.policy_steps / max(s.total_s, 1e-9):.0f}/s); "
                f"wrote {out}")
+
+
+def _smolvla_overrides(pretrained: Optional[Path], overrides: dict, dataset: Path) -> dict:
+    """Check ``--pretrained`` (files, then the ``smolvla`` extra) before anything large is imported."""
+    if pretrained is None:
+        fail("--policy smolvla needs --pretrained DIR (a local copy of lerobot/smolvla_base, or a Hugging Face "
+             "cache holding it)")
+    from kintsugi_sim.policy.smolvla import SMOLVLA_MODULES, find_vlm, resolve_pretrained
+
+    with one_line_errors("kintsugi policy train"):
+        folder, base = resolve_pretrained(pretrained)
+        find_vlm(str(base.get("vlm_model_name", "")), near=folder)
+    require_extra("smolvla", *SMOLVLA_MODULES, command="kintsugi policy train --policy smolvla")
+    with one_line_errors(f"kintsugi policy train: {dataset / 'meta' / 'info.json'}"):
+        info = json.loads((dataset / "meta" / "info.json").read_text())
+        size = int(info["features"]["observation.images.scene"]["shape"][0])
+    return {"image_size": size, **overrides, "pretrained": str(folder.resolve())}
 
 
 def _training_manifest(checkpoint: Path) -> dict:

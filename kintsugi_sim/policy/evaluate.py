@@ -161,7 +161,8 @@ def _observation(env, slots: np.ndarray, torch) -> dict:
 def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int = 16, attempts: int = 1,
                     eval_seed: int = 0, protocol: str = "B", track: str = "clean", variant: str = "V0",
                     matching: str = "none", training_seed: int = 0, condition=None,
-                    horizon: int = SNAPSHOT_HORIZON, progress: bool = False) -> EvalResult:
+                    horizon: int = SNAPSHOT_HORIZON, progress: bool = False, batch_indices=None,
+                    env=None) -> EvalResult:
     """Run ``attempts`` attempts from every start; returns the ``eval_outcomes`` rows.
 
     Parameters
@@ -173,6 +174,14 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
         Render size of both views (the dataset's image size).
     num_envs : int
         Slots evaluated together.
+    batch_indices : sequence of int, optional
+        Run only these batches of the job list (job ``j`` = start ``j // attempts``, attempt
+        ``j % attempts``; batch ``b`` = jobs ``b * E`` to ``(b + 1) * E - 1`` with ``E = min(num_envs,
+        jobs)``), in the given order; default all.  A batch's rows do not depend on which other batches run
+        (this is how :mod:`kintsugi_sim.policy.parallel_eval` splits an evaluation across processes).
+    env : LiftEnv, optional
+        An env to run in (``E`` slots, built like ``make_env(E, seed=eval_seed, condition=condition,
+        render_size=image_size)``); kept open.  Default: built here and closed at the end.
     """
     import torch
 
@@ -182,11 +191,17 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
     if attempts < 1 or num_envs < 1:
         raise ValueError(f"need attempts >= 1 and num_envs >= 1, got {attempts}, {num_envs}")
     jobs = [(start, attempt) for start in range(len(starts)) for attempt in range(attempts)]
-    env = make_env(min(num_envs, len(jobs)), seed=eval_seed, condition=condition, render_size=int(image_size))
+    own_env = env is None
+    if own_env:
+        env = make_env(min(num_envs, len(jobs)), seed=eval_seed, condition=condition, render_size=int(image_size))
+    elif env.num_envs != min(num_envs, len(jobs)):
+        raise ValueError(f"env has {env.num_envs} slots, expected min(num_envs, jobs) = {min(num_envs, len(jobs))}")
     n_exec = int(policy.config.n_action_steps)
     stats = EvalStats()
     rows = []
     batches = range(0, len(jobs), env.num_envs)
+    if batch_indices is not None:
+        batches = [batches[int(b)] for b in batch_indices]
     if progress:
         from tqdm.auto import tqdm
 
@@ -273,6 +288,7 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
                                      final[int(slot)].cube_height - rest, final[int(slot)].grasped,
                                      final[int(slot)].cube_goal_dist)))
     finally:
-        env.close()
+        if own_env:
+            env.close()
     stats.total_s = time.perf_counter() - started
     return EvalResult(outcomes=pd.DataFrame(rows), stats=stats)

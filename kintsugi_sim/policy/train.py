@@ -73,10 +73,13 @@ class TrainingResult:
 
 
 def build_policy(kind: str, data: TrainingData | None, overrides: dict | None = None):
-    """A fresh policy of ``kind`` ("kintsugi_cnn" or "act") for the Kintsugi feature layout.
+    """A fresh policy of ``kind`` ("kintsugi_cnn", "act" or "smolvla") for the Kintsugi feature layout.
 
     ``act`` builds lerobot's ACT with its own defaults (a ResNet-18 backbone without pretrained weights,
     offline); it is selectable for users with more compute and is not sized for a 2-core CPU.
+    ``smolvla`` builds lerobot's SmolVLA from the local ``smolvla_base`` folder named by
+    ``overrides["pretrained"]`` (:func:`kintsugi_sim.policy.smolvla.build_smolvla_policy`; the ``smolvla``
+    extra, nothing downloaded).
     """
     overrides = dict(overrides or {})
     if kind == "kintsugi_cnn":
@@ -89,7 +92,11 @@ def build_policy(kind: str, data: TrainingData | None, overrides: dict | None = 
         from kintsugi_sim.policy.act import build_act_policy
 
         return build_act_policy(data, overrides)
-    raise ValueError(f"policy kind must be 'kintsugi_cnn' or 'act', got {kind!r}")
+    if kind == "smolvla":
+        from kintsugi_sim.policy.smolvla import build_smolvla_policy
+
+        return build_smolvla_policy(data, overrides)
+    raise ValueError(f"policy kind must be 'kintsugi_cnn', 'act' or 'smolvla', got {kind!r}")
 
 
 def _atomic_dir(target: Path, write) -> None:
@@ -134,15 +141,14 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
     torch.set_num_threads(int(settings.threads))
     data_digest = dataset_hash(roots[0]) if len(roots) == 1 else ",".join(dataset_hash(r) for r in roots)
     torch.manual_seed(settings.seed)
-    probe = build_policy(kind, None, overrides)
-    cfg = probe.config
+    cfg = build_policy(kind, None, overrides).config  # the probe itself is dropped (SmolVLA is large)
     identity = {"dataset_hash": data_digest, "seed": settings.seed, "kind": kind, "batch_size": settings.batch_size,
                 "overrides": json.loads(json.dumps(overrides or {}, default=list))}
     if data is None:
-        # A cropped scene (and every ACT input) is kept at the dataset's resolution; the policy crops and
-        # resizes it, as at inference.
-        scene_size = None if getattr(cfg, "scene_crop", ()) or kind == "act" else cfg.scene_size
-        wrist_size = None if kind == "act" else cfg.wrist_size
+        # A cropped scene (and every ACT / SmolVLA input) is kept at the dataset's resolution; the policy
+        # crops and resizes it, as at inference.
+        scene_size = None if getattr(cfg, "scene_crop", ()) or kind in ("act", "smolvla") else cfg.scene_size
+        wrist_size = None if kind in ("act", "smolvla") else cfg.wrist_size
         data = load_training_datasets(roots, cfg.chunk_size, scene_size, wrist_size, progress=progress)
     torch.manual_seed(settings.seed)
     policy = build_policy(kind, data, overrides)
