@@ -3,10 +3,14 @@
 #
 # How much less recovery data does targeted selection need to reach a given success level?
 # R_q = B_uniform(q) / B_targeted(q) on the linearly interpolated success-vs-budget curves
-# (`kintsugi_stats.efficiency_ratio`; > 1 means targeted needs less), with a bootstrap CI that resamples
-# the design's independent units: the evaluation starts, shared by every budget and both curves (one set of
-# start weights per resample), and the training seeds within each budget. A curve that already reaches q
-# at its smallest budget is *left-censored*: its B(q) is unknown and shown as such, never as that budget.
+# (`kintsugi_stats.efficiency_ratio`; > 1 means targeted needs less). The primary 95 % interval treats the
+# training seed as the unit: with seeds labelled across budgets (seed s trained at every budget) the mean
+# curves are drawn from a multivariate t on n_seeds − 1 degrees of freedom, with the crossed seed × start
+# covariance of the curve points, and R_q is recomputed on every draw (percentile interval). The shared-start
+# bootstrap (starts shared by every budget and both curves, seeds resampled within each budget) is shown as
+# a secondary interval: with 3 seeds it under-covers once seeds vary (91 % / 86 % at a logit seed SD of
+# 0.25 / 0.5, `data/coverage.parquet`). A curve that already reaches q at its smallest budget is
+# *left-censored*: its B(q) is unknown and shown as such, never as that budget.
 #
 # Built only when `budget_curves.parquet` (eval outcomes with a `budget` column) is in the data folder.
 # V2 is the uniform-window variant, V3 the targeted one; q is the paper's level for each matching.
@@ -23,6 +27,7 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_stats import BudgetCensoredWarning, BudgetNotReachedWarning, efficiency_ratio
+from kintsugi_stats.efficiency import SeedIntervalFallbackWarning
 from kintsugi_stats.paper import EFFICIENCY_RQ
 from kintsugi_stats.tables import validate_table
 
@@ -57,6 +62,7 @@ for matching in matchings:
     with warnings.catch_warnings(record=True) as caught:  # shown below as notes, not as stderr
         warnings.simplefilter("always", BudgetNotReachedWarning)
         warnings.simplefilter("always", BudgetCensoredWarning)
+        warnings.simplefilter("always", SeedIntervalFallbackWarning)
         results[matching] = efficiency_ratio(
             budgets[UNIFORM], None, budgets[TARGETED], None, PAPER[matching]["q"],
             outcomes_uniform=per_budget[UNIFORM], outcomes_targeted=per_budget[TARGETED],
@@ -64,18 +70,20 @@ for matching in matchings:
             seed_col="training_seed" if "training_seed" in rows.columns else None,
         )
     notes += [f"{matching}: {w.message}" for w in caught
-              if issubclass(w.category, (BudgetNotReachedWarning, BudgetCensoredWarning))]
+              if issubclass(w.category, (BudgetNotReachedWarning, BudgetCensoredWarning, SeedIntervalFallbackWarning))]
     curves[matching] = rows.groupby(["variant", "budget"])["success"].mean().rename("success").reset_index()
-print(f"bootstrap root seed {SEED}")
+print(f"root seed {SEED} (bootstrap resamples, then the seed-aware interval's draws)")
 for note in notes:
     print("Note:", note)
 
 # %% [markdown]
 # ## R_q: ours beside paper (Isaac Lab)
 #
-# Budgets are in the table's `budget` units (normalized in the paper). CI: 95 % percentile bootstrap,
-# conditional on both curves crossing q inside the measured budgets; with 2–3 training seeds per budget the
-# seed resampling under-states seed variance, so read the interval as a lower bound on the uncertainty.
+# Budgets are in the table's `budget` units (normalized in the paper). Primary: the seed-aware 95 % interval
+# (`method`, unit and degrees of freedom in the columns; a bound of 0 or inf means draws of a curve did not
+# cross q inside the budgets, i.e. unbounded). Measured coverage with 3 seeds per budget, 90 shared starts:
+# see page 08 (`efficiency_ratio: seed-aware CI of R_q`). Secondary: the shared-start bootstrap, conditional
+# on both curves crossing q inside the budgets; with 2–3 seeds it under-states seed variance.
 
 # %%
 rows = []
@@ -83,14 +91,18 @@ for matching, r in results.items():
     p = PAPER[matching]
     rows.append({"matching": matching, "source": "ours", "q (%)": 100 * r.q,
                  "B_uniform": round(r.budget_uniform, 3), "B_targeted": round(r.budget_targeted, 3),
-                 "R_q": round(r.ratio, 3), "95 % CI": f"{r.lower:.2f}–{r.upper:.2f}",
+                 "R_q": round(r.ratio, 3), "95 % CI (primary)": f"{r.lower:.2f}–{r.upper:.2f}",
+                 "primary method": r.method, "unit": r.unit, "df": r.df,
+                 "bootstrap 95 % CI (secondary)": f"{r.bootstrap_lower:.2f}–{r.bootstrap_upper:.2f}",
                  "B(q) status uniform / targeted": f"{r.status_uniform} / {r.status_targeted}",
                  "unreached resamples (%)": round(100 * r.unreached_fraction, 1),
-                 "left-censored resamples (%)": round(100 * r.censored_fraction, 1), "resampled": r.unit})
+                 "left-censored resamples (%)": round(100 * r.censored_fraction, 1),
+                 "bootstrap resampled": r.bootstrap_unit})
     rows.append({"matching": matching, "source": "paper (Isaac Lab)", "q (%)": 100 * p["q"],
-                 "B_uniform": p["uniform"], "B_targeted": p["targeted"], "R_q": p["R_q"], "95 % CI": "",
+                 "B_uniform": p["uniform"], "B_targeted": p["targeted"], "R_q": p["R_q"], "95 % CI (primary)": "",
+                 "primary method": "", "unit": "", "df": np.nan, "bootstrap 95 % CI (secondary)": "",
                  "B(q) status uniform / targeted": "", "unreached resamples (%)": "",
-                 "left-censored resamples (%)": "", "resampled": ""})
+                 "left-censored resamples (%)": "", "bootstrap resampled": ""})
 pd.DataFrame(rows).set_index(["matching", "source"])
 
 # %% [markdown]

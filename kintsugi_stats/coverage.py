@@ -479,7 +479,7 @@ def efficiency_ratio_coverage(
     pandas.DataFrame
         Columns :data:`COVERAGE_COLUMNS`.
     """
-    from kintsugi_stats.efficiency import efficiency_ratio
+    from kintsugi_stats.efficiency import SEED_T_METHOD, efficiency_ratio
 
     n_replicates = check_positive_int(n_replicates, "n_replicates")
     budgets_array = check_budget_axis(budgets, "budgets")
@@ -494,7 +494,8 @@ def efficiency_ratio_coverage(
         m_targeted="/".join(f"{v:g}" for v in medians["targeted"]), q=q,
     )
     check = f"efficiency_ratio: bootstrap CI of R_q at q = {q:g}"
-    rows = []
+    seed_check = f"efficiency_ratio: seed-aware CI of R_q at q = {q:g}"
+    rows, seed_rows = [], []
     seed_labels = np.repeat(np.arange(n_seeds), n_starts * attempts)
     start_labels = np.tile(np.repeat(np.arange(n_starts), attempts), n_seeds)
     streams = np.random.SeedSequence(seed).spawn(len(np.atleast_1d(sigma_seeds)))
@@ -509,7 +510,7 @@ def efficiency_ratio_coverage(
                                      q).ratio
         if not np.isfinite(truth):
             raise ValueError(f"the population-mean curves do not both cross q = {q} inside the budgets")
-        covered, censored = [], []
+        covered, covered_seed, censored = [], [], []
         for _ in range(n_replicates):
             start_effect = rng.normal(0.0, start_sd, n_starts)
             tables = {}
@@ -530,14 +531,19 @@ def efficiency_ratio_coverage(
                     confidence=confidence, rng=int(rng.integers(2**32)),
                 )
             censored.append(not np.isfinite(result.ratio))
-            covered.append(result.lower <= truth <= result.upper if np.isfinite(result.lower) else np.nan)
+            low, high = result.bootstrap_lower, result.bootstrap_upper
+            covered.append(low <= truth <= high if np.isfinite(low) else np.nan)
+            covered_seed.append(result.lower <= truth <= result.upper if np.isfinite(result.lower) else np.nan)
         setting = f"sigma_seed={sigma:g} (logit), seeds/budget={n_seeds}, starts={n_starts}, true R_q={truth:.3f}"
         rows += [
-            _row(check, "efficiency_ratio", "percentile, starts shared x seeds within budget", "primary", model,
+            _row(check, "efficiency_ratio", "percentile, starts shared x seeds within budget", "secondary", model,
                  setting, "coverage", confidence, covered, seed),
-            _row(check, "efficiency_ratio", "percentile, starts shared x seeds within budget", "primary", model,
+            _row(check, "efficiency_ratio", "percentile, starts shared x seeds within budget", "secondary", model,
                  setting, "censored_share", np.nan, censored, seed),
         ]
+        seed_rows.append(_row(seed_check, "efficiency_ratio", SEED_T_METHOD, "primary", model, setting,
+                              "coverage", confidence, covered_seed, seed))
+    rows += seed_rows
     return pd.DataFrame(rows, columns=list(COVERAGE_COLUMNS))
 
 

@@ -11,15 +11,36 @@ measured point already reaches ``q`` the crossing lies somewhere below the small
 never as ``budgets[0]``. If no point reaches ``q`` it is *right-censored* (status ``"not_reached"``,
 :class:`BudgetNotReachedWarning`).
 
-The bootstrap CI of ``R_q`` resamples the independent units of the design: the evaluation starts, which
-are shared by every budget and both curves (one set of start weights per resample, applied everywhere),
-and the training seeds, resampled within each (curve, budget) because each budget's policies are trained
-separately. With 2–3 seeds per budget the seed resampling under-states seed variance (see
-:func:`kintsugi_stats.bootstrap.hierarchical_bootstrap`); treat the interval as a lower bound on the
-uncertainty. Measured in ``data/coverage.parquet`` (:func:`kintsugi_stats.coverage.efficiency_ratio_coverage`:
-90 shared starts × 5 attempts, 3 seeds per budget, a logit-scale seed effect of SD σ): a 95 % interval
-covers the true R_q in 99.5 % of replications at σ = 0 (conservative), 91 % at σ = 0.25 and 86 % at
-σ = 0.5 (about 0.05 and 0.10 on the rate scale); the point R_q was censored in 0 %, 0.5 % and 7 % of them.
+The primary CI of ``R_q`` (``lower``, ``upper``) treats the training seed as the unit of replication. When
+every outcome table (each budget of both curves) holds the same training-seed labels — seed ``s`` trained
+at every budget — and the same evaluation starts, each (seed, start) cell of every curve point gets its
+rate, and the covariance of the mean curves is the unbiased crossed two-way estimate
+``(MSP_seed + MSP_start − MSP_seed×start) / (n_seeds n_starts)`` — seed variance, start sampling and the
+attempts' binomial noise, each counted once. The mean curves are then drawn from the multivariate t with
+``n_seeds − 1`` degrees of freedom around the point curves (any linear function of the points gets exactly
+the t interval on ``n_seeds − 1`` df), R_q is recomputed on every draw and the interval is the draws'
+percentile interval. A delta-method t interval on ``log R_q`` was tried first and failed: it linearizes on
+the segment where the *estimated* curve crosses ``q``, and when the true crossing lies on the neighbouring
+segment (q near a measured point) it covered 92.5 % at σ = 0; the draws carry that kink into the interval.
+Censoring: the interval needs no seed's own curve to cross ``q`` (single seeds are never inverted), and it
+is computed also when the point R_q is censored; a drawn curve that does not cross ``q`` inside the budgets
+counts as R_q = +inf (targeted reaching q before its first budget, or uniform never) or 0 (the reverse),
+so a bound may be unbounded (``censored_draws`` gives their share). When seeds are not labelled across
+budgets (no seed column, one seed, or label sets that differ between tables) a
+:class:`SeedIntervalFallbackWarning` is raised and the primary interval falls back to the shared-start
+bootstrap, labelled as such in ``method``.
+
+The shared-start bootstrap is kept as a labelled secondary output (``bootstrap_lower``,
+``bootstrap_upper``, ``bootstrap_unit``): it resamples the evaluation starts, shared by every budget and
+both curves (one set of start weights per resample, applied everywhere), and the training seeds within
+each (curve, budget). With 2–3 seeds per budget the seed resampling under-states seed variance (see
+:func:`kintsugi_stats.bootstrap.hierarchical_bootstrap`).
+
+Measured in ``data/coverage.parquet`` (:func:`kintsugi_stats.coverage.efficiency_ratio_coverage`: 90 shared
+starts × 5 attempts, 3 seeds per budget, a logit-scale seed effect of SD σ, 400 replications): the
+seed-aware 95 % interval covers the true R_q in 99.8 % / 98.8 % / 98.5 % (MC SE 0.2 / 0.6 / 0.6) of replications at σ = 0 / 0.25 / 0.5 (about 0 /
+0.05 / 0.10 on the rate scale; every replication, censored point R_q included); the shared-start bootstrap
+in 99.5 % / 91 % / 86 %; the point R_q was censored in 0 %, 0.5 % and 7 % of them.
 """
 
 from __future__ import annotations
@@ -33,6 +54,8 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_stats.bootstrap import cell_sums, percentile_bounds, resample_counts, weighted_rates
+from scipy import stats
+
 from kintsugi_stats.validation import (
     DEFAULT_RESAMPLES,
     RngLike,
@@ -47,6 +70,7 @@ from kintsugi_stats.validation import (
 __all__ = [
     "BudgetNotReachedWarning",
     "BudgetCensoredWarning",
+    "SeedIntervalFallbackWarning",
     "EfficiencyRatio",
     "REACH_STATUSES",
     "budget_to_reach",
@@ -66,6 +90,16 @@ class BudgetCensoredWarning(UserWarning):
     """The success curve already reaches the level at the smallest budget: B(q) is left-censored."""
 
 
+class SeedIntervalFallbackWarning(UserWarning):
+    """Training seeds are not labelled across budgets: the R_q interval falls back to the shared-start bootstrap."""
+
+
+#: ``EfficiencyRatio.method`` of the seed-aware primary interval.
+SEED_T_METHOD = "seed-level t draws of the mean curves (crossed seed x start covariance, n_seeds - 1 df), percentile"
+#: ``EfficiencyRatio.method`` when the primary interval falls back to the bootstrap.
+BOOTSTRAP_FALLBACK_METHOD = "shared-start bootstrap percentile (fallback: seeds not labelled across budgets)"
+
+
 @dataclass(frozen=True)
 class EfficiencyRatio:
     """Budgets to reach ``q`` and their ratio.
@@ -79,10 +113,11 @@ class EfficiencyRatio:
     ratio : float
         ``R_q = budget_uniform / budget_targeted``; NaN when either budget is censored.
     lower, upper : float
-        Bootstrap percentile CI of ``R_q`` (NaN when no outcome tables were given).
+        Primary CI of ``R_q``, produced by ``method`` (NaN without outcome tables); also given when the
+        point ``R_q`` is censored, and possibly 0 / +inf (unbounded) when draws are censored.
     confidence : float or None
     n_resamples : int
-        0 without bootstrap.
+        Resamples of the secondary bootstrap; 0 without bootstrap.
     unreached_fraction : float
         Share of bootstrap resamples in which either curve never reached ``q``.
     censored_fraction : float
@@ -92,7 +127,20 @@ class EfficiencyRatio:
     status_uniform, status_targeted : str
         One of :data:`REACH_STATUSES` for each point curve.
     unit : str
-        What the bootstrap resampled (empty without bootstrap).
+        Unit of replication of the primary interval (empty without outcome tables).
+    method : str
+        What produced ``lower`` / ``upper``: :data:`SEED_T_METHOD` or :data:`BOOTSTRAP_FALLBACK_METHOD`
+        (empty without outcome tables).
+    df : float
+        Degrees of freedom of the primary t interval (``n_seeds − 1``); NaN for the bootstrap fallback.
+    n_seeds : int
+        Training seeds shared by every table (0 when seeds are not labelled across budgets).
+    censored_draws : float
+        Share of the seed-aware interval's draws whose R_q was censored (counted at the end it implies).
+    bootstrap_lower, bootstrap_upper : float
+        Secondary output: the shared-start bootstrap percentile CI (NaN without outcome tables).
+    bootstrap_unit : str
+        What the bootstrap resampled.
     """
 
     q: float
@@ -109,6 +157,13 @@ class EfficiencyRatio:
     status_uniform: str = "reached"
     status_targeted: str = "reached"
     unit: str = ""
+    method: str = ""
+    df: float = float("nan")
+    n_seeds: int = 0
+    censored_draws: float = float("nan")
+    bootstrap_lower: float = float("nan")
+    bootstrap_upper: float = float("nan")
+    bootstrap_unit: str = ""
 
     @property
     def savings(self) -> float:
@@ -239,6 +294,116 @@ def _resampled_curve(
     return np.asarray(point), np.column_stack(draws)
 
 
+def _seed_start_cells(
+    table: pd.DataFrame, seed_col: str, cluster: str, outcome: str, states: np.ndarray, name: str
+) -> np.ndarray:
+    """Linearized (seed, start) cell values whose start mean is each seed's success rate, shape (s, k).
+
+    A seed's rate is ``r_s = Σ_j x_sj / N_s`` (all its attempts); its linearization in the start totals is
+    ``y_sj = r_s + k (x_sj − r_s n_sj) / N_s`` (``k`` starts), so ``mean_j y_sj = r_s`` exactly and a start
+    the seed never saw contributes ``r_s``. With equal attempts per start ``y_sj`` is the cell's rate.
+    """
+    _, _, successes, attempts = cell_sums(table, seed_col, cluster, outcome, states, name)
+    totals = attempts.sum(axis=1, keepdims=True)
+    rates = successes.sum(axis=1, keepdims=True) / totals
+    return rates + states.size * (successes - rates * attempts) / totals
+
+
+def _crossed_covariance(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Seed deviations and start covariance of the grand means of seeds x starts tables (crossed effects).
+
+    ``cells`` has shape (p, s, k): p curve points, s seeds, k starts. With the mean-square-and-product
+    matrices of a two-way layout without replication, ``E[MSP_seed] = Σ_e + k Σ_seed``,
+    ``E[MSP_start] = Σ_e + s Σ_start`` and ``E[MSP_int] = Σ_e``, so the covariance of the grand means,
+    ``Σ_seed / s + Σ_start / k + Σ_e / (s k)``, is estimated without bias by
+    ``(MSP_seed + MSP_start − MSP_int) / (s k)``. Returned as its two parts: the seed deviations
+    ``D`` (s, p), with ``MSP_seed / (s k) = Dᵀ D / (s (s − 1))``, and ``(MSP_start − MSP_int) / (s k)``
+    (p, p), projected onto the positive semi-definite matrices (0 with one start).
+    """
+    n_points, n_seeds, n_starts = cells.shape
+    grand = cells.mean(axis=(1, 2))
+    seed_means, start_means = cells.mean(axis=2), cells.mean(axis=1)  # (p, s), (p, k)
+    deviations = (seed_means - grand[:, None]).T
+    start_part = np.zeros((n_points, n_points))
+    if n_starts > 1:
+        centred = start_means - grand[:, None]
+        msp_start = n_seeds * centred @ centred.T / (n_starts - 1)
+        residual = (cells - seed_means[:, :, None] - start_means[:, None, :] + grand[:, None, None]).reshape(n_points, -1)
+        msp_int = residual @ residual.T / ((n_seeds - 1) * (n_starts - 1))
+        values, vectors = np.linalg.eigh((msp_start - msp_int) / (n_seeds * n_starts))
+        start_part = (vectors * np.clip(values, 0.0, None)) @ vectors.T
+    return deviations, start_part
+
+
+def _shared_seed_labels(
+    all_tables: dict[str, list[pd.DataFrame]], seed_col: str | None
+) -> tuple[np.ndarray | None, str]:
+    """The training-seed labels shared by every table, or None and the reason the seed-aware CI cannot run."""
+    if seed_col is None:
+        return None, "seed_col=None: the tables carry no training-seed labels"
+    labels = {}
+    for name, tables in all_tables.items():
+        for position, table in enumerate(tables):
+            labels[f"outcomes_{name}[{position}]"] = tuple(np.sort(pd.unique(table[seed_col])).tolist())
+    first_name, first = next(iter(labels.items()))
+    for table_name, values in labels.items():
+        if values != first:
+            return None, (
+                f"column {seed_col!r} holds seeds {list(values)} in {table_name} but {list(first)} in "
+                f"{first_name}: seeds are not labelled across budgets"
+            )
+    if len(first) < 2:
+        return None, f"column {seed_col!r} holds one training seed ({list(first)}); no seed variance to estimate"
+    return np.asarray(first), ""
+
+
+def _seed_t_interval(
+    curves: dict, all_tables: dict, states: np.ndarray, seed_col: str, cluster: str, outcome: str,
+    q: float, confidence: float, n_draws: int, generator: np.random.Generator,
+) -> tuple[float, float, float, float]:
+    """Seed-aware CI of R_q: the mean curves drawn from a multivariate t on ``n_seeds − 1`` df, percentile.
+
+    Every draw is ``X̄ + f (Dᵀ ξ / sqrt(s (s − 1)) + C^½ η)`` with ξ, η standard normal and
+    ``f = sqrt((s − 1) / χ²_{s−1})`` (:func:`_crossed_covariance` gives ``D`` and ``C``), so any linear
+    function of the curve points is ``t_{s−1}`` times its estimated standard error; R_q is recomputed on
+    each drawn pair of curves, which carries the kinks of the interpolation (the crossing moving to another
+    segment) into the interval. A drawn curve that does not cross ``q`` inside the budgets puts R_q beyond
+    every finite value on the side it implies (targeted reaching ``q`` before its first budget or uniform
+    never reaching it: ``+inf``; the reverse: 0), so a bound can be infinite / 0 (unbounded).
+
+    Returns ``lower, upper, censored share of the draws, df``.
+    """
+    names = ("uniform", "targeted")
+    cells = np.stack([
+        _seed_start_cells(table, seed_col, cluster, outcome, states, f"outcomes_{name}[{position}]")
+        for name in names for position, table in enumerate(all_tables[name])
+    ])
+    deviations, start_part = _crossed_covariance(cells)
+    n_seeds = deviations.shape[0]
+    df = n_seeds - 1
+    point = np.concatenate([curves[name][1] for name in names])
+    scale = np.sqrt(df / generator.chisquare(df, n_draws))[:, None]
+    seed_noise = generator.standard_normal((n_draws, n_seeds)) @ deviations / np.sqrt(n_seeds * df)
+    values, vectors = np.linalg.eigh(start_part)
+    start_noise = (generator.standard_normal((n_draws, point.size)) * np.sqrt(np.clip(values, 0.0, None))) @ vectors.T
+    draws = point[None, :] + scale * (seed_noise + start_noise)
+    m_uniform = curves["uniform"][1].size
+    reach_u, codes_u = _reach_rows(curves["uniform"][0], draws[:, :m_uniform], q)
+    reach_t, codes_t = _reach_rows(curves["targeted"][0], draws[:, m_uniform:], q)
+    ratios = reach_u / reach_t
+    left, never = REACH_STATUSES.index("left_censored"), REACH_STATUSES.index("not_reached")
+    high = (codes_t == left) | (codes_u == never)
+    low = (codes_u == left) | (codes_t == never)
+    ratios = np.where(high & ~low, np.inf, np.where(low & ~high, 0.0, ratios))
+    both = high & low  # each curve censored towards the other side: R_q undetermined, counted at both ends
+    ordered = np.sort(np.concatenate([ratios[~both], np.zeros(both.sum()), np.full(both.sum(), np.inf)]))
+    tail = (1.0 - confidence) / 2.0
+    n = ordered.size
+    lower = float(ordered[int(np.floor(tail * (n - 1)))])
+    upper = float(ordered[int(np.ceil((1.0 - tail) * (n - 1)))])
+    return lower, upper, float(np.mean(high | low)), float(df)
+
+
 def _point_budget(budgets, success, q: float) -> tuple[float, str]:
     """B(q) with its warning, and its status."""
     budgets, success = _curve(budgets, success, "efficiency_ratio")
@@ -263,7 +428,7 @@ def efficiency_ratio(
     rng: RngLike = None,
     seed_col: str | None = "training_seed",
 ) -> EfficiencyRatio:
-    """``R_q = B_uniform(q) / B_targeted(q)``, with an optional bootstrap CI.
+    """``R_q = B_uniform(q) / B_targeted(q)``, with a seed-aware CI and a secondary bootstrap CI.
 
     Parameters
     ----------
@@ -275,22 +440,35 @@ def efficiency_ratio(
     q : float
         Success level.
     outcomes_uniform, outcomes_targeted : sequence of pandas.DataFrame, optional
-        One eval-outcome table per budget, all evaluated from the same starts. Given both, each resample
-        draws one set of start weights used by every budget of both curves and redraws the training
-        seeds within every table, then recomputes both curves and R_q.
+        One eval-outcome table per budget, all evaluated from the same starts. Given both: the primary CI
+        is the seed-aware t interval (module docstring) when every table holds the same
+        training-seed labels, else the bootstrap with a :class:`SeedIntervalFallbackWarning`; the
+        secondary bootstrap draws one set of start weights per resample, used by every budget of both
+        curves, and redraws the training seeds within every table, then recomputes both curves and R_q.
     cluster : str
         Start column of the outcome tables (eval outcomes: ``start_id``).
     outcome : str
         Success column.
-    n_resamples, confidence, rng
-        Bootstrap settings.
+    n_resamples, rng
+        Resamples of the secondary bootstrap, and draws of the seed-aware interval (taken from ``rng``
+        after the bootstrap's, so the bootstrap is the same with or without them).
+    confidence : float
+        Level of both intervals.
     seed_col : str or None
-        Training-seed column; None when each table holds one trained policy.
+        Training-seed column; None when each table holds one trained policy (the primary interval then
+        falls back to the bootstrap, with a warning).
 
     Returns
     -------
     EfficiencyRatio
-        ``ratio`` is NaN when either budget is censored (a warning names which).
+        ``ratio`` is NaN when either budget is censored (a warning names which); ``method``, ``unit`` and
+        ``df`` say what produced ``lower`` / ``upper``.
+
+    Warns
+    -----
+    SeedIntervalFallbackWarning
+        Seeds are not labelled across budgets, so the primary interval is the bootstrap, which does not
+        hold its level once seeds vary (see the module docstring).
     """
     have_tables = outcomes_uniform is not None or outcomes_targeted is not None
     if have_tables and (outcomes_uniform is None or outcomes_targeted is None):
@@ -354,16 +532,36 @@ def efficiency_ratio(
     ):
         if share > 0:
             warnings.warn(
-                f"{share:.1%} of bootstrap resamples {what} q = {q}; the CI is conditional on a crossing "
+                f"{share:.1%} of bootstrap resamples {what} q = {q}; the bootstrap CI is conditional on a crossing "
                 "inside the budgets",
                 category,
                 stacklevel=2,
             )
-    lower, upper = percentile_bounds(ratios, confidence)
-    unit = f"{cluster} (shared by all budgets)" + (f" x {seed_col} (within each budget)" if seed_col else "")
+    boot_lower, boot_upper = percentile_bounds(ratios, confidence)
+    boot_unit = f"{cluster} (shared by all budgets)" + (f" x {seed_col} (within each budget)" if seed_col else "")
+    seeds, reason = _shared_seed_labels(all_tables, seed_col)
+    ratio = b_uniform / b_targeted
+    draws_censored, df = float("nan"), float("nan")
+    if seeds is None:
+        warnings.warn(
+            f"{reason}; the primary R_q interval falls back to the shared-start bootstrap, which under-states "
+            "seed-to-seed variance",
+            SeedIntervalFallbackWarning,
+            stacklevel=2,
+        )
+        lower, upper, method, unit = boot_lower, boot_upper, BOOTSTRAP_FALLBACK_METHOD, boot_unit
+    else:
+        unit = f"{seed_col} (labels shared by every budget and both curves) x {cluster} (shared)"
+        df = float(seeds.size - 1)
+        lower, upper, draws_censored, df = _seed_t_interval(
+            curves, all_tables, states, seed_col, cluster, outcome, float(q), confidence, n_resamples, generator,
+        )
+        method = SEED_T_METHOD
     return EfficiencyRatio(
-        q=float(q), budget_uniform=b_uniform, budget_targeted=b_targeted, ratio=b_uniform / b_targeted,
+        q=float(q), budget_uniform=b_uniform, budget_targeted=b_targeted, ratio=ratio,
         lower=lower, upper=upper, confidence=confidence, n_resamples=n_resamples,
         unreached_fraction=unreached, seed=seed, censored_fraction=censored_share,
-        status_uniform=status_uniform, status_targeted=status_targeted, unit=unit,
+        status_uniform=status_uniform, status_targeted=status_targeted, unit=unit, method=method, df=df,
+        n_seeds=0 if seeds is None else int(seeds.size), censored_draws=draws_censored, bootstrap_lower=boot_lower,
+        bootstrap_upper=boot_upper, bootstrap_unit=boot_unit,
     )

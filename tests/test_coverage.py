@@ -135,7 +135,7 @@ def test_rq_bootstrap_coverage_rows_truth_and_censoring():
     budgets, median_u, median_t = (0.25, 0.5, 1.0, 1.5), (0.12, 0.22, 0.31, 0.42), (0.18, 0.32, 0.40, 0.46)
     table = efficiency_ratio_coverage(sigma_seeds=(0.0,), n_replicates=40, n_resamples=300, seed=8)
     validate_table(table, "coverage")
-    rows = table.set_index("metric")
+    rows = table[table["role"] == "secondary"].set_index("metric")
     truth = _true_rq_by_quadrature(budgets, median_u, median_t, 0.34, 0.5)
     assert f"true R_q={truth:.3f}" in rows.loc["coverage", "setting"]
     # Without seed variation the interval (starts shared, seeds within budget) covers at least its level.
@@ -147,3 +147,18 @@ def test_rq_bootstrap_coverage_rows_truth_and_censoring():
     near = efficiency_ratio_coverage(sigma_seeds=(0.25,), q=0.2, n_replicates=30, n_resamples=200, seed=9)
     share = near.set_index("metric").loc["censored_share", "rate"]
     assert 0.1 < share < 0.95, share
+
+
+def test_rq_seed_aware_interval_holds_its_level_where_the_bootstrap_fails():
+    # Logit seed SD 0.5 with 3 seeds per budget: the shared-start bootstrap covered 86 % in the full table;
+    # the seed-aware t interval must hold 95 % - 2 MC SE on every replication (censored points included).
+    from kintsugi_stats.efficiency import SEED_T_METHOD
+
+    table = efficiency_ratio_coverage(sigma_seeds=(0.5,), n_replicates=60, n_resamples=300, seed=10)
+    validate_table(table, "coverage")
+    primary = table[table["role"] == "primary"]
+    assert len(primary) == 1 and primary["method"].iloc[0] == SEED_T_METHOD
+    row = primary.iloc[0]
+    assert row["metric"] == "coverage" and row["n_replicates"] == 60
+    assert row["rate"] >= 0.95 - 2 * mc_standard_error(0.95, 60)
+    assert row["setting"] == table[table["role"] == "secondary"]["setting"].iloc[0]  # same replications

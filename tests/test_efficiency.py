@@ -9,7 +9,14 @@ import pandas as pd
 import pytest
 
 from kintsugi_stats import BudgetCensoredWarning, BudgetNotReachedWarning, budget_to_reach, efficiency_ratio
-from kintsugi_stats.efficiency import _reach_rows, reach_status
+from kintsugi_stats.efficiency import (
+    BOOTSTRAP_FALLBACK_METHOD,
+    SEED_T_METHOD,
+    SeedIntervalFallbackWarning,
+    _crossed_covariance,
+    _reach_rows,
+    reach_status,
+)
 from kintsugi_stats.paper import EFFICIENCY_RQ
 
 # Curves built so linear interpolation reproduces the paper's Table (data efficiency):
@@ -163,11 +170,12 @@ def test_bootstrap_shares_starts_across_budgets_and_curves():
     # exactly. Resampling starts independently per budget and curve would spread it around 1.
     budgets = [1.0, 2.0, 3.0]
     tables = outcome_tables([0.2, 0.4, 0.6], seed=4, n_seeds=1)
-    result = efficiency_ratio(budgets, None, budgets, None, q=0.3, outcomes_uniform=tables, outcomes_targeted=tables,
-                              n_resamples=500, rng=1)
+    with pytest.warns(SeedIntervalFallbackWarning, match="one training seed"):
+        result = efficiency_ratio(budgets, None, budgets, None, q=0.3, outcomes_uniform=tables,
+                                  outcomes_targeted=tables, n_resamples=500, rng=1)
     assert result.ratio == pytest.approx(1.0)
-    assert result.lower == pytest.approx(1.0) and result.upper == pytest.approx(1.0)
-    assert "shared by all budgets" in result.unit
+    assert result.bootstrap_lower == pytest.approx(1.0) and result.bootstrap_upper == pytest.approx(1.0)
+    assert "shared by all budgets" in result.bootstrap_unit
 
 
 def test_bootstrap_resamples_training_seeds():
@@ -191,6 +199,91 @@ def test_bootstrap_resamples_training_seeds():
                                   outcomes_targeted=targeted, n_resamples=2_000, rng=2, seed_col=None)
     # Point: S_u = 0.2/0.4/0.6 -> B_u = 2.25; S_t = 0.3/0.5/0.7 -> B_t = 1.75 (hand interpolation).
     assert with_seeds.ratio == pytest.approx(2.25 / 1.75)
-    assert with_seeds.upper - with_seeds.lower > 0.1
-    assert pooled.upper - pooled.lower == pytest.approx(0.0)
-    assert "training_seed" in with_seeds.unit
+    assert with_seeds.bootstrap_upper - with_seeds.bootstrap_lower > 0.1
+    assert pooled.bootstrap_upper - pooled.bootstrap_lower == pytest.approx(0.0)
+    assert "training_seed" in with_seeds.bootstrap_unit
+    assert pooled.method == BOOTSTRAP_FALLBACK_METHOD and (pooled.lower, pooled.upper) == (pooled.bootstrap_lower,
+                                                                                          pooled.bootstrap_upper)
+
+
+def constant_start_tables(rates_per_seed, n_starts=12, attempts=10):
+    """One table per budget; seed s succeeds in round(10 r) of the 10 attempts at *every* start."""
+    return [pd.DataFrame([{"training_seed": s, "start_id": j, "attempt_index": a, "success": a < round(attempts * r)}
+                          for s, r in enumerate(rates) for j in range(n_starts) for a in range(attempts)])
+            for rates in rates_per_seed]
+
+
+def test_seed_aware_interval_against_t_quantiles():
+    # Hand-made 3-seed design: the uniform curve 0.2/0.4/0.6 for every seed (B_u(0.3) = 1.5); the targeted
+    # curve 0.2 / r_s / 0.8 with r_s = 0.5, 0.6, 0.7 at budget 2, identical at every start, so the only
+    # variance is seed-to-seed at that one point: no start part, and the seed mean 0.6 has se 0.1 / sqrt(3).
+    # R_q = 1.5 / (1 + 0.1 / (s - 0.2)) is increasing in s (for s < 0.3 the crossing moves to [2, 3] and
+    # B_t >= 2, still monotone), so the percentile bounds of the t draws are R_q at
+    # s = 0.6 + se * t_{2, 0.025 / 0.975}; the quantiles are scipy.stats.t.ppf with df = n_seeds - 1 = 2.
+    from scipy import stats
+
+    budgets = [1.0, 2.0, 3.0]
+    uniform = constant_start_tables([(0.2,) * 3, (0.4,) * 3, (0.6,) * 3])
+    targeted = constant_start_tables([(0.2,) * 3, (0.5, 0.6, 0.7), (0.8,) * 3])
+    result = efficiency_ratio(budgets, None, budgets, None, q=0.3, outcomes_uniform=uniform,
+                              outcomes_targeted=targeted, n_resamples=200_000, rng=5)
+    se = np.std([0.5, 0.6, 0.7], ddof=1) / np.sqrt(3)
+
+    def ratio_at(s):
+        return 1.5 / (1.0 + 0.1 / (s - 0.2))
+
+    assert result.ratio == pytest.approx(ratio_at(0.6))  # 1.5 / 1.25 = 1.2
+    assert result.lower == pytest.approx(ratio_at(0.6 + se * stats.t.ppf(0.025, 2)), rel=0.02)
+    assert result.upper == pytest.approx(ratio_at(0.6 + se * stats.t.ppf(0.975, 2)), rel=0.02)
+    assert result.method == SEED_T_METHOD and result.df == 2 and result.n_seeds == 3
+    assert "training_seed" in result.unit and result.censored_draws < 0.02
+    # The bootstrap (secondary) resamples 3 seeds: its interval is much narrower than the t interval.
+    assert result.bootstrap_upper - result.bootstrap_lower < 0.6 * (result.upper - result.lower)
+
+
+def test_crossed_covariance_against_statsmodels_two_way_anova():
+    # Independent mean squares: statsmodels' OLS two-way ANOVA without replication (seed + start, no
+    # interaction term, so its residual mean square is MS_seed x start).
+    import statsmodels.api as sm
+    import statsmodels.formula.api as smf
+
+    rng = np.random.default_rng(3)
+    n_seeds, n_starts = 4, 9
+    cells = rng.normal(size=(n_seeds, 1)) + rng.normal(size=(1, n_starts)) + rng.normal(size=(n_seeds, n_starts))
+    frame = pd.DataFrame({"y": cells.ravel(), "seed": np.repeat(np.arange(n_seeds), n_starts).astype(str),
+                          "start": np.tile(np.arange(n_starts), n_seeds).astype(str)})
+    anova = sm.stats.anova_lm(smf.ols("y ~ C(seed) + C(start)", data=frame).fit())
+    ms = anova["sum_sq"] / anova["df"]
+    deviations, start_part = _crossed_covariance(cells[None])
+    n = n_seeds * n_starts
+    assert (deviations.T @ deviations)[0, 0] / (n_seeds * (n_seeds - 1)) == pytest.approx(ms["C(seed)"] / n)
+    assert start_part[0, 0] == pytest.approx(max(ms["C(start)"] - ms["Residual"], 0.0) / n)
+
+
+def test_seed_labels_that_differ_between_budgets_fall_back_with_a_warning():
+    budgets = [1.0, 2.0, 3.0]
+    uniform = constant_start_tables([(0.2, 0.3), (0.4, 0.5), (0.6, 0.7)])
+    targeted = constant_start_tables([(0.3, 0.4), (0.5, 0.6), (0.7, 0.8)])
+    targeted[1] = targeted[1].assign(training_seed=targeted[1]["training_seed"] + 10)  # seeds 10, 11 at budget 2
+    with pytest.warns(SeedIntervalFallbackWarning, match=r"seeds \[10, 11\] in outcomes_targeted\[1\]"):
+        result = efficiency_ratio(budgets, None, budgets, None, q=0.45, outcomes_uniform=uniform,
+                                  outcomes_targeted=targeted, n_resamples=500, rng=2)
+    assert result.method == BOOTSTRAP_FALLBACK_METHOD and np.isnan(result.df) and result.n_seeds == 0
+    assert (result.lower, result.upper) == (result.bootstrap_lower, result.bootstrap_upper)
+    with pytest.warns(SeedIntervalFallbackWarning, match="seed_col=None"):
+        efficiency_ratio(budgets, None, budgets, None, q=0.45, outcomes_uniform=uniform, outcomes_targeted=targeted,
+                         n_resamples=100, rng=2, seed_col=None)
+
+
+def test_seed_aware_interval_is_given_when_the_point_is_censored():
+    # Targeted seed mean already 0.5 >= q at its first budget (left-censored point), one seed below q: the
+    # point R_q is NaN but the draws still bound it from below, with an unbounded upper end.
+    budgets = [1.0, 2.0, 3.0]
+    uniform = constant_start_tables([(0.2, 0.2, 0.2), (0.4, 0.4, 0.4), (0.6, 0.6, 0.6)])
+    targeted = constant_start_tables([(0.3, 0.6, 0.6), (0.6, 0.7, 0.7), (0.8, 0.8, 0.8)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        result = efficiency_ratio(budgets, None, budgets, None, q=0.45, outcomes_uniform=uniform,
+                                  outcomes_targeted=targeted, n_resamples=2_000, rng=4)
+    assert result.status_targeted == "left_censored" and np.isnan(result.ratio)
+    assert np.isfinite(result.lower) and result.upper == np.inf and result.censored_draws > 0.5
