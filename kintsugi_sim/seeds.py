@@ -23,6 +23,7 @@ import numpy as np
 DOMAIN_RESET = 1
 DOMAIN_BRANCH = 2
 DOMAIN_PERTURBATION = 3
+DOMAIN_DISTURBANCE = 4
 
 _SEED_MASK = (1 << 63) - 1  # non-negative int64, storable in parquet and accepted by numpy Generators
 
@@ -96,3 +97,9 @@ def perturbation_seed(campaign_seed: int, episode_seed: int) -> int:
     campaign_seed = _check_campaign_seed(campaign_seed)
     return _seed_from(campaign_seed, (DOMAIN_PERTURBATION, int(episode_seed) & 0xFFFFFFFF,
                                       int(episode_seed) >> 32))
+
+
+def disturbance_seed(schedule_seed: int, episode_seed: int) -> int:
+    """Seed of the Protocol B disturbances of one episode (the same for every policy from that reset)."""
+    schedule_seed = _check_campaign_seed(schedule_seed)
+    return _seed_from(schedule_seed, (DOMAIN_DISTURBANCE, int(episode_seed) & 0xFFFFFFFF, int(episode_seed) >> 32))

@@ -292,3 +292,39 @@ def test_sim_rollouts_accepts_a_policy_checkpoint(trained, tmp_path):
     # keep=all: one snapshot every 10 control steps while the episode runs (steps 0, 10, ...)
     expected = sum(int(np.ceil(n / 10)) for n in episodes["length_steps"])
     assert len(snapshots) == expected and (snapshots["checkpoint_step"] % 10 == 0).all()
+
+
+def test_disturbed_track_changes_outcomes_and_is_policy_independent(trained, tmp_path):
+    """Protocol B disturbed: the schedule applies in eval and in rollouts, only to nominal starts."""
+    from typer.testing import CliRunner
+
+    from kintsugi_sim.cli import app
+    from kintsugi_sim.disturbances import DisturbanceSchedule
+    from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
+    from kintsugi_stats.tables import read_table
+
+    starts = nominal_starts(2, eval_seed=7)
+    schedule = DisturbanceSchedule(push_step=3, open_step=6, open_steps=4)
+    clean = evaluate_policy(trained.policy, starts, image_size=SIZE, num_envs=2, eval_seed=7, training_seed=3)
+    disturbed = evaluate_policy(trained.policy, starts, image_size=SIZE, num_envs=2, eval_seed=7, training_seed=3,
+                                track="disturbed", disturbances=schedule)
+    assert (disturbed.outcomes["track"] == "disturbed").all()
+    assert not np.allclose(clean.outcomes["final_cube_x"], disturbed.outcomes["final_cube_x"])
+    again = evaluate_policy(trained.policy, starts, image_size=SIZE, num_envs=1, eval_seed=7, training_seed=3,
+                            track="disturbed", disturbances=schedule)
+    pd.testing.assert_frame_equal(disturbed.outcomes, again.outcomes)  # any slot count: the same disturbances
+    runner = CliRunner()
+    snapshots = tmp_path / "snaps.parquet"
+    snapshots.write_bytes(b"")
+    bad = runner.invoke(app, ["policy", "eval", "--checkpoint", str(trained.out_dir), "--out", str(tmp_path / "e.parquet"),
+                              "--snapshots", str(snapshots), "--track", "disturbed"])
+    assert bad.exit_code == 2 and "--track disturbed" in bad.output and not (tmp_path / "e.parquet").exists()
+    ok = runner.invoke(app, ["sim", "rollouts", "--policy-checkpoint", str(trained.out_dir), "--batches", "1",
+                             "--envs", "2", "--keep", "none", "--disturbed", "--tag", "v0-disturbed",
+                             "--out-dir", str(tmp_path / "r")])
+    assert ok.exit_code == 0, ok.output
+    episodes = read_table(tmp_path / "r" / "source_episodes.parquet", "episodes")
+    assert episodes["episode_id"].str.startswith("v0-disturbed-seed0-").all()
+    both = runner.invoke(app, ["sim", "rollouts", "--policy-checkpoint", str(trained.out_dir), "--teacher",
+                               str(tmp_path / "t.pt"), "--out-dir", str(tmp_path / "x")])
+    assert both.exit_code == 2 and "alternatives" in both.output

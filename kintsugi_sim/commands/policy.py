@@ -82,7 +82,9 @@ def evaluate(
     variant: str = typer.Option("V0", help="variant column."),
     training_seed: Optional[int] = typer.Option(None, help="training_seed column (default: from the manifest)."),
     protocol: str = typer.Option("B", help="protocol column (A | B | G)."),
-    track: str = typer.Option("clean", help="track column."),
+    track: str = typer.Option("clean", help="track column; 'disturbed' applies Protocol B's disturbance "
+                                             "schedule (kintsugi_sim.disturbances; nominal starts only)."),
+    disturbance_seed: int = typer.Option(0, help="Seed of the disturbed track's push directions."),
     n_action_steps: Optional[int] = typer.Option(None, help="Actions executed per query (default: the policy's)."),
     workers: str = typer.Option("1", help="Worker processes (or 'auto'); the table is the same for any count."),
 ) -> None:
@@ -93,6 +95,10 @@ def evaluate(
     require_dir(checkpoint, "--checkpoint")
     if snapshots is not None:
         require_file(snapshots, "--snapshots")
+    if track == "disturbed" and snapshots is not None:
+        fail("--track disturbed applies to nominal starts (Protocol B), not to --snapshots")
+    if disturbance_seed < 0:
+        fail(f"--disturbance-seed must be >= 0, got {disturbance_seed}")
     n_workers = parse_workers(workers)
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from kintsugi_sim.policy.load import policy_type
@@ -125,10 +131,15 @@ def evaluate(
             starts = snapshot_starts(read_table(snapshots, "snapshots"))
         else:
             starts = nominal_starts(episodes, eval_seed)
+        disturbances = None
+        if track == "disturbed":
+            from kintsugi_sim.disturbances import DisturbanceSchedule
+
+            disturbances = DisturbanceSchedule(seed=disturbance_seed)
         if n_workers == 1:
             result = evaluate_policy(policy, starts, image_size=size, num_envs=envs, attempts=attempts,
                                      eval_seed=eval_seed, protocol=protocol, track=track, variant=variant,
-                                     training_seed=seed, progress=True)
+                                     training_seed=seed, progress=True, disturbances=disturbances)
         else:
             from kintsugi_sim.policy.parallel_eval import evaluate_checkpoint_parallel
 
@@ -137,7 +148,7 @@ def evaluate(
                                                   num_envs=envs, attempts=attempts, eval_seed=eval_seed,
                                                   n_action_steps=n_action_steps, threads=1, progress=True,
                                                   protocol=protocol, track=track, variant=variant,
-                                                  training_seed=seed)
+                                                  training_seed=seed, disturbances=disturbances)
         write_table(result.outcomes, out, "eval_outcomes")
     o, s = result.outcomes, result.stats
     typer.echo(f"success {int(o['success'].sum())}/{len(o)}; terminations {o['termination'].value_counts().to_dict()}; "
@@ -189,6 +200,9 @@ def rollouts(
     checkpoint_every: int = typer.Option(10, min=1, help="Snapshot period k in control steps."),
     keep: str = typer.Option("failed", help="Snapshots to keep: failed | all | none."),
     out_dir: Path = typer.Option(Path("data/vla"), help="Folder for source_episodes / source_traces / snapshots."),
+    disturbed: bool = typer.Option(False, help="Run under Protocol B's disturbance schedule (kintsugi_sim.disturbances)."),
+    disturbance_seed: int = typer.Option(0, min=0, help="Seed of the disturbed track's push directions."),
+    tag: Optional[str] = typer.Option(None, help="Head of the episode IDs (default: from the policy ID)."),
 ) -> None:
     """Source rollouts of a visuomotor policy: episodes, traces and snapshots exactly as ``sim rollouts``."""
     import os
@@ -202,8 +216,13 @@ def rollouts(
     from kintsugi_sim.rollouts import write_source_rollouts
 
     with one_line_errors(f"kintsugi policy rollouts {checkpoint}"):
+        disturbances = None
+        if disturbed:
+            from kintsugi_sim.disturbances import DisturbanceSchedule
+
+            disturbances = DisturbanceSchedule(seed=disturbance_seed)
         result = policy_source_rollouts(checkpoint, batches, envs, seed=seed, checkpoint_every=checkpoint_every,
-                                        keep=keep, progress=True)
+                                        keep=keep, progress=True, disturbances=disturbances, source_tag=tag)
         paths = write_source_rollouts(result, out_dir)
     ep = result.episodes
     typer.echo(f"{len(ep)} episodes, {int((~ep['success']).sum())} failed; {len(result.snapshots)} snapshots; "

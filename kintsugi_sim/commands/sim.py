@@ -100,9 +100,18 @@ def rollouts(
     out_dir: Path = typer.Option(Path("data"), help="Folder for source_episodes / source_traces / snapshots."),
     policy_checkpoint: Optional[Path] = typer.Option(
         None, help="Visuomotor policy folder (kintsugi policy train --out): roll it out instead of the degraded expert."),
+    teacher: Optional[Path] = typer.Option(
+        None, help="PPO teacher checkpoint: roll the teacher out (noise-free mean actions) instead of the degraded expert."),
+    disturbed: bool = typer.Option(False, help="Run under Protocol B's disturbance schedule (kintsugi_sim.disturbances)."),
+    disturbance_seed: int = typer.Option(0, min=0, help="Seed of the disturbed track's push directions."),
+    tag: Optional[str] = typer.Option(None, help="Head of the episode IDs (default: from the policy ID)."),
 ) -> None:
-    """Run the degraded source policy; write episodes, traces and snapshots of its failed episodes."""
+    """Run a source policy (degraded expert by default); write episodes, traces and snapshots of its failures."""
     _check_noise(noise_std)
+    if policy_checkpoint is not None and teacher is not None:
+        fail("--policy-checkpoint and --teacher are alternatives; pass one")
+    if teacher is not None:
+        require_file(teacher, "--teacher")
     if out_dir.exists() and not out_dir.is_dir():
         fail(f"--out-dir: {out_dir} is a file, expected a folder")
     require_extra("sim", *_SIM_MODULES, command="kintsugi sim")
@@ -112,16 +121,32 @@ def rollouts(
     from kintsugi_sim.rollouts import run_source_rollouts, write_source_rollouts
 
     with one_line_errors():
+        disturbances = env_factory = None
+        if disturbed:
+            from kintsugi_sim.disturbances import DisturbanceSchedule, DisturbedEnv
+            from kintsugi_sim.task.env import make_env
+
+            disturbances = DisturbanceSchedule(seed=disturbance_seed)
+
+            def env_factory(n: int):
+                return DisturbedEnv(make_env(n, seed=seed), disturbances)
         if policy_checkpoint is not None:  # a learned policy's failures as recovery sources (issue 11)
             require_dir(policy_checkpoint, "--policy-checkpoint")
             from kintsugi_sim.policy.rollout import policy_source_rollouts
 
             result = policy_source_rollouts(policy_checkpoint, batches, envs, seed=seed,
-                                            checkpoint_every=checkpoint_every, keep=keep.value, progress=True)
+                                            checkpoint_every=checkpoint_every, keep=keep.value, progress=True,
+                                            disturbances=disturbances, source_tag=tag)
         else:
-            result = run_source_rollouts(functools.partial(degraded_expert_factory, noise_std=noise_std), batches,
-                                         envs, campaign_seed=seed, checkpoint_every=checkpoint_every,
-                                         keep=keep.value, progress=True)
+            if teacher is not None:
+                from kintsugi_sim.experts.ppo import PPOExpert
+
+                factory = functools.partial(PPOExpert.from_checkpoint, teacher, noise_std=0.0)
+            else:
+                factory = functools.partial(degraded_expert_factory, noise_std=noise_std)
+            result = run_source_rollouts(factory, batches, envs, campaign_seed=seed,
+                                         checkpoint_every=checkpoint_every, keep=keep.value, progress=True,
+                                         env_factory=env_factory, source_tag=tag)
         paths = write_source_rollouts(result, out_dir)
     ep = result.episodes
     failed = int((~ep["success"]).sum())

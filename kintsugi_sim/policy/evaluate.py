@@ -8,7 +8,8 @@ dominates).  Queues are per slot and emptied at the start of every attempt.
 Start sets (:class:`StartSet`):
 
 * **nominal** — Protocol B clean track: start ``i`` is a nominal reset from ``reset_seeds(eval_seed, 0, n)[i]``;
-  the attempt runs until a terminal event or the 250-step timeout;
+  the attempt runs until a terminal event or the 250-step timeout; with ``disturbances`` (the disturbed
+  track) the schedule of :mod:`kintsugi_sim.disturbances` pushes the cube and forces the gripper open;
 * **snapshots** — frozen states: restore, 5 warm-up steps (clock-compensated; a success during warm-up is
   recorded with ``termination = "warmup_success"`` and 0 steps), then at most ``horizon`` (240) policy steps,
   never past the snapshot's remaining native 250-step budget.
@@ -162,7 +163,7 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
                     eval_seed: int = 0, protocol: str = "B", track: str = "clean", variant: str = "V0",
                     matching: str = "none", training_seed: int = 0, condition=None,
                     horizon: int = SNAPSHOT_HORIZON, progress: bool = False, batch_indices=None,
-                    env=None) -> EvalResult:
+                    env=None, disturbances=None) -> EvalResult:
     """Run ``attempts`` attempts from every start; returns the ``eval_outcomes`` rows.
 
     Parameters
@@ -182,6 +183,9 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
     env : LiftEnv, optional
         An env to run in (``E`` slots, built like ``make_env(E, seed=eval_seed, condition=condition,
         render_size=image_size)``); kept open.  Default: built here and closed at the end.
+    disturbances : DisturbanceSchedule, optional
+        Protocol B's disturbed track (:mod:`kintsugi_sim.disturbances`): the schedule's cube push and forced
+        gripper opening are applied in every attempt (nominal starts only); pass ``track="disturbed"``.
     """
     import torch
 
@@ -196,6 +200,12 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
         env = make_env(min(num_envs, len(jobs)), seed=eval_seed, condition=condition, render_size=int(image_size))
     elif env.num_envs != min(num_envs, len(jobs)):
         raise ValueError(f"env has {env.num_envs} slots, expected min(num_envs, jobs) = {min(num_envs, len(jobs))}")
+    if disturbances is not None:
+        from kintsugi_sim.disturbances import DisturbedEnv
+
+        if starts.kind != "nominal":
+            raise ValueError(f"disturbances apply to nominal starts (Protocol B), not to {starts.kind!r} starts")
+        env = DisturbedEnv(env, disturbances)
     n_exec = int(policy.config.n_action_steps)
     stats = EvalStats()
     rows = []

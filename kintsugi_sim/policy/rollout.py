@@ -84,10 +84,13 @@ class VisuomotorSourcePolicy:
 
 
 def policy_source_rollouts(checkpoint, batches: int, envs: int, *, seed: int = 0, checkpoint_every: int = 10,
-                           keep: str = "failed", image_size: int | None = None, progress: bool = False):
+                           keep: str = "failed", image_size: int | None = None, progress: bool = False,
+                           disturbances=None, source_tag: str | None = None):
     """Source rollouts of a saved visuomotor policy (episodes, traces, snapshots every ``checkpoint_every``).
 
     ``image_size`` defaults to the training dataset's (read from the training manifest beside the folder).
+    ``disturbances`` (a :class:`~kintsugi_sim.disturbances.DisturbanceSchedule`) runs the rollouts under
+    Protocol B's disturbance schedule; ``source_tag`` heads the episode IDs (default from the policy ID).
     Returns :class:`kintsugi_sim.rollouts.SourceRollouts`.
     """
     import json
@@ -113,6 +116,14 @@ def policy_source_rollouts(checkpoint, batches: int, envs: int, *, seed: int = 0
         else:
             raise ValueError(f"{checkpoint}: no {MANIFEST_NAME} to read the image size from; pass image_size")
     source = VisuomotorSourcePolicy(policy, image_size=image_size)
+
+    def env_factory(n: int):
+        env = source.env_factory(n, seed=seed)
+        if disturbances is None:
+            return env
+        from kintsugi_sim.disturbances import DisturbedEnv
+
+        return DisturbedEnv(env, disturbances)
+
     return run_source_rollouts(source.factory, batches, envs, campaign_seed=seed, checkpoint_every=checkpoint_every,
-                               keep=keep, progress=progress,
-                               env_factory=lambda n: source.env_factory(n, seed=seed))
+                               keep=keep, progress=progress, env_factory=env_factory, source_tag=source_tag)

@@ -529,6 +529,22 @@ class LiftEnv:
         self.episode_step[slot] = self.max_episode_steps - steps_left
         self.command_steps_left[slot] = max(int(self.command_steps_left[slot]), steps_left + 1)
 
+    def set_cube_velocity(self, slot: int, velocity_xy: np.ndarray) -> None:
+        """Set the cube's horizontal linear velocity (m/s, shape (2,)) of running ``slot`` (a push).
+
+        Used by Protocol B's disturbed track (:mod:`kintsugi_sim.disturbances`).  Position, vertical and
+        angular velocity are untouched; the next step integrates the push.
+        """
+        slot = self._check_slot(slot)
+        velocity_xy = np.asarray(velocity_xy, dtype=np.float64).reshape(-1)
+        if velocity_xy.shape != (2,) or not np.all(np.isfinite(velocity_xy)):
+            raise ValueError(f"set_cube_velocity: velocity_xy must be 2 finite numbers (m/s), got {velocity_xy}")
+        if self.done[slot]:
+            raise RuntimeError(f"set_cube_velocity: slot {slot} already finished; restore or reset it first")
+        dof = self.index.cube_dof
+        self.datas[slot].qvel[dof:dof + 2] = velocity_xy
+        self._refresh(slot)
+
     def continue_after_success(self, slots: Sequence[int]) -> None:
         """Let slots that just finished with ``"success"`` keep stepping (demonstration hold frames).
 
