@@ -1,11 +1,14 @@
 """Protocol B's disturbed track: a fixed, seeded disturbance schedule applied inside ``env.step``.
 
 Every episode from a nominal reset gets the same two events at fixed control steps (a "schedule"), so a
-policy's disturbed success is comparable across policies and seeds:
+policy's disturbed success is comparable across policies and seeds.  The default was sized by measurement
+on V0 s42 (64 starts, eval seed 2026; clean 49/64): the push alone at 1.0 m/s gave 9/64, at 0.6 m/s 37/64
+(the paper's V0 loses 21 points under its disturbances: 76.8 % → 55.7 %); the opening alone gave 51/64 (V0
+regrasps the dropped cube).
 
 * **cube push** at ``push_step``: the cube's horizontal velocity is set to ``push_speed_mps`` in a direction
-  drawn from the episode's disturbance seed (before the grasp of a nominal episode: the cube slides a few
-  centimetres and must be re-approached);
+  drawn from the episode's disturbance seed (before the grasp of a nominal episode: at the default 0.6 m/s
+  the cube slides ~2 cm and must be re-approached);
 * **forced gripper opening** from ``open_step`` for ``open_steps`` control steps: the gripper command is
   overridden to *open* whatever the policy asks (during a nominal carry: the cube is dropped and must be
   grasped again).
@@ -47,7 +50,7 @@ class DisturbanceSchedule:
     """
 
     push_step: int = 30
-    push_speed_mps: float = 1.0
+    push_speed_mps: float = 0.6
     open_step: int = 90
     open_steps: int = 10
     seed: int = 0
