@@ -65,3 +65,50 @@ if "failure_mode" in outcomes.columns:
 else:
     display_modes = pd.DataFrame({"note": ["this eval table has no failure_mode column"]})
 display_modes
+
+
+# %% [markdown]
+# ## Protocol B disturbed track
+#
+# The same 64 starts under the fixed disturbance schedule of `kintsugi_sim.disturbances` (a cube push at
+# step 30, the gripper forced open at steps 90–99; push directions seeded per start, identical for every
+# policy), beside the paper's V0 disturbed rate. Shown when the per-seed disturbed tables exist.
+
+# %%
+disturbed_paths = sorted((DATA_DIR / "vla").glob("v0_s*_eval_disturbed_nominal.parquet"))
+if disturbed_paths:
+    disturbed = pd.concat([read_table(path, "eval_outcomes") for path in disturbed_paths], ignore_index=True)
+    paper_disturbed = float(VARIANT_SUCCESS_PCT.set_index("variant").loc["V0", "B_disturbed"]) / 100.0
+    tracks = (pd.concat([outcomes, disturbed]).groupby(["training_seed", "track"])["success"]
+              .agg(successes="sum", attempts="size").reset_index())
+    band = wilson_interval(tracks["successes"].to_numpy(), tracks["attempts"].to_numpy())
+    tracks["rate"] = tracks["successes"] / tracks["attempts"]
+    tracks["wilson_lower"], tracks["wilson_upper"] = band.lower, band.upper
+    print(f"paper V0: clean {100 * paper_v0:.1f} %, disturbed {100 * paper_disturbed:.1f} %")
+    display_tracks = tracks.round(3)
+else:
+    display_tracks = pd.DataFrame({"note": ["no v0_s*_eval_disturbed_nominal.parquet tables in data/vla"]})
+display_tracks
+
+# %% [markdown]
+# ## Levers measured on the way to V0
+#
+# Every training run listed in `data/vla/levers/levers.csv` with its clean nominal success (Wilson 95 %).
+# The runs with the goal drawn as a 2 cm dot predate the success-ball marker; runs A–N used 32 starts (eval
+# seed 1), the V0 rows 64 starts (eval seed 2026). Rows "V0 (shipped)" point at the shipped evaluation.
+
+# %%
+levers_csv = DATA_DIR / "vla" / "levers" / "levers.csv"
+if levers_csv.is_file():
+    levers = pd.read_csv(levers_csv)
+    counts = [read_table(levers_csv.parent / name, "eval_outcomes")["success"].agg(["sum", "size"])
+              for name in levers["eval_table"]]
+    levers["successes"] = [int(c["sum"]) for c in counts]
+    levers["attempts"] = [int(c["size"]) for c in counts]
+    band = wilson_interval(levers["successes"].to_numpy(), levers["attempts"].to_numpy())
+    levers["rate"] = levers["successes"] / levers["attempts"]
+    levers["wilson_lower"], levers["wilson_upper"] = band.lower, band.upper
+    display_levers = levers.drop(columns=["eval_table"]).round(3)
+else:
+    display_levers = pd.DataFrame({"note": ["no data/vla/levers/levers.csv"]})
+display_levers
