@@ -16,3 +16,8 @@ if [ ! -f "$data/v0_s${seed}_eval_clean_nominal.parquet" ]; then
     --episodes 64 --envs 16 --eval-seed 2026 --variant V0 --protocol B --track clean
   mv "$data/v0_s${seed}_eval_clean_nominal.parquet.tmp" "$data/v0_s${seed}_eval_clean_nominal.parquet"
 fi
+if [ ! -f "$data/v0_s${seed}_eval_disturbed_nominal.parquet" ]; then
+  kintsugi policy eval --checkpoint "$data/v0_s$seed" --out "$data/v0_s${seed}_eval_disturbed_nominal.parquet.tmp" \
+    --episodes 64 --envs 16 --eval-seed 2026 --variant V0 --protocol B --track disturbed
+  mv "$data/v0_s${seed}_eval_disturbed_nominal.parquet.tmp" "$data/v0_s${seed}_eval_disturbed_nominal.parquet"
+fi
