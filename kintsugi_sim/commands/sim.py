@@ -156,6 +156,42 @@ def rollouts(
 
 
 @app.command()
+def corpus(
+    part: list[str] = typer.Option(..., help="GROUP=FOLDER of a source-rollout folder (repeat; a group may have several)."),
+    failures: list[str] = typer.Option(..., help="GROUP=N failed episodes to keep per group (repeat), e.g. v0=167."),
+    historical: int = typer.Option(127, min=0, help="Historical subset size (split over groups like the mix)."),
+    seed: int = typer.Option(0, min=0, help="Seed of the selection order."),
+    out_dir: Path = typer.Option(Path("data/source_corpus"), help="Folder for the corpus tables."),
+) -> None:
+    """Assemble the source corpus (paper: 167 learned-policy + 33 teacher failures, 127 historical)."""
+    def pairs(values: list[str], name: str) -> list[tuple[str, str]]:
+        out = []
+        for value in values:
+            key, sep, rest = value.partition("=")
+            if not sep or not key or not rest:
+                fail(f"--{name}: expected GROUP=VALUE, got {value!r}")
+            out.append((key, rest))
+        return out
+
+    parts = pairs(part, "part")
+    for _, folder in parts:
+        require_dir(Path(folder), "--part")
+    counts = {}
+    for key, value in pairs(failures, "failures"):
+        if not value.isdigit():
+            fail(f"--failures: {key}={value!r} is not a non-negative integer")
+        counts[key] = int(value)
+    from kintsugi_sim.source_corpus import assemble_source_corpus, write_source_corpus
+
+    with one_line_errors("kintsugi sim corpus"):
+        result = assemble_source_corpus(parts, counts, historical, seed=seed)
+        paths = write_source_corpus(result, out_dir)
+    typer.echo(result.summary().to_string(index=False))
+    typer.echo(f"{len(result.episodes)} failed episodes, {int(result.episodes['historical'].sum())} historical; "
+               f"{len(result.snapshots)} snapshots; wrote {', '.join(str(p) for p in paths.values())}")
+
+
+@app.command()
 def branch(
     data: Path = typer.Option(Path("data"), help="Folder with source_episodes.parquet and snapshots.parquet."),
     out: Path = typer.Option(Path("data/branch_outcomes.parquet"), help="Branch outcome table to write."),
@@ -183,6 +219,8 @@ def branch(
                    "the teacher's own Gaussian policy per trial seed (--noise-std/--noise-correlation unused)."),
     only_episodes: Optional[str] = typer.Option(
         None, "--episodes", help="Comma-separated source_episode_id values to branch [default: every failed episode]."),
+    historical_only: bool = typer.Option(
+        False, help="Branch only the episodes flagged historical (the source corpus of kintsugi sim corpus)."),
 ) -> None:
     """Restore-and-branch every snapshot along the budget ladder; resumable (rerun the same command)."""
     from kintsugi_sim.campaign_config import CampaignConfig
@@ -232,6 +270,13 @@ def branch(
         if not wanted or unknown:
             fail(f"--episodes: {unknown or only_episodes!r} not among the failed source episodes of {episodes_path}")
         states = states[states["source_episode_id"].isin(wanted)]
+    if historical_only:
+        if "historical" not in episodes.columns:
+            fail(f"--historical-only: {episodes_path} has no 'historical' column (write it with kintsugi sim corpus)")
+        flagged = set(episodes.loc[episodes["historical"].astype(bool), "episode_id"])
+        states = states[states["source_episode_id"].isin(flagged)]
+        if states.empty:
+            fail(f"--historical-only: no failed episode of {episodes_path} is flagged historical")
     store = store or out.with_name(out.name + ".store")
     campaign_out = campaign_out or out.parent / "branch_campaigns.parquet"
     started = time.perf_counter()
