@@ -264,6 +264,37 @@ SPECS: dict[str, TableSpec] = {
         unique=(("check", "function", "method", "setting", "metric"),),
         description="measured coverage / error rates of the package's intervals and tests (bench_coverage.py)",
     ),
+    "training_manifest": TableSpec(
+        "training_manifest",
+        {
+            "matching": ColumnSpec("str", isin=("difficulty", "frame_budget")), "variant": ID,
+            "training_seed": COUNT, "demo_id": ID, "source_episode_id": ID, "start_state_id": ID, "seed": COUNT,
+            "difficulty_bin": ID, "n_frames": ColumnSpec("int", ge=1), "sim_steps": COUNT,
+            "selection_rank": COUNT, "run_demos": ColumnSpec("int", ge=1), "run_frames": ColumnSpec("int", ge=1),
+            "run_sim_steps": COUNT, "nominal_frames": COUNT, "training_frames": ColumnSpec("int", ge=1),
+            "optimizer_steps": ColumnSpec("int", ge=1), "batch_size": ColumnSpec("int", ge=1),
+            "optimizer_exposure": ColumnSpec("float", ge=0),
+            "frame_allowance": ColumnSpec("float", nullable=True, ge=1),
+        },
+        unique=(("matching", "variant", "training_seed", "demo_id"),),
+        row_checks=(
+            _le("n_frames", "run_frames"), _le("run_frames", "training_frames"),
+            _le("run_frames", "frame_allowance"),
+            RowCheck("training_frames == run_frames + nominal_frames",
+                     ("training_frames", "run_frames", "nominal_frames"),
+                     lambda df: df["training_frames"] == df["run_frames"] + df["nominal_frames"]),
+            RowCheck("optimizer_exposure == optimizer_steps * batch_size / training_frames",
+                     ("optimizer_exposure", "optimizer_steps", "batch_size", "training_frames"),
+                     lambda df: (df["optimizer_exposure"] - df["optimizer_steps"] * df["batch_size"]
+                                 / df["training_frames"]).abs() <= 1e-9 * df["optimizer_exposure"].abs().clip(lower=1)),
+        ),
+        description="one row per recovery demonstration a training run (matching, variant, training_seed) uses, "
+                    "with the run's demos, recovery frames (run_frames), shared nominal frames, optimizer steps, "
+                    "batch size and optimizer exposure = steps × batch_size / training_frames; seed is the demo's "
+                    "own recorded seed; frame_allowance is null under difficulty matching "
+                    "(kintsugi_stats.training_manifest)",
+        key=("matching", "variant", "training_seed", "demo_id"),
+    ),
 }
 
 

@@ -1,0 +1,1 @@
+"""Audits of shipped artefacts: train / evaluation leakage (:mod:`kintsugi_sim.audit.leakage`)."""

@@ -1,0 +1,62 @@
+"""``kintsugi audit ...``: audits of the shipped artefacts (train / evaluation leakage)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from kintsugi_sim.commands._cli_errors import fail, one_line_errors, require_file
+
+app = typer.Typer(no_args_is_help=True)
+
+#: Exit code when the audit finds an overlap (bad input is 2, like every command).
+EXIT_LEAKAGE = 1
+
+
+@app.command()
+def leakage(
+    train: list[Path] = typer.Option(
+        ..., "--train", help="Training manifest: a demo_manifest, episodes (e.g. the source corpus episodes a "
+        "recovery dataset is built from) or snapshots parquet; repeat for several."),
+    eval_sets: list[str] = typer.Option(
+        ..., "--eval", help="Evaluation start set: nominal:EVAL_SEED:COUNT (nominal resets, e.g. nominal:2026:64), "
+        "a snapshots parquet, or a frozen set with its .sha256.json; repeat for several."),
+    protocol_g_dir: Optional[Path] = typer.Option(
+        None, "--protocol-g-dir", help="Protocol G folder: its frozen_set.parquet is audited too when present."),
+) -> None:
+    """Fail (exit 1) if a training manifest shares an episode ID, seed, state ID or snapshot hash with an eval set."""
+    for path in train:
+        require_file(path, "--train")
+    for spec in eval_sets:
+        if not spec.startswith("nominal:"):
+            require_file(Path(spec), "--eval")
+    import pandas as pd
+
+    from kintsugi_sim.audit.leakage import audit_leakage, load_eval_set, load_training_manifest, overlap_lines
+
+    specs = list(eval_sets)
+    note = ""
+    if protocol_g_dir is not None:
+        if not protocol_g_dir.is_dir():
+            fail(f"--protocol-g-dir: folder {protocol_g_dir} does not exist")
+        frozen = protocol_g_dir / "frozen_set.parquet"
+        if frozen.is_file():
+            specs.append(str(frozen))
+        else:
+            note = f"Protocol G frozen set {frozen} not present: not audited."
+    with one_line_errors("kintsugi audit leakage"):
+        train_sets = [load_training_manifest(p) for p in train]
+        eval_keys = [load_eval_set(s) for s in specs]
+        result = audit_leakage(train_sets, eval_keys)
+    with pd.option_context("display.width", 250, "display.max_columns", 20, "display.max_colwidth", 70):
+        typer.echo(result.summary.to_string(index=False))
+    if note:
+        typer.echo(note)
+    if not result.clean:
+        for line in overlap_lines(result.overlaps):
+            typer.echo(line)
+        raise typer.Exit(code=EXIT_LEAKAGE)
+    typer.echo(f"no leakage: {len(train_sets)} training manifest(s) × {len(eval_keys)} evaluation set(s) share no "
+               "episode ID, seed, state ID or snapshot hash")
