@@ -12,6 +12,7 @@ import typer
 
 from kintsugi_sim.commands import demos, policy, report, sim, stats, teacher
 from kintsugi_sim.commands import protocol_g
+from kintsugi_sim.commands import recovery
 from kintsugi_sim.commands import audit
 from kintsugi_sim.commands._cli_errors import OneLineErrorGroup
 
@@ -30,6 +31,7 @@ app.add_typer(protocol_g.app, name="protocol-g",
              help="Protocol G: shifted clutter-physics pool, calibration, frozen set, teacher evaluation.")
 app.add_typer(demos.app, name="demos", help="Expert demonstrations as LeRobot datasets: record, QA.")
 app.add_typer(policy.app, name="policy", help="Visuomotor policy (LeRobot conventions): train, eval.")
+app.add_typer(recovery.app, name="recovery", help="Recovery data: start selection (V1-V4) and recovery demos.")
 app.add_typer(audit.app, name="audit", help="Audits of shipped artefacts: train / evaluation leakage.")
 
 

@@ -1,0 +1,138 @@
+"""``kintsugi recovery ...``: select recovery start states from a measured campaign; record recovery demos."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from kintsugi_sim.commands._cli_errors import fail, one_line_errors, require_dir, require_extra, require_file
+
+app = typer.Typer(no_args_is_help=True)
+
+
+@app.command()
+def select(
+    campaign: Path = typer.Option(Path("data/branch_outcomes_corpus.parquet"),
+                                  help="Branch outcomes table of the measured source campaign."),
+    corpus: Path = typer.Option(Path("data/source_corpus"),
+                                help="Source corpus folder (source_episodes, source_traces, snapshots)."),
+    out: Path = typer.Option(Path("data/recovery/recovery_starts.parquet"),
+                             help="recovery_starts table to write; the per-episode windows go beside it "
+                                  "(<out stem>_episodes.parquet)."),
+    tau: float = typer.Option(0.2, help="Threshold τ of the curves."),
+    depths: str = typer.Option("0.15,0.5,0.85", help="Targeted depths of V3 / V4, comma-separated."),
+    uniform: int = typer.Option(3, help="V2 starts per episode."),
+    random_starts: int = typer.Option(3, "--random", help="V1 (perturbed) starts per episode."),
+    seed: int = typer.Option(0, help="Seed of the V1 / V2 draws and of the V1 perturbation seeds."),
+    variants: str = typer.Option("V1,V2,V3,V4", help="Variants to select, comma-separated."),
+    campaign_id: str = typer.Option(None, help="campaign_id to use when the table holds several."),
+    expert_id: str = typer.Option(None, help="expert_id to use when the table holds several."),
+) -> None:
+    """Select V1–V4 recovery starts from the campaign's curves, deviation times and windows."""
+    require_file(campaign, "--campaign")
+    require_dir(corpus, "--corpus")
+    try:
+        depth_values = tuple(float(d) for d in depths.split(","))
+    except ValueError:
+        fail(f"--depths must be comma-separated numbers, got {depths!r}")
+    from kintsugi_sim.recovery.select import SelectionConfig, load_source_corpus, select_recovery_starts
+    from kintsugi_stats.atomic_io import atomic_replace
+    from kintsugi_stats.tables import read_table
+
+    with one_line_errors("kintsugi recovery select"):
+        config = SelectionConfig(tau=tau, depths=depth_values, uniform_per_episode=uniform,
+                                 random_per_episode=random_starts, seed=seed,
+                                 variants=tuple(v.strip() for v in variants.split(",") if v.strip()))
+    with one_line_errors(f"reading {campaign}"):
+        outcomes = read_table(campaign, "branch_outcomes")
+    with one_line_errors(f"reading {corpus}"):
+        episodes, traces, snapshots = load_source_corpus(corpus)
+    with one_line_errors("kintsugi recovery select"):
+        result = select_recovery_starts(outcomes, episodes, traces, snapshots, config, campaign_id=campaign_id,
+                                        expert_id=expert_id)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    episodes_out = out.with_name(f"{out.stem}_episodes.parquet")
+    for table, path in ((result.starts, out), (result.episodes, episodes_out)):
+        with atomic_replace(path) as tmp:
+            table.to_parquet(tmp, index=False)
+    starts = result.starts
+    per_variant = starts.groupby("variant").size().to_dict()
+    tags = result.episodes["source_tag"].replace("", "skipped").value_counts().to_dict()
+    typer.echo(f"{len(starts)} starts {per_variant} from {int(result.episodes['selected'].sum())} of "
+               f"{len(result.episodes)} failed episodes (windows: {tags}); campaign {result.campaign}; "
+               f"wrote {out} and {episodes_out}")
+
+
+@app.command()
+def record(
+    starts: Path = typer.Option(..., help="recovery_starts table (kintsugi recovery select)."),
+    variant: str = typer.Option(..., help="Variant to record (V1, V2, V3 or V4)."),
+    out: Path = typer.Option(..., help="Dataset folder to create (LeRobotDataset v3)."),
+    snapshots: Path = typer.Option(Path("data/source_corpus/snapshots.parquet"),
+                                   help="Snapshots table with the starts' bytes."),
+    teacher: Path = typer.Option(Path("data/teachers/teacher_s42.pt"), help="PPO teacher checkpoint."),
+    expert: str = typer.Option("ppo", help="ppo (PPO teacher, default) | scripted."),
+    noise_std: float = typer.Option(0.2, help="Executed continuation noise (action units); labels are noise-free."),
+    attempts: int = typer.Option(3, help="Tries per start until one succeeds."),
+    seed: int = typer.Option(0, help="Root of the per-(start, attempt) noise seeds."),
+    image_size: int = typer.Option(96, help="Height = width of both views (pixels); the V0 datasets use 96."),
+    hold_steps: int = typer.Option(20, help="Steps recorded after the first success (as the V0 demos)."),
+    horizon: int = typer.Option(240, help="Policy-step limit per attempt (the native 250-step budget applies too)."),
+    work_dir: Path = typer.Option(None, help="Folder of the resumable per-start units (default: OUT.units)."),
+    overwrite: bool = typer.Option(False, help="Replace an existing dataset folder (units are reused)."),
+) -> None:
+    """Restore each start, run the teacher, keep successes as demos; log every attempt; export + manifest."""
+    import functools
+    import os
+
+    require_extra("vla", "lerobot", "torch", command="kintsugi recovery record")
+    require_extra("sim", "mujoco", command="kintsugi recovery record")
+    require_file(starts, "--starts")
+    require_file(snapshots, "--snapshots")
+    if expert not in ("ppo", "scripted"):
+        fail(f"--expert must be 'ppo' or 'scripted', got {expert!r}")
+    if expert == "ppo":
+        require_file(teacher, "--teacher")
+    if noise_std < 0:
+        fail(f"--noise-std must be >= 0, got {noise_std}")
+    if out.exists() and not overwrite:
+        fail(f"--out: {out} already exists (pass --overwrite to replace it)")
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    import pandas as pd
+
+    from kintsugi_sim.recovery.record import RecordConfig, record_recovery_demos
+    from kintsugi_sim.recovery.select import validate_starts
+
+    with one_line_errors(f"reading {starts}"):
+        table = validate_starts(pd.read_parquet(starts))
+    if expert == "ppo":
+        from kintsugi_sim.experts.ppo import PPOExpert
+
+        with one_line_errors(f"loading {teacher}"):
+            probe = PPOExpert.from_checkpoint(teacher, 1, noise_std=noise_std)
+        make = functools.partial(PPOExpert.from_checkpoint, teacher)
+        executed = lambda n: make(n, noise_std=noise_std)  # noqa: E731
+        labels = lambda n: make(n, noise_std=0.0)  # noqa: E731
+        expert_id = probe.expert_id
+    else:
+        from kintsugi_sim.experts.scripted import ScriptedExpert
+
+        executed = functools.partial(ScriptedExpert, noise_std=noise_std)
+        labels = functools.partial(ScriptedExpert, noise_std=0.0)
+        expert_id = f"scripted(noise={noise_std:g})"
+    with one_line_errors("kintsugi recovery record"):
+        config = RecordConfig(attempts=attempts, seed=seed, image_size=image_size, hold_steps=hold_steps,
+                              horizon=horizon, expert=expert_id)
+        result = record_recovery_demos(table, snapshots, out, executed, labels, variant=variant, config=config,
+                                       work_dir=work_dir, overwrite=overwrite, progress=True)
+    acq = result.acquisition
+    starts_done = acq["start_id"].nunique()
+    summary = (f"{len(result.manifest)} demos kept from {starts_done} starts ({len(acq)} attempts, "
+               f"{int(acq['success'].sum())} successes, {int(acq['sim_steps'].sum())} sim steps, "
+               f"{acq['wall_time_s'].sum():.0f} s; terminations {acq['termination'].value_counts().to_dict()})")
+    if result.dataset_root is None:
+        fail(f"{summary}: no demonstration to export; the acquisition table is in "
+             f"{work_dir or out.with_name(out.name + '.units')}")
+    typer.echo(f"{summary}; {int(result.manifest['n_frames'].sum())} frames; wrote {result.dataset_root} "
+               f"(demo_manifest.parquet, acquisition.parquet)")
