@@ -244,11 +244,15 @@ def match_frame_budget(
     bins = list(target.index)
     variants = sorted(pd.unique(manifest["variant"]), key=str)
     ordered = _ordered(manifest[manifest["difficulty_bin"].isin(bins)], salt)
-    chosen_labels = []
+    chosen_positions = []  # row positions in ``ordered``: index labels may repeat (e.g. stacked manifests)
     unused = {}
+    variant_col, bin_col = ordered["variant"].to_numpy(), ordered["difficulty_bin"].to_numpy()
+    frames_col = ordered["n_frames"].to_numpy()
     for variant in variants:
-        rows = ordered[ordered["variant"] == variant]
-        queues = {b: list(zip(rows.index[rows["difficulty_bin"] == b], rows["n_frames"][rows["difficulty_bin"] == b])) for b in bins}
+        queues = {}
+        for b in bins:
+            where = np.flatnonzero((variant_col == variant) & (bin_col == b))
+            queues[b] = list(zip(where, frames_col[where]))
         counts = dict.fromkeys(bins, 0)
         remaining = int(frame_allowance)
         open_bins = [b for b in bins if queues[b]]
@@ -261,15 +265,15 @@ def match_frame_budget(
             if position is None:
                 open_bins.remove(bin_label)
                 continue
-            label, frames = queue.pop(position)
-            chosen_labels.append(label)
+            row, frames = queue.pop(position)
+            chosen_positions.append(row)
             counts[bin_label] += 1
             total += 1
             remaining -= int(frames)
             if not queue:
                 open_bins.remove(bin_label)
         unused[variant] = remaining
-    selected = _sort_output(ordered.loc[chosen_labels], variants, bins)
+    selected = _sort_output(ordered.iloc[chosen_positions], variants, bins)
     accounting, bin_counts = _accounting(selected, variants, bins)
     return MatchResult(
         manifest=selected,

@@ -112,6 +112,17 @@ def test_frame_budget_respects_allowance_and_is_maximal():
     assert target == pytest.approx({"hard": 36 / 165, "medium": 59 / 165, "easy": 70 / 165})
 
 
+def test_frame_budget_with_repeated_row_labels_selects_the_same_demos():
+    """Stacked manifests repeat index labels; the selection must not depend on them."""
+    table = manifest()
+    stacked = pd.concat([table[table.variant == v].reset_index(drop=True) for v in ("V1", "V2", "V3")])
+    assert stacked.index.has_duplicates
+    unique = match_frame_budget(table, 3_000).manifest
+    repeated = match_frame_budget(stacked, 3_000).manifest
+    assert len(repeated) == len(unique) and not repeated["demo_id"].duplicated().any()
+    assert list(repeated["demo_id"]) == list(unique["demo_id"])
+
+
 def test_frame_budget_tracks_target_histogram_with_equal_lengths():
     # Equal-length demos and plenty of each bin: counts follow the target within one demo.
     counts = {v: {"hard": 40, "medium": 40, "easy": 40} for v in ("V2", "V3")}
