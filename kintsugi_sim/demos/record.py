@@ -9,9 +9,10 @@ while the recorded label is the same expert's noise-free action on the same obse
 (``label_policy``), so the policy imitates the expert, not its noise.
 
 *Hold frames*: the task ends at the first success, but the expert may keep acting for ``hold_steps`` more
-steps (it settles inside the success ball); the demonstration is cut at the last success among them.  Without
-them the demonstrations hold only a frame or two within the goal's 5 cm ball, and a cloned policy has never
-seen where to stop (measured in issue 11: carrying failures that pass the goal and drift away).
+steps (it settles inside the success ball); the demonstration is cut at the last success among them.  They
+add frames inside the goal's 5 cm ball, which the first success alone barely reaches; measured on V0 s42
+(docs/visuomotor_policy.md) they made no difference (53/64 without, 49/64 with 20 hold frames) — drawing
+the goal as the success ball was what mattered.
 
 Only successful episodes become demonstrations; every attempted episode is a row of the episodes table.
 Seeds: slot ``s`` of batch ``b`` resets from ``reset_seeds(seed, b, num_envs)[s]`` and its expert noise is
