@@ -92,7 +92,8 @@ def run_qa(dataset_root: str | Path, manifest_path: str | Path | None = None) ->
     table = dataset.hf_dataset.with_format("numpy", columns=columns)[:]
     distinct, frozen = _check_images(dataset)
     columns_sync = _check_sync_columns(table, float(dataset.fps))
-    results += [distinct, columns_sync if not columns_sync.passed else frozen, _check_success(table, _hold_frames(manifest)),
+    results += [distinct, columns_sync if not columns_sync.passed else frozen,
+                _check_success(table, _hold_frames(manifest)),
                 _check_actions(table), _check_manifest(table, manifest)]
     return QAReport(results)
 
