@@ -5,11 +5,19 @@
 # structure summary (frontier, non-monotonicity, islands, frontier position, crossings) of our failed
 # source episodes at τ = 0.1 / 0.2 / 0.5, with the paper's values beside ours.
 #
+# The primary campaign is the paper-style source corpus (issue 12): failed episodes of the visuomotor
+# policy V0 (three training seeds) and of the PPO teacher s42 under Protocol B's disturbance schedule, in
+# the paper's 167 : 33 mix, of which the `historical` subset is branched from every checkpoint (k = 10)
+# with the 5 → 15 → 30 batch ladder (`data/branch_outcomes_corpus.parquet`). The branch expert is the
+# scripted expert with AR(1) action noise (σ 0.3, ρ 0.8), the continuation clock the paper's remaining
+# native budget. The earlier campaign on failures of the degraded scripted expert
+# (`data/branch_outcomes.parquet`) is kept as a labelled comparison. Without the corpus table the page
+# falls back to the degraded-expert campaign and says so.
+#
 # The paper's numbers come from Isaac Lab (127 failed teacher and VLA episodes, Sec. V "Historical
-# trajectory structure"); ours from MuJoCo with the scripted expert. They are shown for orientation, not
-# as a target: the tasks, experts and restoration protocols differ. Failed episodes are the unit: every
-# percentage carries a Wilson 95 % interval on its episode count, ours and (where its counts give one)
-# the paper's.
+# trajectory structure"); ours from MuJoCo. They are shown for orientation, not as a target: the tasks,
+# experts and restoration protocols differ. Failed episodes are the unit: every percentage carries a
+# Wilson 95 % interval on its episode count, ours and (where its counts give one) the paper's.
 
 # %%
 REQUIRES = ["branch_outcomes.parquet", "source_episodes.parquet"]
@@ -21,26 +29,59 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from kintsugi_stats.curves import curve_table, structure_summary, summarize_curves
+from kintsugi_stats.curves import (
+    checkpoint_spread,
+    curve_table,
+    structure_summary,
+    summarize_curves,
+)
 from kintsugi_stats.intervals import wilson_interval
 from kintsugi_stats.paper import HISTORICAL_FRONTIER_COUNTS, HISTORICAL_STRUCTURE
 from kintsugi_stats.tables import read_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
 TAUS = (0.1, 0.2, 0.5)
+CORPUS_TABLE = DATA_DIR / "branch_outcomes_corpus.parquet"
+CORPUS_EPISODES = DATA_DIR / "source_corpus" / "source_episodes.parquet"
 
+# the degraded-expert campaign: the comparison row, and the campaign the clock-sensitivity variant shares
 branch = read_table(DATA_DIR / "branch_outcomes.parquet", "branch_outcomes")
 episodes = read_table(DATA_DIR / "source_episodes.parquet", "episodes")
 failed_ids = set(episodes.loc[~episodes["success"].astype(bool), "episode_id"])
-curves = curve_table(branch)
-curves = curves[curves["source_episode_id"].isin(failed_ids)]
-ours = structure_summary(curves, taus=TAUS, episode_lengths=episodes).set_index("tau")
-print(f"{curves['source_episode_id'].nunique()} failed source episodes with branch outcomes")
+degraded_curves = curve_table(branch)
+degraded_curves = degraded_curves[degraded_curves["source_episode_id"].isin(failed_ids)]
+
+HAS_CORPUS = CORPUS_TABLE.exists() and CORPUS_EPISODES.exists()
+if HAS_CORPUS:
+    corpus_episodes = read_table(CORPUS_EPISODES, "episodes")
+    corpus_branch = read_table(CORPUS_TABLE, "branch_outcomes")
+    failed = ~corpus_episodes["success"].astype(bool)
+    if "historical" in corpus_episodes.columns:
+        failed &= corpus_episodes["historical"].astype(bool)
+    historical = corpus_episodes[failed]
+    curves = curve_table(corpus_branch)
+    curves = curves[curves["source_episode_id"].isin(set(historical["episode_id"]))]
+    primary_episodes = corpus_episodes
+    PRIMARY = "source corpus (V0 + teacher, Protocol B disturbed)"
+    group_of = historical.set_index("episode_id")["source_group"]
+    n_branched = curves["source_episode_id"].nunique()
+    print(f"Primary campaign: {PRIMARY}. {n_branched} of {len(historical)} historical failed episodes "
+          f"({', '.join(f'{n} {g}' for g, n in historical['source_group'].value_counts().sort_index().items())}) "
+          f"have branch outcomes; {len(corpus_episodes)} failed episodes in the corpus.")
+else:
+    curves, primary_episodes = degraded_curves, episodes
+    PRIMARY = "degraded scripted expert (fallback)"
+    print(f"{CORPUS_TABLE.name} or source_corpus/source_episodes.parquet is absent: the primary campaign "
+          "falls back to the degraded-expert campaign (data/README.md, 'Source corpus and historical "
+          "campaign (issue 12)', has the commands that make the corpus).")
+ours = structure_summary(curves, taus=TAUS, episode_lengths=primary_episodes).set_index("tau")
+print(f"{curves['source_episode_id'].nunique()} failed source episodes with branch outcomes "
+      f"in the primary campaign; {degraded_curves['source_episode_id'].nunique()} in the degraded-expert campaign")
 
 # %% [markdown]
 # ## Historical structure: ours beside paper (Isaac Lab)
 #
-# Counts are episodes; percentages are of the episodes analysed, with a Wilson 95 % interval on the
+# "Ours" is the primary campaign named above. Counts are episodes; percentages are of the episodes analysed, with a Wilson 95 % interval on the
 # episode count in brackets. Paper cells marked † are computed from the paper's own counts (its frontier
 # counts at every τ; its 75.6 % non-monotone share is 96 of 127 episodes, the only count that rounds to
 # it); blank paper cells: the paper gives no value at that τ.
@@ -105,6 +146,98 @@ for metric, label in METRICS.items():
 pd.DataFrame(rows).set_index("metric")
 
 # %% [markdown]
+# ## By source group, and the degraded-expert campaign
+#
+# The primary campaign split by where each failure came from (`source_group` of the corpus episodes: the
+# visuomotor V0 and the PPO teacher s42), beside the degraded-expert campaign (comparison, not the
+# paper's kind of failure) and the paper. Percentages of episodes carry a Wilson 95 % interval on the
+# episode count. The checkpoint rows pool the checkpoints of a column's episodes without an interval
+# (checkpoints of one episode are not independent): the share of states whose continuations differ in
+# outcome (0 < p̂ < 1), and the share of the variance of p̂ that the checkpoint step alone explains
+# (η² of p̂ on the step as a factor, `kintsugi_stats.curves.variance_explained_by_step`): near 1 when
+# every curve falls on the same schedule in time, lower when the state sets p̂.
+
+# %%
+GROUP_LABELS = {"v0": "V0 (visuomotor)", "teacher": "PPO teacher s42"}
+columns = {}
+if HAS_CORPUS:
+    columns["corpus: all"] = (curves, primary_episodes)
+    present = set(historical["source_group"])
+    for group in [g for g in GROUP_LABELS if g in present] + sorted(present - set(GROUP_LABELS)):
+        ids = set(group_of.index[group_of == group])
+        columns[f"corpus: {GROUP_LABELS.get(group, group)}"] = (
+            curves[curves["source_episode_id"].isin(ids)], primary_episodes)
+columns["degraded expert (comparison)"] = (degraded_curves, episodes)
+
+
+def position_cell(s) -> str:
+    if not np.isfinite(s["frontier_position_median"]):
+        return "—"
+    return (f"{s['frontier_position_median']:.2f} ({s['frontier_position_p5']:.2f}, "
+            f"{s['frontier_position_p95']:.2f}) over {int(s['frontier_count'])}")
+
+
+group_rows = {}
+for name, (c, episode_table) in columns.items():
+    summary = structure_summary(c, taus=TAUS, episode_lengths=episode_table).set_index("tau")
+    spread = checkpoint_spread(c, tau=0.2)
+    column = {}
+    for tau in TAUS:
+        s_tau = summary.loc[tau]
+        n = int(s_tau["n_episodes"])
+        column[(f"τ = {tau}", "failed episodes")] = str(n)
+        column[(f"τ = {tau}", "stable frontier (%) [Wilson 95 %]")] = share_cell(s_tau["frontier_count"], n)
+        column[(f"τ = {tau}", "non-monotone: separated rise (%) [Wilson 95 %]")] = share_cell(
+            s_tau["non_monotone_count"], n)
+        column[(f"τ = {tau}", "with recovery islands (%) [Wilson 95 %]")] = share_cell(s_tau["island_count"], n)
+        column[(f"τ = {tau}", "threshold crossings per curve (mean)")] = f"{s_tau['mean_crossings']:.2f}"
+        column[(f"τ = {tau}", "frontier position, median (p5, p95) over frontiers")] = position_cell(s_tau)
+    column[("checkpoints", "checkpoints (states)")] = str(spread["checkpoints"])
+    column[("checkpoints", "continuations (trials)")] = str(spread["trials"])
+    column[("checkpoints", "checkpoints with 0 < p̂ < 1 (%)")] = (
+        f"{spread['interior_pct']:.1f} ({spread['interior_count']})")
+    column[("checkpoints", "checkpoints with p̂ ≥ 0.2 (%)")] = (
+        f"{spread['at_or_above_pct']:.1f} ({spread['at_or_above_count']})")
+    column[("checkpoints", "checkpoint p̂, mean")] = f"{spread['mean_p_hat']:.3f}"
+    column[("checkpoints", "variance of p̂ explained by checkpoint step (η², %)")] = (
+        f"{100 * spread['step_variance_explained']:.1f}")
+    group_rows[name] = column
+
+paper_column = {}
+for tau in TAUS:
+    paper_column[(f"τ = {tau}", "failed episodes")] = str(N_PAPER)
+    for label, metric in (("stable frontier (%) [Wilson 95 %]", "frontier_count"),
+                          ("non-monotone: separated rise (%) [Wilson 95 %]", "non_monotone_count"),
+                          ("with recovery islands (%) [Wilson 95 %]", "island_count")):
+        paper_column[(f"τ = {tau}", label)] = share_cell(PAPER.get((metric, tau)), N_PAPER,
+                                                        derived=(metric, tau) in DERIVED)
+    paper_column[(f"τ = {tau}", "threshold crossings per curve (mean)")] = cell(PAPER.get(("mean_crossings", tau)))
+    paper_column[(f"τ = {tau}", "frontier position, median (p5, p95) over frontiers")] = (
+        f"{PAPER[('frontier_position_median', tau)]:.3f} ({PAPER[('frontier_position_p5', tau)]:.3f}, "
+        f"{PAPER[('frontier_position_p95', tau)]:.3f}) over {PAPER[('frontier_count', tau)]}"
+        if ("frontier_position_median", tau) in PAPER else "")
+group_rows["paper (Isaac Lab)"] = paper_column
+group_table = pd.DataFrame(group_rows).fillna("")
+group_table.index.names = ["", "metric"]
+group_table
+
+# %% [markdown]
+# The curves themselves, one line per failed episode (p̂ at each checkpoint against its step), for each
+# column of the table above; dotted: τ = 0.2.
+
+# %%
+fig, axes = plt.subplots(1, len(columns), figsize=(4 * len(columns), 3.4), sharey=True, squeeze=False)
+for ax, (name, (c, _)) in zip(axes[0], columns.items()):
+    for _, curve in c.groupby("source_episode_id"):
+        ax.plot(curve["checkpoint_step"], curve["p_hat"], color="tab:blue", lw=0.7, alpha=0.35)
+    ax.axhline(0.2, color="black", ls=":", lw=1)
+    ax.set_title(f"{name} ({c['source_episode_id'].nunique()} episodes)", fontsize=9)
+    ax.set_xlabel("checkpoint step t_i (control steps)")
+axes[0][0].set_ylabel("p̂")
+fig.tight_layout()
+plt.show()
+
+# %% [markdown]
 # ## Structure rates by threshold
 #
 # Bars: our percentages of failed episodes with Wilson 95 % intervals on the episode counts; ◆: the
@@ -133,7 +266,7 @@ ax.set_ylim(0, 105)
 ax.legend(fontsize=8, loc="upper left")
 ax.set_title("Structure of failed-episode curves", fontsize=10)
 
-per_curve = summarize_curves(curves, tau=0.2, episode_lengths=episodes)
+per_curve = summarize_curves(curves, tau=0.2, episode_lengths=primary_episodes)
 positions = per_curve.loc[per_curve["frontier_status"] == "localized", "frontier_position"].astype(float)
 ax_pos.hist(positions, bins=np.linspace(0, 1, 21), color="tab:blue", alpha=0.5, label="ours")
 for q, style in (("frontier_position_p5", ":"), ("frontier_position_median", "-"), ("frontier_position_p95", ":")):
@@ -153,6 +286,7 @@ plt.show()
 # %% [markdown]
 # ## Clock sensitivity: remaining budget vs a fixed 240-step horizon
 #
+# This section is on the degraded-expert campaign, whose snapshots the labelled variant branches again.
 # The paper's accounting gives a continuation at most 240 policy steps *within the snapshot's remaining
 # native budget of 250*, so late checkpoints get little time whatever the physical state. The labelled
 # variant (`branch_outcomes_clock_fixed.parquet`, `--clock fixed`) branches the same snapshots with the

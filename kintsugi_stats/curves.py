@@ -463,3 +463,88 @@ def paired_threshold_shift(reference: pd.DataFrame, variant: pd.DataFrame, tau: 
         mean_p_hat_variant=("mean_p_hat_variant", "mean")).reset_index()
     out[counts] = out[counts].astype(np.int64)
     return out
+
+
+def variance_explained_by_step(curves: pd.DataFrame) -> float:
+    """Share of the variance of checkpoint p̂ explained by the checkpoint step alone (η²).
+
+    With the checkpoints of every curve grouped by ``checkpoint_step`` (checkpoints weighted equally),
+    η² = 1 − SS_within / SS_total, where SS_within sums squared deviations of p̂ from its step's mean
+    and SS_total from the overall mean — the R² of a one-way ANOVA of p̂ on the step as a factor. Near 1
+    when every curve follows the same schedule in time (e.g. a remaining-budget clock), near 0 when the
+    state, not the time, sets p̂.
+
+    Parameters
+    ----------
+    curves : DataFrame
+        A curves table (:func:`curve_table`) with ``checkpoint_step``, ``successes`` and ``trials``
+        (trials ≥ 1), one row per checkpoint.
+
+    Returns
+    -------
+    float
+        η² in [0, 1]; NaN when p̂ does not vary (SS_total = 0).
+
+    Raises
+    ------
+    ValueError
+        A missing column, an empty table or trials < 1.
+    """
+    missing = [c for c in ("checkpoint_step", "successes", "trials") if c not in curves.columns]
+    if missing:
+        raise ValueError(f"curves table is missing column(s) {missing}")
+    if curves.empty:
+        raise ValueError("curves table has no checkpoints")
+    trials = curves["trials"].to_numpy()
+    if np.any(trials < 1):
+        raise ValueError("curves table has trials < 1")
+    p_hat = curves["successes"].to_numpy(dtype=float) / trials
+    step_mean = pd.Series(p_hat).groupby(curves["checkpoint_step"].to_numpy()).transform("mean").to_numpy()
+    total = float(np.sum((p_hat - p_hat.mean()) ** 2))
+    if total == 0.0:
+        return float("nan")
+    return float(1.0 - np.sum((p_hat - step_mean) ** 2) / total)
+
+
+def checkpoint_spread(curves: pd.DataFrame, tau: float = 0.2) -> dict:
+    """Checkpoint-level spread of a campaign: how many states are neither certain failures nor successes.
+
+    Parameters
+    ----------
+    curves : DataFrame
+        A curves table (:func:`curve_table`) with ``checkpoint_step``, ``successes`` and ``trials``
+        (trials ≥ 1), one row per checkpoint.
+    tau : float
+        Threshold in (0, 1) for ``at_or_above_count`` (on p̂, as for crossings and islands).
+
+    Returns
+    -------
+    dict
+        ``checkpoints``; ``trials`` (summed); ``mean_p_hat`` (checkpoints weighted equally);
+        ``interior_count`` and ``interior_pct`` (checkpoints with 0 < p̂ < 1: continuations of one
+        state that differ in outcome); ``at_or_above_count`` and ``at_or_above_pct`` (p̂ ≥ τ);
+        ``step_variance_explained`` (:func:`variance_explained_by_step`).  Percentages are of
+        ``checkpoints``; no interval is attached (checkpoints of one episode are not independent).
+
+    Raises
+    ------
+    ValueError
+        τ outside (0, 1), or as :func:`variance_explained_by_step`.
+    """
+    if not 0.0 < float(tau) < 1.0:
+        raise ValueError(f"tau must be in (0, 1), got {tau!r}")
+    eta_squared = variance_explained_by_step(curves)
+    p_hat = curves["successes"].to_numpy(dtype=float) / curves["trials"].to_numpy()
+    n = int(p_hat.size)
+    interior = int(np.count_nonzero((p_hat > 0) & (p_hat < 1)))
+    above = int(np.count_nonzero(p_hat >= tau))
+    return {
+        "checkpoints": n,
+        "trials": int(curves["trials"].sum()),
+        "mean_p_hat": float(p_hat.mean()),
+        "interior_count": interior,
+        "interior_pct": 100.0 * interior / n,
+        "at_or_above_count": above,
+        "at_or_above_pct": 100.0 * above / n,
+        "step_variance_explained": eta_squared,
+    }

@@ -176,6 +176,35 @@ def teacher_nominal_frame(rng: np.random.Generator, n: int = 224) -> pd.DataFram
     return pd.concat(frames, ignore_index=True)
 
 
+# The source corpus's groups (issue 12): each fixture profile relabelled as a V0 or a teacher failure.
+_CORPUS_GROUPS = {"ep-frontier": "v0", "ep-island": "v0", "ep-lost": "v0", "ep-open": "teacher",
+                  "ep-hover": "teacher"}
+_CORPUS_POLICIES = {"v0": "kintsugi_cnn(fixture)", "teacher": "ppo-v1(s42-fixture,noise=0)"}
+
+
+def corpus_frames(rng: np.random.Generator) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """A tiny source corpus: (branch outcomes of its historical episodes, its episodes table).
+
+    The five profiles of :func:`branch_outcomes_frame` branched again under new ids, three from the V0
+    group and two from the teacher group; the episodes table adds two failed episodes outside the
+    historical subset (no branch outcomes), as the real corpus has.
+    """
+    ids = {old: f"corpus-{group}-{old.removeprefix('ep-')}" for old, group in _CORPUS_GROUPS.items()}
+    branch = branch_outcomes_frame(rng)
+    branch = branch.assign(
+        campaign_id="fixture-corpus",
+        state_id="corpus-" + branch["state_id"],
+        source_policy=branch["source_episode_id"].map(lambda e: _CORPUS_POLICIES[_CORPUS_GROUPS[e]]),
+        source_episode_id=branch["source_episode_id"].map(ids),
+    )
+    episodes = episodes_frame(rng, len(ids) + 2, 0.0, "corpus-extra", failed_ids=tuple(ids.values()))
+    group = {new: _CORPUS_GROUPS[old] for old, new in ids.items()}
+    episodes["source_group"] = [group.get(e, "v0") for e in episodes["episode_id"]]
+    episodes["policy_id"] = episodes["source_group"].map(_CORPUS_POLICIES)
+    episodes["historical"] = episodes["episode_id"].isin(set(ids.values()))
+    return branch, episodes
+
+
 def branch_campaigns_frame(branch: pd.DataFrame) -> pd.DataFrame:
     """The campaign's own record, one row per ladder stage, counted from the branch outcomes themselves."""
     rows = []
@@ -281,7 +310,8 @@ def coverage_frame() -> pd.DataFrame:
 
 def write_fixture_data(folder: str | Path, *, with_teacher_audit: bool = True,
                        with_budget_curves: bool = True, with_campaign_record: bool = True,
-                       with_teacher_nominal: bool = True, seed: int = FIXTURE_SEED) -> dict[str, Path]:
+                       with_teacher_nominal: bool = True, with_corpus: bool = True,
+                       seed: int = FIXTURE_SEED) -> dict[str, Path]:
     """Write the fixture tables to ``folder`` as parquet and return {file name: path}.
 
     Parameters
@@ -293,12 +323,15 @@ def write_fixture_data(folder: str | Path, *, with_teacher_audit: bool = True,
     with_campaign_record, with_teacher_nominal : bool
         Whether to write ``branch_campaigns`` / ``teacher_nominal_episodes`` (pages 03 / 07 then show a
         note in place of their section).
+    with_corpus : bool
+        Whether to write the source corpus (``branch_outcomes_corpus.parquet`` and
+        ``source_corpus/source_episodes.parquet``; page 02 falls back to the degraded campaign without).
     seed : int
         Root seed; each table draws from its own child of ``SeedSequence(seed)``.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(7)]
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(8)]
     source = episodes_frame(rngs[1], 10, 0.5, "src", failed_ids=tuple(_PROFILES))
     tables = {
         "branch_outcomes.parquet": branch_outcomes_frame(rngs[0]),
@@ -315,8 +348,12 @@ def write_fixture_data(folder: str | Path, *, with_teacher_audit: bool = True,
         tables["teacher_audit.parquet"] = teacher_audit_frame(rngs[4])
     if with_budget_curves:
         tables["budget_curves.parquet"] = budget_curves_frame(rngs[5])
+    if with_corpus:
+        tables["branch_outcomes_corpus.parquet"], tables["source_corpus/source_episodes.parquet"] = (
+            corpus_frames(rngs[7]))
     paths = {}
     for name, frame in tables.items():
         paths[name] = folder / name
+        paths[name].parent.mkdir(parents=True, exist_ok=True)
         frame.to_parquet(paths[name], index=False)
     return paths

@@ -258,3 +258,53 @@ def test_paired_threshold_shift_refuses_unpaired_or_ambiguous_curves():
         paired_threshold_shift(reference.drop(columns="state_id"), reference)
     with pytest.raises(ValueError, match="tau must be in"):
         paired_threshold_shift(reference, reference, tau=1.0)
+
+
+def test_variance_explained_by_step_matches_statsmodels_anova_r_squared():
+    import statsmodels.formula.api as smf
+
+    from kintsugi_stats.curves import variance_explained_by_step
+
+    episodes = _random_history(n_episodes=40, seed=7)
+    curves = curve_table(branch_outcomes(episodes))
+    frame = pd.DataFrame({"p": curves["successes"] / curves["trials"], "step": curves["checkpoint_step"]})
+    # independent value: R² of an OLS of p̂ on the step as a categorical factor
+    reference = smf.ols("p ~ C(step)", data=frame).fit().rsquared
+    assert variance_explained_by_step(curves) == pytest.approx(reference, abs=1e-12)
+
+
+def test_variance_explained_by_step_extremes_and_validation():
+    from kintsugi_stats.curves import variance_explained_by_step
+
+    # two episodes on the same schedule in time: the step explains everything
+    same = curve_table(branch_outcomes([[30, 15, 0], [30, 15, 0]]))
+    assert variance_explained_by_step(same) == pytest.approx(1.0)
+    # mirrored episodes: every step has mean 0.5, the step explains nothing
+    mirrored = curve_table(branch_outcomes([[30, 0], [0, 30]]))
+    assert variance_explained_by_step(mirrored) == pytest.approx(0.0)
+    # p̂ = 0.2 everywhere: no variance to explain
+    assert np.isnan(variance_explained_by_step(curve_table(branch_outcomes([[6, 6]]))))
+    with pytest.raises(ValueError, match=r"missing column\(s\) \['checkpoint_step'\]"):
+        variance_explained_by_step(same.drop(columns="checkpoint_step"))
+    with pytest.raises(ValueError, match="no checkpoints"):
+        variance_explained_by_step(same.iloc[:0])
+    with pytest.raises(ValueError, match="trials < 1"):
+        variance_explained_by_step(same.assign(trials=0))
+
+
+def test_checkpoint_spread_counts_interior_and_at_or_above_states():
+    from kintsugi_stats.curves import checkpoint_spread
+
+    # p̂ = 1, 0.5, 0.2, 0 and 0.1, 0: interior 0.5, 0.2, 0.1; at or above τ = 0.2: 1, 0.5, 0.2
+    curves = curve_table(branch_outcomes([[30, 15, 6, 0], [3, 0]]))
+    spread = checkpoint_spread(curves, tau=0.2)
+    assert spread["checkpoints"] == 6 and spread["trials"] == 6 * N
+    assert spread["interior_count"] == 3 and spread["interior_pct"] == pytest.approx(50.0)
+    assert spread["at_or_above_count"] == 3 and spread["at_or_above_pct"] == pytest.approx(50.0)
+    assert spread["mean_p_hat"] == pytest.approx((1 + 0.5 + 0.2 + 0 + 0.1 + 0) / 6)
+    # steps 0, 20 carry (1, 0.1) and (0.5, 0); steps 40, 60 one checkpoint each
+    p = np.array([1, 0.5, 0.2, 0, 0.1, 0])
+    means = np.array([0.55, 0.25, 0.2, 0, 0.55, 0.25])
+    assert spread["step_variance_explained"] == pytest.approx(1 - np.sum((p - means) ** 2) / np.sum((p - p.mean()) ** 2))
+    with pytest.raises(ValueError, match="tau must be in"):
+        checkpoint_spread(curves, tau=0.0)

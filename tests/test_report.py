@@ -435,6 +435,22 @@ def test_page_02_fills_paper_cells_from_its_counts_with_wilson(built):
     assert f"75.6 [{100 * lower:.1f}, {100 * upper:.1f}] †" in text
 
 
+def test_page_02_makes_the_source_corpus_primary_and_splits_it_by_source_group(built):
+    root, _ = built
+    data = root / "data"
+    text = _text((root / "reports" / "02_historical_structure.html").read_text())
+    episodes = pd.read_parquet(data / "source_corpus" / "source_episodes.parquet")
+    historical = episodes[episodes["historical"] & ~episodes["success"]]
+    assert f"{len(historical)} of {len(historical)} historical failed episodes" in text
+    for column in ("corpus: all", "corpus: V0 (visuomotor)", "corpus: PPO teacher s42", "degraded expert (comparison)"):
+        assert column in text, column
+    # independent count: states whose continuations differ in outcome, from the raw corpus trials
+    corpus = pd.read_parquet(data / "branch_outcomes_corpus.parquet")
+    p_hat = corpus[corpus["source_episode_id"].isin(set(historical["episode_id"]))].groupby("state_id")["success"].mean()
+    interior = int(((p_hat > 0) & (p_hat < 1)).sum())
+    assert f"{100 * interior / len(p_hat):.1f} ({interior})" in text
+
+
 def test_page_03_shows_the_campaign_record_beside_the_paper(built):
     root, _ = built
     record = pd.read_parquet(root / "data" / "branch_campaigns.parquet")
@@ -446,10 +462,12 @@ def test_page_03_shows_the_campaign_record_beside_the_paper(built):
 
 def test_optional_notebooks_and_sections_without_their_tables(tmp_path):
     write_fixture_data(tmp_path / "data", with_teacher_audit=False, with_budget_curves=False,
-                       with_campaign_record=False, with_teacher_nominal=False)
-    result = build_reports(tmp_path / "data", tmp_path / "reports", ANALYSES, only=["03", "05", "06", "07"])
+                       with_campaign_record=False, with_teacher_nominal=False, with_corpus=False)
+    result = build_reports(tmp_path / "data", tmp_path / "reports", ANALYSES, only=["02", "03", "05", "06", "07"])
     assert {p.notebook.name[:2]: p.status for p in result.pages} == {
-        "03": "built", "05": "skipped", "06": "skipped", "07": "built"}
+        "02": "built", "03": "built", "05": "skipped", "06": "skipped", "07": "built"}
+    page02 = _text((tmp_path / "reports" / "02_historical_structure.html").read_text())
+    assert "falls back to the degraded-expert campaign" in page02 and "corpus: all" not in page02
     index = (tmp_path / "reports" / "index.html").read_text()
     assert "teacher_audit.parquet</code> absent" in index and "budget_curves.parquet</code> absent" in index
     assert "branch_campaigns.parquet is absent" in _text((tmp_path / "reports" / "03_adaptive_ladder.html").read_text())
