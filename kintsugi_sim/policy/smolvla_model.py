@@ -14,11 +14,10 @@ import torch
 from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
 from lerobot.utils.constants import OBS_LANGUAGE_ATTENTION_MASK, OBS_LANGUAGE_TOKENS
 
-from kintsugi_sim.demos.features import ACTION_DIM, ACTION_KEY, IMAGE_KEYS, STATE_DIM, STATE_KEY, TASK_INSTRUCTION
+from kintsugi_sim.demos.features import STATE_KEY, TASK_INSTRUCTION
+from kintsugi_sim.policy.normalization import normalized_batch, register_normalization, to_action_units
 
 __all__ = ["KintsugiSmolVLAPolicy"]
-
-_STD_FLOOR = 1e-2
 
 
 class KintsugiSmolVLAPolicy(SmolVLAPolicy):
@@ -32,25 +31,10 @@ class KintsugiSmolVLAPolicy(SmolVLAPolicy):
 
     def __init__(self, config, dataset_stats: dict | None = None, **kwargs) -> None:
         super().__init__(config)
-        self.register_buffer("state_mean", torch.zeros(STATE_DIM))
-        self.register_buffer("state_std", torch.ones(STATE_DIM))
-        self.register_buffer("action_mean", torch.zeros(ACTION_DIM))
-        self.register_buffer("action_std", torch.ones(ACTION_DIM))
-        if dataset_stats is not None:
-            as_tensor = lambda v: torch.as_tensor(v, dtype=torch.float32).reshape(-1)  # noqa: E731
-            self.state_mean.copy_(as_tensor(dataset_stats[STATE_KEY]["mean"]))
-            self.state_std.copy_(as_tensor(dataset_stats[STATE_KEY]["std"]).clamp_min(_STD_FLOOR))
-            self.action_mean.copy_(as_tensor(dataset_stats[ACTION_KEY]["mean"]))
-            self.action_std.copy_(as_tensor(dataset_stats[ACTION_KEY]["std"]).clamp_min(_STD_FLOOR))
+        register_normalization(self, dataset_stats)
 
     def _prepared(self, batch: dict) -> dict:
-        out = dict(batch)
-        for key in IMAGE_KEYS:
-            if out[key].dtype == torch.uint8:
-                out[key] = out[key].float() / 255.0
-        out[STATE_KEY] = (out[STATE_KEY].float() - self.state_mean) / self.state_std
-        if ACTION_KEY in out:
-            out[ACTION_KEY] = (out[ACTION_KEY].float() - self.action_mean) / self.action_std
+        out = normalized_batch(self, batch)
         if "action_is_pad" in out:
             out["actions_id_pad"] = out["action_is_pad"]  # the key lerobot's SmolVLA reads
         tasks = out.get("task")
@@ -82,8 +66,4 @@ class KintsugiSmolVLAPolicy(SmolVLAPolicy):
         """Chunk (B, K, 7) in action units: clipped to [-1, 1], gripper ±1."""
         if noise is None:
             noise = self._observation_noise(batch[STATE_KEY])
-        chunk = super().predict_action_chunk(self._prepared(batch), noise=noise, **kwargs)
-        chunk = chunk[..., :ACTION_DIM] * self.action_std + self.action_mean
-        chunk = chunk.clamp(-1.0, 1.0)
-        chunk[..., ACTION_DIM - 1] = torch.where(chunk[..., ACTION_DIM - 1] >= 0, 1.0, -1.0)
-        return chunk
+        return to_action_units(self, super().predict_action_chunk(self._prepared(batch), noise=noise, **kwargs))
