@@ -15,8 +15,10 @@
 # paired t when seeds are paired by label) and non-inferiority; the state bootstrap under the adaptive
 # ladder for each estimand (first stage — the default when states got different numbers of trials —,
 # state mean, pooled); the unit of resampling on clustered data; the checkpoint interval under the 5/15/30
-# ladder; and the R_q bootstrap interval of page 06, whose `censored_share` row is the share of
-# replications in which the point R_q was censored (a curve crossing q before its first budget or never).
+# ladder; and the R_q intervals of page 06 — the seed-aware interval (primary: t on n_seeds − 1 df over
+# training seeds × shared starts) and the shared-start bootstrap (secondary) — whose `censored_share` row is
+# the share of replications in which the point R_q was censored (a curve crossing q before its first budget
+# or never).
 
 # %%
 REQUIRES = ["coverage.parquet"]
