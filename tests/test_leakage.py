@@ -186,7 +186,9 @@ def test_cli_clean_prints_summary_and_exits_0():
     result = runner.invoke(app, ["audit", "leakage", "--train", str(EXAMPLE_MANIFEST), "--train", str(CORPUS_EPISODES),
                                  "--eval", "nominal:2026:64", "--protocol-g-dir", str(REPO / "data/protocol_g")])
     assert result.exit_code == 0, result.output
-    assert "no leakage: 2 training manifest(s) × 1 evaluation set(s)" in result.output
+    # The shipped Protocol G frozen set (when present) is the second evaluation set.
+    n_eval = 2 if (REPO / "data/protocol_g/frozen_set.parquet").is_file() else 1
+    assert f"no leakage: 2 training manifest(s) × {n_eval} evaluation set(s)" in result.output
     assert "overlapping_keys" in result.output and "nominal(eval_seed=2026, n=64)" in result.output
 
 
