@@ -245,9 +245,11 @@ SPECS: dict[str, TableSpec] = {
             "protocol": ColumnSpec("str", isin=("A", "B", "G")), "track": ID, "variant": ID, "matching": ID,
             "training_seed": COUNT, "start_id": ID, "attempt_index": COUNT, "eval_seed": COUNT,
             "condition_id": ID, "success": ColumnSpec("bool"), "steps": COUNT, "termination": ID,
+            "budget": ColumnSpec("float", ge=0, required=False),
         },
         unique=(EVAL_KEY,),
-        description="one row per policy evaluation attempt",
+        description="one row per policy evaluation attempt; the optional budget is the training run's normalized "
+                    "recovery-data budget (kintsugi_stats.training_manifest): validate a table one budget at a time",
         key=EVAL_KEY,
     ),
     "coverage": TableSpec(
@@ -267,8 +269,8 @@ SPECS: dict[str, TableSpec] = {
     "training_manifest": TableSpec(
         "training_manifest",
         {
-            "matching": ColumnSpec("str", isin=("difficulty", "frame_budget")), "variant": ID,
-            "training_seed": COUNT, "demo_id": ID, "source_episode_id": ID, "start_state_id": ID, "seed": COUNT,
+            "matching": ColumnSpec("str", isin=("difficulty", "frame_budget")), "budget": ColumnSpec("float", ge=0),
+            "variant": ID, "training_seed": COUNT, "demo_id": ID, "source_episode_id": ID, "start_state_id": ID, "seed": COUNT,
             "difficulty_bin": ID, "n_frames": ColumnSpec("int", ge=1), "sim_steps": COUNT,
             "selection_rank": COUNT, "run_demos": ColumnSpec("int", ge=1), "run_frames": ColumnSpec("int", ge=1),
             "run_sim_steps": COUNT, "nominal_frames": COUNT, "training_frames": ColumnSpec("int", ge=1),
@@ -276,7 +278,7 @@ SPECS: dict[str, TableSpec] = {
             "optimizer_exposure": ColumnSpec("float", ge=0),
             "frame_allowance": ColumnSpec("float", nullable=True, ge=1),
         },
-        unique=(("matching", "variant", "training_seed", "demo_id"),),
+        unique=(("matching", "budget", "variant", "training_seed", "demo_id"),),
         row_checks=(
             _le("n_frames", "run_frames"), _le("run_frames", "training_frames"),
             _le("run_frames", "frame_allowance"),
@@ -288,12 +290,12 @@ SPECS: dict[str, TableSpec] = {
                      lambda df: (df["optimizer_exposure"] - df["optimizer_steps"] * df["batch_size"]
                                  / df["training_frames"]).abs() <= 1e-9 * df["optimizer_exposure"].abs().clip(lower=1)),
         ),
-        description="one row per recovery demonstration a training run (matching, variant, training_seed) uses, "
+        description="one row per recovery demonstration a training run (matching, budget, variant, training_seed) uses, "
                     "with the run's demos, recovery frames (run_frames), shared nominal frames, optimizer steps, "
                     "batch size and optimizer exposure = steps × batch_size / training_frames; seed is the demo's "
                     "own recorded seed; frame_allowance is null under difficulty matching "
                     "(kintsugi_stats.training_manifest)",
-        key=("matching", "variant", "training_seed", "demo_id"),
+        key=("matching", "budget", "variant", "training_seed", "demo_id"),
     ),
 }
 

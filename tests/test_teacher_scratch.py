@@ -108,3 +108,20 @@ def test_cli_train_scratch_runs_and_resumes(tmp_path):
     assert pd.read_csv(tmp_path / CURVE_FILE)["iteration"].tolist() == [0, 1]
     bad = runner.invoke(app, ["teacher", "train-scratch", "--out", str(tmp_path), "--config", "nope"])
     assert bad.exit_code == 2 and "'nope'" in bad.output and "scratch-smoke" in bad.output
+
+
+def test_wall_time_budget_stops_the_run_and_is_kept_across_resumptions(tmp_path):
+    config = scratch_smoke_config()
+    # A budget far below one iteration's wall time: the run stops after its first iteration, evaluated + saved.
+    first = train_from_scratch(3, tmp_path, config, iterations=10, save_every=5, eval_every=50,
+                               max_wall_time_s=1e-6, log=_quiet)
+    assert (first.start_iteration, first.end_iteration) == (0, 1)
+    curve = pd.read_csv(tmp_path / CURVE_FILE)
+    assert curve["iteration"].tolist() == [0]
+    assert curve["eval_episodes"].iloc[0] > 0  # the stopping iteration is validated
+    assert torch.load(tmp_path / STATE_FILE, weights_only=False)["next_iteration"] == 1
+    again = train_from_scratch(3, tmp_path, config, iterations=10, max_wall_time_s=1e-6, log=_quiet)
+    assert (again.start_iteration, again.end_iteration) == (1, 1)
+    assert pd.read_csv(tmp_path / CURVE_FILE)["iteration"].tolist() == [0]
+    with pytest.raises(ValueError, match="max_wall_time_s"):
+        train_from_scratch(3, tmp_path, config, iterations=10, max_wall_time_s=0.0, log=_quiet)

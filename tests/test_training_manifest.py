@@ -131,3 +131,39 @@ def test_bad_input_is_named():
         TrainingSettings(steps=10, batch_size=0)
     with pytest.raises(ValueError, match="duplicates"):
         TrainingSettings(steps=10, batch_size=2, seeds=(42, 42))
+
+
+def test_budgets_are_nested_bin_proportional_prefixes_of_the_difficulty_quota():
+    v1 = _demos("V1", {"hard": [100] * 6, "easy": [50] * 6})
+    v2 = _demos("V2", {"hard": [100] * 6, "easy": [50] * 6})
+    v3 = _demos("V3", {"hard": [100] * 9, "easy": [50] * 3})
+    result = build_training_manifests([v1, v2, v3], SETTINGS, budgets=(0.5, 1.0, 1.5), main_budget=1.0,
+                                      budget_variants=("V2", "V3"))
+    table = validate_table(result.table, "training_manifest")
+    diff = table[(table["matching"] == "difficulty") & (table["training_seed"] == 42)]
+    counts = diff.groupby(["budget", "variant", "difficulty_bin"]).size().unstack()
+    # quota hard min(6, 6, 9) = 6, easy min(6, 6, 3) = 3; budget b keeps floor(b / 1.5 × quota) per bin
+    assert counts.loc[(1.5, "V3")].to_dict() == {"easy": 3, "hard": 6}
+    assert counts.loc[(1.0, "V3")].to_dict() == {"easy": 2, "hard": 4}
+    assert counts.loc[(0.5, "V2")].to_dict() == {"easy": 1, "hard": 2}
+    # V1 only at the main budget; V2 / V3 at every budget
+    assert sorted(diff.loc[diff["variant"] == "V1", "budget"].unique()) == [1.0]
+    assert sorted(diff.loc[diff["variant"] == "V3", "budget"].unique()) == [0.5, 1.0, 1.5]
+    for variant in ("V2", "V3"):
+        sets = [set(diff.loc[(diff["variant"] == variant) & (diff["budget"] == b), "demo_id"]) for b in (0.5, 1.0, 1.5)]
+        assert sets[0] < sets[1] < sets[2]
+    # frame budget only at the main budget, allowance 1.0 / 1.5 of the smallest total (V1 = V2 = 900) = 600
+    frames = table[table["matching"] == "frame_budget"]
+    assert frames["budget"].unique().tolist() == [1.0]
+    assert (frames["frame_allowance"] == 600).all() and (frames["run_frames"] <= 600).all()
+    assert run_summary(table).groupby(["matching", "budget"]).size().to_dict() == {
+        ("difficulty", 0.5): 6, ("difficulty", 1.0): 9, ("difficulty", 1.5): 6, ("frame_budget", 1.0): 9}
+
+
+def test_bad_budgets_are_refused():
+    with pytest.raises(ValueError, match="main_budget"):
+        build_training_manifests([V2, V3], SETTINGS, budgets=(0.5, 1.5))
+    with pytest.raises(ValueError, match="budgets must be"):
+        build_training_manifests([V2, V3], SETTINGS, budgets=(0.0, 1.0))
+    with pytest.raises(ValueError, match="budget_variants"):
+        build_training_manifests([V2, V3], SETTINGS, budget_variants=("V9",))

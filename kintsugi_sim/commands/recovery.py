@@ -136,3 +136,58 @@ def record(
              f"{work_dir or out.with_name(out.name + '.units')}")
     typer.echo(f"{summary}; {int(result.manifest['n_frames'].sum())} frames; wrote {result.dataset_root} "
                f"(demo_manifest.parquet, acquisition.parquet)")
+
+
+@app.command("protocol-a")
+def protocol_a(
+    campaign: Path = typer.Option(Path("data/branch_outcomes_heldout.parquet"),
+                                  help="Branch outcomes of the campaign on the held-out (non-historical) failures."),
+    corpus: Path = typer.Option(Path("data/source_corpus"),
+                                help="Source corpus folder (source_episodes, source_traces, snapshots)."),
+    out: Path = typer.Option(Path("data/recovery/protocol_a_frozen.parquet"),
+                             help="Frozen set to write once (read-only, with a .sha256.json record); the snapshots "
+                                  "of its states go to <out stem>_snapshots.parquet, the candidate pool to "
+                                  "<out stem>_pool.parquet."),
+    per_bin: int = typer.Option(30, min=1, help="States per difficulty bin (hard, medium, easy)."),
+    tau: float = typer.Option(0.2, help="Threshold τ of the windows."),
+) -> None:
+    """Select and freeze Protocol A's in-distribution recovery states from held-out failed episodes."""
+    require_file(campaign, "--campaign")
+    require_dir(corpus, "--corpus")
+    from kintsugi_sim.recovery.protocol_a import protocol_a_candidates, select_protocol_a
+    from kintsugi_sim.recovery.select import load_source_corpus
+    from kintsugi_stats.atomic_io import atomic_replace
+    from kintsugi_stats.frozen_set import calibration_digest, write_frozen_set
+    from kintsugi_stats.tables import read_table, validate_table
+
+    snapshots_out = out.with_name(f"{out.stem}_snapshots.parquet")
+    pool_out = out.with_name(f"{out.stem}_pool.parquet")
+    if out.exists():
+        fail(f"--out: the frozen set {out} already exists; a frozen set is written once and never reselected")
+    with one_line_errors(f"reading {campaign}"):
+        outcomes = read_table(campaign, "branch_outcomes")
+    with one_line_errors(f"reading {corpus}"):
+        episodes, traces, snapshots = load_source_corpus(corpus)
+    with one_line_errors("kintsugi recovery protocol-a"):
+        candidates, windows = protocol_a_candidates(outcomes, episodes, traces, snapshots, tau=tau)
+        result = select_protocol_a(candidates, windows, per_bin=per_bin)
+    frozen = result.frozen
+    import pandas as pd
+
+    wanted = frozen["state_id"].tolist()
+    with one_line_errors(f"reading {corpus / 'snapshots.parquet'}"):
+        states = pd.read_parquet(corpus / "snapshots.parquet", filters=[("state_id", "in", wanted)])
+        states = states.set_index("state_id").loc[wanted].reset_index()  # frozen-set order
+        validate_table(states, "snapshots")
+    for table, path in ((states, snapshots_out), (result.pool, pool_out)):
+        with atomic_replace(path) as tmp:
+            table.to_parquet(tmp, index=False)
+    provenance = {"calibration_sha256": calibration_digest(candidates), "per_bin": per_bin, "tau": tau,
+                  "round_robin_order": sorted(frozen["source_policy"].unique().tolist()),
+                  "campaign": str(campaign), "snapshots_file": snapshots_out.name,
+                  "held_out_episodes": int(len(windows)), "candidates": int(len(candidates))}
+    write_frozen_set(frozen, out, provenance)
+    counts = result.counts
+    typer.echo(f"{len(frozen)} frozen states from {frozen['source_episode_id'].nunique()} held-out episodes "
+               f"({len(candidates)} candidates in {int(windows['selected'].sum())} windows); per policy and bin "
+               f"{counts.to_dict('index')}; wrote {out}, {snapshots_out} and {pool_out}")

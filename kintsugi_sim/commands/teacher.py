@@ -188,6 +188,9 @@ def train_scratch(
                                          help="scratch (Isaac Lab lift PPO recipe) or scratch-smoke."),
     save_every: int = typer.Option(10, min=1, help="Iterations between saves of state and curve."),
     eval_every: int = typer.Option(50, min=0, help="Iterations between validation evaluations (0: none)."),
+    max_wall_minutes: Optional[float] = typer.Option(None, min=0.001,
+                                                     help="Training wall-time budget of the whole run, minutes "
+                                                          "summed over resumptions (issue 12: 180)."),
 ) -> None:
     """Train a PPO teacher from random weights (no imitation warm start); resumable: rerun to continue."""
     if out.exists() and not out.is_dir():
@@ -198,7 +201,8 @@ def train_scratch(
     configs = {"scratch": scratch_config, "scratch-smoke": scratch_smoke_config}
     with one_line_errors():
         result = train_from_scratch(seed, out, configs[config.value](), iterations, save_every=save_every,
-                                    eval_every=eval_every, log=_echo)
+                                    eval_every=eval_every, log=_echo,
+                                    max_wall_time_s=None if max_wall_minutes is None else 60.0 * max_wall_minutes)
     last = result.curve.dropna(subset=["eval_success"]).tail(1)
     validation = (f"last validation {int(last['eval_successes'].iloc[0])}/{int(last['eval_episodes'].iloc[0])} "
                   f"at iteration {int(last['iteration'].iloc[0]) + 1}" if len(last) else "no validation yet")

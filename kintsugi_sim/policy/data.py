@@ -5,6 +5,10 @@ decoded once and resized to the policy's input sizes, so a training step is pure
 PNGs per sample would cost more than the optimizer step on a CPU.  Action chunks use the same convention as
 lerobot's ``delta_timestamps`` for ``action``: frames t … t+K−1 of the same episode, padded past its end by
 repeating the last action, with ``action_is_pad`` marking the padding.
+
+A run may train on a subset of a dataset's episodes (``episodes``: the ``episode_index`` values to keep),
+which is how a matched training manifest (:mod:`kintsugi_stats.training_manifest`) selects recovery
+demonstrations without copying them into a dataset of their own.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import torch.nn.functional as F
 
 from kintsugi_sim.demos.features import ACTION_KEY, SCENE_KEY, STATE_KEY, WRIST_KEY
 
-__all__ = ["TrainingData", "load_training_data", "load_training_datasets", "dataset_hash"]
+__all__ = ["TrainingData", "load_training_data", "load_training_datasets", "dataset_hash", "episode_selection"]
 
 _DECODE_CHUNK = 1024
 
@@ -83,11 +87,32 @@ def _resize(images: np.ndarray, size: int | None) -> torch.Tensor:
     return (out * 255.0).round().clamp(0, 255).to(torch.uint8)
 
 
+def episode_selection(episodes) -> np.ndarray | None:
+    """Sorted unique ``episode_index`` values of a selection (``None`` keeps ``None``: every episode).
+
+    Raises
+    ------
+    ValueError
+        An empty selection or a negative / non-integer index.
+    """
+    if episodes is None:
+        return None
+    values = np.asarray(list(episodes))
+    if values.size == 0:
+        raise ValueError("episode selection is empty (pass None to train on every episode)")
+    if not np.issubdtype(values.dtype, np.integer) or (values < 0).any():
+        raise ValueError(f"episode selection must hold non-negative integer episode_index values, got "
+                         f"{values[:5].tolist()}")
+    return np.unique(values.astype(np.int64))
+
+
 def load_training_data(root: str | Path, chunk_size: int, scene_size: int | None, wrist_size: int | None,
-                       progress: bool = False) -> TrainingData:
+                       progress: bool = False, episodes=None) -> TrainingData:
     """Decode the dataset at ``root`` into a :class:`TrainingData` (see module docstring).
 
-    ``scene_size`` / ``wrist_size`` of ``None`` keep that view at the dataset's resolution.
+    ``scene_size`` / ``wrist_size`` of ``None`` keep that view at the dataset's resolution.  ``episodes``
+    (sequence of ``episode_index``, optional) keeps only those episodes; an index the dataset does not hold
+    raises ``ValueError`` naming it.
     """
     from kintsugi_sim.demos.export import load_dataset
 
@@ -96,6 +121,14 @@ def load_training_data(root: str | Path, chunk_size: int, scene_size: int | None
     if missing:
         raise ValueError(f"{root}: dataset has no feature(s) {missing}")
     hf = dataset.hf_dataset
+    wanted = episode_selection(episodes)
+    if wanted is not None:
+        all_episodes = np.asarray(hf.with_format("numpy", columns=["episode_index"])[:]["episode_index"])
+        absent = np.setdiff1d(wanted, all_episodes)
+        if absent.size:
+            raise ValueError(f"{root}: episode_index {absent[:5].tolist()} not in the dataset (it holds "
+                             f"{np.unique(all_episodes).size} episodes)")
+        hf = hf.select(np.flatnonzero(np.isin(all_episodes, wanted)).tolist())
     n = len(hf)
     table = hf.with_format("numpy", columns=[STATE_KEY, ACTION_KEY, "episode_index", "frame_index"])[:]
     images = hf.with_format("numpy", columns=[SCENE_KEY, WRIST_KEY])
@@ -131,9 +164,19 @@ def _stats(state: torch.Tensor, action: torch.Tensor) -> dict:
 
 
 def load_training_datasets(roots, chunk_size: int, scene_size: int | None, wrist_size: int | None,
-                           progress: bool = False) -> TrainingData:
-    """:func:`load_training_data` of several datasets joined (chunks never cross a dataset boundary)."""
-    parts = [load_training_data(r, chunk_size, scene_size, wrist_size, progress) for r in roots]
+                           progress: bool = False, episodes: dict | None = None) -> TrainingData:
+    """:func:`load_training_data` of several datasets joined (chunks never cross a dataset boundary).
+
+    ``episodes`` maps a root (as given, or its ``str``) to the ``episode_index`` values to keep of it;
+    roots it does not name are used whole.
+    """
+    episodes = {str(k): v for k, v in (episodes or {}).items()}
+    unknown = sorted(set(episodes) - {str(r) for r in roots})
+    if unknown:
+        raise ValueError(f"episode selection names dataset(s) {unknown} that are not among the roots "
+                         f"{[str(r) for r in roots]}")
+    parts = [load_training_data(r, chunk_size, scene_size, wrist_size, progress, episodes.get(str(r)))
+             for r in roots]
     if len(parts) == 1:
         return parts[0]
     offsets = np.cumsum([0] + [len(p) for p in parts[:-1]])

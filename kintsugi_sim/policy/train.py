@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from kintsugi_sim.policy.data import TrainingData, dataset_hash, load_training_datasets
+from kintsugi_sim.policy.data import TrainingData, dataset_hash, episode_selection, load_training_datasets
 
 __all__ = ["TrainingSettings", "TrainingResult", "train_policy", "build_policy", "MANIFEST_NAME"]
 
@@ -124,8 +124,12 @@ def _save_checkpoint(out_dir: Path, policy, optimizer, step: int, rng: np.random
 
 def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings: TrainingSettings, kind: str = "kintsugi_cnn",
                  overrides: dict | None = None, progress: bool = False, data: TrainingData | None = None,
-                 stop_at_step: int | None = None, time_limit_s: float | None = None) -> TrainingResult:
+                 stop_at_step: int | None = None, time_limit_s: float | None = None,
+                 episodes: dict | None = None) -> TrainingResult:
     """Train (or resume training of) a policy; see the module docstring for the output folder.
+
+    ``episodes`` maps a dataset root to the ``episode_index`` values to train on of it (roots it does not
+    name are used whole); the selection is part of the run's identity and is written to the manifest.
 
     ``stop_at_step`` / ``time_limit_s`` end this run early (as if it were killed) after writing a
     checkpoint; running again continues to ``settings.steps``.  The returned manifest then has
@@ -140,16 +144,20 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
     roots = [Path(r) for r in dataset_root] if isinstance(dataset_root, (list, tuple)) else [Path(dataset_root)]
     torch.set_num_threads(int(settings.threads))
     data_digest = dataset_hash(roots[0]) if len(roots) == 1 else ",".join(dataset_hash(r) for r in roots)
+    selection = {str(k): episode_selection(v).tolist() for k, v in (episodes or {}).items()}
     torch.manual_seed(settings.seed)
     cfg = build_policy(kind, None, overrides).config  # the probe itself is dropped (SmolVLA is large)
     identity = {"dataset_hash": data_digest, "seed": settings.seed, "kind": kind, "batch_size": settings.batch_size,
                 "overrides": json.loads(json.dumps(overrides or {}, default=list))}
+    if selection:  # absent when every episode is used, so older checkpoints keep their identity
+        identity["episode_selection"] = selection
     if data is None:
         # A cropped scene (and every ACT / SmolVLA input) is kept at the dataset's resolution; the policy
         # crops and resizes it, as at inference.
         scene_size = None if getattr(cfg, "scene_crop", ()) or kind in ("act", "smolvla") else cfg.scene_size
         wrist_size = None if kind in ("act", "smolvla") else cfg.wrist_size
-        data = load_training_datasets(roots, cfg.chunk_size, scene_size, wrist_size, progress=progress)
+        data = load_training_datasets(roots, cfg.chunk_size, scene_size, wrist_size, progress=progress,
+                                      episodes=selection or None)
     torch.manual_seed(settings.seed)
     policy = build_policy(kind, data, overrides)
     policy.train()
@@ -220,5 +228,7 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
                 "final_loss": float(loss_log["loss"].iloc[-1]) if len(loss_log) else None,
                 "settings": asdict(settings), "overrides": identity["overrides"],
                 "torch_threads": int(settings.threads), "complete": True}
+    if selection:
+        manifest["episode_selection"] = selection
     (out_dir / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2))
     return TrainingResult(policy=policy, manifest=manifest, loss_log=loss_log, out_dir=out_dir)

@@ -148,7 +148,7 @@ def _comparable(config: TeacherConfig) -> dict:
 
 def train_from_scratch(seed: int, run_dir: str | Path, config: TeacherConfig | None = None,
                        iterations: int | None = None, *, save_every: int = 10, eval_every: int = 50,
-                       log: Callable[[str], None] = print) -> ScratchResult:
+                       max_wall_time_s: float | None = None, log: Callable[[str], None] = print) -> ScratchResult:
     """Train (or continue training) a PPO teacher from random weights up to ``iterations`` iterations.
 
     Parameters
@@ -168,6 +168,10 @@ def train_from_scratch(seed: int, run_dir: str | Path, config: TeacherConfig | N
         Iterations between validation evaluations (``config.validation_batches × validation_envs``
         episodes at ``config.eval_noise_std``, deterministic mean plus that noise); 0 disables them.  The
         last iteration of the call is always evaluated when evaluations are enabled.
+    max_wall_time_s : float, optional
+        Training wall-time budget of the whole run in seconds, summed over resumptions (the issue's 3 h of
+        2-core compute is 10 800).  The call stops after the first iteration that reaches it, evaluates and
+        saves; a run already past it trains nothing.
     log : callable
         Receives one line per iteration.
 
@@ -199,6 +203,8 @@ def train_from_scratch(seed: int, run_dir: str | Path, config: TeacherConfig | N
     if target < 1 or save_every < 1 or eval_every < 0:
         raise ValueError(f"need iterations >= 1, save_every >= 1, eval_every >= 0; got {target}, {save_every}, "
                          f"{eval_every}")
+    if max_wall_time_s is not None and not max_wall_time_s > 0:
+        raise ValueError(f"max_wall_time_s must be > 0 seconds, got {max_wall_time_s!r}")
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     state_path, curve_path = run_dir / STATE_FILE, run_dir / CURVE_FILE
@@ -227,6 +233,10 @@ def train_from_scratch(seed: int, run_dir: str | Path, config: TeacherConfig | N
         learner = runner.alg.get_policy()
         steps_per_iteration = ppo.num_envs * ppo.num_steps_per_env
         rows = curve.to_dict("records")
+        if max_wall_time_s is not None and prior_wall >= max_wall_time_s:
+            log(f"[scratch] {run_dir} has used {prior_wall:.0f} s of its {max_wall_time_s:.0f} s budget; "
+                f"nothing to train")
+            target = start
 
         def save(next_iteration: int) -> None:
             payload = {**runner.alg.save(), "next_iteration": int(next_iteration), "seed": seed,
@@ -250,6 +260,9 @@ def train_from_scratch(seed: int, run_dir: str | Path, config: TeacherConfig | N
             runner.learn(1)
             elapsed = time.perf_counter() - tick
             stats = env.pop_episode_stats()
+            out_of_budget = (max_wall_time_s is not None
+                             and prior_wall + time.perf_counter() - started >= max_wall_time_s)
+            last = iteration + 1 == target or out_of_budget
             row = {"iteration": iteration, "env_steps": (iteration + 1) * steps_per_iteration,
                    "episodes": stats.episodes, "mean_return": stats.mean_return, "mean_length": stats.mean_length,
                    "success_rate": stats.success_rate, "learning_rate": float(runner.alg.learning_rate),
@@ -258,7 +271,7 @@ def train_from_scratch(seed: int, run_dir: str | Path, config: TeacherConfig | N
                    "wall_time_s": prior_wall + time.perf_counter() - started,
                    "eval_successes": np.nan, "eval_episodes": np.nan, "eval_success": np.nan}
             if eval_every and config.validation_batches > 0 and (
-                    (iteration + 1) % eval_every == 0 or iteration + 1 == target):
+                    (iteration + 1) % eval_every == 0 or last):
                 learner.eval()
                 result = evaluate_actor(learner, batches=config.validation_batches,
                                         num_envs=config.validation_envs, seed=config.validation_seed,
@@ -272,8 +285,12 @@ def train_from_scratch(seed: int, run_dir: str | Path, config: TeacherConfig | N
             log(f"[scratch] it {iteration + 1}/{target} episodes {stats.episodes} return {stats.mean_return:.2f} "
                 f"success {stats.success_rate:.3f} std {row['action_std']:.3f} "
                 f"{row['steps_per_s']:.0f} steps/s{evaluated}")
-            if (iteration + 1) % save_every == 0 or iteration + 1 == target:
+            if (iteration + 1) % save_every == 0 or last:
                 save(iteration + 1)
+            if out_of_budget:
+                log(f"[scratch] wall-time budget {max_wall_time_s:.0f} s reached after iteration {iteration + 1}")
+                target = iteration + 1
+                break
         end = max(start, target)
         if not checkpoint_path.is_file():
             save(end)

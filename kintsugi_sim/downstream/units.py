@@ -1,0 +1,331 @@
+"""The downstream campaign's units and what each one does (issue 13 item 10).
+
+Stages, in order; a unit of one stage needs the finished units of the stages before it:
+
+``nominal``
+    one unit per nominal dataset: ``kintsugi demos record`` (PPO teacher s42, 100 demos, the V0 data);
+``record``
+    one unit per variant: :func:`kintsugi_sim.recovery.record.record_recovery_demos` from the variant's
+    starts (resumable per start inside the unit); its acquisition table and demo manifest are copied to
+    ``out_dir/recovery/``;
+``match``
+    one unit: :func:`kintsugi_stats.training_manifest.build_training_manifests` over the variants' demo
+    manifests → ``out_dir/training_manifest.parquet``;
+``train``
+    one unit per run (matching, budget, variant, training seed): :func:`kintsugi_sim.policy.train.train_policy`
+    on the nominal datasets plus the run's recovery demos (an episode selection of the variant's dataset)
+    → ``out_dir/policies/<run_id>/``; a killed run resumes from its last checkpoint;
+``eval``
+    one unit per (policy, eval kind): Protocol A from the frozen recovery states, Protocol B clean /
+    disturbed nominal starts, Protocol G from its frozen set (per condition) →
+    ``out_dir/eval/<run_id>__<kind>.parquet``.  V0's three policies get their evaluations here too.
+
+A unit is *done* when its output exists; outputs are written atomically, so a campaign killed at any point
+continues where it stopped (``kintsugi downstream run`` again) with the same rows — every seed is in the
+configuration.  Units never read another unit's partial output.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from kintsugi_sim.downstream.config import EVAL_KINDS, V0_POLICIES, DownstreamConfig
+
+__all__ = ["STAGES", "Unit", "plan_units", "unit_done", "run_unit", "run_id", "DownstreamWorker"]
+
+STAGES = ("nominal", "record", "match", "train", "eval")
+#: Written last by a train unit (its done marker): the run's variant, matching, budget, demos and frames.
+RUN_FILE = "run.json"
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One unit of work: its stage, a unique ID, and the parameters its stage needs."""
+
+    stage: str
+    unit_id: str
+    params: dict = field(default_factory=dict)
+
+
+def run_id(variant: str, matching: str, budget: float, seed: int) -> str:
+    """Folder name of a trained run, e.g. ``V3_difficulty_b1_s42``."""
+    return f"{variant}_{matching}_b{budget:g}_s{int(seed)}"
+
+
+def _runs(config: DownstreamConfig) -> list[dict]:
+    runs = []
+    for matching in config.matchings:
+        for budget in sorted(float(b) for b in config.budgets):
+            main = budget == float(config.main_budget)
+            if not main and matching != "difficulty":
+                continue
+            for variant in (config.variants if main else config.budget_variants):
+                for seed in config.training_seeds:
+                    runs.append(dict(variant=variant, matching=matching, budget=budget, training_seed=int(seed),
+                                     main=main, run_id=run_id(variant, matching, budget, seed)))
+    return runs
+
+
+def plan_units(config: DownstreamConfig) -> list[Unit]:
+    """Every unit of the campaign, in stage order (see module docstring)."""
+    units = [Unit("nominal", f"nominal/{name}", {"name": name, "seed": int(seed)})
+             for name, seed in config.nominal_datasets.items()]
+    units += [Unit("record", f"record/{v}", {"variant": v}) for v in config.variants]
+    units.append(Unit("match", "match", {}))
+    runs = _runs(config)
+    units += [Unit("train", f"train/{r['run_id']}", r) for r in runs]
+    for r in runs:
+        kinds = config.evals_main if r["main"] else config.evals_budget
+        for kind in kinds:
+            allowed = config.evals_main_matchings.get(kind) if r["main"] else None
+            if allowed is not None and r["matching"] not in allowed:
+                continue
+            units.append(Unit("eval", f"eval/{r['run_id']}__{kind}", {**r, "kind": kind, "policy": None}))
+    for seed, folder in sorted(V0_POLICIES.items()):
+        for kind in config.evals_v0:
+            rid = f"V0_none_b0_s{seed}"
+            units.append(Unit("eval", f"eval/{rid}__{kind}", dict(variant="V0", matching="none", budget=0.0,
+                                                                  training_seed=seed, main=True, run_id=rid,
+                                                                  kind=kind, policy=folder)))
+    return units
+
+
+def _outputs(unit: Unit, config: DownstreamConfig) -> list[Path]:
+    out = config.out
+    if unit.stage == "nominal":
+        return [config.work / unit.params["name"] / "meta" / "info.json"]
+    if unit.stage == "record":
+        v = unit.params["variant"]
+        return [out / "recovery" / f"{v}_acquisition.parquet", out / "recovery" / f"{v}_demo_manifest.parquet",
+                config.dataset_dir(v) / "demo_manifest.parquet"]
+    if unit.stage == "match":
+        return [out / "training_manifest.parquet"]
+    if unit.stage == "train":
+        return [out / "policies" / unit.params["run_id"] / RUN_FILE]
+    return [out / "eval" / f"{unit.params['run_id']}__{unit.params['kind']}.parquet"]
+
+
+def unit_done(unit: Unit, config: DownstreamConfig) -> bool:
+    """Whether every output of ``unit`` exists."""
+    return all(p.exists() for p in _outputs(unit, config))
+
+
+def shipped_done(unit: Unit, config: DownstreamConfig) -> bool:
+    """Whether the unit's *shipped* outputs exist (a record unit whose dataset is gone on a new machine
+    still counts as shipped: only the training runs that still need its frames must re-record it)."""
+    paths = _outputs(unit, config)
+    if unit.stage == "record":
+        paths = paths[:2]
+    return all(p.exists() for p in paths)
+
+
+def _atomic_parquet(table: pd.DataFrame, path: Path) -> None:
+    from kintsugi_stats.atomic_io import atomic_replace
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_replace(path) as tmp:
+        table.to_parquet(tmp, index=False)
+
+
+def _nominal(unit: Unit, config: DownstreamConfig) -> dict:
+    folder = config.work / unit.params["name"]
+    if folder.exists():  # a half-written dataset is never left behind by the exporter; an old one is replaced
+        shutil.rmtree(folder)
+    command = [sys.executable, "-m", "kintsugi_sim.cli", "demos", "record", "--out", str(folder),
+               "--demos", str(config.nominal_demos), "--envs", str(config.nominal_envs), "--seed", str(unit.params["seed"]),
+               "--image-size", str(config.image_size)]
+    subprocess.run(command, check=True, env={**os.environ, "HF_HUB_OFFLINE": "1"})
+    return {"dataset": str(folder)}
+
+
+def _experts(config: DownstreamConfig):
+    import functools
+
+    if config.expert == "scripted":
+        from kintsugi_sim.experts.scripted import ScriptedExpert
+
+        return (functools.partial(ScriptedExpert, noise_std=config.noise_std),
+                functools.partial(ScriptedExpert, noise_std=0.0), f"scripted(noise={config.noise_std:g})")
+    from kintsugi_sim.experts.ppo import PPOExpert
+
+    teacher = "data/teachers/teacher_s42.pt"
+    probe = PPOExpert.from_checkpoint(teacher, 1, noise_std=config.noise_std)
+    make = functools.partial(PPOExpert.from_checkpoint, teacher)
+    return (lambda n: make(n, noise_std=config.noise_std), lambda n: make(n, noise_std=0.0), probe.expert_id)
+
+
+def _record(unit: Unit, config: DownstreamConfig) -> dict:
+    from kintsugi_sim.recovery.record import RecordConfig, record_recovery_demos
+    from kintsugi_sim.recovery.select import validate_starts
+
+    variant = unit.params["variant"]
+    dataset = config.dataset_dir(variant)
+    units_dir = config.work / f"{variant}.units"
+    if (dataset / "demo_manifest.parquet").exists():
+        acquisition = pd.read_parquet(dataset / "acquisition.parquet")
+        manifest = pd.read_parquet(dataset / "demo_manifest.parquet")
+        recording = json.loads((units_dir / "recording.json").read_text()) if (units_dir / "recording.json").exists() else {}
+    else:
+        executed, labels, expert_id = _experts(config)
+        record_config = RecordConfig(attempts=config.record_attempts, seed=config.record_seed,
+                                     image_size=config.image_size, hold_steps=config.hold_steps,
+                                     horizon=config.horizon, expert=expert_id)
+        starts = validate_starts(pd.read_parquet(config.starts))
+        result = record_recovery_demos(starts, config.snapshots, dataset, executed, labels, variant=variant,
+                                       config=record_config, work_dir=units_dir, progress=False)
+        if result.dataset_root is None:
+            raise RuntimeError(f"record {variant}: no start gave a demonstration")
+        acquisition, manifest = result.acquisition, result.manifest
+        recording = {}
+    _atomic_parquet(acquisition, config.out / "recovery" / f"{variant}_acquisition.parquet")
+    _atomic_parquet(manifest, config.out / "recovery" / f"{variant}_demo_manifest.parquet")
+    return {"demos": int(len(manifest)), "attempts": int(len(acquisition)),
+            "record_wall_time_s": float(acquisition["wall_time_s"].sum()), "recording": recording.get("expert", "")}
+
+
+def _match(unit: Unit, config: DownstreamConfig) -> dict:
+    from kintsugi_stats.tables import validate_table
+    from kintsugi_stats.training_manifest import TrainingSettings, build_training_manifests
+
+    demos = {v: pd.read_parquet(config.out / "recovery" / f"{v}_demo_manifest.parquet") for v in config.variants}
+    nominal_frames = 0
+    for folder in config.nominal_dirs():
+        info = json.loads((folder / "meta" / "info.json").read_text())
+        nominal_frames += int(info["total_frames"])
+    settings = TrainingSettings(steps=config.steps, batch_size=config.batch_size, seeds=config.training_seeds,
+                                nominal_frames=nominal_frames)
+    result = build_training_manifests(demos, settings, budgets=config.budgets, main_budget=config.main_budget,
+                                      budget_variants=config.budget_variants)
+    table = result.table
+    # every demo row keeps the dataset episode it is in, which is how a run selects its frames
+    index = pd.concat([d[["demo_id", "dataset_episode_index"]] for d in demos.values()], ignore_index=True)
+    table = table.merge(index, on="demo_id", how="left", validate="many_to_one")
+    table = table[table["matching"].isin(config.matchings)].reset_index(drop=True)
+    validate_table(table, "training_manifest")
+    _atomic_parquet(table, config.out / "training_manifest.parquet")
+    return {"rows": int(len(table)), "runs": int(table.groupby(["matching", "budget", "variant", "training_seed"]).ngroups),
+            "nominal_frames": nominal_frames}
+
+
+def _train(unit: Unit, config: DownstreamConfig) -> dict:
+    from kintsugi_sim.policy.train import TrainingSettings, train_policy
+
+    p = unit.params
+    manifest = pd.read_parquet(config.out / "training_manifest.parquet")
+    rows = manifest[(manifest["matching"] == p["matching"]) & (manifest["budget"] == p["budget"])
+                    & (manifest["variant"] == p["variant"]) & (manifest["training_seed"] == p["training_seed"])]
+    if rows.empty:
+        raise ValueError(f"training_manifest has no rows for run {p['run_id']}")
+    dataset = config.dataset_dir(p["variant"])
+    if not (dataset / "meta" / "info.json").exists():
+        raise FileNotFoundError(f"run {p['run_id']}: the {p['variant']} recovery dataset {dataset} is missing; "
+                                f"run the record stage first (kintsugi downstream run --stage record)")
+    roots = [*config.nominal_dirs(), dataset]
+    for root in roots[:-1]:
+        if not (root / "meta" / "info.json").exists():
+            raise FileNotFoundError(f"run {p['run_id']}: the nominal dataset {root} is missing; run the nominal "
+                                    f"stage first (kintsugi downstream run --stage nominal)")
+    settings = TrainingSettings(steps=config.steps, batch_size=config.batch_size, seed=int(p["training_seed"]),
+                                threads=config.threads)
+    out_dir = config.out / "policies" / p["run_id"]
+    result = train_policy(roots, out_dir, settings, overrides=dict(config.model),
+                          episodes={str(dataset): rows["dataset_episode_index"].astype(int).tolist()})
+    record = {"run_id": p["run_id"], "variant": p["variant"], "matching": p["matching"], "budget": p["budget"],
+              "training_seed": int(p["training_seed"]), "demos": int(len(rows)),
+              "recovery_frames": int(rows["n_frames"].sum()), "training_frames": int(result.manifest["frames"]),
+              "optimizer_steps": int(result.manifest["optimizer_steps"]),
+              "train_wall_time_s": float(result.manifest["wall_time_s"]), "campaign_config": config.digest()}
+    path = out_dir / RUN_FILE
+    path.with_name(RUN_FILE + ".tmp").write_text(json.dumps(record, indent=2) + "\n")
+    os.replace(path.with_name(RUN_FILE + ".tmp"), path)
+    # the optimizer state is only needed to resume; the shipped run keeps the final policy and its logs
+    shutil.rmtree(out_dir / "checkpoint", ignore_errors=True)
+
+    return {"train_wall_time_s": float(result.manifest["wall_time_s"]), "frames": int(result.manifest["frames"])}
+
+
+def _eval(unit: Unit, config: DownstreamConfig) -> dict:
+    import numpy as np
+    import torch
+
+    from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts, snapshot_starts
+    from kintsugi_sim.policy.load import load_any_policy
+    from kintsugi_sim.task.scene import CONTROL_PERIOD_S
+    from kintsugi_stats.tables import validate_table
+
+    p = unit.params
+    folder = Path(p["policy"]) if p["policy"] else config.out / "policies" / p["run_id"]
+    torch.set_num_threads(1)
+    policy = load_any_policy(folder)
+    protocol, track = EVAL_KINDS[p["kind"]]
+    common = dict(image_size=config.image_size, num_envs=config.eval_envs, protocol=protocol, track=track,
+                  variant=p["variant"], matching=p["matching"], training_seed=int(p["training_seed"]))
+    started = time.perf_counter()
+    if protocol == "A":
+        from kintsugi_stats.frozen_set import read_frozen_set
+
+        frozen, _ = read_frozen_set(config.protocol_a)
+        states = pd.read_parquet(config.protocol_a_snapshots).set_index("state_id").loc[frozen["state_id"]].reset_index()
+        table = evaluate_policy(policy, snapshot_starts(states), attempts=config.attempts_a,
+                                eval_seed=config.eval_seed_a, **common).outcomes
+        table["bin"] = table["start_id"].map(dict(zip(frozen["state_id"], frozen["bin"])))
+    elif protocol == "B":
+        disturbances = None
+        if track == "disturbed":
+            from kintsugi_sim.disturbances import DisturbanceSchedule
+
+            disturbances = DisturbanceSchedule(seed=config.disturbance_seed)
+        table = evaluate_policy(policy, nominal_starts(config.nominal_episodes, config.eval_seed_b),
+                                eval_seed=config.eval_seed_b, disturbances=disturbances, **common).outcomes
+    else:
+        from kintsugi_sim.task.conditions import condition_by_id
+        from kintsugi_stats.frozen_set import read_frozen_set
+
+        frozen, record = read_frozen_set(config.protocol_g)
+        parts = []
+        for condition_id in [c for c in record["condition_order"] if c in set(frozen["condition_id"])]:
+            rows = frozen[frozen["condition_id"] == condition_id].rename(columns={"snapshot_bytes": "bytes"})
+            parts.append(evaluate_policy(policy, snapshot_starts(rows), attempts=config.attempts_g,
+                                         eval_seed=config.eval_seed_g, condition=condition_by_id(condition_id),
+                                         **common).outcomes)
+        table = pd.concat(parts, ignore_index=True)
+        table["bin"] = table["start_id"].map(dict(zip(frozen["state_id"], frozen["bin"])))
+    table["budget"] = float(p["budget"])
+    table["recovery_time_s"] = np.where(table["success"], table["steps"] * CONTROL_PERIOD_S, np.nan)
+    validate_table(table, "eval_outcomes")
+    _atomic_parquet(table, _outputs(unit, config)[0])
+    return {"successes": int(table["success"].sum()), "attempts": int(len(table)),
+            "eval_wall_time_s": time.perf_counter() - started}
+
+
+_STAGE_FUNCTIONS = {"nominal": _nominal, "record": _record, "match": _match, "train": _train, "eval": _eval}
+
+
+def run_unit(unit: Unit, config: DownstreamConfig) -> dict:
+    """Run one unit (skipped when done); returns its log row (``unit_id, stage, status, wall_time_s, …``)."""
+    started = time.perf_counter()
+    if unit_done(unit, config):
+        return {"unit_id": unit.unit_id, "stage": unit.stage, "status": "skipped", "wall_time_s": 0.0, "detail": "{}"}
+    detail = _STAGE_FUNCTIONS[unit.stage](unit, config)
+    return {"unit_id": unit.unit_id, "stage": unit.stage, "status": "done",
+            "wall_time_s": time.perf_counter() - started, "detail": json.dumps(detail, sort_keys=True)}
+
+
+@dataclass
+class DownstreamWorker:
+    """Picklable worker factory for :mod:`kintsugi_sim.executors` (one config per campaign)."""
+
+    config: dict
+
+    def __call__(self):
+        config = DownstreamConfig(**self.config)
+        return lambda unit: run_unit(unit, config)

@@ -1,0 +1,201 @@
+"""The downstream campaign (kintsugi_sim.downstream) on a tiny campaign: 2 variants × 2 seeds × 2 starts.
+
+One scripted source episode (success after ~120 steps, snapshots every 10 steps) gives the recovery starts
+(its late checkpoints) and a two-state Protocol A set; one nominal demo at 32 px stands in for the V0
+data; training runs 4 optimizer steps.  The campaign is run once in one call and once piecewise (as if
+stopped after a few units); the tables must be identical.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import os
+import shutil
+
+import pandas as pd
+import pytest
+
+pytest.importorskip("mujoco")
+pytest.importorskip("lerobot")
+pytest.importorskip("torch")
+
+from kintsugi_sim.downstream.campaign import campaign_status, pending_units, run_campaign  # noqa: E402
+from kintsugi_sim.downstream.config import DownstreamConfig, load_config  # noqa: E402
+from kintsugi_sim.downstream.units import plan_units  # noqa: E402
+from kintsugi_sim.recovery.select import STARTS_COLUMNS  # noqa: E402
+
+SIZE = 32
+
+
+def _quiet(_line: str) -> None:
+    pass
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory):
+    """Starts, snapshots and a Protocol A frozen set on disk, and the tiny campaign's settings."""
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from kintsugi_sim.experts.scripted import ScriptedExpert
+    from kintsugi_sim.rollouts import run_source_rollouts
+    from kintsugi_stats.frozen_set import write_frozen_set
+
+    root = tmp_path_factory.mktemp("downstream")
+    rollouts = run_source_rollouts(functools.partial(ScriptedExpert, noise_std=0.0), 1, 1, campaign_seed=3, keep="all")
+    snaps = rollouts.snapshots.sort_values("checkpoint_step").reset_index(drop=True)
+    snaps.to_parquet(root / "snapshots.parquet", index=False)
+    rows = []
+    for variant, picks in (("V2", (-1, -2)), ("V3", (-1, -3))):
+        for k, pick in enumerate(picks):
+            snap = snaps.iloc[pick]
+            rows.append(dict(variant=variant, start_id=f"{variant}-{snap['episode_id']}-k{k:02d}",
+                             source_episode_id=snap["episode_id"], state_id=snap["state_id"],
+                             checkpoint_index=int(snap["checkpoint_index"]), start_step=int(snap["checkpoint_step"]),
+                             depth=0.9, target_depth=0.9, start_kind="targeted", t_dev=0, t_f=130,
+                             source_tag="frontier", difficulty=0.6, difficulty_bin="medium", perturbation_seed=-1,
+                             condition_id="nominal", tau=0.2))
+    pd.DataFrame(rows, columns=list(STARTS_COLUMNS)).to_parquet(root / "starts.parquet", index=False)
+    # Protocol A states taken from the same episode as the training starts: a planted leak for the audit.
+    frozen_states = snaps.iloc[[-2, -4]]
+    frozen = pd.DataFrame({"state_id": frozen_states["state_id"], "source_episode_id": frozen_states["episode_id"],
+                           "bin": ["medium", "easy"]})
+    write_frozen_set(frozen, root / "frozen.parquet", {"test": True})
+    frozen_states.to_parquet(root / "frozen_snapshots.parquet", index=False)
+    settings = dict(variants=("V2", "V3"), matchings=("difficulty",), budgets=(1.0,), budget_variants=(),
+                    training_seeds=(1, 2), starts=str(root / "starts.parquet"), snapshots=str(root / "snapshots.parquet"),
+                    nominal_datasets={"nominal": 0}, nominal_demos=1, nominal_envs=1, noise_std=0.05,
+                    record_attempts=2, image_size=SIZE, hold_steps=4, horizon=30, steps=4, batch_size=4,
+                    model={"scene_size": SIZE, "wrist_size": SIZE}, evals_main=("A_recovery", "B_clean"),
+                    evals_main_matchings={}, evals_v0=(), protocol_a=str(root / "frozen.parquet"),
+                    protocol_a_snapshots=str(root / "frozen_snapshots.parquet"), attempts_a=2, nominal_episodes=1,
+                    eval_envs=4)
+    return root, settings
+
+
+def _config(inputs, name: str) -> DownstreamConfig:
+    root, settings = inputs
+    return DownstreamConfig(**settings, out_dir=str(root / name / "out"), work_dir=str(root / name / "work"))
+
+
+@pytest.fixture(scope="module")
+def whole(inputs):
+    config = _config(inputs, "whole")
+    log = run_campaign(config, executor="serial", echo=_quiet)
+    return config, log
+
+
+def _eval_tables(config: DownstreamConfig) -> dict[str, pd.DataFrame]:
+    return {p.name: pd.read_parquet(p) for p in sorted((config.out / "eval").glob("*.parquet"))}
+
+
+def test_plan_has_every_unit_once(inputs):
+    config = _config(inputs, "plan")
+    ids = [u.unit_id for u in plan_units(config)]
+    assert len(ids) == len(set(ids))
+    runs = [i for i in ids if i.startswith("train/")]
+    assert sorted(runs) == ["train/V2_difficulty_b1_s1", "train/V2_difficulty_b1_s2", "train/V3_difficulty_b1_s1",
+                            "train/V3_difficulty_b1_s2"]
+    assert len([i for i in ids if i.startswith("eval/")]) == 4 * 2
+    # nothing has run: only the units without inputs from earlier stages are ready
+    assert {u.stage for u in pending_units(config)} == {"nominal", "record"}
+
+
+def test_whole_campaign_writes_every_table(whole):
+    config, log = whole
+    assert (log["status"] == "done").all() and len(log) == len(plan_units(config))
+    manifest = pd.read_parquet(config.out / "training_manifest.parquet")
+    # difficulty matching on one shared bin: each variant keeps min(2, 2) demos, for each training seed
+    assert manifest.groupby(["variant", "training_seed"]).size().to_dict() == {
+        ("V2", 1): 2, ("V2", 2): 2, ("V3", 1): 2, ("V3", 2): 2}
+    nominal = json.loads((config.work / "nominal" / "meta" / "info.json").read_text())["total_frames"]
+    assert (manifest["nominal_frames"] == nominal).all()
+    run = json.loads((config.out / "policies" / "V3_difficulty_b1_s2" / "run.json").read_text())
+    assert run["demos"] == 2 and run["training_frames"] == nominal + run["recovery_frames"]
+    assert not (config.out / "policies" / "V3_difficulty_b1_s2" / "checkpoint").exists()
+    acquisition = pd.read_parquet(config.out / "recovery" / "V2_acquisition.parquet")
+    assert set(acquisition["start_id"]) == {"V2-" + acquisition["source_episode_id"].iloc[0] + "-k00",
+                                            "V2-" + acquisition["source_episode_id"].iloc[0] + "-k01"}
+    status = campaign_status(config).set_index("stage")
+    assert (status["planned"] == status["done"]).all()
+    assert not pending_units(config)
+
+
+def test_eval_rows_are_paired_across_policies(whole):
+    config, _ = whole
+    tables = _eval_tables(config)
+    a = {name: t for name, t in tables.items() if name.endswith("__A_recovery.parquet")}
+    assert len(a) == 4
+    keys = [t[["start_id", "attempt_index", "eval_seed"]].reset_index(drop=True) for t in a.values()]
+    for other in keys[1:]:
+        pd.testing.assert_frame_equal(keys[0], other)
+    first = next(iter(a.values()))
+    assert len(first) == 2 * 2 and set(first["bin"]) == {"medium", "easy"}
+    assert (first["protocol"] == "A").all() and (first["budget"] == 1.0).all()
+    b = tables["V2_difficulty_b1_s1__B_clean.parquet"]
+    assert (b["protocol"] == "B").all() and (b["track"] == "clean").all() and len(b) == 1
+
+
+def test_piecewise_campaign_gives_identical_tables(inputs, whole):
+    config, _ = whole
+    piece = _config(inputs, "piecewise")
+    piece.work.mkdir(parents=True)
+    shutil.copytree(config.work / "nominal", piece.work / "nominal")  # the nominal recording is tested above
+    run_campaign(piece, stages=["record", "match"], executor="serial", echo=_quiet)
+    run_campaign(piece, only=["train/V2_*"], executor="serial", echo=_quiet)
+    assert {u.unit_id for u in pending_units(piece, stages=["train"])} == {
+        "train/V3_difficulty_b1_s1", "train/V3_difficulty_b1_s2"}
+    run_campaign(piece, executor="serial", echo=_quiet)
+    again = run_campaign(piece, executor="serial", echo=_quiet)
+    assert again.empty  # nothing left to do
+    pd.testing.assert_frame_equal(pd.read_parquet(piece.out / "training_manifest.parquet"),
+                                  pd.read_parquet(config.out / "training_manifest.parquet"))
+    whole_tables, piece_tables = _eval_tables(config), _eval_tables(piece)
+    assert whole_tables.keys() == piece_tables.keys()
+    for name in whole_tables:
+        pd.testing.assert_frame_equal(piece_tables[name], whole_tables[name], obj=name)
+    weights = "pretrained_model/model.safetensors"
+    assert ((piece.out / "policies" / "V3_difficulty_b1_s1" / weights).read_bytes()
+            == (config.out / "policies" / "V3_difficulty_b1_s1" / weights).read_bytes())
+
+
+def test_leakage_audit_catches_the_planted_overlap(inputs, whole):
+    from kintsugi_sim.audit.leakage import audit_leakage, load_eval_set, load_training_manifest, nominal_keys
+
+    root, _ = inputs
+    config, _ = whole
+    train = load_training_manifest(config.out / "training_manifest.parquet")
+    clean = audit_leakage([train], [nominal_keys(config.eval_seed_b, 1)])
+    assert clean.overlaps.empty
+    leaked = audit_leakage([train], [load_eval_set(root / "frozen.parquet")])
+    assert set(leaked.overlaps["key_kind"]) >= {"episode_id"}
+
+
+def test_config_file_round_trip_and_errors(inputs, tmp_path):
+    config = _config(inputs, "json")
+    path = tmp_path / "campaign.json"
+    path.write_text(json.dumps(config.to_dict()))
+    assert load_config(path) == config
+    assert load_config(path, work_dir="/elsewhere").work_dir == "/elsewhere"
+    path.write_text(json.dumps({**config.to_dict(), "stepz": 3}))
+    with pytest.raises(ValueError, match="stepz"):
+        load_config(path)
+    with pytest.raises(ValueError, match="main_budget"):
+        DownstreamConfig(budgets=(0.5,), main_budget=1.0)
+    with pytest.raises(ValueError, match="unknown stage"):
+        run_campaign(config, stages=["training"], executor="serial", echo=_quiet)
+
+
+def test_episode_selection_keeps_only_the_named_episodes(whole):
+    from kintsugi_sim.policy.data import load_training_data
+
+    config, _ = whole
+    root = config.dataset_dir("V2")
+    manifest = pd.read_parquet(root / "demo_manifest.parquet")
+    every = load_training_data(root, 5, SIZE, SIZE)
+    first = load_training_data(root, 5, SIZE, SIZE, episodes=[0])
+    assert first.episodes == 1 and len(first) == int(manifest.loc[manifest["dataset_episode_index"] == 0, "n_frames"].iloc[0])
+    assert len(first) < len(every) and (first.chunk_index < len(first)).all()
+    with pytest.raises(ValueError, match=r"episode_index \[99\] not in the dataset"):
+        load_training_data(root, 5, SIZE, SIZE, episodes=[99])
+    with pytest.raises(ValueError, match="empty"):
+        load_training_data(root, 5, SIZE, SIZE, episodes=[])
