@@ -286,35 +286,40 @@ plt.show()
 # %% [markdown]
 # ## Clock sensitivity: remaining budget vs a fixed 240-step horizon
 #
-# This section is on the degraded-expert campaign, whose snapshots the labelled variant branches again.
 # The paper's accounting gives a continuation at most 240 policy steps *within the snapshot's remaining
 # native budget of 250*, so late checkpoints get little time whatever the physical state. The labelled
-# variant (`branch_outcomes_clock_fixed.parquet`, `--clock fixed`) branches the same snapshots with the
-# same expert, seeds and ladder but gives every continuation 240 steps. Both columns below are the same
-# failed episodes (the variant's subset); percentages are of those episodes with a Wilson 95 % interval on
+# variant (`--clock fixed`) branches the same snapshots with the same expert, seeds and ladder but gives
+# every continuation 240 steps. It is run on two subsets: 24 historical episodes of the source corpus
+# (hash-ordered sample, `branch_outcomes_corpus_clock_fixed.parquet`; the primary campaign's own
+# episodes) and the degraded-expert campaign (`branch_outcomes_clock_fixed.parquet`). In each table both
+# columns are the same failed episodes; percentages are of those episodes with a Wilson 95 % interval on
 # the episode count; the p̂ rows weight checkpoints equally and the success row pools trials (no interval:
 # trials of one state are not independent).
 
 # %%
-CLOCK_TABLE = DATA_DIR / "branch_outcomes_clock_fixed.parquet"
-clock_fixed = read_table(CLOCK_TABLE, "branch_outcomes") if CLOCK_TABLE.exists() else None
-if clock_fixed is None:
-    print(f"{CLOCK_TABLE.name} is absent: the clock-sensitivity section is skipped "
-          "(data/README.md, 'Clock sensitivity', has the command that makes it).")
-else:
-    from kintsugi_stats.curves import paired_threshold_shift
+from kintsugi_stats.curves import paired_threshold_shift
 
-    clock_ids = sorted(set(clock_fixed["source_episode_id"]) & failed_ids)
-    clock_tables = {"remaining budget (paper)": branch[branch["source_episode_id"].isin(clock_ids)],
-                    "fixed 240 steps": clock_fixed[clock_fixed["source_episode_id"].isin(clock_ids)]}
-    clock_curves = {name: curve_table(table) for name, table in clock_tables.items()}
-    clock_summary = {name: structure_summary(c, taus=(0.2,), episode_lengths=episodes).iloc[0]
-                     for name, c in clock_curves.items()}
-    clock_rows = {}
-    for name, s in clock_summary.items():
-        c, table = clock_curves[name], clock_tables[name]
+CLOCK_STUDIES = {  # name -> (fixed-clock table, the remaining-budget table it pairs with, its failed ids, episodes)
+    "source corpus subset": (DATA_DIR / "branch_outcomes_corpus_clock_fixed.parquet",
+                             corpus_branch if HAS_CORPUS else None,
+                             set(historical["episode_id"]) if HAS_CORPUS else set(),
+                             corpus_episodes if HAS_CORPUS else None),
+    "degraded-expert campaign": (DATA_DIR / "branch_outcomes_clock_fixed.parquet", branch, failed_ids, episodes),
+}
+
+
+def clock_study(fixed_path, reference, ids, episode_table):
+    """Curves under both clocks on the fixed table's failed episodes, and the structure rows of each."""
+    fixed = read_table(fixed_path, "branch_outcomes")
+    shared = sorted(set(fixed["source_episode_id"]) & ids)
+    tables = {"remaining budget (paper)": reference[reference["source_episode_id"].isin(shared)],
+              "fixed 240 steps": fixed[fixed["source_episode_id"].isin(shared)]}
+    study_curves = {name: curve_table(table) for name, table in tables.items()}
+    rows = {}
+    for name, c in study_curves.items():
+        s = structure_summary(c, taus=(0.2,), episode_lengths=episode_table).iloc[0]
         n = int(s["n_episodes"])
-        clock_rows[name] = {
+        rows[name] = {
             "failed episodes": str(n),
             "stable frontier (%) [Wilson 95 %]": share_cell(s["frontier_count"], n),
             "no stable frontier (count)": str(int(s["none_count"])),
@@ -329,10 +334,20 @@ else:
             "checkpoint p̂, mean": f"{c['p_hat'].mean():.3f}",
             "checkpoints with p̂ ≥ τ (%)": f"{100 * (c['p_hat'] >= 0.2).mean():.1f}",
             "checkpoints with 0 < p̂ < 1 (%)": f"{100 * ((c['p_hat'] > 0) & (c['p_hat'] < 1)).mean():.1f}",
-            "continuation success, trials pooled (%)": f"{100 * table['success'].mean():.1f} of {len(table)}",
+            "continuation success, trials pooled (%)": f"{100 * tables[name]['success'].mean():.1f} of {len(tables[name])}",
         }
-    print(f"{len(clock_ids)} failed episodes branched under both clocks, τ = 0.2")
-    display(pd.DataFrame(clock_rows))
+    return shared, study_curves, pd.DataFrame(rows)
+
+
+clock_results = {}
+for study, (path, reference, ids, episode_table) in CLOCK_STUDIES.items():
+    if not path.exists() or reference is None:
+        print(f"{study}: {path.name} (or its remaining-budget campaign) is absent, skipped "
+              "(data/README.md, 'Clock sensitivity', has the command that makes it).")
+        continue
+    clock_results[study] = clock_study(path, reference, ids, episode_table)
+    print(f"{study}: {len(clock_results[study][0])} failed episodes branched under both clocks, τ = 0.2")
+    display(clock_results[study][2])
 
 # %% [markdown]
 # What share of a curve is the clock: of the checkpoints whose p̂ is below τ = 0.2 under the paper's
@@ -341,23 +356,25 @@ else:
 # below-τ stretch is lifted carry a Wilson 95 % interval on their count.
 
 # %%
-if clock_fixed is not None:
+for study, (clock_ids, clock_curves, _) in clock_results.items():
     shift = paired_threshold_shift(*clock_curves.values(), tau=0.2)
     lifted, below = int(shift["lifted"].sum()), int(shift["below_reference"].sum())
     with_below = shift["below_reference"] > 0
     all_clock = int((with_below & (shift["lifted"] == shift["below_reference"])).sum())
     kept = shift.loc[with_below & (shift["lifted"] < shift["below_reference"]), "source_episode_id"].tolist()
-    if "failure_mode" in episodes.columns:  # the degraded source expert's drawn perturbation, when recorded
-        modes = episodes.set_index("episode_id")["failure_mode"]
+    study_episodes = CLOCK_STUDIES[study][3]
+    if "failure_mode" in study_episodes.columns:  # the degraded source expert's drawn perturbation, when recorded
+        modes = study_episodes.set_index("episode_id")["failure_mode"]
         kept = [f"{episode_id} ({modes[episode_id]})" for episode_id in kept]
-    print(f"Of the {below} checkpoints below τ = 0.2 under the remaining-budget clock, {lifted} "
-          f"({100 * lifted / below:.0f} %) reach τ with a fixed 240-step horizon; the reverse happens at "
+    print(f"{study}: of the {below} checkpoints below τ = 0.2 under the remaining-budget clock, {lifted} "
+          f"({100 * lifted / max(below, 1):.0f} %) reach τ with a fixed 240-step horizon; the reverse happens at "
           f"{int(shift['lowered'].sum())} checkpoints. In {all_clock} of {int(with_below.sum())} episodes "
           f"({share_cell(all_clock, int(with_below.sum()))} %, Wilson 95 %) every below-τ checkpoint is lifted: there the "
           f"unrecoverable stretch of the curve is the clock alone. Curves whose below-τ stretch survives the "
-          f"fixed clock: {', '.join(kept) or 'none'}.")
+          f"fixed clock: {len(kept)} ({', '.join(kept[:8]) or 'none'}{' …' if len(kept) > 8 else ''}).")
     display(shift.set_index("source_episode_id").round(3))
 
+for study, (clock_ids, clock_curves, _) in clock_results.items():
     fig, (ax_curve, ax_hist) = plt.subplots(1, 2, figsize=(12, 4), gridspec_kw={"width_ratios": [3, 2]})
     for (name, c), color in zip(clock_curves.items(), ("tab:blue", "tab:orange")):
         for k, (_, curve) in enumerate(c.groupby("source_episode_id")):
@@ -367,7 +384,7 @@ if clock_fixed is not None:
     ax_curve.axhline(0.2, color="black", ls=":", lw=1, label="τ = 0.2")
     ax_curve.set_xlabel("checkpoint step t_i (control steps)")
     ax_curve.set_ylabel("p̂")
-    ax_curve.set_title("Per-episode curves under both clocks", fontsize=10)
+    ax_curve.set_title(f"{study}: per-episode curves under both clocks", fontsize=10)
     ax_curve.legend(fontsize=8)
     ax_hist.set_xlabel("checkpoint p̂")
     ax_hist.set_ylabel("checkpoints")

@@ -12,7 +12,11 @@ Everything is measured in one run on this machine and printed as ratios:
    17 779 s.  Trials are pure functions of (state, trial_index seed), so every rule is walked on one shared
    pool of outcomes: a trial any rule needs is simulated once (through the engine's work units) and
    reused by the other rules — exactly the rows each rule's own campaign would produce;
-4. with ``--frontier-subset``: a frontier-rule campaign that really ran on the simulator
+4. with ``--campaign-records``: the measured wall time, trials/s and policy steps/s of shipped campaigns,
+   from their ``branch_campaigns`` records (written by ``kintsugi sim branch`` as the campaign ran, with
+   its worker count), beside the paper's 2 825 launches in 17 779 s.  No simulation; ``--records-only``
+   prints just these rows;
+5. with ``--frontier-subset``: a frontier-rule campaign that really ran on the simulator
    (``data/branch_outcomes_frontier_subset.parquet``) against the shipped batch table on the same states —
    trials whose outcome differs from the batch table's same (state, trial index) row, trials and policy
    steps × batch, launches, rounds, wall time, and decision / frontier agreement.  No simulation:
@@ -24,6 +28,8 @@ Usage::
         [--throughput-states 48] [--ladder-episodes 0 (= all)]
     python benchmarks/bench_branch.py --data data --frontier-subset data/branch_outcomes_frontier_subset.parquet \
         --frontier-subset-only
+    python benchmarks/bench_branch.py --campaign-records data/branch_campaigns_corpus.parquet \
+        data/branch_campaigns_heldout.parquet --records-only
 """
 
 from __future__ import annotations
@@ -142,7 +148,16 @@ def main() -> None:
                         help="Outcome table of a frontier-rule campaign run on a subset of the shipped states.")
     parser.add_argument("--frontier-subset-only", action="store_true",
                         help="Only print the --frontier-subset comparison (no simulation).")
+    parser.add_argument("--campaign-records", nargs="+", default=None,
+                        help="branch_campaigns tables of shipped campaigns: print their measured rates.")
+    parser.add_argument("--records-only", action="store_true", help="Only print the --campaign-records rows.")
     args = parser.parse_args()
+
+    if args.campaign_records:
+        records = campaign_record_figures(args.campaign_records)
+        if args.records_only:
+            write_results("bench_branch_campaign_records", records, settings=vars(args))
+            return
 
     if args.frontier_subset:
         subset = frontier_subset_figures(args.frontier_subset, args.table or f"{args.data}/branch_outcomes.parquet",
@@ -182,6 +197,8 @@ def main() -> None:
                   for k in ("trials", "wall_s", "trials_per_s", "policy_steps_per_s")}}
     if args.frontier_subset:
         figures.update(subset)
+    if args.campaign_records:
+        figures.update(records)
     if args.skip_ladder:
         write_results("bench_branch", figures, settings=vars(args))
         return
@@ -247,6 +264,39 @@ def frontier_rule_figures(ladder_states, base, tau, policy_steps_per_s) -> dict:
               f"{r['decisions_agree']}/{r['decided_states']}")
         out[f"ladder_frontier_lookahead_{lookahead}"] = {**r, "estimated_wall_s_2_workers": wall}
     return out
+
+
+def campaign_record_figures(paths) -> dict:
+    """Measured rates of shipped campaigns from their ``branch_campaigns`` records, beside the paper's.
+
+    One row per record file: states, trials, policy steps, ladder launches, wall time (summed over the
+    ladder stages and resumptions), workers, trials/s and policy steps/s; the paper's figure is launches
+    per second (2 825 batch launches in 17 779 s on its GPU cluster), so the ratio of launches/s is shown too.
+    """
+    from kintsugi_stats.paper import HISTORICAL_CAMPAIGN
+    from kintsugi_stats.tables import read_table
+
+    paper_rate = HISTORICAL_CAMPAIGN["launches"] / HISTORICAL_CAMPAIGN["branching_seconds"]
+    print(f"\nshipped campaigns (measured while they ran; paper: {HISTORICAL_CAMPAIGN['launches']} launches in "
+          f"{HISTORICAL_CAMPAIGN['branching_seconds']} s = {paper_rate:.3f} launches/s):")
+    figures = {}
+    for path in paths:
+        record = read_table(path, "branch_campaigns")
+        wall = float(record["wall_time_s"].sum())
+        row = {"states": int(record.loc[record["ladder_stage"] == record["ladder_stage"].min(), "states"].sum()),
+               "trials": int(record["trials"].sum()), "policy_steps": int(record["policy_steps"].sum()),
+               "launches": int(record["batch_launches"].sum()), "wall_time_s": wall,
+               "workers": sorted(int(w) for w in set(record["workers"])),
+               "clock": sorted(set(record["clock"])), "rule": sorted(set(record["rule"]))}
+        row.update(trials_per_s=row["trials"] / wall, policy_steps_per_s=row["policy_steps"] / wall,
+                   launches_per_s=row["launches"] / wall)
+        print(f"  {path}: {row['states']} states, {row['trials']} trials, {row['policy_steps']:,} policy steps, "
+              f"{row['launches']} launches in {wall:.0f} s on {row['workers']} worker(s) "
+              f"({', '.join(row['rule'])}, clock {', '.join(row['clock'])}) = {row['trials_per_s']:.1f} trials/s, "
+              f"{row['policy_steps_per_s']:,.0f} policy steps/s, {row['launches_per_s']:.3f} launches/s "
+              f"(x{row['launches_per_s'] / paper_rate:.2f} the paper's)")
+        figures[str(path)] = row
+    return {"campaign_records": figures}
 
 
 def frontier_subset_figures(subset_path: str, batch_path: str, tau: float) -> dict:

@@ -328,3 +328,37 @@ def test_disturbed_track_changes_outcomes_and_is_policy_independent(trained, tmp
     both = runner.invoke(app, ["sim", "rollouts", "--policy-checkpoint", str(trained.out_dir), "--teacher",
                                str(tmp_path / "t.pt"), "--out-dir", str(tmp_path / "x")])
     assert both.exit_code == 2 and "alternatives" in both.output
+
+
+def test_snapshot_eval_restores_each_state_in_its_own_condition(trained, tmp_path):
+    """Protocol G states (shipped frozen set) live in clutter–physics scenes: ``policy eval --snapshots`` on a
+    frozen set runs each state in an env of its ``condition_id``, in the set's condition order."""
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from kintsugi_sim.cli import app
+    from kintsugi_sim.policy.frozen_eval import frozen_state_groups
+    from kintsugi_stats.frozen_set import read_frozen_set, write_frozen_set
+    from kintsugi_stats.tables import read_table
+
+    frozen, record = read_frozen_set(Path(__file__).resolve().parents[1] / "data/protocol_g/frozen_set.parquet")
+    order = record["condition_order"]
+    picked = pd.concat([frozen[frozen["condition_id"] == order[-1]].head(1),
+                        frozen[frozen["condition_id"] == order[0]].head(1)], ignore_index=True)
+    path = tmp_path / "frozen.parquet"
+    write_frozen_set(picked, path, {"condition_order": order})
+    out = tmp_path / "g.parquet"
+    result = CliRunner().invoke(app, ["policy", "eval", "--checkpoint", str(trained.out_dir), "--out", str(out),
+                                      "--snapshots", str(path), "--envs", "2", "--image-size", str(SIZE),
+                                      "--protocol", "G", "--track", "recovery", "--matching", "difficulty"])
+    assert result.exit_code == 0, result.output
+    table = read_table(out, "eval_outcomes")
+    # rows in the set's condition order (order[0] first), each in its own condition
+    assert table["condition_id"].tolist() == [order[0], order[-1]]
+    assert dict(zip(table["start_id"], table["condition_id"])) == dict(zip(picked["state_id"], picked["condition_id"]))
+    assert (table["matching"] == "difficulty").all() and (table["protocol"] == "G").all()
+    with pytest.raises(ValueError, match="not in the condition order"):
+        frozen_state_groups(picked, condition_order=[order[0]])
+    with pytest.raises(ValueError, match="snapshot bytes"):
+        frozen_state_groups(picked.drop(columns=["snapshot_bytes"]))

@@ -74,13 +74,16 @@ def evaluate(
     checkpoint: Path = typer.Option(..., help="Policy folder (pretrained_model/ or a training --out folder)."),
     out: Path = typer.Option(..., help="eval_outcomes parquet to write."),
     episodes: int = typer.Option(64, help="Nominal starts (Protocol B clean), ignored with --snapshots."),
-    snapshots: Optional[Path] = typer.Option(None, help="snapshots parquet: evaluate from frozen states instead."),
+    snapshots: Optional[Path] = typer.Option(None, help="Frozen states instead of nominal starts: a snapshots parquet "
+                                             "or a frozen set with snapshot_bytes (Protocol G); each state is "
+                                             "restored in its own condition_id's scene."),
     attempts: int = typer.Option(1, help="Attempts per start."),
     eval_seed: int = typer.Option(0, help="Evaluation seed (starts and attempt seeds derive from it)."),
     envs: int = typer.Option(16, help="Slots evaluated together."),
     image_size: Optional[int] = typer.Option(None, help="Render size (default: the training dataset's)."),
     variant: str = typer.Option("V0", help="variant column."),
     training_seed: Optional[int] = typer.Option(None, help="training_seed column (default: from the manifest)."),
+    matching: str = typer.Option("none", help="matching column (difficulty | frame_budget | none)."),
     protocol: str = typer.Option("B", help="protocol column (A | B | G)."),
     track: str = typer.Option("clean", help="track column; 'disturbed' applies Protocol B's disturbance "
                                              "schedule (kintsugi_sim.disturbances; nominal starts only)."),
@@ -109,9 +112,11 @@ def evaluate(
         require_extra("smolvla", *SMOLVLA_MODULES, command="kintsugi policy eval (a SmolVLA checkpoint)")
     import torch
 
+    import pandas as pd
+
     from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts, snapshot_starts
     from kintsugi_sim.policy.load import load_any_policy
-    from kintsugi_stats.tables import read_table, write_table
+    from kintsugi_stats.tables import write_table
 
     torch.set_num_threads(1)
     if n_workers is None:
@@ -127,28 +132,45 @@ def evaluate(
         manifest = _training_manifest(checkpoint)
         size = image_size or _dataset_image_size(manifest)
         seed = training_seed if training_seed is not None else int(manifest.get("seed", 0))
+        labels = dict(protocol=protocol, track=track, variant=variant, matching=matching, training_seed=seed)
+        groups = [(None, nominal_starts(episodes, eval_seed))]
         if snapshots is not None:
-            starts = snapshot_starts(read_table(snapshots, "snapshots"))
-        else:
-            starts = nominal_starts(episodes, eval_seed)
+            from kintsugi_sim.policy.frozen_eval import frozen_state_groups
+            from kintsugi_sim.task.conditions import condition_by_id
+
+            table = pd.read_parquet(snapshots)
+            order = None
+            record_path = snapshots.with_name(snapshots.name + ".sha256.json")
+            if record_path.exists():  # a frozen set: read through its hash check, in its condition order
+                from kintsugi_stats.frozen_set import read_frozen_set
+
+                table, record = read_frozen_set(snapshots)
+                order = record.get("condition_order")
+            groups = [(condition_by_id(c), snapshot_starts(g)) for c, g in frozen_state_groups(table, order)]
         disturbances = None
         if track == "disturbed":
             from kintsugi_sim.disturbances import DisturbanceSchedule
 
             disturbances = DisturbanceSchedule(seed=disturbance_seed)
-        if n_workers == 1:
-            result = evaluate_policy(policy, starts, image_size=size, num_envs=envs, attempts=attempts,
-                                     eval_seed=eval_seed, protocol=protocol, track=track, variant=variant,
-                                     training_seed=seed, progress=True, disturbances=disturbances)
-        else:
-            from kintsugi_sim.policy.parallel_eval import evaluate_checkpoint_parallel
+        parts = []
+        for condition, starts in groups:
+            if n_workers == 1:
+                parts.append(evaluate_policy(policy, starts, image_size=size, num_envs=envs, attempts=attempts,
+                                             eval_seed=eval_seed, progress=True, disturbances=disturbances,
+                                             condition=condition, **labels))
+            else:
+                from kintsugi_sim.policy.parallel_eval import evaluate_checkpoint_parallel
 
-            del policy  # each worker loads its own copy
-            result = evaluate_checkpoint_parallel(checkpoint, starts, workers=n_workers, image_size=size,
-                                                  num_envs=envs, attempts=attempts, eval_seed=eval_seed,
-                                                  n_action_steps=n_action_steps, threads=1, progress=True,
-                                                  protocol=protocol, track=track, variant=variant,
-                                                  training_seed=seed, disturbances=disturbances)
+                parts.append(evaluate_checkpoint_parallel(checkpoint, starts, workers=n_workers, image_size=size,
+                                                          num_envs=envs, attempts=attempts, eval_seed=eval_seed,
+                                                          n_action_steps=n_action_steps, threads=1, progress=True,
+                                                          disturbances=disturbances, condition=condition, **labels))
+        from kintsugi_sim.policy.evaluate import EvalResult, EvalStats
+
+        stats = EvalStats()
+        for part in parts:
+            stats.add(part.stats)
+        result = EvalResult(outcomes=pd.concat([part.outcomes for part in parts], ignore_index=True), stats=stats)
         write_table(result.outcomes, out, "eval_outcomes")
     o, s = result.outcomes, result.stats
     typer.echo(f"success {int(o['success'].sum())}/{len(o)}; terminations {o['termination'].value_counts().to_dict()}; "

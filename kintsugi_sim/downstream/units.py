@@ -257,7 +257,7 @@ def _eval(unit: Unit, config: DownstreamConfig) -> dict:
     import numpy as np
     import torch
 
-    from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts, snapshot_starts
+    from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
     from kintsugi_sim.policy.load import load_any_policy
     from kintsugi_sim.task.scene import CONTROL_PERIOD_S
     from kintsugi_stats.tables import validate_table
@@ -270,15 +270,7 @@ def _eval(unit: Unit, config: DownstreamConfig) -> dict:
     common = dict(image_size=config.image_size, num_envs=config.eval_envs, protocol=protocol, track=track,
                   variant=p["variant"], matching=p["matching"], training_seed=int(p["training_seed"]))
     started = time.perf_counter()
-    if protocol == "A":
-        from kintsugi_stats.frozen_set import read_frozen_set
-
-        frozen, _ = read_frozen_set(config.protocol_a)
-        states = pd.read_parquet(config.protocol_a_snapshots).set_index("state_id").loc[frozen["state_id"]].reset_index()
-        table = evaluate_policy(policy, snapshot_starts(states), attempts=config.attempts_a,
-                                eval_seed=config.eval_seed_a, **common).outcomes
-        table["bin"] = table["start_id"].map(dict(zip(frozen["state_id"], frozen["bin"])))
-    elif protocol == "B":
+    if protocol == "B":
         disturbances = None
         if track == "disturbed":
             from kintsugi_sim.disturbances import DisturbanceSchedule
@@ -287,17 +279,20 @@ def _eval(unit: Unit, config: DownstreamConfig) -> dict:
         table = evaluate_policy(policy, nominal_starts(config.nominal_episodes, config.eval_seed_b),
                                 eval_seed=config.eval_seed_b, disturbances=disturbances, **common).outcomes
     else:
-        from kintsugi_sim.task.conditions import condition_by_id
+        from kintsugi_sim.policy.frozen_eval import evaluate_frozen_states
         from kintsugi_stats.frozen_set import read_frozen_set
 
-        frozen, record = read_frozen_set(config.protocol_g)
-        parts = []
-        for condition_id in [c for c in record["condition_order"] if c in set(frozen["condition_id"])]:
-            rows = frozen[frozen["condition_id"] == condition_id].rename(columns={"snapshot_bytes": "bytes"})
-            parts.append(evaluate_policy(policy, snapshot_starts(rows), attempts=config.attempts_g,
-                                         eval_seed=config.eval_seed_g, condition=condition_by_id(condition_id),
-                                         **common).outcomes)
-        table = pd.concat(parts, ignore_index=True)
+        if protocol == "A":  # nominal-scene states; their bytes are in the snapshots table beside the set
+            frozen, record = read_frozen_set(config.protocol_a)
+            states = (pd.read_parquet(config.protocol_a_snapshots).set_index("state_id")
+                      .loc[frozen["state_id"]].reset_index())
+            attempts, eval_seed, order = config.attempts_a, config.eval_seed_a, None
+        else:  # Protocol G: each state restored in its own clutter–physics condition
+            frozen, record = read_frozen_set(config.protocol_g)
+            states, order = frozen, record["condition_order"]
+            attempts, eval_seed = config.attempts_g, config.eval_seed_g
+        table = evaluate_frozen_states(policy, states, condition_order=order, attempts=attempts,
+                                       eval_seed=eval_seed, **common).outcomes
         table["bin"] = table["start_id"].map(dict(zip(frozen["state_id"], frozen["bin"])))
     table["budget"] = float(p["budget"])
     table["recovery_time_s"] = np.where(table["success"], table["steps"] * CONTROL_PERIOD_S, np.nan)

@@ -1,0 +1,87 @@
+"""Closed-loop evaluation from frozen states that may live in different scene conditions.
+
+A Protocol A state was saved in the nominal scene; a Protocol G state in one of eight clutter–physics
+conditions, whose distractors and physics are part of the model the snapshot belongs to.  A snapshot must
+be restored into an environment of its own condition, so :func:`evaluate_frozen_states` groups the states
+by ``condition_id`` and runs :func:`~kintsugi_sim.policy.evaluate.evaluate_policy` once per condition
+(an env built with that condition), then stacks the rows in the given condition order.  Rows, attempt
+seeds and start IDs are those of ``evaluate_policy``; a table without ``condition_id`` is nominal.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import pandas as pd
+
+from kintsugi_sim.policy.evaluate import EvalResult, EvalStats, evaluate_policy, snapshot_starts
+
+__all__ = ["evaluate_frozen_states", "frozen_state_groups"]
+
+_BYTES_COLUMNS = ("bytes", "snapshot_bytes")
+
+
+def frozen_state_groups(states: pd.DataFrame, condition_order: Sequence[str] | None = None
+                        ) -> list[tuple[str, pd.DataFrame]]:
+    """``(condition_id, states with a 'bytes' column)`` per condition, in ``condition_order``.
+
+    Parameters
+    ----------
+    states : DataFrame
+        ``state_id`` and the snapshot bytes (``bytes`` or a frozen set's ``snapshot_bytes``); optional
+        ``condition_id`` (default ``"nominal"`` for every row).
+    condition_order : sequence of str, optional
+        Order of the groups (e.g. a Protocol G frozen set's recorded round-robin order); default: order of
+        first appearance.  Every condition of ``states`` must be in it.
+
+    Raises
+    ------
+    ValueError
+        No bytes column, or a condition missing from ``condition_order`` (named).
+    """
+    column = next((c for c in _BYTES_COLUMNS if c in states.columns), None)
+    if column is None or "state_id" not in states.columns:
+        raise ValueError(f"frozen states need 'state_id' and snapshot bytes ('bytes' or 'snapshot_bytes'); "
+                         f"columns are {list(states.columns)}")
+    table = states.rename(columns={column: "bytes"}) if column != "bytes" else states
+    if "condition_id" not in table.columns:
+        table = table.assign(condition_id="nominal")
+    present = list(pd.unique(table["condition_id"].astype(str)))
+    order = present if condition_order is None else [str(c) for c in condition_order]
+    missing = [c for c in present if c not in order]
+    if missing:
+        raise ValueError(f"condition_id value(s) {missing} are not in the condition order {order}")
+    return [(c, table[table["condition_id"].astype(str) == c]) for c in order if c in present]
+
+
+def evaluate_frozen_states(policy, states: pd.DataFrame, *, condition_order: Sequence[str] | None = None,
+                           **eval_kwargs) -> EvalResult:
+    """Evaluate ``policy`` from every frozen state in an env of the state's own condition.
+
+    Parameters
+    ----------
+    policy : lerobot PreTrainedPolicy
+    states : DataFrame
+        See :func:`frozen_state_groups`.
+    condition_order : sequence of str, optional
+        See :func:`frozen_state_groups`.
+    **eval_kwargs
+        Passed to :func:`~kintsugi_sim.policy.evaluate.evaluate_policy` (``image_size``, ``attempts``,
+        ``eval_seed``, ``protocol``, ``track``, ``variant``, …; not ``condition``).
+
+    Returns
+    -------
+    EvalResult
+        Rows of every condition, stacked in condition order; timings summed.
+    """
+    from kintsugi_sim.task.conditions import condition_by_id
+
+    if "condition" in eval_kwargs:
+        raise TypeError("evaluate_frozen_states takes each state's condition from its condition_id column")
+    frames, stats = [], EvalStats()
+    for condition_id, group in frozen_state_groups(states, condition_order):
+        result = evaluate_policy(policy, snapshot_starts(group), condition=condition_by_id(condition_id),
+                                 **eval_kwargs)
+        frames.append(result.outcomes)
+        stats.add(result.stats)
+    return EvalResult(outcomes=pd.concat(frames, ignore_index=True), stats=stats)
