@@ -44,6 +44,7 @@ def inputs(tmp_path_factory):
     rollouts = run_source_rollouts(functools.partial(ScriptedExpert, noise_std=0.0), 1, 1, campaign_seed=3, keep="all")
     snaps = rollouts.snapshots.sort_values("checkpoint_step").reset_index(drop=True)
     snaps.to_parquet(root / "snapshots.parquet", index=False)
+    rollouts.episodes.to_parquet(root / "episodes.parquet", index=False)
     rows = []
     for variant, picks in (("V2", (-1, -2)), ("V3", (-1, -3))):
         for k, pick in enumerate(picks):
@@ -63,6 +64,7 @@ def inputs(tmp_path_factory):
     frozen_states.to_parquet(root / "frozen_snapshots.parquet", index=False)
     settings = dict(variants=("V2", "V3"), matchings=("difficulty",), budgets=(1.0,), budget_variants=(),
                     training_seeds=(1, 2), starts=str(root / "starts.parquet"), snapshots=str(root / "snapshots.parquet"),
+                    source_episodes=str(root / "episodes.parquet"),
                     nominal_datasets={"nominal": 0}, nominal_demos=1, nominal_envs=1, noise_std=0.05,
                     record_attempts=2, image_size=SIZE, hold_steps=4, horizon=30, steps=4, batch_size=4,
                     model={"scene_size": SIZE, "wrist_size": SIZE}, evals_main=("A_recovery", "B_clean"),
@@ -166,8 +168,14 @@ def test_leakage_audit_catches_the_planted_overlap(inputs, whole):
     train = load_training_manifest(config.out / "training_manifest.parquet")
     clean = audit_leakage([train], [nominal_keys(config.eval_seed_b, 1)])
     assert clean.overlaps.empty
-    leaked = audit_leakage([train], [load_eval_set(root / "frozen.parquet")])
-    assert set(leaked.overlaps["key_kind"]) >= {"episode_id"}
+    sources = load_training_manifest(config.out / "training_sources.parquet")
+    assert len(pd.read_parquet(config.out / "training_sources.parquet")) == 1  # the one source episode
+    leaked = audit_leakage([train, sources], [load_eval_set(root / "frozen.parquet"),
+                                              load_eval_set(root / "frozen_snapshots.parquet")])
+    kinds = leaked.overlaps.groupby("eval_set")["key_kind"].agg(set).to_dict()
+    assert kinds[str(root / "frozen.parquet")] >= {"episode_id", "state_id"}
+    # with the bytes, the snapshot hashes and the episode's reset seed are caught too
+    assert kinds[str(root / "frozen_snapshots.parquet")] >= {"episode_id", "state_id", "seed"}
 
 
 def test_config_file_round_trip_and_errors(inputs, tmp_path):

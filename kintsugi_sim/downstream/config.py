@@ -42,8 +42,9 @@ class DownstreamConfig:
         ``main_budget``; the data-efficiency curves add the other budgets for ``budget_variants`` under
         difficulty matching.
     training_seeds : tuple of int
-    starts, snapshots : str
-        The ``recovery_starts`` table and the snapshots (with bytes) it refers to.
+    starts, snapshots, source_episodes : str
+        The ``recovery_starts`` table, the snapshots (with bytes) it refers to, and the source episodes
+        table they come from (the match stage writes the training runs' source episodes for the audit).
     nominal_datasets : dict str → int
         Nominal demonstration datasets (folder under ``work_dir``) and the ``kintsugi demos record`` seed
         that regenerates each (100 demos, PPO teacher s42, as V0's).
@@ -81,6 +82,7 @@ class DownstreamConfig:
     training_seeds: tuple = (42, 1234, 2026)
     starts: str = "data/recovery/recovery_starts.parquet"
     snapshots: str = "data/source_corpus/snapshots.parquet"
+    source_episodes: str = "data/source_corpus/source_episodes.parquet"
     nominal_datasets: dict = field(default_factory=lambda: {"demos_v0": 0, "demos_v0_part2": 1})
     nominal_demos: int = 100
     nominal_envs: int = 16

@@ -211,6 +211,10 @@ def _match(unit: Unit, config: DownstreamConfig) -> dict:
     table = table.merge(index, on="demo_id", how="left", validate="many_to_one")
     table = table[table["matching"].isin(config.matchings)].reset_index(drop=True)
     validate_table(table, "training_manifest")
+    # the source episodes the training demos start from, with their reset seeds, for the leakage audit
+    episodes = pd.read_parquet(config.source_episodes)
+    sources = episodes[episodes["episode_id"].isin(set(table["source_episode_id"]))].reset_index(drop=True)
+    _atomic_parquet(sources, config.out / "training_sources.parquet")
     _atomic_parquet(table, config.out / "training_manifest.parquet")
     return {"rows": int(len(table)), "runs": int(table.groupby(["matching", "budget", "variant", "training_seed"]).ngroups),
             "nominal_frames": nominal_frames}
