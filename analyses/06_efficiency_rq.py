@@ -1,22 +1,27 @@
 # %% [markdown]
 # # Data efficiency R_q: uniform-window vs targeted recovery data
 #
-# How much less recovery data does targeted selection need to reach a given success level?
-# R_q = B_uniform(q) / B_targeted(q) on the linearly interpolated success-vs-budget curves
-# (`kintsugi_stats.efficiency_ratio`; > 1 means targeted needs less). The primary 95 % interval treats the
-# training seed as the unit: with seeds labelled across budgets (seed s trained at every budget) the mean
-# curves are drawn from a multivariate t on n_seeds − 1 degrees of freedom, with the crossed seed × start
-# covariance of the curve points, and R_q is recomputed on every draw (percentile interval). The shared-start
-# bootstrap (starts shared by every budget and both curves, seeds resampled within each budget) is shown as
-# a secondary interval: with 3 seeds it under-covers once seeds vary (91 % / 86 % at a logit seed SD of
-# 0.25 / 0.5, `data/coverage.parquet`). A curve that already reaches q at its smallest budget is
-# *left-censored*: its B(q) is unknown and shown as such, never as that budget.
+# How much less recovery data does targeted selection (V3) need than a uniform window (V2) to reach a
+# given Protocol A success level? The downstream campaign trains V2 and V3 at three normalized
+# demonstration budgets (0.5, 1.0, 1.5; difficulty matching, seeds 42 / 1234 / 2026) and evaluates each
+# run on the frozen recovery states; S_v(B) is the mean over training seeds of the per-seed success rate.
+# R_q = B_uniform(q) / B_targeted(q) on the linearly interpolated curves (`kintsugi_stats.efficiency_ratio`;
+# > 1 means targeted needs less), on three budget axes: demonstrations (the normalized budget, the
+# paper's axis), recovery frames, and the total cost in simulator steps (the recoverability measurement
+# plus every acquisition attempt, failed continuations included). The primary 95 % interval treats the
+# training seed as the unit: the mean curves are drawn from a multivariate t on n_seeds − 1 degrees of
+# freedom with the crossed seed × start covariance of the curve points, and R_q is recomputed on every
+# draw (percentile interval). The shared-start bootstrap is shown as a secondary interval: with 3 seeds it
+# under-covers once seeds vary (`data/coverage.parquet`, page 08). A curve that already reaches q at its
+# smallest budget is *left-censored*, one that never reaches it *not reached*: R_q is then reported as
+# censored, never as a number.
 #
-# Built only when `budget_curves.parquet` (eval outcomes with a `budget` column) is in the data folder.
-# V2 is the uniform-window variant, V3 the targeted one; q is the paper's level for each matching.
+# Levels q: the paper's (34 % on the demonstrations axis, 37 % on the frames axis), and one our curves
+# reach, fixed by a rule that does not look at R_q: the midpoint of the overlap of the two curves'
+# ranges of success.
 
 # %%
-REQUIRES = ["budget_curves.parquet"]
+REQUIRES = ["downstream/training_manifest.parquet"]
 
 import os
 import warnings
@@ -27,101 +32,149 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_stats import BudgetCensoredWarning, BudgetNotReachedWarning, efficiency_ratio
+from kintsugi_stats import downstream as ds
 from kintsugi_stats.efficiency import SeedIntervalFallbackWarning
 from kintsugi_stats.paper import EFFICIENCY_RQ
-from kintsugi_stats.tables import validate_table
 
+pd.set_option("display.max_colwidth", None)
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
+DOWNSTREAM = DATA_DIR / "downstream"
 SEED = 20260106
+N_RESAMPLES = 10_000
 UNIFORM, TARGETED = "V2", "V3"
-# Paper Table V (interpolated normalized budgets), from kintsugi_stats.paper: q, B_uniform, B_targeted, R_q.
-AXIS = {"difficulty": "demonstrations", "frames": "frames"}  # matching -> the paper's budget axis
-_paper = EFFICIENCY_RQ.set_index("axis")
-PAPER = {
-    matching: {"axis": axis, "q": _paper.loc[axis, "q_pct"] / 100, "uniform": _paper.loc[axis, "uniform"],
-               "targeted": _paper.loc[axis, "targeted"], "R_q": _paper.loc[axis, "r_q"]}
-    for matching, axis in AXIS.items()
-}
+AXES = {"demonstrations": "normalized demonstrations (budget)",
+        "frames": "recovery frames (÷ mean frames of V2 and V3 at budget 1.0)",
+        "cost_sim_steps": "total cost (simulator steps: measurement + acquisition)"}
+_paper = EFFICIENCY_RQ.set_index("axis")  # Table V: q, B_uniform, B_targeted, R_q on normalized budgets
+notes = []
 
-evals = pd.read_parquet(DATA_DIR / "budget_curves.parquet")
-if "budget" not in evals.columns:
-    raise ValueError("budget_curves.parquet: column 'budget' is missing (the data budget of each evaluation)")
-for budget, rows in evals.groupby("budget"):  # each budget's rows form one eval-outcomes table
-    validate_table(rows, "eval_outcomes")
-matchings = [m for m in sorted(evals["matching"].unique()) if m in PAPER]
-skipped = sorted(set(evals["matching"].unique()) - set(PAPER))
-if skipped:
-    print(f"Note: no paper level q for matching(s) {skipped}; not analysed here.")
-streams = dict(zip(matchings, np.random.SeedSequence(SEED).spawn(len(matchings))))
-
-results, curves, notes = {}, {}, []
-for matching in matchings:
-    rows = evals[evals["matching"] == matching]
-    per_budget = {v: [g for _, g in rows[rows["variant"] == v].groupby("budget", sort=True)] for v in (UNIFORM, TARGETED)}
-    budgets = {v: np.array(sorted(rows.loc[rows["variant"] == v, "budget"].unique()), dtype=float) for v in (UNIFORM, TARGETED)}
-    with warnings.catch_warnings(record=True) as caught:  # shown below as notes, not as stderr
-        warnings.simplefilter("always", BudgetNotReachedWarning)
-        warnings.simplefilter("always", BudgetCensoredWarning)
-        warnings.simplefilter("always", SeedIntervalFallbackWarning)
-        results[matching] = efficiency_ratio(
-            budgets[UNIFORM], None, budgets[TARGETED], None, PAPER[matching]["q"],
-            outcomes_uniform=per_budget[UNIFORM], outcomes_targeted=per_budget[TARGETED],
-            cluster="start_id", n_resamples=10_000, rng=streams[matching],
-            seed_col="training_seed" if "training_seed" in rows.columns else None,
-        )
-    notes += [f"{matching}: {w.message}" for w in caught
-              if issubclass(w.category, (BudgetNotReachedWarning, BudgetCensoredWarning, SeedIntervalFallbackWarning))]
-    curves[matching] = rows.groupby(["variant", "budget"])["success"].mean().rename("success").reset_index()
-print(f"root seed {SEED} (bootstrap resamples, then the seed-aware interval's draws)")
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter("always")
+    evals = ds.load_downstream_evals(DATA_DIR)
+notes += [f"{w.category.__name__}: {w.message}" for w in caught]
+manifest = pd.read_parquet(DOWNSTREAM / "training_manifest.parquet")
+acquisitions = {path.name.removesuffix("_acquisition.parquet"): pd.read_parquet(path)
+                for path in sorted((DOWNSTREAM / "recovery").glob("*_acquisition.parquet"))}
+branch_path = DATA_DIR / "branch_outcomes_corpus.parquet"
+branch = pd.read_parquet(branch_path, columns=["state_id", "policy_steps"]) if branch_path.exists() else None
+cost = ds.acquisition_cost(acquisitions, branch) if acquisitions else None
+measurement = ds.measurement_steps(branch)
+curves = ds.budget_curves(evals, manifest, cost, measurement["sim_steps"] if branch is not None else None,
+                          variants=(UNIFORM, TARGETED))
+notes += list(curves.notes)
+q_ours = ds.overlap_level(curves, (UNIFORM, TARGETED))
+print(f"{len(curves.runs)} evaluated V2/V3 difficulty runs; frames reference {curves.reference_frames:,.0f} frames; "
+      f"measurement {measurement['sim_steps']:,.0f} simulator steps")
+print("our level q: midpoint of the overlap of the curves' success ranges = "
+      + (f"{100 * q_ours:.1f} %" if np.isfinite(q_ours) else "undefined (no overlap yet)"))
 for note in notes:
     print("Note:", note)
 
 # %% [markdown]
-# ## R_q: ours beside paper (Isaac Lab)
+# ## Success against budget, per run
 #
-# Budgets are in the table's `budget` units (normalized in the paper). Primary: the seed-aware 95 % interval
-# (`method`, unit and degrees of freedom in the columns; a bound of 0 or inf means draws of a curve did not
-# cross q inside the budgets, i.e. unbounded). Measured coverage with 3 seeds per budget, 90 shared starts:
-# see page 08 (`efficiency_ratio: seed-aware CI of R_q`). Secondary: the shared-start bootstrap, conditional
-# on both curves crossing q inside the budgets; with 2–3 seeds it under-states seed variance.
+# One row per curve point: training seeds present, the seed-level mean and SD, and the point's value on
+# each budget axis (the runs of a point share their demonstrations, so every seed has the same axes).
 
 # %%
-rows = []
-for matching, r in results.items():
-    p = PAPER[matching]
-    rows.append({"matching": matching, "source": "ours", "q (%)": 100 * r.q,
-                 "B_uniform": round(r.budget_uniform, 3), "B_targeted": round(r.budget_targeted, 3),
-                 "R_q": round(r.ratio, 3), "95 % CI (primary)": f"{r.lower:.2f}–{r.upper:.2f}",
-                 "primary method": r.method, "unit": r.unit, "df": r.df,
-                 "bootstrap 95 % CI (secondary)": f"{r.bootstrap_lower:.2f}–{r.bootstrap_upper:.2f}",
-                 "B(q) status uniform / targeted": f"{r.status_uniform} / {r.status_targeted}",
-                 "unreached resamples (%)": round(100 * r.unreached_fraction, 1),
-                 "left-censored resamples (%)": round(100 * r.censored_fraction, 1),
-                 "bootstrap resampled": r.bootstrap_unit})
-    rows.append({"matching": matching, "source": "paper (Isaac Lab)", "q (%)": 100 * p["q"],
-                 "B_uniform": p["uniform"], "B_targeted": p["targeted"], "R_q": p["R_q"], "95 % CI (primary)": "",
-                 "primary method": "", "unit": "", "df": np.nan, "bootstrap 95 % CI (secondary)": "",
-                 "B(q) status uniform / targeted": "", "unreached resamples (%)": "",
-                 "left-censored resamples (%)": "", "bootstrap resampled": ""})
-pd.DataFrame(rows).set_index(["matching", "source"])
+points = curves.points.copy()
+points_view = points.assign(**{"mean (%)": (100 * points["mean_rate"]).round(2),
+                               "SD (pp)": (100 * points["sd_between_seeds"]).round(2),
+                               "frames (normalized)": points["frames"].round(3),
+                               "cost (sim steps)": points["cost_sim_steps"].round(0)})
+points_view[["variant", "budget", "n_seeds", "seeds", "mean (%)", "SD (pp)", "demonstrations", "frames (normalized)",
+             "cost (sim steps)"]].set_index(["variant", "budget"])
 
 # %% [markdown]
-# ## Success against budget
+# ## R_q: ours beside paper (Isaac Lab)
+#
+# Budgets in the axis' units (normalized demonstrations; frames ÷ the shared budget-1.0 reference, so R_q
+# is the ratio of raw frames; simulator steps). Primary: the seed-aware 95 % interval (a bound of 0 or ∞
+# means draws of a curve did not cross q inside the budgets: unbounded). Secondary: the shared-start
+# bootstrap, conditional on both curves crossing q inside the budgets. On the cost axis the measurement
+# is charged in full to both curves (both select from it), so where it dominates the acquisition steps
+# R_q on that axis is close to 1 whatever the demonstrations axis shows.
 
 # %%
-fig, axes = plt.subplots(1, len(matchings), figsize=(6 * len(matchings), 4), squeeze=False)
-for ax, matching in zip(axes[0], matchings):
-    c, r, q = curves[matching], results[matching], PAPER[matching]["q"]
-    for variant, label, color in ((UNIFORM, "V2 uniform window", "tab:gray"), (TARGETED, "V3 targeted", "tab:blue")):
-        v = c[c["variant"] == variant]
-        ax.plot(v["budget"], 100 * v["success"], "o-", color=color, label=label)
-    ax.axhline(100 * q, color="tab:orange", lw=1, ls="--", label=f"q = {100 * q:.0f} %")
-    for b, color in ((r.budget_uniform, "tab:gray"), (r.budget_targeted, "tab:blue")):
-        if np.isfinite(b):
-            ax.axvline(b, color=color, lw=1, ls=":")
-    ax.set_title(f"{matching} matching: R_q = {r.ratio:.2f}", fontsize=10)
-    ax.set_xlabel(f"recovery-data budget ({PAPER[matching]['axis']}, table units)")
-    ax.set_ylabel("recovery success (% of attempts)")
-    ax.legend(fontsize=8, loc="lower right")
+targets = [("demonstrations", _paper.loc["demonstrations", "q_pct"] / 100, "paper (demonstrations)"),
+           ("frames", _paper.loc["frames", "q_pct"] / 100, "paper (frames)")]
+if np.isfinite(q_ours):
+    targets += [(axis, q_ours, "ours: overlap midpoint") for axis in AXES]
+streams = np.random.SeedSequence(SEED).spawn(len(targets))
+
+
+def bound(value: float) -> str:
+    if np.isnan(value):
+        return "—"
+    return "∞ (unbounded)" if np.isinf(value) else f"{value:.2f}"
+
+
+rows, results = [], {}
+for (axis, q, source), stream in zip(targets, streams):
+    row = {"axis": axis, "q": f"{100 * q:.1f} % ({source})"}
+    try:
+        b_u, t_u = curves.curve(UNIFORM, axis)
+        b_t, t_t = curves.curve(TARGETED, axis)
+    except ValueError as error:
+        rows.append({**row, "R_q": f"not computed: {error}"})
+        continue
+    if len(b_u) < 2 or len(b_t) < 2:
+        rows.append({**row, "R_q": f"not computed: V2 has {len(b_u)}, V3 {len(b_t)} budget point(s); need 2 each"})
+        continue
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        r = efficiency_ratio(b_u, None, b_t, None, q, outcomes_uniform=t_u, outcomes_targeted=t_t,
+                             n_resamples=N_RESAMPLES, rng=stream, seed_col="training_seed")
+    notes_here = sorted({w.category.__name__ for w in caught
+                         if issubclass(w.category, (BudgetNotReachedWarning, BudgetCensoredWarning,
+                                                    SeedIntervalFallbackWarning))})
+    results[(axis, source)] = r
+    censored = not np.isfinite(r.ratio)
+    shown = "{:,.0f}" if axis == "cost_sim_steps" else "{:.3f}"
+    row.update({
+        "B_uniform": shown.format(r.budget_uniform) if np.isfinite(r.budget_uniform) else r.status_uniform,
+        "B_targeted": shown.format(r.budget_targeted) if np.isfinite(r.budget_targeted) else r.status_targeted,
+        "R_q": f"censored ({r.status_uniform} / {r.status_targeted})" if censored else f"{r.ratio:.3f}",
+        "95 % CI (primary)": f"{bound(r.lower)}–{bound(r.upper)}", "primary method": r.method, "df": r.df,
+        "censored draws (%)": round(100 * r.censored_draws, 1) if np.isfinite(r.censored_draws) else "",
+        "bootstrap 95 % CI (secondary)": f"{bound(r.bootstrap_lower)}–{bound(r.bootstrap_upper)}",
+        "warnings": ", ".join(notes_here)})
+    rows.append(row)
+for axis in ("demonstrations", "frames"):
+    p = _paper.loc[axis]
+    rows.append({"axis": axis, "q": f"{p['q_pct']:.1f} % (paper (Isaac Lab))", "B_uniform": f"{p['uniform']:.3f}",
+                 "B_targeted": f"{p['targeted']:.3f}", "R_q": f"{p['r_q']:.2f}", "95 % CI (primary)": "not given"})
+rq_view = pd.DataFrame(rows).astype(object).fillna("")
+print(f"root seed {SEED} (bootstrap resamples, then the seed-aware interval's draws), {N_RESAMPLES} resamples")
+rq_view.set_index(["axis", "q"])
+
+# %% [markdown]
+# ## S_v(B) on the three axes
+#
+# Lines: seed-level mean per budget; dots: each training seed's own rate; dashed: the levels q.
+
+# %%
+fig, axes = plt.subplots(1, len(AXES), figsize=(5.2 * len(AXES), 3.8), squeeze=False)
+for ax, (axis, label) in zip(axes[0], AXES.items()):
+    for variant, name, color in ((UNIFORM, "V2 uniform window", "tab:gray"), (TARGETED, "V3 targeted", "tab:blue")):
+        pts = curves.points[curves.points["variant"] == variant].sort_values(axis)
+        runs = curves.runs[curves.runs["variant"] == variant]
+        if pts[axis].isna().all():
+            continue
+        ax.plot(pts[axis], 100 * pts["mean_rate"], "o-", color=color, label=name)
+        ax.scatter(runs[axis], 100 * runs["rate"], s=10, color=color, alpha=0.5)
+    levels = {}
+    if axis in _paper.index:
+        levels[f"paper q {_paper.loc[axis, 'q_pct']:.0f} %"] = _paper.loc[axis, "q_pct"] / 100
+    if np.isfinite(q_ours):
+        levels[f"our q {100 * q_ours:.1f} %"] = q_ours
+    for (text, level), style in zip(levels.items(), ("--", ":")):
+        ax.axhline(100 * level, color="tab:orange", lw=1, ls=style, label=text)
+    ax.set_xlabel(label, fontsize=9)
+    ax.set_ylabel("Protocol A success (%)")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7, loc="lower right")
+    else:
+        ax.text(0.5, 0.5, "no budget runs evaluated yet", ha="center", va="center", transform=ax.transAxes)
 fig.tight_layout()
 plt.show()

@@ -1,7 +1,7 @@
 """Small, seeded stand-ins for the tables that ``kintsugi report build`` reads from ``data/``.
 
 Column sets are exactly those of docs/method.md §3 (plus the optional ``warmup_success`` / ``wall_time_s`` on
-branch outcomes and the ``budget`` column of the R_q table).  The recoverability profiles are chosen so
+branch outcomes and the ``budget`` column of the downstream eval tables).  The recoverability profiles are chosen so
 that the report's curve analyses meet every frontier case (see ``_PROFILES``).
 
 This module never imports ``kintsugi_stats``: the fixture is an independent producer of the tables.
@@ -9,6 +9,7 @@ This module never imports ``kintsugi_stats``: the fixture is an independent prod
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -202,7 +203,152 @@ def corpus_frames(rng: np.random.Generator) -> tuple[pd.DataFrame, pd.DataFrame]
     episodes["source_group"] = [group.get(e, "v0") for e in episodes["episode_id"]]
     episodes["policy_id"] = episodes["source_group"].map(_CORPUS_POLICIES)
     episodes["historical"] = episodes["episode_id"].isin(set(ids.values()))
+    # control steps each continuation ran (the real corpus campaign records them): to success, else the horizon
+    branch["policy_steps"] = branch["steps_to_success"].fillna(branch["horizon"]).astype(int)
     return branch, episodes
+
+
+# ---------------------------------------------------------------------------------------------------
+# The downstream campaign (data/downstream/): eval tables per run and kind, V0's protocol B tables,
+# training manifest, acquisition tables, unit log and campaign settings.
+# ---------------------------------------------------------------------------------------------------
+
+DOWNSTREAM_SEEDS = (42, 1234, 2026)
+#: Seed offsets of the success counts (every run's count is exact: round(rate x attempts) + offset x {0, 1, 2}).
+_SEED_OFFSET = {42: -1, 1234: 0, 2026: 1}
+#: Success rates of the fixture's downstream runs: (kind, matching, budget) -> variant -> rate.
+DOWNSTREAM_RATES = {
+    ("A_recovery", "difficulty", 1.0): {"V1": 0.26, "V2": 0.30, "V3": 0.40, "V4": 0.42},
+    ("A_recovery", "frame_budget", 1.0): {"V1": 0.28, "V2": 0.32, "V3": 0.38, "V4": 0.40},
+    ("A_recovery", "difficulty", 0.5): {"V2": 0.20, "V3": 0.28},
+    ("A_recovery", "difficulty", 1.5): {"V2": 0.42, "V3": 0.48},
+    ("B_clean", "difficulty", 1.0): {"V1": 0.75, "V2": 0.75, "V3": 0.75, "V4": 0.75},
+    ("B_disturbed", "difficulty", 1.0): {"V1": 0.56, "V2": 0.6, "V3": 0.62, "V4": 0.62},
+    ("G_recovery", "difficulty", 1.0): {"V1": 0.22, "V2": 0.25, "V3": 0.29},  # V4's G units not run yet
+    ("A_recovery", "none", 0.0): {"V0": 0.12},
+    ("G_recovery", "none", 0.0): {"V0": 0.10},
+}
+#: V0's protocol B rates (the issue-11 files under vla/).
+V0_B_RATES = {"clean": 0.77, "disturbed": 0.56}
+#: Units the fixture campaign has not run yet (besides V4's G evaluations).
+DOWNSTREAM_MISSING = ("eval/V4_frame_budget_b1_s2026__A_recovery",)
+#: The campaign settings (data/downstream/campaign.json's planning keys, as shipped).
+DOWNSTREAM_CAMPAIGN = {
+    "variants": ["V1", "V2", "V3", "V4"], "matchings": ["difficulty", "frame_budget"], "budgets": [0.5, 1.0, 1.5],
+    "main_budget": 1.0, "budget_variants": ["V2", "V3"], "training_seeds": list(DOWNSTREAM_SEEDS),
+    "nominal_datasets": {"demos_v0": 0, "demos_v0_part2": 1},
+    "evals_main": ["A_recovery", "B_clean", "B_disturbed", "G_recovery"], "evals_budget": ["A_recovery"],
+    "evals_v0": ["A_recovery", "G_recovery"],
+    "evals_main_matchings": {"B_clean": ["difficulty"], "B_disturbed": ["difficulty"], "G_recovery": ["difficulty"]},
+}
+_KIND = {"A_recovery": ("A", "recovery"), "B_clean": ("B", "clean"), "B_disturbed": ("B", "disturbed"),
+         "G_recovery": ("G", "recovery")}
+_A_BINS = ("hard", "medium", "easy")
+
+
+def _downstream_eval(rng, variant, matching, budget, seed, kind, rate, with_budget=True) -> pd.DataFrame:
+    """One policy's eval table: 12 frozen states x 2 attempts (A, G) or 16 nominal starts (B)."""
+    protocol, track = _KIND[kind]
+    n_states, attempts = (16, 1) if protocol == "B" else (12, 2)
+    n = n_states * attempts
+    k = int(np.clip(round(rate * n) + _SEED_OFFSET[seed] * int(rng.integers(0, 3)), 0, n))
+    success = np.zeros(n, dtype=bool)
+    success[rng.permutation(n)[:k]] = True
+    rows = []
+    for i in range(n):
+        j, a = divmod(i, attempts)
+        ok = bool(success[i])
+        steps = int(rng.integers(20, 200)) if ok else 240
+        row = {"protocol": protocol, "track": track, "variant": variant, "matching": matching,
+               "training_seed": seed,
+               "start_id": f"{protocol}-state-{j:02d}" if protocol != "B" else f"nominal-{j:02d}",
+               "attempt_index": a, "eval_seed": 50_000 + 10 * j + a,
+               "condition_id": f"G-cond-{j % 2}" if protocol == "G" else "nominal", "success": ok, "steps": steps,
+               "termination": "success" if ok else "timeout", "warmup_success": False,
+               "recovery_time_s": 0.02 * steps if ok else np.nan, "failure_mode": "success" if ok else "timeout"}
+        if protocol != "B":
+            row["bin"] = _A_BINS[j % 3]
+        if with_budget:
+            row["budget"] = float(budget)
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _run_id(variant, matching, budget, seed) -> str:
+    return f"{variant}_{matching}_b{budget:g}_s{seed}"
+
+
+def downstream_frames(rng: np.random.Generator) -> dict[str, pd.DataFrame]:
+    """The downstream tables, {path relative to the data folder: frame}.
+
+    Every planned run is trained (training manifest, unit log); V4's Protocol G evaluations and one
+    frame-budget evaluation are not run yet (:data:`DOWNSTREAM_MISSING`), so the pages meet missing units.
+    """
+    tables, log = {}, []
+    for (kind, matching, budget), rates in DOWNSTREAM_RATES.items():
+        for variant, rate in rates.items():
+            for seed in DOWNSTREAM_SEEDS:
+                rid = _run_id(variant, matching, budget, seed)
+                unit = f"eval/{rid}__{kind}"
+                if unit in DOWNSTREAM_MISSING:
+                    continue
+                tables[f"downstream/eval/{rid}__{kind}.parquet"] = _downstream_eval(
+                    rng, variant, matching, budget, seed, kind, rate)
+                log.append((unit, "eval", float(rng.uniform(60, 120))))
+    for track, rate in V0_B_RATES.items():
+        for seed in DOWNSTREAM_SEEDS:
+            tables[f"vla/v0_s{seed}_eval_{track}_nominal.parquet"] = _downstream_eval(
+                rng, "V0", "none", 0.0, seed, f"B_{track}", rate, with_budget=False)
+    # acquisition: 20 starts per variant, up to 3 attempts until the first success (which is kept)
+    success_p = {"V1": 0.5, "V2": 0.7, "V3": 0.8, "V4": 0.8}
+    for variant, p in success_p.items():
+        rows = []
+        for start in range(20):
+            for attempt in range(3):
+                ok = bool(rng.random() < p)
+                sim_steps = int(rng.integers(60, 150)) + 20 if ok else 240
+                rows.append({"variant": variant, "start_id": f"{variant}-start-{start:02d}",
+                             "source_episode_id": f"corpus-v0-{start % 3}", "parent_state_id": f"parent-{start:02d}",
+                             "state_id": f"{variant}-state-{start:02d}", "start_step": 10 * (start % 20),
+                             "attempt": attempt, "seed": 1000 * start + attempt, "success": ok,
+                             "termination": "success" if ok else "timeout",
+                             "policy_steps": sim_steps - 20 if ok else 240,
+                             "sim_steps": sim_steps, "n_frames": sim_steps if ok else 0, "hold_frames": 20 if ok else 0,
+                             "wall_time_s": 0.03 * sim_steps, "kept": ok})
+                if ok:
+                    break
+        tables[f"downstream/recovery/{variant}_acquisition.parquet"] = pd.DataFrame(rows)
+        log.append((f"record/{variant}", "record", float(sum(r["wall_time_s"] for r in rows))))
+    # training manifest: difficulty runs take 5 / 10 / 15 demos at budget 0.5 / 1 / 1.5, frame budget 9
+    demo_frames = {v: rng.integers(80, 160, 20) for v in success_p}
+    manifest = []
+    nominal_frames, steps, batch = 20_000, 7000, 32
+    runs = [(m, 1.0, v) for m in ("difficulty", "frame_budget") for v in success_p]
+    runs += [("difficulty", b, v) for b in (0.5, 1.5) for v in ("V2", "V3")]
+    for matching, budget, variant in runs:
+        n = 9 if matching == "frame_budget" else int(round(10 * budget))
+        frames = demo_frames[variant][:n]
+        for seed in DOWNSTREAM_SEEDS:
+            run_frames = int(frames.sum())
+            for d in range(n):
+                manifest.append({
+                    "matching": matching, "budget": float(budget), "variant": variant, "training_seed": seed,
+                    "demo_id": f"{variant}-demo-{d:02d}", "source_episode_id": f"corpus-v0-{d % 3}",
+                    "start_state_id": f"{variant}-state-{d:02d}", "seed": 1000 * d, "difficulty_bin": _A_BINS[d % 3],
+                    "n_frames": int(frames[d]), "sim_steps": int(frames[d]), "selection_rank": d, "run_demos": n,
+                    "run_frames": run_frames, "run_sim_steps": run_frames, "nominal_frames": nominal_frames,
+                    "training_frames": run_frames + nominal_frames, "optimizer_steps": steps, "batch_size": batch,
+                    "optimizer_exposure": steps * batch / (run_frames + nominal_frames),
+                    "frame_allowance": 1400.0 if matching == "frame_budget" else np.nan, "dataset_episode_index": d})
+            log.append((f"train/{_run_id(variant, matching, budget, seed)}", "train", float(rng.uniform(900, 1500))))
+    tables["downstream/training_manifest.parquet"] = pd.DataFrame(manifest)
+    log = [("nominal/demos_v0", "nominal", 600.0), ("nominal/demos_v0_part2", "nominal", 640.0)] + log
+    log.append(("match", "match", 2.5))
+    tables["downstream/units.parquet"] = pd.DataFrame({
+        "unit_id": [u for u, _, _ in log], "stage": [s for _, s, _ in log], "status": "done",
+        "wall_time_s": [t for _, _, t in log], "finished_utc": "2026-12-17T00:00:00+00:00", "host": "fixture",
+        "executor": "LocalPoolExecutor(2)", "config": "fixture", "detail": "{}"})
+    return tables
 
 
 def branch_campaigns_frame(branch: pd.DataFrame) -> pd.DataFrame:
@@ -217,38 +363,6 @@ def branch_campaigns_frame(branch: pd.DataFrame) -> pd.DataFrame:
             "runs": 1, "trials_timed": len(trials), "wall_time_s": 12.5 * int(stage), "workers": 2, "executor": "local", "rule": "batch",
             "tau": TAU, "clock": "remaining_budget",
         })
-    return pd.DataFrame(rows)
-
-
-def budget_curves_frame(rng: np.random.Generator) -> pd.DataFrame:
-    """Eval outcomes of V2 (uniform) and V3 (targeted) at normalized budgets, both matchings, 2 seeds."""
-    budgets = (0.25, 0.5, 1.0, 1.5)
-    rates = {"V2": (0.12, 0.22, 0.31, 0.42), "V3": (0.18, 0.32, 0.40, 0.46)}
-    rows = []
-    for matching in ("difficulty", "frames"):
-        for variant, curve in rates.items():
-            for b, rate in zip(budgets, curve):
-                for seed in (1, 2):
-                    for start in range(20):
-                        for attempt in range(2):
-                            success = bool(rng.random() < rate)
-                            rows.append(
-                                {
-                                    "protocol": "A",
-                                    "track": "recovery",
-                                    "variant": variant,
-                                    "matching": matching,
-                                    "training_seed": seed,
-                                    "start_id": f"start-{start:03d}",
-                                    "attempt_index": attempt,
-                                    "eval_seed": 90_000 + 100 * start + attempt,
-                                    "condition_id": "nominal",
-                                    "success": success,
-                                    "steps": int(rng.integers(30, 240)),
-                                    "termination": "success" if success else "timeout",
-                                    "budget": b,
-                                }
-                            )
     return pd.DataFrame(rows)
 
 
@@ -309,7 +423,7 @@ def coverage_frame() -> pd.DataFrame:
 
 
 def write_fixture_data(folder: str | Path, *, with_teacher_audit: bool = True,
-                       with_budget_curves: bool = True, with_campaign_record: bool = True,
+                       with_downstream: bool = True, with_campaign_record: bool = True,
                        with_teacher_nominal: bool = True, with_corpus: bool = True,
                        seed: int = FIXTURE_SEED) -> dict[str, Path]:
     """Write the fixture tables to ``folder`` as parquet and return {file name: path}.
@@ -318,8 +432,10 @@ def write_fixture_data(folder: str | Path, *, with_teacher_audit: bool = True,
     ----------
     folder : path-like
         Created if needed.
-    with_teacher_audit, with_budget_curves : bool
-        Whether to write the optional tables (their notebooks are skipped without them).
+    with_teacher_audit, with_downstream : bool
+        Whether to write the optional tables (their notebooks are skipped without them): the teacher
+        audit; the downstream campaign's tables under ``downstream/`` (:func:`downstream_frames`, with
+        ``downstream/campaign.json``) and V0's protocol B tables under ``vla/``.
     with_campaign_record, with_teacher_nominal : bool
         Whether to write ``branch_campaigns`` / ``teacher_nominal_episodes`` (pages 03 / 07 then show a
         note in place of their section).
@@ -331,7 +447,7 @@ def write_fixture_data(folder: str | Path, *, with_teacher_audit: bool = True,
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(8)]
+    rngs = [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(9)]
     source = episodes_frame(rngs[1], 10, 0.5, "src", failed_ids=tuple(_PROFILES))
     tables = {
         "branch_outcomes.parquet": branch_outcomes_frame(rngs[0]),
@@ -346,8 +462,8 @@ def write_fixture_data(folder: str | Path, *, with_teacher_audit: bool = True,
         tables["teacher_nominal_episodes.parquet"] = teacher_nominal_frame(rngs[6])
     if with_teacher_audit:
         tables["teacher_audit.parquet"] = teacher_audit_frame(rngs[4])
-    if with_budget_curves:
-        tables["budget_curves.parquet"] = budget_curves_frame(rngs[5])
+    if with_downstream:
+        tables.update(downstream_frames(rngs[8]))
     if with_corpus:
         tables["branch_outcomes_corpus.parquet"], tables["source_corpus/source_episodes.parquet"] = (
             corpus_frames(rngs[7]))
@@ -356,4 +472,7 @@ def write_fixture_data(folder: str | Path, *, with_teacher_audit: bool = True,
         paths[name] = folder / name
         paths[name].parent.mkdir(parents=True, exist_ok=True)
         frame.to_parquet(paths[name], index=False)
+    if with_downstream:
+        paths["downstream/campaign.json"] = folder / "downstream" / "campaign.json"
+        paths["downstream/campaign.json"].write_text(json.dumps(DOWNSTREAM_CAMPAIGN, indent=2) + "\n")
     return paths

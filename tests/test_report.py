@@ -307,10 +307,12 @@ EXPECTED_HEADINGS = {
     "03": ["Coverage under adaptive stopping", "Trials used"],
     "04": ["State-bootstrap", "paper (Isaac Lab)"],
     "05": ["Teacher agreement", "paper (Isaac Lab)"],
-    "06": ["R_q", "paper (Isaac Lab)"],
+    "06": ["R_q", "paper (Isaac Lab)", "S_v(B) on the three axes"],
     "07": ["Nominal evaluation", "paper (Isaac Lab)"],
     "08": ["Do the intervals and tests hold their level", "The generative models", "Measured rates",
            "Power of the comparisons"],
+    "11": ["Table IV", "paper (Isaac Lab)", "Paired differences", "Protocol A by difficulty bin",
+           "What the recovery data cost to acquire", "Campaign time per stage", "Units not yet run"],
 }
 
 
@@ -461,18 +463,103 @@ def test_page_03_shows_the_campaign_record_beside_the_paper(built):
 
 
 def test_optional_notebooks_and_sections_without_their_tables(tmp_path):
-    write_fixture_data(tmp_path / "data", with_teacher_audit=False, with_budget_curves=False,
+    write_fixture_data(tmp_path / "data", with_teacher_audit=False, with_downstream=False,
                        with_campaign_record=False, with_teacher_nominal=False, with_corpus=False)
-    result = build_reports(tmp_path / "data", tmp_path / "reports", ANALYSES, only=["02", "03", "05", "06", "07"])
+    result = build_reports(tmp_path / "data", tmp_path / "reports", ANALYSES,
+                           only=["02", "03", "05", "06", "07", "11"])
     assert {p.notebook.name[:2]: p.status for p in result.pages} == {
-        "02": "built", "03": "built", "05": "skipped", "06": "skipped", "07": "built"}
+        "02": "built", "03": "built", "05": "skipped", "06": "skipped", "07": "built", "11": "skipped"}
     page02 = _text((tmp_path / "reports" / "02_historical_structure.html").read_text())
     assert "falls back to the degraded-expert campaign" in page02 and "corpus: all" not in page02
     index = (tmp_path / "reports" / "index.html").read_text()
-    assert "teacher_audit.parquet</code> absent" in index and "budget_curves.parquet</code> absent" in index
+    assert "teacher_audit.parquet</code> absent" in index
+    assert "downstream/training_manifest.parquet</code> absent" in index
+    assert "downstream/units.parquet</code> absent" in index
     assert "branch_campaigns.parquet is absent" in _text((tmp_path / "reports" / "03_adaptive_ladder.html").read_text())
     page07 = _text((tmp_path / "reports" / "07_nominal_evaluation.html").read_text())
     assert "teacher_nominal_episodes.parquet is absent" in page07 and "PPO s42 " not in page07.split("paper")[0]
+
+
+@pytest.fixture(scope="module")
+def downstream_built(tmp_path_factory):
+    """Pages 06 and 11 alone, built on the fixture's downstream tables."""
+    root = tmp_path_factory.mktemp("downstream_build")
+    write_fixture_data(root / "data")
+    result = build_reports(root / "data", root / "reports", ANALYSES, only=["06", "11"], jobs=2)
+    return root, result
+
+
+def _seed_rates(data: Path, pattern: str) -> np.ndarray:
+    """Per-seed success rates of the eval files matching ``pattern`` (one file per seed), seed order."""
+    paths = sorted((data / "downstream" / "eval").glob(pattern))
+    return np.array([pd.read_parquet(p)["success"].mean() for p in paths])
+
+
+def test_downstream_pages_build_without_errors(downstream_built):
+    root, result = downstream_built
+    assert {p.notebook.name[:2]: p.status for p in result.pages} == {"06": "built", "11": "built"}
+    for page in result.pages:
+        text = (root / "reports" / page.notebook.page).read_text()
+        assert "Traceback" not in text and 'data-mime-type="application/vnd.jupyter.stderr"' not in text
+        assert FIGURE.search(text), page.notebook.name
+        for heading in EXPECTED_HEADINGS[page.notebook.name[:2]]:
+            assert heading in text, (page.notebook.name, heading)
+
+
+def test_page_11_table_iv_cell_difference_and_missing_units(downstream_built):
+    root, _ = downstream_built
+    data = root / "data"
+    text = _text((root / "reports" / "11_downstream_comparison.html").read_text())
+    # Table IV, V3 under difficulty matching on Protocol A: mean of the three seeds' rates, t on 2 df (scipy)
+    rates = _seed_rates(data, "V3_difficulty_b1_s*__A_recovery.parquet")
+    low, high = stats.t.interval(0.95, len(rates) - 1, loc=rates.mean(), scale=stats.sem(rates))
+    k = sum(int(pd.read_parquet(p)["success"].sum())
+            for p in (data / "downstream" / "eval").glob("V3_difficulty_b1_s*__A_recovery.parquet"))
+    cell = (f"V3 {100 * rates.mean():.1f} [{100 * max(low, 0):.1f}, {100 * min(high, 1):.1f}] "
+            f"{100 * rates.std(ddof=1):.1f} 42, 1234, 2026 {k}/72 34.6")
+    assert cell in text
+    # V0's clean-track rows come from the issue-11 files under vla/
+    v0_clean = [pd.read_parquet(data / "vla" / f"v0_s{s}_eval_clean_nominal.parquet")["success"]
+                for s in (42, 1234, 2026)]
+    assert f"B_clean V0 {100 * np.mean([r.mean() for r in v0_clean]):.1f} [" in text
+    # V3 − V2 on A_difficulty: Welch's t on the seed-level rates (scipy)
+    v2 = _seed_rates(data, "V2_difficulty_b1_s*__A_recovery.parquet")
+    welch = stats.ttest_ind(rates, v2, equal_var=False)
+    ci = welch.confidence_interval(0.95)
+    assert (f"A_difficulty V3 − V2 {100 * (rates.mean() - v2.mean()):.2f} {100 * ci.low:.2f} {100 * ci.high:.2f}"
+            in text)
+    assert "margin (pp)" in text and "-5.0" in text
+    # V4's Protocol G runs and one frame-budget evaluation are not run yet: shown as such and listed
+    assert "V4 not run yet" in text.split("Table IV: ours")[1].split("Paired differences")[0]
+    for unit in ("eval/V4_difficulty_b1_s42__G_recovery", "eval/V4_frame_budget_b1_s2026__A_recovery"):
+        assert unit in text
+    assert "4 of 121 planned units not yet run" in text
+    # acquisition: the measurement (branch-campaign steps) is charged to V2-V4, not to V1
+    corpus = pd.read_parquet(data / "branch_outcomes_corpus.parquet")
+    assert f"{corpus['policy_steps'].sum():,.0f} simulator steps" in text
+    assert re.search(r"measurement_sim_steps 0 [\d,]+ [\d,]+ [\d,]+", text)
+
+
+def test_page_06_r_q_at_the_paper_level_from_the_runs(downstream_built):
+    root, _ = downstream_built
+    data = root / "data"
+    text = _text((root / "reports" / "06_efficiency_rq.html").read_text())
+    budgets = np.array([0.5, 1.0, 1.5])
+
+    def curve(variant):
+        return np.array([_seed_rates(data, f"{variant}_difficulty_b{b:g}_s*__A_recovery.parquet").mean()
+                         for b in budgets])
+
+    def first_crossing(success, q):  # inf{B : S(B) >= q} on the linear interpolation, by hand
+        j = int(np.argmax(success >= q))
+        assert j > 0 and success[j] >= q, "the fixture curves cross q inside the budgets"
+        return budgets[j - 1] + (q - success[j - 1]) * (budgets[j] - budgets[j - 1]) / (success[j] - success[j - 1])
+
+    b_uniform, b_targeted = first_crossing(curve("V2"), 0.34), first_crossing(curve("V3"), 0.34)
+    assert (f"demonstrations 34.0 % (paper (demonstrations)) {b_uniform:.3f} {b_targeted:.3f} "
+            f"{b_uniform / b_targeted:.3f}") in text
+    assert "demonstrations 34.0 % (paper (Isaac Lab)) 1.333 0.925 1.44" in text
+    assert "ours: overlap midpoint" in text and "cost_sim_steps" in text
 
 
 @pytest.mark.slow
