@@ -8,8 +8,11 @@
 #
 # Built only when `teacher_audit.parquet` is in the data folder. The paper (Isaac Lab) audited three PPO
 # teachers (training seeds 42, 1234, 2026) on 256 states × 5 attempts; its values (`kintsugi_stats.paper`)
-# are listed beside ours in the paper's teacher order. Our teachers share a warm start, so their seeds
-# correspond to the paper's by name only.
+# are listed beside ours in the paper's teacher order. Our teachers s42 / s1234 / s2026 share a warm start
+# (behaviour cloning + DAgger from the scripted expert, then PPO), so their seeds correspond to the
+# paper's by name only. **PPO s7**, when present, is trained with rsl-rl PPO from random weights (no
+# imitation, `kintsugi teacher train-scratch`): the only teacher here trained independently of the
+# others, so its pairs are the closest to the paper's comparison of independently trained teachers.
 
 # %%
 REQUIRES = ["teacher_audit.parquet"]
@@ -22,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_stats import expert_recovery_totals, pairwise_teacher_agreement, state_bootstrap_ci
-from kintsugi_stats.labels import expert_label, paper_order, teacher_seed
+from kintsugi_stats.labels import PAPER_TEACHER_SEEDS, expert_label, paper_order, teacher_seed
 from kintsugi_stats.paper import TEACHER_AGREEMENT, TEACHER_AUDIT
 from kintsugi_stats.tables import read_table
 
@@ -70,6 +73,19 @@ paper = pd.DataFrame({
     "95 % CI (%), states resampled": "not reported",
 })
 pd.concat([ours, paper], ignore_index=True).set_index("teacher")
+
+# %% [markdown]
+# Nominal success does not make a teacher a recovery expert: compare the recoveries of a teacher trained
+# without imitation (below) with its nominal success on page 07, and with the distilled teachers, whose
+# imitation of the scripted expert covered off-nominal states. Recoverability labels depend on the expert
+# (paper Sec. VI).
+
+# %%
+scratch = [e for e in order if teacher_seed(e) not in (None, *PAPER_TEACHER_SEEDS)]
+rate = 100 * totals["successes"] / totals["trials"]
+distilled = ", ".join(f"{label[e]} {rate[e]:.1f} %" for e in order if teacher_seed(e) in PAPER_TEACHER_SEEDS)
+for expert_id in scratch:
+    print(f"{label[expert_id]}: {rate[expert_id]:.1f} % recoveries; distilled teachers: {distilled}")
 
 # %% [markdown]
 # ## Teacher agreement: ours beside paper (Isaac Lab)
