@@ -183,7 +183,9 @@ def test_config_file_round_trip_and_errors(inputs, tmp_path):
     path = tmp_path / "campaign.json"
     path.write_text(json.dumps(config.to_dict()))
     assert load_config(path) == config
-    assert load_config(path, work_dir="/elsewhere").work_dir == "/elsewhere"
+    moved = load_config(path, work_dir="/elsewhere")
+    assert moved.work_dir == "/elsewhere" and moved.digest() == config.digest()  # the work dir changes no row
+    assert DownstreamConfig(**{**config.to_dict(), "steps": 5}).digest() != config.digest()
     path.write_text(json.dumps({**config.to_dict(), "stepz": 3}))
     with pytest.raises(ValueError, match="stepz"):
         load_config(path)

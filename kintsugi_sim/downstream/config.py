@@ -153,8 +153,12 @@ class DownstreamConfig:
         return json.loads(json.dumps(asdict(self)))
 
     def digest(self) -> str:
-        """SHA-256 (16 hex) of the settings, recorded with every unit."""
-        text = json.dumps(self.to_dict(), sort_keys=True)
+        """SHA-256 (16 hex) of the settings that decide the results, recorded with every unit.
+
+        ``work_dir`` is left out: where the regenerable datasets sit on one machine changes no row.
+        """
+        settings = {k: v for k, v in self.to_dict().items() if k != "work_dir"}
+        text = json.dumps(settings, sort_keys=True)
         return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
 
     def dataset_dir(self, variant: str) -> Path:
