@@ -133,19 +133,19 @@ def evaluate(
         size = image_size or _dataset_image_size(manifest)
         seed = training_seed if training_seed is not None else int(manifest.get("seed", 0))
         labels = dict(protocol=protocol, track=track, variant=variant, matching=matching, training_seed=seed)
-        groups = [(None, nominal_starts(episodes, eval_seed))]
-        if snapshots is not None:
+        if snapshots is None:
+            groups = [(None, nominal_starts(episodes, eval_seed))]
+        else:
             from kintsugi_sim.policy.frozen_eval import frozen_state_groups
             from kintsugi_sim.task.conditions import condition_by_id
 
-            table = pd.read_parquet(snapshots)
-            order = None
-            record_path = snapshots.with_name(snapshots.name + ".sha256.json")
-            if record_path.exists():  # a frozen set: read through its hash check, in its condition order
-                from kintsugi_stats.frozen_set import read_frozen_set
+            from kintsugi_stats.frozen_set import HASH_SUFFIX, read_frozen_set
 
+            if snapshots.with_name(snapshots.name + HASH_SUFFIX).exists():  # a frozen set: hash-checked, own order
                 table, record = read_frozen_set(snapshots)
                 order = record.get("condition_order")
+            else:
+                table, order = pd.read_parquet(snapshots), None
             groups = [(condition_by_id(c), snapshot_starts(g)) for c, g in frozen_state_groups(table, order)]
         disturbances = None
         if track == "disturbed":

@@ -83,7 +83,6 @@ def record(
     overwrite: bool = typer.Option(False, help="Replace an existing dataset folder (units are reused)."),
 ) -> None:
     """Restore each start, run the teacher, keep successes as demos; log every attempt; export + manifest."""
-    import functools
     import os
 
     require_extra("vla", "lerobot", "torch", command="kintsugi recovery record")
@@ -101,26 +100,13 @@ def record(
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     import pandas as pd
 
-    from kintsugi_sim.recovery.record import RecordConfig, record_recovery_demos
+    from kintsugi_sim.recovery.record import RecordConfig, record_recovery_demos, recording_experts
     from kintsugi_sim.recovery.select import validate_starts
 
     with one_line_errors(f"reading {starts}"):
         table = validate_starts(pd.read_parquet(starts))
-    if expert == "ppo":
-        from kintsugi_sim.experts.ppo import PPOExpert
-
-        with one_line_errors(f"loading {teacher}"):
-            probe = PPOExpert.from_checkpoint(teacher, 1, noise_std=noise_std)
-        make = functools.partial(PPOExpert.from_checkpoint, teacher)
-        executed = lambda n: make(n, noise_std=noise_std)  # noqa: E731
-        labels = lambda n: make(n, noise_std=0.0)  # noqa: E731
-        expert_id = probe.expert_id
-    else:
-        from kintsugi_sim.experts.scripted import ScriptedExpert
-
-        executed = functools.partial(ScriptedExpert, noise_std=noise_std)
-        labels = functools.partial(ScriptedExpert, noise_std=0.0)
-        expert_id = f"scripted(noise={noise_std:g})"
+    with one_line_errors(f"loading {teacher}" if expert == "ppo" else "kintsugi recovery record"):
+        executed, labels, expert_id = recording_experts(expert, noise_std, teacher)
     with one_line_errors("kintsugi recovery record"):
         config = RecordConfig(attempts=attempts, seed=seed, image_size=image_size, hold_steps=hold_steps,
                               horizon=horizon, expert=expert_id)

@@ -147,24 +147,8 @@ def _nominal(unit: Unit, config: DownstreamConfig) -> dict:
     return {"dataset": str(folder)}
 
 
-def _experts(config: DownstreamConfig):
-    import functools
-
-    if config.expert == "scripted":
-        from kintsugi_sim.experts.scripted import ScriptedExpert
-
-        return (functools.partial(ScriptedExpert, noise_std=config.noise_std),
-                functools.partial(ScriptedExpert, noise_std=0.0), f"scripted(noise={config.noise_std:g})")
-    from kintsugi_sim.experts.ppo import PPOExpert
-
-    teacher = "data/teachers/teacher_s42.pt"
-    probe = PPOExpert.from_checkpoint(teacher, 1, noise_std=config.noise_std)
-    make = functools.partial(PPOExpert.from_checkpoint, teacher)
-    return (lambda n: make(n, noise_std=config.noise_std), lambda n: make(n, noise_std=0.0), probe.expert_id)
-
-
 def _record(unit: Unit, config: DownstreamConfig) -> dict:
-    from kintsugi_sim.recovery.record import RecordConfig, record_recovery_demos
+    from kintsugi_sim.recovery.record import RecordConfig, record_recovery_demos, recording_experts
     from kintsugi_sim.recovery.select import validate_starts
 
     variant = unit.params["variant"]
@@ -175,7 +159,7 @@ def _record(unit: Unit, config: DownstreamConfig) -> dict:
         manifest = pd.read_parquet(dataset / "demo_manifest.parquet")
         recording = json.loads((units_dir / "recording.json").read_text()) if (units_dir / "recording.json").exists() else {}
     else:
-        executed, labels, expert_id = _experts(config)
+        executed, labels, expert_id = recording_experts(config.expert, config.noise_std)
         record_config = RecordConfig(attempts=config.record_attempts, seed=config.record_seed,
                                      image_size=config.image_size, hold_steps=config.hold_steps,
                                      horizon=config.horizon, expert=expert_id)
@@ -248,12 +232,12 @@ def _train(unit: Unit, config: DownstreamConfig) -> dict:
               "recovery_frames": int(rows["n_frames"].sum()), "training_frames": int(result.manifest["frames"]),
               "optimizer_steps": int(result.manifest["optimizer_steps"]),
               "train_wall_time_s": float(result.manifest["wall_time_s"]), "campaign_config": config.digest()}
-    path = out_dir / RUN_FILE
-    path.with_name(RUN_FILE + ".tmp").write_text(json.dumps(record, indent=2) + "\n")
-    os.replace(path.with_name(RUN_FILE + ".tmp"), path)
+    from kintsugi_stats.atomic_io import atomic_replace
+
+    with atomic_replace(out_dir / RUN_FILE) as tmp:
+        tmp.write_text(json.dumps(record, indent=2) + "\n")
     # the optimizer state is only needed to resume; the shipped run keeps the final policy and its logs
     shutil.rmtree(out_dir / "checkpoint", ignore_errors=True)
-
     return {"train_wall_time_s": float(result.manifest["wall_time_s"]), "frames": int(result.manifest["frames"])}
 
 

@@ -110,8 +110,8 @@ def protocol_a_candidates(branch_outcomes: pd.DataFrame, episodes: pd.DataFrame,
     for window in windows[windows["selected"]].itertuples(index=False):
         saved = snapshots[snapshots["episode_id"] == window.source_episode_id]
         inside = saved[(saved["checkpoint_step"] >= window.t_dev) & (saved["checkpoint_step"] <= window.t_f)]
+        span = max(float(window.t_f - window.t_dev), 1.0)
         for snap in inside.itertuples(index=False):
-            span = max(float(window.t_f - window.t_dev), 1.0)
             rows.append(dict(state_id=snap.state_id, source_episode_id=window.source_episode_id,
                              source_policy=policy_of[window.source_episode_id],
                              checkpoint_index=int(snap.checkpoint_index), checkpoint_step=int(snap.checkpoint_step),

@@ -46,6 +46,7 @@ import pandas as pd
 from kintsugi_sim.recovery.select import validate_starts
 
 __all__ = ["RecordConfig", "RecoveryRecording", "ACQUISITION_COLUMNS", "attempt_seed", "load_start_snapshots",
+           "recording_experts",
            "record_recovery_demos", "validate_acquisition"]
 
 #: Columns of the acquisition table, in order (one row per attempt).
@@ -118,6 +119,42 @@ class RecoveryRecording:
     acquisition: pd.DataFrame
     manifest: pd.DataFrame
     dataset_root: Path | None
+
+
+def recording_experts(expert: str, noise_std: float, teacher: str | Path = "data/teachers/teacher_s42.pt"
+                      ) -> tuple[Callable[[int], Any], Callable[[int], Any], str]:
+    """The executed expert, the noise-free labeller and the expert id of a recording.
+
+    Parameters
+    ----------
+    expert : {"ppo", "scripted"}
+        The PPO teacher checkpoint ``teacher`` or the scripted expert.
+    noise_std : float
+        Executed continuation noise (action units); the labeller has none.
+    teacher : path
+        PPO checkpoint (``expert="ppo"`` only).
+
+    Returns
+    -------
+    executed, labeller : callable
+        ``num_envs -> expert`` factories for :func:`record_recovery_demos`.
+    expert_id : str
+        What :class:`RecordConfig` records (a resumed recording must match it).
+    """
+    import functools
+
+    if expert == "scripted":
+        from kintsugi_sim.experts.scripted import ScriptedExpert
+
+        return (functools.partial(ScriptedExpert, noise_std=noise_std),
+                functools.partial(ScriptedExpert, noise_std=0.0), f"scripted(noise={noise_std:g})")
+    if expert != "ppo":
+        raise ValueError(f"expert must be 'ppo' or 'scripted', got {expert!r}")
+    from kintsugi_sim.experts.ppo import PPOExpert
+
+    probe = PPOExpert.from_checkpoint(teacher, 1, noise_std=noise_std)
+    make = functools.partial(PPOExpert.from_checkpoint, teacher)
+    return (lambda n: make(n, noise_std=noise_std), lambda n: make(n, noise_std=0.0), probe.expert_id)
 
 
 def attempt_seed(seed: int, start_id: str, attempt: int) -> int:
