@@ -209,3 +209,64 @@ def test_episode_selection_keeps_only_the_named_episodes(whole):
         load_training_data(root, 5, SIZE, SIZE, episodes=[99])
     with pytest.raises(ValueError, match="empty"):
         load_training_data(root, 5, SIZE, SIZE, episodes=[])
+
+
+def test_rerecording_must_reproduce_the_shipped_tables(inputs, whole):
+    """A new machine re-records a dataset whose tables are shipped: identical rows pass, a changed row stops it."""
+    from kintsugi_sim.downstream.units import Unit, run_unit
+
+    config, _ = whole
+    again = _config(inputs, "rerecord")
+    (again.out / "recovery").mkdir(parents=True)
+    for name in ("V2_acquisition.parquet", "V2_demo_manifest.parquet"):
+        shutil.copy(config.out / "recovery" / name, again.out / "recovery" / name)
+    row = run_unit(Unit("record", "record/V2", {"variant": "V2"}), again)
+    assert row["status"] == "done"
+    shipped = pd.read_parquet(config.out / "recovery" / "V2_demo_manifest.parquet")
+    pd.testing.assert_frame_equal(pd.read_parquet(again.dataset_dir("V2") / "demo_manifest.parquet"), shipped)
+
+    tampered = _config(inputs, "rerecord_tampered")
+    (tampered.out / "recovery").mkdir(parents=True)
+    changed = shipped.copy()
+    changed.loc[0, "n_frames"] += 1
+    changed.to_parquet(tampered.out / "recovery" / "V2_demo_manifest.parquet", index=False)
+    with pytest.raises(RuntimeError, match=f"differs from the shipped.*{changed.loc[0, 'demo_id']}"):
+        run_unit(Unit("record", "record/V2", {"variant": "V2"}), tampered)
+    # the shipped table is kept as it was
+    pd.testing.assert_frame_equal(pd.read_parquet(tampered.out / "recovery" / "V2_demo_manifest.parquet"), changed)
+
+
+def test_training_refuses_a_dataset_that_holds_other_demos(whole):
+    from kintsugi_sim.downstream.units import _check_dataset_rows
+
+    config, _ = whole
+    manifest = pd.read_parquet(config.out / "training_manifest.parquet")
+    rows = manifest[manifest["variant"] == "V2"]
+    _check_dataset_rows(rows, config.dataset_dir("V2"), "V2_run")  # the real rows pass
+    shifted = rows.copy()
+    shifted["dataset_episode_index"] = shifted["dataset_episode_index"] + 1
+    with pytest.raises(ValueError, match=f"V2_run.*{shifted['demo_id'].iloc[0]}"):
+        _check_dataset_rows(shifted, config.dataset_dir("V2"), "V2_run")
+
+
+def _append_rows(args) -> None:
+    from kintsugi_sim.downstream.campaign import _append_log
+
+    settings, name, count = args
+    config = DownstreamConfig(**settings)
+    for k in range(count):
+        _append_log(config, {"unit_id": f"{name}/{k}", "stage": "eval", "status": "done", "wall_time_s": 0.0,
+                             "finished_utc": "", "host": "", "executor": "", "config": "", "detail": "{}"})
+
+
+def test_two_drivers_appending_to_the_unit_log_lose_no_row(inputs, tmp_path):
+    """Drivers on disjoint --only selections may run side by side: the log's read-modify-write is locked."""
+    import multiprocessing
+
+    from kintsugi_sim.downstream.campaign import _read_log
+
+    settings = {**_config(inputs, "log").to_dict(), "out_dir": str(tmp_path / "out")}
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pool.map(_append_rows, [(settings, "a", 25), (settings, "b", 25)])
+    log = _read_log(DownstreamConfig(**settings))
+    assert len(log) == 50 and log["unit_id"].is_unique

@@ -14,6 +14,7 @@ demonstrations.
 
 from __future__ import annotations
 
+import fcntl
 import fnmatch
 import platform
 import time
@@ -82,14 +83,21 @@ def _read_log(config: DownstreamConfig) -> pd.DataFrame:
 
 
 def _append_log(config: DownstreamConfig, row: dict) -> None:
+    """Append one row to the unit log.
+
+    The read-modify-write holds an exclusive ``flock`` on a lock file beside the log, so that two drivers
+    running disjoint ``--only`` selections side by side never lose each other's rows.
+    """
     from kintsugi_stats.atomic_io import atomic_replace
 
-    log = _read_log(config)
-    log = pd.concat([log, pd.DataFrame([row], columns=list(LOG_COLUMNS))], ignore_index=True)
     path = config.out / UNIT_LOG
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_replace(path) as tmp:
-        log.to_parquet(tmp, index=False)
+    with open(path.with_name(path.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        log = _read_log(config)
+        log = pd.concat([log, pd.DataFrame([row], columns=list(LOG_COLUMNS))], ignore_index=True)
+        with atomic_replace(path) as tmp:
+            log.to_parquet(tmp, index=False)
 
 
 def run_campaign(config: DownstreamConfig, *, stages: Sequence[str] | None = None, only: Sequence[str] | None = None,

@@ -170,10 +170,47 @@ def _record(unit: Unit, config: DownstreamConfig) -> dict:
             raise RuntimeError(f"record {variant}: no start gave a demonstration")
         acquisition, manifest = result.acquisition, result.manifest
         recording = {}
+    shipped = config.out / "recovery" / f"{variant}_demo_manifest.parquet"
+    if shipped.exists():
+        _check_reproduced(pd.read_parquet(shipped), manifest, variant)
     _atomic_parquet(acquisition, config.out / "recovery" / f"{variant}_acquisition.parquet")
     _atomic_parquet(manifest, config.out / "recovery" / f"{variant}_demo_manifest.parquet")
     return {"demos": int(len(manifest)), "attempts": int(len(acquisition)),
             "record_wall_time_s": float(acquisition["wall_time_s"].sum()), "recording": recording.get("expert", "")}
+
+
+#: Demo-manifest columns a re-recording must reproduce exactly for the shipped training manifest to stay valid.
+REPRODUCED_COLUMNS = ("demo_id", "start_id", "attempt", "seed", "dataset_episode_index", "n_frames", "sim_steps")
+
+
+def _check_reproduced(shipped: pd.DataFrame, recorded: pd.DataFrame, variant: str) -> None:
+    """Raise when a re-recorded demo manifest differs from the shipped one (the runs select frames by it)."""
+    columns = list(REPRODUCED_COLUMNS)
+    a = shipped[columns].sort_values("demo_id").reset_index(drop=True)
+    b = recorded[columns].sort_values("demo_id").reset_index(drop=True)
+    if a.shape != b.shape or not a.equals(b):
+        merged = a.merge(b, on="demo_id", how="outer", suffixes=("_shipped", "_recorded"), indicator=True)
+        differs = merged[merged["_merge"] != "both"]["demo_id"].tolist()
+        for column in columns[1:]:
+            both = merged[merged["_merge"] == "both"]
+            differs += both.loc[both[f"{column}_shipped"] != both[f"{column}_recorded"], "demo_id"].tolist()
+        raise RuntimeError(f"record {variant}: the re-recorded demo manifest differs from the shipped "
+                           f"{variant}_demo_manifest.parquet ({len(shipped)} vs {len(recorded)} demos; first differing "
+                           f"demo_id(s) {sorted(set(differs))[:5]}); the shipped training manifest selects frames by "
+                           f"it, so the tables are kept and this dataset must not be used")
+
+
+def _check_dataset_rows(rows: pd.DataFrame, dataset: Path, run: str) -> None:
+    """Raise when the run's manifest rows name dataset episodes that hold other demos than the manifest says."""
+    recorded = pd.read_parquet(dataset / "demo_manifest.parquet")
+    merged = rows[["demo_id", "dataset_episode_index", "n_frames"]].merge(
+        recorded[["demo_id", "dataset_episode_index", "n_frames"]], on="demo_id", how="left",
+        suffixes=("", "_dataset"))
+    bad = merged[(merged["dataset_episode_index"] != merged["dataset_episode_index_dataset"])
+                 | (merged["n_frames"] != merged["n_frames_dataset"])]
+    if not bad.empty:
+        raise ValueError(f"run {run}: the dataset {dataset} does not hold the manifest's demos at the manifest's "
+                         f"episodes (first mismatched demo_id(s) {bad['demo_id'].tolist()[:5]})")
 
 
 def _match(unit: Unit, config: DownstreamConfig) -> dict:
@@ -222,6 +259,7 @@ def _train(unit: Unit, config: DownstreamConfig) -> dict:
         if not (root / "meta" / "info.json").exists():
             raise FileNotFoundError(f"run {p['run_id']}: the nominal dataset {root} is missing; run the nominal "
                                     f"stage first (kintsugi downstream run --stage nominal)")
+    _check_dataset_rows(rows, dataset, p["run_id"])
     settings = TrainingSettings(steps=config.steps, batch_size=config.batch_size, seed=int(p["training_seed"]),
                                 threads=config.threads)
     out_dir = config.out / "policies" / p["run_id"]
