@@ -211,3 +211,58 @@ summary = pd.DataFrame([
      "paper": ""},
 ]).set_index("")
 summary
+
+# %% [markdown]
+# ## V0–V3 on the same frozen set (Table IV's G column)
+#
+# The downstream campaign (`kintsugi downstream run`, eval kind `G_recovery`) runs every trained policy
+# from the same 90 frozen states, each restored in its own condition, 5 attempts each under one seed
+# schedule (campaign `eval_seed_g`) shared by every policy. The training seed is the unit of replication: per variant the
+# mean of the per-seed recovery rates, the between-seed SD and the t interval on the seed-level rates
+# (`kintsugi_stats.downstream.table_iv`); per bin and per condition the pooled successes / attempts over the
+# seeds present. The teacher's rates from above stand beside them; the paper reports only the aggregate.
+
+# %%
+from kintsugi_stats import downstream as ds
+
+evals = ds.load_downstream_evals(DATA_DIR.parent)
+g_rows = evals[evals["column"] == "G"]
+if g_rows.empty:
+    print("no Protocol G policy evaluation under data/downstream/eval yet (kintsugi downstream run --only 'eval/*G_recovery')")
+else:
+    g_table = ds.table_iv(g_rows)
+    g_table = g_table[(g_table["column"] == "G") & (g_table["n_seeds"] > 0)]
+    shown = pd.DataFrame({
+        "variant": g_table["variant"],
+        "seeds": g_table["seeds"],
+        "mean (%)": 100 * g_table["mean_rate"],
+        "95 % t interval (%)": [f"{100 * lo:.1f}–{100 * hi:.1f}" if np.isfinite(lo) else "—"
+                                for lo, hi in zip(g_table["lower"], g_table["upper"])],
+        "SD between seeds (pp)": 100 * g_table["sd_between_seeds"],
+        "pooled k/n": [f"{k}/{n}" for k, n in zip(g_table["successes"], g_table["attempts"])],
+        "paper (%)": g_table["paper_pct"],
+    }).set_index("variant")
+    shown.loc["teacher s42"] = ["", 100 * recovery["success"].mean(), "", np.nan,
+                                f"{int(recovery['success'].sum())}/{len(recovery)}", PROTOCOL_G_TEACHER["pct"]]
+    display(shown.round(1))  # noqa: F821 (notebook builtin)
+
+    g_bins = ds.per_bin_rates(g_rows, columns=("G",))
+    by_policy_bin = g_bins.pivot(index="variant", columns="bin", values="pooled_rate").reindex(columns=BIN_NAMES)
+    by_policy_bin.loc["teacher s42"] = recovery.groupby("bin")["success"].mean().reindex(BIN_NAMES)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    width = 0.8 / len(by_policy_bin)
+    for i, (name, values) in enumerate(by_policy_bin.iterrows()):
+        ax.bar(np.arange(len(BIN_NAMES)) + (i - (len(by_policy_bin) - 1) / 2) * width, 100 * values, width,
+               label=name)
+    ax.set_xticks(np.arange(len(BIN_NAMES)), BIN_NAMES)
+    ax.set_ylabel("recovery (%), pooled over seeds")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    per_condition = (g_rows.groupby(["variant", "condition_id"])["success"].agg(["sum", "count"])
+                     .apply(lambda r: f"{int(r['sum'])}/{int(r['count'])}", axis=1).unstack("condition_id")
+                     .reindex(columns=order))
+    per_condition.loc["teacher s42"] = (recovery.groupby("condition_id")["success"].agg(["sum", "count"])
+                                        .apply(lambda r: f"{int(r['sum'])}/{int(r['count'])}", axis=1)
+                                        .reindex(order))
+    display(per_condition)  # noqa: F821

@@ -118,6 +118,32 @@ fig.tight_layout()
 plt.show()
 
 # %% [markdown]
+# ## Attempts within a state
+#
+# A policy is deterministic and the simulator restores a frozen state bit-exactly, so the repeated
+# attempts of one policy (training seed) from one frozen state mostly repeat the same outcome: the
+# attempts are not independent replications. The unit of replication is the training seed, and within
+# a seed the state. The table counts, per cell, the policy × state pairs whose attempts disagree (mixed:
+# some succeed, some fail). No interval on this page treats attempts as independent: every one is a t
+# interval on seed-level rates (a state's attempts enter only through their seed's rate), and the
+# state bootstrap behind page 06's secondary interval resamples a state with all its attempts. The
+# pooled k/n above are counts, not samples of independent trials.
+
+# %%
+agreement = ds.attempt_agreement(evals)
+if agreement.empty:
+    agreement_view = pd.DataFrame({"note": ["no Table IV evaluation present yet"]})
+else:
+    agreement_view = agreement.assign(**{
+        "mixed pairs (%)": (100 * agreement["mixed_share"]).round(1),
+        "pooled attempt rate (%)": (100 * agreement["pooled_attempt_rate"]).round(1),
+        "mean over pairs (%)": (100 * agreement["state_rate"]).round(1),
+        "attempts per pair": agreement["attempts_per_pair"].round(2),
+    })[["column", "variant", "policies", "states", "pairs", "attempts per pair", "mixed_pairs", "mixed pairs (%)",
+        "pooled attempt rate (%)", "mean over pairs (%)"]].set_index(["column", "variant"])
+agreement_view
+
+# %% [markdown]
 # ## Paired differences and the clean-track non-inferiority of V3
 #
 # b − a in percentage points on the starts and attempt indices both arms were evaluated on (the state

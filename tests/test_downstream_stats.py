@@ -1,4 +1,5 @@
-"""Tests for kintsugi_stats.downstream (Table IV, paired differences, acquisition cost, budget curves, times).
+"""Tests for kintsugi_stats.downstream (Table IV, attempt agreement, paired differences, acquisition cost,
+budget curves, times).
 
 Every expected value is computed by hand from the small synthetic tables below, or by scipy where an
 interval is involved (the source is named next to each comparison).
@@ -18,6 +19,7 @@ from kintsugi_stats import efficiency_ratio
 from kintsugi_stats.downstream import (
     COMPARISONS,
     acquisition_cost,
+    attempt_agreement,
     budget_curves,
     campaign_times,
     clean_non_inferiority,
@@ -182,6 +184,78 @@ def test_per_bin_rates_counts_by_hand(data):
     easy = bins.loc[("A_difficulty", "V3", "easy")]
     assert (easy["successes"], easy["attempts"]) == (0 + 1 + 2, 6)
     assert easy["mean_rate"] == pytest.approx(np.mean([0, 0.5, 1.0]))
+
+
+def agreement_rows():
+    """Attempts by hand (one row each), with the answer per Table IV cell.
+
+    A_difficulty / V3, 2 seeds x 3 states x 5 attempts: seed 42 gives 5/5, 0/5 and 2/5 (the one mixed
+    pair), seed 1234 gives 5/5, 5/5, 0/5: 17 of 30 attempts. A_difficulty / V0, 1 seed, unbalanced: state
+    s0 2/2, state s1 0/4 (pooled 2/6, state mean 1/2). G / V1 (listed first here, last in the result): one
+    seed, 2 states x 2 attempts, all fail. Rows with a null column (a budget run) that would add mixed
+    pairs if counted.
+    """
+    rows = []
+
+    def add(column, variant, seed, state, outcomes):
+        for a, ok in enumerate(outcomes):
+            rows.append({"column": column, "variant": variant, "training_seed": seed, "start_id": state,
+                         "attempt_index": a, "success": bool(ok), "protocol": "A" if column != "G" else "G"})
+
+    add("G", "V1", 42, "G-s0", [0, 0])
+    add("G", "V1", 42, "G-s1", [0, 0])
+    for seed, counts in {42: (5, 0, 2), 1234: (5, 5, 0)}.items():
+        for j, k in enumerate(counts):
+            add("A_difficulty", "V3", seed, f"A-s{j}", [1] * k + [0] * (5 - k))
+    add("A_difficulty", "V0", 2026, "A-s0", [1, 1])
+    add("A_difficulty", "V0", 2026, "A-s1", [0, 0, 0, 0])
+    add(None, "V3", 42, "A-s0", [1, 0, 1, 0, 1])
+    return pd.DataFrame(rows)
+
+
+def test_attempt_agreement_every_field_by_hand():
+    table = attempt_agreement(agreement_rows())
+    assert list(table.columns) == ["column", "variant", "policies", "states", "pairs", "attempts_per_pair",
+                                   "mixed_pairs", "mixed_share", "pooled_attempt_rate", "state_rate"]
+    # Table IV column order, then variant order; the null-column rows are not a cell
+    assert list(zip(table["column"], table["variant"])) == [("A_difficulty", "V0"), ("A_difficulty", "V3"),
+                                                            ("G", "V1")]
+    cells = table.set_index(["column", "variant"])
+    v3 = cells.loc[("A_difficulty", "V3")]
+    assert (v3["policies"], v3["states"], v3["pairs"], v3["mixed_pairs"]) == (2, 3, 6, 1)
+    assert v3["attempts_per_pair"] == 5.0 and v3["mixed_share"] == pytest.approx(1 / 6)
+    assert v3["pooled_attempt_rate"] == pytest.approx(17 / 30)
+    assert v3["state_rate"] == pytest.approx(np.mean([1, 0, 0.4, 1, 1, 0]))
+    v0 = cells.loc[("A_difficulty", "V0")]
+    assert (v0["policies"], v0["states"], v0["pairs"], v0["mixed_pairs"]) == (1, 2, 2, 0)
+    assert v0["attempts_per_pair"] == 3.0 and v0["mixed_share"] == 0.0
+    assert v0["pooled_attempt_rate"] == pytest.approx(2 / 6) and v0["state_rate"] == pytest.approx(0.5)
+    g = cells.loc[("G", "V1")]
+    assert (g["policies"], g["states"], g["pairs"], g["mixed_pairs"], g["attempts_per_pair"]) == (1, 2, 2, 0, 2.0)
+    assert g["pooled_attempt_rate"] == 0.0 and g["state_rate"] == 0.0
+    # nothing in Table IV: an empty table with the same columns
+    empty = attempt_agreement(agreement_rows().assign(column=None))
+    assert empty.empty and list(empty.columns) == list(table.columns)
+
+
+def test_attempt_agreement_on_loaded_evals(data):
+    # eval_rows: successes fill state-major, 2 attempts per state; V3 A_difficulty seeds 4, 5, 6 of 8 ->
+    # only seed 1234's third state (1 of 2) is mixed; V0 appears in both A columns
+    cells = attempt_agreement(load_downstream_evals(data)).set_index(["column", "variant"])
+    v3 = cells.loc[("A_difficulty", "V3")]
+    assert (v3["policies"], v3["states"], v3["pairs"], v3["mixed_pairs"]) == (3, 4, 12, 1)
+    assert v3["pooled_attempt_rate"] == pytest.approx(15 / 24) and v3["state_rate"] == pytest.approx(15 / 24)
+    assert cells.loc[("A_frames", "V0"), "pairs"] == cells.loc[("A_difficulty", "V0"), "pairs"] == 12
+
+
+def test_attempt_agreement_names_missing_columns_and_repeated_attempts():
+    rows = agreement_rows()
+    with pytest.raises(KeyError, match="downstream evals is missing column\\(s\\) \\['start_id'\\]"):
+        attempt_agreement(rows.drop(columns=["start_id"]))
+    with pytest.raises(KeyError, match="missing column\\(s\\) \\['attempt_index'\\]"):
+        attempt_agreement(rows.drop(columns=["attempt_index"]))
+    with pytest.raises(ValueError, match="repeat an attempt"):
+        attempt_agreement(pd.concat([rows, rows.iloc[[0]]], ignore_index=True))
 
 
 def test_paired_comparisons_against_scipy_welch(data):

@@ -311,7 +311,8 @@ EXPECTED_HEADINGS = {
     "07": ["Nominal evaluation", "paper (Isaac Lab)"],
     "08": ["Do the intervals and tests hold their level", "The generative models", "Measured rates",
            "Power of the comparisons"],
-    "11": ["Table IV", "paper (Isaac Lab)", "Paired differences", "Protocol A by difficulty bin",
+    "11": ["Table IV", "paper (Isaac Lab)", "Attempts within a state", "Paired differences",
+           "Protocol A by difficulty bin",
            "What the recovery data cost to acquire", "Campaign time per stage", "Units not yet run"],
 }
 
@@ -538,6 +539,22 @@ def test_page_11_table_iv_cell_difference_and_missing_units(downstream_built):
     corpus = pd.read_parquet(data / "branch_outcomes_corpus.parquet")
     assert f"{corpus['policy_steps'].sum():,.0f} simulator steps" in text
     assert re.search(r"measurement_sim_steps 0 [\d,]+ [\d,]+ [\d,]+", text)
+
+
+def test_page_11_counts_mixed_policy_state_pairs_from_the_files(downstream_built):
+    root, _ = downstream_built
+    text = _text((root / "reports" / "11_downstream_comparison.html").read_text())
+    section = text.split("Attempts within a state")[1].split("Paired differences")[0]
+    # V3 under difficulty matching on Protocol A, counted by hand from its three eval files
+    rows = pd.concat([pd.read_parquet(p) for p in sorted(
+        (root / "data" / "downstream" / "eval").glob("V3_difficulty_b1_s*__A_recovery.parquet"))])
+    pairs = rows.groupby(["training_seed", "start_id"])["success"].agg(["sum", "size"])
+    mixed = int(((pairs["sum"] > 0) & (pairs["sum"] < pairs["size"])).sum())
+    pooled, mean_over_pairs = rows["success"].mean(), (pairs["sum"] / pairs["size"]).mean()
+    values = [3, rows["start_id"].nunique(), len(pairs), pairs["size"].mean(), mixed,
+              round(100 * mixed / len(pairs), 1), round(100 * pooled, 1), round(100 * mean_over_pairs, 1)]
+    cell = "V3 " + " ".join(rf"{re.escape(f'{v:g}')}(?:\.0+)?" for v in values)  # pandas may print 2 as 2.0
+    assert re.search(cell, section), (cell, section)
 
 
 def test_page_06_r_q_at_the_paper_level_from_the_runs(downstream_built):

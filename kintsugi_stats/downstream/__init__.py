@@ -1,0 +1,75 @@
+"""The downstream comparison (issue 13 items 7–9): Table IV, paired differences, acquisition cost, S_v(B).
+
+Pure functions on the tables the downstream campaign (``kintsugi_sim.downstream``) writes under
+``data/downstream/``; nothing here runs a simulator.  The campaign fills its tables unit by unit over days,
+so every function accepts any subset of them and says which cells are still empty rather than failing.
+
+One module per topic (each docstring names the tables it reads):
+
+* :mod:`~kintsugi_stats.downstream.evals` — the Table IV columns, variants and eval kinds, and
+  :func:`load_downstream_evals` (the eval tables, labelled with their Table IV column);
+* :mod:`~kintsugi_stats.downstream.comparisons` — :func:`table_iv`, :func:`per_bin_rates`,
+  :func:`paired_comparisons`, :func:`clean_non_inferiority` and :func:`attempt_agreement`; the training
+  seed is the unit of replication (seed-level t intervals, Welch's t between arms);
+* :mod:`~kintsugi_stats.downstream.costs` — :func:`measurement_steps`, :func:`acquisition_cost`;
+* :mod:`~kintsugi_stats.downstream.budget` — :class:`BudgetCurves`, :func:`budget_curves`,
+  :func:`overlap_level` (the data-efficiency curves);
+* :mod:`~kintsugi_stats.downstream.progress` — the campaign's planned units, their progress and wall time.
+
+Everything is importable from here: ``from kintsugi_stats import downstream as ds; ds.table_iv(evals)``.
+"""
+
+from kintsugi_stats.downstream.budget import BudgetCurves, budget_curves, overlap_level
+from kintsugi_stats.downstream.comparisons import (
+    COMPARISONS,
+    NON_INFERIORITY_MARGIN,
+    attempt_agreement,
+    clean_non_inferiority,
+    paired_comparisons,
+    per_bin_rates,
+    table_iv,
+)
+from kintsugi_stats.downstream.costs import acquisition_cost, measurement_steps
+from kintsugi_stats.downstream.evals import (
+    EVAL_KINDS,
+    TABLE_IV_COLUMNS,
+    VARIANTS,
+    load_downstream_evals,
+    parse_eval_name,
+)
+from kintsugi_stats.downstream.progress import (
+    DEFAULT_CAMPAIGN,
+    STAGES,
+    campaign_times,
+    detail_field,
+    planned_units,
+    read_unit_log,
+    unit_progress,
+)
+
+__all__ = [
+    "TABLE_IV_COLUMNS",
+    "VARIANTS",
+    "EVAL_KINDS",
+    "STAGES",
+    "DEFAULT_CAMPAIGN",
+    "COMPARISONS",
+    "NON_INFERIORITY_MARGIN",
+    "parse_eval_name",
+    "load_downstream_evals",
+    "table_iv",
+    "per_bin_rates",
+    "paired_comparisons",
+    "clean_non_inferiority",
+    "attempt_agreement",
+    "acquisition_cost",
+    "measurement_steps",
+    "BudgetCurves",
+    "budget_curves",
+    "overlap_level",
+    "campaign_times",
+    "planned_units",
+    "unit_progress",
+    "read_unit_log",
+    "detail_field",
+]

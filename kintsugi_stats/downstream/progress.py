@@ -1,0 +1,195 @@
+"""Campaign progress: the planned units, which of them are done, and their wall time per stage.
+
+Tables read
+-----------
+``downstream/units.parquet``
+    The campaign's unit log (``unit_id, stage, status, wall_time_s, detail, ...``).
+``downstream/campaign.json``
+    The campaign settings that decide which units exist (:data:`DEFAULT_CAMPAIGN` when absent).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from kintsugi_stats.downstream.evals import EVAL_KINDS
+from kintsugi_stats.validation import require_columns, require_no_missing
+
+__all__ = ["STAGES", "DEFAULT_CAMPAIGN", "campaign_times", "planned_units", "unit_progress", "read_unit_log",
+           "detail_field"]
+
+#: Stages of the campaign, in order (``kintsugi_sim.downstream.units.STAGES``).
+STAGES = ("nominal", "record", "match", "train", "eval")
+#: The campaign settings that decide which units exist (``data/downstream/campaign.json``, the defaults of
+#: ``kintsugi_sim.downstream.config.DownstreamConfig``).
+DEFAULT_CAMPAIGN = {
+    "variants": ["V1", "V2", "V3", "V4"], "matchings": ["difficulty", "frame_budget"], "budgets": [0.5, 1.0, 1.5],
+    "main_budget": 1.0, "budget_variants": ["V2", "V3"], "training_seeds": [42, 1234, 2026],
+    "nominal_datasets": {"demos_v0": 0, "demos_v0_part2": 1},
+    "evals_main": ["A_recovery", "B_clean", "B_disturbed", "G_recovery"], "evals_budget": ["A_recovery"],
+    "evals_v0": ["A_recovery", "G_recovery"],
+    "evals_main_matchings": {"B_clean": ["difficulty"], "B_disturbed": ["difficulty"], "G_recovery": ["difficulty"]},
+}
+#: Seeds of the three V0 policies (``kintsugi_sim.downstream.config.V0_POLICIES``).
+V0_SEEDS = (42, 1234, 2026)
+
+_LOG_COLUMNS = ["unit_id", "stage", "status", "wall_time_s"]
+
+
+def _done_log(units_log: pd.DataFrame) -> pd.DataFrame:
+    require_columns(units_log, _LOG_COLUMNS, "units log")
+    require_no_missing(units_log, ["unit_id", "stage", "status"], "units log")
+    unknown = sorted(set(units_log["stage"]) - set(STAGES))
+    if unknown:
+        raise ValueError(f"units log: column 'stage' holds unknown value(s) {unknown}; known: {list(STAGES)}")
+    done = units_log[units_log["status"] == "done"]
+    return done.drop_duplicates("unit_id", keep="last")
+
+
+def campaign_times(units_log: pd.DataFrame) -> pd.DataFrame:
+    """Per stage: units done and their wall time (the last ``done`` row of each unit counts).
+
+    Parameters
+    ----------
+    units_log : pandas.DataFrame
+        ``downstream/units.parquet``: ``unit_id, stage, status, wall_time_s, ...``. ``skipped`` rows (a
+        unit whose output already existed) are not timed.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per stage of :data:`STAGES`: ``stage, units_done, total_wall_time_s, mean_wall_time_s``
+        (NaN mean with no unit done), then a ``total`` row.
+    """
+    done = _done_log(units_log)
+    times = pd.to_numeric(done["wall_time_s"], errors="coerce")
+    if times.isna().any() or (times < 0).any():
+        bad = done.loc[times.isna() | (times < 0), "unit_id"].tolist()[:5]
+        raise ValueError(f"units log: column 'wall_time_s' is missing or negative for done unit(s) {bad}")
+    done = done.assign(wall_time_s=times)
+    rows = []
+    for stage in STAGES:
+        part = done.loc[done["stage"] == stage, "wall_time_s"]
+        rows.append({"stage": stage, "units_done": int(len(part)), "total_wall_time_s": float(part.sum()),
+                     "mean_wall_time_s": float(part.mean()) if len(part) else np.nan})
+    total = done["wall_time_s"]
+    rows.append({"stage": "total", "units_done": int(len(total)), "total_wall_time_s": float(total.sum()),
+                 "mean_wall_time_s": float(total.mean()) if len(total) else np.nan})
+    return pd.DataFrame(rows)
+
+
+def _run_id(variant: str, matching: str, budget: float, seed: int) -> str:
+    return f"{variant}_{matching}_b{budget:g}_s{int(seed)}"
+
+
+def planned_units(campaign: Mapping | None = None, v0_seeds: Sequence[int] = V0_SEEDS) -> pd.DataFrame:
+    """Every unit the campaign plans, as ``kintsugi_sim.downstream.units.plan_units`` does.
+
+    Parameters
+    ----------
+    campaign : mapping, optional
+        The campaign settings (``data/downstream/campaign.json``); keys absent take
+        :data:`DEFAULT_CAMPAIGN`'s values, other keys are ignored.
+    v0_seeds : sequence of int
+        Seeds of the V0 policies evaluated beside the variants.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``unit_id, stage, run_id, variant, matching, budget, training_seed, kind, main`` (null where a
+        stage has no such field), in stage order.
+    """
+    settings = {**DEFAULT_CAMPAIGN, **{k: v for k, v in dict(campaign or {}).items() if k in DEFAULT_CAMPAIGN}}
+    for name in ("variants", "matchings", "budgets", "budget_variants", "training_seeds", "evals_main",
+                 "evals_budget", "evals_v0"):
+        if isinstance(settings[name], (str, bytes)) or not isinstance(settings[name], Iterable):
+            raise ValueError(f"campaign: {name!r} must be a list, got {settings[name]!r}")
+    for name in ("evals_main", "evals_budget", "evals_v0"):
+        bad = [k for k in settings[name] if k not in EVAL_KINDS]
+        if bad:
+            raise ValueError(f"campaign: {name!r} has unknown eval kind(s) {bad}; known: {sorted(EVAL_KINDS)}")
+    main_budget = float(settings["main_budget"])
+    blank = {"run_id": None, "variant": None, "matching": None, "budget": np.nan, "training_seed": np.nan,
+             "kind": None, "main": None}
+    units = [{**blank, "unit_id": f"nominal/{name}", "stage": "nominal"} for name in settings["nominal_datasets"]]
+    units += [{**blank, "unit_id": f"record/{v}", "stage": "record", "variant": v} for v in settings["variants"]]
+    units.append({**blank, "unit_id": "match", "stage": "match"})
+    runs = []
+    for matching in settings["matchings"]:
+        for budget in sorted(float(b) for b in settings["budgets"]):
+            main = budget == main_budget
+            if not main and matching != "difficulty":
+                continue
+            for variant in (settings["variants"] if main else settings["budget_variants"]):
+                for seed in settings["training_seeds"]:
+                    runs.append({"run_id": _run_id(variant, matching, budget, seed), "variant": variant,
+                                 "matching": matching, "budget": budget, "training_seed": int(seed), "main": main})
+    units += [{**blank, **r, "unit_id": f"train/{r['run_id']}", "stage": "train"} for r in runs]
+    allowed_by_kind = {k: list(v) for k, v in dict(settings["evals_main_matchings"]).items()}
+    for r in runs:
+        for kind in (settings["evals_main"] if r["main"] else settings["evals_budget"]):
+            allowed = allowed_by_kind.get(kind) if r["main"] else None
+            if allowed is not None and r["matching"] not in allowed:
+                continue
+            units.append({**blank, **r, "unit_id": f"eval/{r['run_id']}__{kind}", "stage": "eval", "kind": kind})
+    for seed in sorted(int(s) for s in v0_seeds):
+        for kind in settings["evals_v0"]:
+            rid = f"V0_none_b0_s{seed}"
+            units.append({**blank, "unit_id": f"eval/{rid}__{kind}", "stage": "eval", "run_id": rid, "variant": "V0",
+                          "matching": "none", "budget": 0.0, "training_seed": seed, "kind": kind, "main": True})
+    return pd.DataFrame(units, columns=["unit_id", "stage", "run_id", "variant", "matching", "budget",
+                                        "training_seed", "kind", "main"])
+
+
+def unit_progress(planned: pd.DataFrame, units_log: pd.DataFrame, present_outputs: Iterable[str] = ()) -> pd.DataFrame:
+    """Which planned units are done: logged ``done`` / ``skipped``, or their output is present.
+
+    Parameters
+    ----------
+    planned : pandas.DataFrame
+        :func:`planned_units` output.
+    units_log : pandas.DataFrame
+        ``downstream/units.parquet``.
+    present_outputs : iterable of str
+        Unit IDs whose output file exists (e.g. ``"eval/" + run_id + "__" + kind`` of every eval file
+        present), counted as done even when the log lacks them (a unit run on another machine).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``planned`` with ``done`` (bool) and ``wall_time_s`` (logged, NaN otherwise).
+    """
+    require_columns(planned, ["unit_id", "stage"], "planned units")
+    _done_log(units_log)  # checks columns and stages
+    finished = units_log[units_log["status"].isin(["done", "skipped"])]
+    times = _done_log(units_log).set_index("unit_id")["wall_time_s"].astype(float)
+    done_ids = set(finished["unit_id"]) | set(present_outputs)
+    out = planned.copy()
+    out["done"] = out["unit_id"].isin(done_ids)
+    out["wall_time_s"] = out["unit_id"].map(times).astype(float)
+    return out
+
+
+def read_unit_log(path: str | Path) -> pd.DataFrame:
+    """Read ``downstream/units.parquet``; its ``detail`` column (JSON strings) is left as text."""
+    log = pd.read_parquet(path)
+    require_columns(log, _LOG_COLUMNS, f"units log {path}")
+    return log
+
+
+def detail_field(units_log: pd.DataFrame, name: str) -> pd.Series:
+    """One field of the log's JSON ``detail`` column per row (NaN where absent or not JSON)."""
+    require_columns(units_log, ["detail"], "units log")
+
+    def one(text):
+        try:
+            return json.loads(text).get(name, np.nan) if isinstance(text, str) else np.nan
+        except (ValueError, AttributeError):
+            return np.nan
+
+    return units_log["detail"].map(one)
