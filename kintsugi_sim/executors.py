@@ -6,6 +6,10 @@ once, so each owns its own simulator, and then processes units one at a time.  R
 they finish, tagged with the unit's position; callers that need a fixed order sort by it.  Nothing in the
 result may depend on which worker ran a unit — that is the caller's contract, checked in the tests by
 comparing tables from 1 worker, 2 workers and Ray.
+
+:meth:`Executor.imap_ready` runs units that become ready while others run (a campaign whose evaluation
+may start as soon as its policy is trained): the caller's ``ready()`` is asked for new units after every
+completion, and a worker that falls idle takes the next ready unit at once.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 from abc import ABC, abstractmethod
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
@@ -38,6 +43,30 @@ class Executor(ABC):
     @abstractmethod
     def imap_unordered(self, factory: WorkerFactory, units: Sequence[Any]) -> Iterator[tuple[int, Any]]:
         """Yield ``(index, worker(units[index]))`` pairs in completion order."""
+
+    def imap_ready(self, factory: WorkerFactory, ready: Callable[[], Sequence[Any]]) -> Iterator[tuple[Any, Any]]:
+        """Yield ``(unit, worker(unit))`` pairs in completion order, asking ``ready()`` for new units as it goes.
+
+        Parameters
+        ----------
+        factory : callable
+            Picklable worker factory (see the module docstring).
+        ready : callable
+            Returns the units that may run now and were not returned before (the caller tracks which it
+            handed out); it is called once at the start and again after every completion.  The run ends when
+            nothing is running or queued and ``ready()`` returns nothing.
+
+        Notes
+        -----
+        This default runs in waves (every unit of one ``ready()`` call, then the next call); the process
+        pool and Ray keep each worker busy with the next ready unit instead.
+        """
+        while True:
+            batch = list(ready())
+            if not batch:
+                return
+            for index, result in self.imap_unordered(factory, batch):
+                yield batch[index], result
 
     def close(self) -> None:
         """Release workers (no-op by default)."""
@@ -130,6 +159,23 @@ class LocalPoolExecutor(Executor):
             for future in done:
                 yield future.result()
 
+    def imap_ready(self, factory, ready):
+        pool = self._ensure_pool(factory)
+        queue: deque = deque()
+        running: dict = {}
+        while True:
+            queue.extend(ready())
+            # one unit per worker: a unit that becomes ready later is not stuck behind a pre-submitted backlog
+            while queue and len(running) < self.num_workers:
+                unit = queue.popleft()
+                running[pool.submit(_pool_call, 0, unit)] = unit
+            if not running:
+                return
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in done:
+                unit = running.pop(future)
+                yield unit, future.result()[1]
+
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
@@ -211,6 +257,23 @@ class RayExecutor(Executor):
             actor = in_flight.pop(ref)
             yield ray.get(ref)
             submit(actor)
+
+    def imap_ready(self, factory, ready):
+        ray = self._ray
+        idle = list(self._ensure_actors(factory))
+        queue: deque = deque()
+        running: dict[Any, tuple[Any, Any]] = {}
+        while True:
+            queue.extend(ready())
+            while queue and idle:
+                actor, unit = idle.pop(), queue.popleft()
+                running[actor.run.remote(0, unit)] = (actor, unit)
+            if not running:
+                return
+            done, _ = ray.wait(list(running), num_returns=1)
+            actor, unit = running.pop(done[0])
+            idle.append(actor)
+            yield unit, ray.get(done[0])[1]
 
     def _kill_actors(self) -> None:
         for actor in self._actors:

@@ -270,3 +270,28 @@ def test_two_drivers_appending_to_the_unit_log_lose_no_row(inputs, tmp_path):
         pool.map(_append_rows, [(settings, "a", 25), (settings, "b", 25)])
     log = _read_log(DownstreamConfig(**settings))
     assert len(log) == 50 and log["unit_id"].is_unique
+
+
+@pytest.mark.slow
+def test_local_pool_runs_units_as_their_inputs_appear_with_the_serial_tables(inputs, whole):
+    """Two worker processes, one call: training starts once its datasets exist, each eval once its policy does."""
+    config, _ = whole
+    pooled = _config(inputs, "pooled")
+    pooled.work.mkdir(parents=True)
+    shutil.copytree(config.work / "nominal", pooled.work / "nominal")
+    log = run_campaign(pooled, executor="local", workers=2, echo=_quiet)
+    assert sorted(log["unit_id"]) == sorted(u.unit_id for u in plan_units(pooled) if u.stage != "nominal")
+    assert (log["status"] == "done").all()
+    pd.testing.assert_frame_equal(pd.read_parquet(pooled.out / "training_manifest.parquet"),
+                                  pd.read_parquet(config.out / "training_manifest.parquet"))
+    serial_tables, pooled_tables = _eval_tables(config), _eval_tables(pooled)
+    assert serial_tables.keys() == pooled_tables.keys()
+    for name in serial_tables:
+        pd.testing.assert_frame_equal(pooled_tables[name], serial_tables[name], obj=name)
+    # every unit was logged after the units it needs
+    order = {unit_id: i for i, unit_id in enumerate(log["unit_id"])}
+    for unit_id in order:
+        if unit_id.startswith("eval/"):
+            assert order["train/" + unit_id.removeprefix("eval/").split("__")[0]] < order[unit_id]
+        if unit_id.startswith("train/"):
+            assert order["match"] < order[unit_id]

@@ -1,15 +1,17 @@
-"""Run the downstream campaign stage by stage through the executors; log every unit; report progress.
+"""Run the downstream campaign through the executors, each unit as soon as its inputs exist; log every unit.
 
 :func:`run_campaign` plans every unit (:func:`kintsugi_sim.downstream.units.plan_units`), keeps the
-requested stages and unit-ID patterns, drops the units that are done, and runs the rest of each stage
-through an executor (:mod:`kintsugi_sim.executors`: local process pool by default, Ray by flag) before the
-next stage starts.  Every finished unit appends a row to ``out_dir/units.parquet`` (rewritten atomically by
-the parent process), so a campaign stopped at any point keeps its finished units, their measured wall
-times, and continues on the next call.
+requested stages and unit-ID patterns, drops the units that are done, and hands the executor
+(:mod:`kintsugi_sim.executors`: local process pool by default, Ray by flag) every unit whose inputs exist;
+after each finished unit it asks again, so an evaluation starts right after its policy's training while
+other runs still train.  Every finished unit appends a row to ``out_dir/units.parquet`` (rewritten
+atomically under a file lock, so two drivers on disjoint ``--only`` selections may run side by side), so a
+campaign stopped at any point keeps its finished units, their measured wall times, and continues on the
+next call.
 
 A record unit whose dataset is gone (a fresh machine) but whose shipped tables exist is only re-run when a
 training run that still needs its frames is planned: the recording is seeded, so it gives the same
-demonstrations.
+demonstrations (checked against the shipped demo manifest).
 """
 
 from __future__ import annotations
@@ -50,7 +52,9 @@ def _ready(unit: Unit, config: DownstreamConfig) -> bool:
     if unit.stage == "match":
         return all((config.out / "recovery" / f"{v}_demo_manifest.parquet").exists() for v in config.variants)
     if unit.stage == "train":
-        return (config.out / "training_manifest.parquet").exists()
+        datasets = [folder / "meta" / "info.json" for folder in config.nominal_dirs()]
+        datasets.append(config.dataset_dir(unit.params["variant"]) / "demo_manifest.parquet")
+        return (config.out / "training_manifest.parquet").exists() and all(p.exists() for p in datasets)
     if unit.stage == "eval" and unit.params["policy"] is None:
         return (config.out / "policies" / unit.params["run_id"] / RUN_FILE).exists()
     return True
@@ -105,11 +109,15 @@ def run_campaign(config: DownstreamConfig, *, stages: Sequence[str] | None = Non
                  echo: Callable[[str], None] = print) -> pd.DataFrame:
     """Run the pending units of the requested stages; returns the log rows written by this call.
 
+    A unit starts as soon as its inputs exist and a worker is free (an evaluation right after its policy's
+    training, while other runs still train), through :meth:`kintsugi_sim.executors.Executor.imap_ready`;
+    the serial executor runs in waves of ready units instead.
+
     Parameters
     ----------
     config : DownstreamConfig
     stages : sequence of str, optional
-        Stages to run (default all, in :data:`~kintsugi_sim.downstream.units.STAGES` order).
+        Stages to run (default all of :data:`~kintsugi_sim.downstream.units.STAGES`).
     only : sequence of str, optional
         ``fnmatch`` patterns on unit IDs (e.g. ``"train/V3_*"``).
     executor, workers, address :
@@ -124,21 +132,26 @@ def run_campaign(config: DownstreamConfig, *, stages: Sequence[str] | None = Non
     factory = DownstreamWorker(config.to_dict())
     host = platform.node()
     started = time.perf_counter()
+    handed_out: set[str] = set()
+
+    def ready() -> list[Unit]:
+        units = [u for u in pending_units(config, stages, only) if u.unit_id not in handed_out]
+        handed_out.update(u.unit_id for u in units)
+        if units:
+            counts = ", ".join(f"{stage} {sum(u.stage == stage for u in units)}" for stage in STAGES
+                               if any(u.stage == stage for u in units))
+            echo(f"[downstream] ready: {counts}")
+        return units
+
     with make_executor(executor, workers, address=address) as pool:
-        for stage in STAGES:
-            if stages is not None and stage not in stages:
-                continue
-            units = pending_units(config, [stage], only)  # after the earlier stages of this call
-            if not units:
-                continue
-            echo(f"[downstream] stage {stage}: {len(units)} unit(s) on {pool.describe()}")
-            for done, (index, row) in enumerate(pool.imap_unordered(factory, units), start=1):
-                row = {**row, "finished_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                       "host": host, "executor": pool.describe(), "config": config.digest()}
-                _append_log(config, row)
-                written.append(row)
-                echo(f"[downstream] {stage} {done}/{len(units)} {units[index].unit_id}: {row['status']} in "
-                     f"{row['wall_time_s']:.0f} s (campaign {time.perf_counter() - started:.0f} s) {row['detail']}")
+        echo(f"[downstream] {pool.describe()}: each unit starts once its inputs exist")
+        for done, (unit, row) in enumerate(pool.imap_ready(factory, ready), start=1):
+            row = {**row, "finished_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                   "host": host, "executor": pool.describe(), "config": config.digest()}
+            _append_log(config, row)
+            written.append(row)
+            echo(f"[downstream] {done}/{len(handed_out)} {unit.unit_id}: {row['status']} in "
+                 f"{row['wall_time_s']:.0f} s (campaign {time.perf_counter() - started:.0f} s) {row['detail']}")
     if not written:
         echo("nothing to do: every selected unit is done or waits for an earlier stage")
     return pd.DataFrame(written, columns=list(LOG_COLUMNS))

@@ -1,0 +1,83 @@
+"""Executors' ``imap_ready``: units that become ready while others run start on the first free worker."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from kintsugi_sim.executors import LocalPoolExecutor, SerialExecutor
+
+
+class _FileWorker:
+    """Unit ``("wait", path)`` polls for ``path`` (≤ 60 s); ``("write", path)`` creates it."""
+
+    def __call__(self, unit):
+        action, path = unit
+        path = Path(path)
+        if action == "write":
+            path.write_text("done")
+            return f"wrote {path.name}"
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            if path.exists():
+                return f"saw {path.name}"
+            time.sleep(0.05)
+        return f"timed out waiting for {path.name}"
+
+
+def _factory():
+    return _FileWorker()
+
+
+def _dependent_units(tmp_path: Path):
+    """A waits for C's file; B writes its own; C becomes ready only once B's file exists."""
+    a, b, c = ("wait", str(tmp_path / "c.done")), ("write", str(tmp_path / "b.done")), ("write", str(tmp_path / "c.done"))
+    handed_out = []
+
+    def ready():
+        new = [a, b] if not handed_out else []
+        if (tmp_path / "b.done").exists() and c not in handed_out:
+            new.append(c)
+        handed_out.extend(new)
+        return new
+
+    return a, b, c, ready
+
+
+def test_local_pool_starts_a_unit_that_becomes_ready_while_another_runs(tmp_path):
+    a, b, c, ready = _dependent_units(tmp_path)
+    with LocalPoolExecutor(2) as pool:
+        results = dict(pool.imap_ready(_factory, ready))
+    # in waves, A (in the first wave) would wait for C (in the second) and time out
+    assert results == {a: "saw c.done", b: "wrote b.done", c: "wrote c.done"}
+
+
+@pytest.mark.slow
+def test_ray_starts_a_unit_that_becomes_ready_while_another_runs(tmp_path):
+    ray = pytest.importorskip("ray")
+    from kintsugi_sim.executors import RayExecutor
+
+    a, b, c, ready = _dependent_units(tmp_path)
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # actors need not import tests/
+    try:
+        with RayExecutor(num_workers=2) as pool:
+            results = dict(pool.imap_ready(_factory, ready))
+    finally:
+        ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    assert results == {a: "saw c.done", b: "wrote b.done", c: "wrote c.done"}
+
+
+def test_serial_runs_ready_units_in_waves_until_none_is_left(tmp_path):
+    calls = []
+    batches = [[("write", str(tmp_path / "x"))], [("write", str(tmp_path / "y")), ("write", str(tmp_path / "z"))], []]
+
+    def ready():
+        calls.append(len(calls))
+        return batches[len(calls) - 1]
+
+    results = list(SerialExecutor().imap_ready(_factory, ready))
+    assert [Path(unit[1]).name for unit, _ in results] == ["x", "y", "z"]
+    assert len(calls) == 3 and all((tmp_path / name).exists() for name in "xyz")
