@@ -238,6 +238,24 @@ times.assign(**{"total (h)": (times["total_wall_time_s"] / 3600).round(2),
                 "mean (min)": (times["mean_wall_time_s"] / 60).round(1)}).set_index("stage").round(1)
 
 # %% [markdown]
+# ## Projected campaign time (issue target: ≤ 8 h on 2 cores)
+#
+# Every unit runs on one core, so a group's mean logged wall time × its planned units is its core time
+# (`ds.campaign_projection`; evaluations split by kind). The wall-time figure divides by 2 cores, the
+# packing the campaign's as-soon-as-ready scheduling approaches. A group with no timed unit yet is named
+# and left out, so the total is then a lower bound.
+
+# %%
+projection = ds.campaign_projection(progress, workers=2)
+unmeasured = projection.loc[projection["group"] == "total", "unmeasured"].iloc[0]
+print("not yet timed (left out of the total): " + (unmeasured or "none"))
+projection.assign(**{"mean (min)": (projection["mean_wall_time_s"] / 60).round(1),
+                     "whole campaign, 2 cores (h)": (projection["projected_wall_s"] / 3600).round(2),
+                     "still to run, 2 cores (h)": (projection["remaining_wall_s"] / 3600).round(2)}
+                  )[["group", "planned", "done", "timed", "mean (min)", "whole campaign, 2 cores (h)",
+                     "still to run, 2 cores (h)"]].set_index("group")
+
+# %% [markdown]
 # ## Units not yet run
 #
 # Planned: 4 variants × 2 matchings × 3 seeds main runs (24) plus V2 and V3 × 2 further budgets

@@ -21,6 +21,7 @@ from kintsugi_stats.downstream import (
     acquisition_cost,
     attempt_agreement,
     budget_curves,
+    campaign_projection,
     campaign_times,
     clean_non_inferiority,
     load_downstream_evals,
@@ -468,3 +469,29 @@ def test_functions_accept_a_campaign_with_nothing_evaluated(tmp_path):
     with pytest.raises(ValueError, match="variant 'V2' has no budget points"):
         curves.curve("V2", "demonstrations")
     assert acquisition_cost({}).empty
+
+
+def test_campaign_projection_scales_measured_means_by_planned_units():
+    # hand-computed: train mean (600 + 500) / 2 = 550 s × 4 planned = 2 200 core-s, 2 left → 1 100;
+    # eval A mean 300 s × 3 = 900, 1 left → 300; eval B never timed → unmeasured, left out of the total.
+    progress = pd.DataFrame({
+        "unit_id": ["train/a", "train/b", "train/c", "train/d", "eval/a__A", "eval/b__A", "eval/c__A", "eval/a__B",
+                    "match"],
+        "stage": ["train"] * 4 + ["eval"] * 4 + ["match"],
+        "kind": [None] * 4 + ["A_recovery"] * 3 + ["B_clean", None],
+        "done": [True, True, False, False, True, True, False, False, True],
+        "wall_time_s": [600.0, 500.0, np.nan, np.nan, 280.0, 320.0, np.nan, np.nan, 2.0],
+    })
+    out = campaign_projection(progress, workers=2).set_index("group")
+    assert list(out.index) == ["match", "train", "eval A_recovery", "eval B_clean", "total"]
+    assert out.loc["train", "projected_core_s"] == 2200.0 and out.loc["train", "remaining_core_s"] == 1100.0
+    assert out.loc["eval A_recovery", "mean_wall_time_s"] == 300.0
+    assert out.loc["eval A_recovery", "remaining_core_s"] == 300.0
+    assert np.isnan(out.loc["eval B_clean", "mean_wall_time_s"]) and out.loc["eval B_clean", "timed"] == 0
+    assert out.loc["total", "projected_core_s"] == 2.0 + 2200.0 + 900.0
+    assert out.loc["total", "remaining_wall_s"] == (1100.0 + 300.0) / 2
+    assert out.loc["total", "unmeasured"] == "eval B_clean" and out.loc["total", "planned"] == 9
+    with pytest.raises(ValueError, match="workers"):
+        campaign_projection(progress, workers=0)
+    with pytest.raises(KeyError, match="kind"):
+        campaign_projection(progress.drop(columns="kind"))

@@ -313,7 +313,8 @@ EXPECTED_HEADINGS = {
            "Power of the comparisons"],
     "11": ["Table IV", "paper (Isaac Lab)", "Attempts within a state", "Paired differences",
            "Protocol A by difficulty bin",
-           "What the recovery data cost to acquire", "Campaign time per stage", "Units not yet run"],
+           "What the recovery data cost to acquire", "Campaign time per stage", "Projected campaign time",
+           "Units not yet run"],
 }
 
 

@@ -40,6 +40,7 @@ from kintsugi_stats.downstream.evals import (
 from kintsugi_stats.downstream.progress import (
     DEFAULT_CAMPAIGN,
     STAGES,
+    campaign_projection,
     campaign_times,
     detail_field,
     planned_units,
@@ -68,6 +69,7 @@ __all__ = [
     "budget_curves",
     "overlap_level",
     "campaign_times",
+    "campaign_projection",
     "planned_units",
     "unit_progress",
     "read_unit_log",

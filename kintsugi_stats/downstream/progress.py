@@ -20,8 +20,8 @@ import pandas as pd
 from kintsugi_stats.downstream.evals import EVAL_KINDS
 from kintsugi_stats.validation import require_columns, require_no_missing
 
-__all__ = ["STAGES", "DEFAULT_CAMPAIGN", "campaign_times", "planned_units", "unit_progress", "read_unit_log",
-           "detail_field"]
+__all__ = ["STAGES", "DEFAULT_CAMPAIGN", "campaign_times", "planned_units", "unit_progress", "campaign_projection",
+           "read_unit_log", "detail_field"]
 
 #: Stages of the campaign, in order (``kintsugi_sim.downstream.units.STAGES``).
 STAGES = ("nominal", "record", "match", "train", "eval")
@@ -172,6 +172,64 @@ def unit_progress(planned: pd.DataFrame, units_log: pd.DataFrame, present_output
     out = planned.copy()
     out["done"] = out["unit_id"].isin(done_ids)
     out["wall_time_s"] = out["unit_id"].map(times).astype(float)
+    return out
+
+
+def campaign_projection(progress: pd.DataFrame, workers: int = 2) -> pd.DataFrame:
+    """The whole campaign's compute, projected from the units measured so far.
+
+    Each unit runs on one core, so a unit group's mean logged wall time times its planned units is its
+    core time; the groups are the stages, with evaluations split by kind (a Protocol B track is shorter
+    than a Protocol A or G run).
+
+    Parameters
+    ----------
+    progress : pandas.DataFrame
+        :func:`unit_progress` output (``stage, kind, done, wall_time_s``).
+    workers : int
+        Cores the campaign runs on; the wall-time bound is core time / workers (perfect packing, which the
+        campaign's as-soon-as-ready scheduling approaches).
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per group in stage order: ``group, planned, done, timed`` (units with a logged wall time),
+        ``mean_wall_time_s`` (NaN when none is timed), ``projected_core_s`` (mean × planned) and
+        ``remaining_core_s`` (mean × units not done), then a ``total`` row that sums the measured groups and
+        names the unmeasured ones in ``unmeasured`` (their time is not in the total, which is then a lower
+        bound), with ``projected_wall_s`` and ``remaining_wall_s`` = core seconds / ``workers``.
+
+    Raises
+    ------
+    ValueError
+        ``workers`` below 1, or missing ``progress`` columns (named).
+    """
+    if int(workers) < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    require_columns(progress, ["stage", "kind", "done", "wall_time_s"], "unit progress")
+    group = np.where(progress["stage"] == "eval", "eval " + progress["kind"].astype(str), progress["stage"])
+    frame = progress.assign(group=group)
+    order = {g: i for i, g in enumerate(dict.fromkeys(frame.sort_values(
+        "stage", key=lambda s: s.map({name: k for k, name in enumerate(STAGES)}), kind="stable")["group"]))}
+    rows = []
+    for name, part in sorted(frame.groupby("group", sort=False), key=lambda item: order[item[0]]):
+        timed = part["wall_time_s"].dropna()
+        mean = float(timed.mean()) if len(timed) else np.nan
+        planned, done = int(len(part)), int(part["done"].sum())
+        rows.append({"group": name, "planned": planned, "done": done, "timed": int(len(timed)),
+                     "mean_wall_time_s": mean, "projected_core_s": mean * planned,
+                     "remaining_core_s": mean * (planned - done)})
+    out = pd.DataFrame(rows, columns=["group", "planned", "done", "timed", "mean_wall_time_s", "projected_core_s",
+                                      "remaining_core_s"])
+    measured = out[out["timed"] > 0]
+    total = {"group": "total", "planned": int(out["planned"].sum()), "done": int(out["done"].sum()),
+             "timed": int(out["timed"].sum()), "mean_wall_time_s": np.nan,
+             "projected_core_s": float(measured["projected_core_s"].sum()),
+             "remaining_core_s": float(measured["remaining_core_s"].sum()),
+             "unmeasured": ", ".join(out.loc[out["timed"] == 0, "group"])}
+    out = pd.concat([out.assign(unmeasured=""), pd.DataFrame([total])], ignore_index=True)
+    out["projected_wall_s"] = out["projected_core_s"] / int(workers)
+    out["remaining_wall_s"] = out["remaining_core_s"] / int(workers)
     return out
 
 
