@@ -259,10 +259,10 @@ else:
     ax.set_ylim(0, 105)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    per_condition = (g_rows.groupby(["variant", "condition_id"])["success"].agg(["sum", "count"])
-                     .apply(lambda r: f"{int(r['sum'])}/{int(r['count'])}", axis=1).unstack("condition_id")
-                     .reindex(columns=order))
-    per_condition.loc["teacher s42"] = (recovery.groupby("condition_id")["success"].agg(["sum", "count"])
-                                        .apply(lambda r: f"{int(r['sum'])}/{int(r['count'])}", axis=1)
-                                        .reindex(order))
+    def k_of_n(rows: pd.DataFrame, by: list[str]) -> pd.Series:
+        counts = rows.groupby(by)["success"].agg(["sum", "count"])
+        return counts["sum"].astype(int).astype(str) + "/" + counts["count"].astype(str)
+
+    per_condition = k_of_n(g_rows, ["variant", "condition_id"]).unstack("condition_id").reindex(columns=order)
+    per_condition.loc["teacher s42"] = k_of_n(recovery, ["condition_id"]).reindex(order)
     display(per_condition)  # noqa: F821

@@ -208,11 +208,10 @@ def campaign_projection(progress: pd.DataFrame, workers: int = 2) -> pd.DataFram
         raise ValueError(f"workers must be >= 1, got {workers}")
     require_columns(progress, ["stage", "kind", "done", "wall_time_s"], "unit progress")
     group = np.where(progress["stage"] == "eval", "eval " + progress["kind"].astype(str), progress["stage"])
-    frame = progress.assign(group=group)
-    order = {g: i for i, g in enumerate(dict.fromkeys(frame.sort_values(
-        "stage", key=lambda s: s.map({name: k for k, name in enumerate(STAGES)}), kind="stable")["group"]))}
+    stage_rank = progress["stage"].map({name: k for k, name in enumerate(STAGES)}).to_numpy()
+    frame = progress.assign(group=group).iloc[np.argsort(stage_rank, kind="stable")]  # groups in stage order
     rows = []
-    for name, part in sorted(frame.groupby("group", sort=False), key=lambda item: order[item[0]]):
+    for name, part in frame.groupby("group", sort=False):
         timed = part["wall_time_s"].dropna()
         mean = float(timed.mean()) if len(timed) else np.nan
         planned, done = int(len(part)), int(part["done"].sum())
