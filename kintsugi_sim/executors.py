@@ -58,6 +58,9 @@ class Executor(ABC):
 
         Notes
         -----
+        When a unit raises, no new unit starts; the units still running finish and are yielded, and then
+        the first error is raised, so a caller that logs every yielded unit loses no finished work.
+
         This default runs in waves (every unit of one ``ready()`` call, then the next call); the process
         pool and Ray keep each worker busy with the next ready unit instead.
         """
@@ -163,18 +166,25 @@ class LocalPoolExecutor(Executor):
         pool = self._ensure_pool(factory)
         queue: deque = deque()
         running: dict = {}
+        error: BaseException | None = None
         while True:
-            queue.extend(ready())
-            # one unit per worker: a unit that becomes ready later is not stuck behind a pre-submitted backlog
-            while queue and len(running) < self.num_workers:
-                unit = queue.popleft()
-                running[pool.submit(_pool_call, 0, unit)] = unit
+            if error is None:
+                queue.extend(ready())
+                # one unit per worker: a unit that becomes ready later is not stuck behind a pre-submitted backlog
+                while queue and len(running) < self.num_workers:
+                    unit = queue.popleft()
+                    running[pool.submit(_pool_call, 0, unit)] = unit
             if not running:
-                return
+                break
             done, _ = wait(running, return_when=FIRST_COMPLETED)
             for future in done:
                 unit = running.pop(future)
+                if future.exception() is not None:
+                    error = error or future.exception()
+                    continue
                 yield unit, future.result()[1]
+        if error is not None:
+            raise error
 
     def close(self) -> None:
         if self._pool is not None:
@@ -263,17 +273,26 @@ class RayExecutor(Executor):
         idle = list(self._ensure_actors(factory))
         queue: deque = deque()
         running: dict[Any, tuple[Any, Any]] = {}
+        error: BaseException | None = None
         while True:
-            queue.extend(ready())
-            while queue and idle:
-                actor, unit = idle.pop(), queue.popleft()
-                running[actor.run.remote(0, unit)] = (actor, unit)
+            if error is None:
+                queue.extend(ready())
+                while queue and idle:
+                    actor, unit = idle.pop(), queue.popleft()
+                    running[actor.run.remote(0, unit)] = (actor, unit)
             if not running:
-                return
+                break
             done, _ = ray.wait(list(running), num_returns=1)
             actor, unit = running.pop(done[0])
             idle.append(actor)
-            yield unit, ray.get(done[0])[1]
+            try:
+                result = ray.get(done[0])[1]
+            except Exception as exc:  # a failed unit: let the running ones finish and be yielded first
+                error = error or exc
+                continue
+            yield unit, result
+        if error is not None:
+            raise error
 
     def _kill_actors(self) -> None:
         for actor in self._actors:

@@ -12,11 +12,18 @@ from kintsugi_sim.executors import LocalPoolExecutor, SerialExecutor
 
 
 class _FileWorker:
-    """Unit ``("wait", path)`` polls for ``path`` (≤ 60 s); ``("write", path)`` creates it."""
+    """Unit ``("wait", path)`` polls for ``path`` (≤ 60 s); ``("write", path)`` creates it; ``("fail", _)``
+    raises; ``("slow", path)`` sleeps 1 s, then creates it."""
 
     def __call__(self, unit):
         action, path = unit
         path = Path(path)
+        if action == "fail":
+            raise ValueError("planted failure")
+        if action == "slow":
+            time.sleep(1.0)
+            path.write_text("done")
+            return f"slept, wrote {path.name}"
         if action == "write":
             path.write_text("done")
             return f"wrote {path.name}"
@@ -68,6 +75,51 @@ def test_ray_starts_a_unit_that_becomes_ready_while_another_runs(tmp_path):
     finally:
         ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
     assert results == {a: "saw c.done", b: "wrote b.done", c: "wrote c.done"}
+
+
+def _failing_units(tmp_path: Path):
+    """F raises at once while S runs for 1 s; Z becomes ready after any completion and must never start."""
+    f, s, z = ("fail", str(tmp_path / "f")), ("slow", str(tmp_path / "s.done")), ("write", str(tmp_path / "z.done"))
+    calls = []
+
+    def ready():
+        calls.append(len(calls))
+        return [f, s] if len(calls) == 1 else ([z] if len(calls) == 2 else [])
+
+    return f, s, z, ready
+
+
+def _drain(pool, ready):
+    results = []
+    with pytest.raises(Exception, match="planted failure"):
+        for pair in pool.imap_ready(_factory, ready):
+            results.append(pair)
+    return results
+
+
+def test_local_pool_yields_the_running_unit_before_raising_a_failed_one(tmp_path):
+    f, s, z, ready = _failing_units(tmp_path)
+    with LocalPoolExecutor(2) as pool:
+        results = _drain(pool, ready)
+    # the unit that was running when F failed is still yielded (a campaign logs it), and nothing new starts
+    assert results == [(s, "slept, wrote s.done")]
+    assert not (tmp_path / "z.done").exists()
+
+
+@pytest.mark.slow
+def test_ray_yields_the_running_unit_before_raising_a_failed_one(tmp_path):
+    ray = pytest.importorskip("ray")
+    from kintsugi_sim.executors import RayExecutor
+
+    f, s, z, ready = _failing_units(tmp_path)
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    try:
+        with RayExecutor(num_workers=2) as pool:
+            results = _drain(pool, ready)
+    finally:
+        ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    assert results == [(s, "slept, wrote s.done")]
+    assert not (tmp_path / "z.done").exists()
 
 
 def test_serial_runs_ready_units_in_waves_until_none_is_left(tmp_path):
