@@ -358,6 +358,16 @@ def test_snapshot_eval_restores_each_state_in_its_own_condition(trained, tmp_pat
     assert table["condition_id"].tolist() == [order[0], order[-1]]
     assert dict(zip(table["start_id"], table["condition_id"])) == dict(zip(picked["state_id"], picked["condition_id"]))
     assert (table["matching"] == "difficulty").all() and (table["protocol"] == "G").all()
+    # the campaign's G units call evaluate_frozen_states directly: the same loop, so the same rows
+    from kintsugi_sim.policy.frozen_eval import evaluate_frozen_states
+    from kintsugi_sim.policy.load import load_any_policy
+
+    direct = evaluate_frozen_states(load_any_policy(trained.out_dir), picked, condition_order=order,
+                                    image_size=SIZE, num_envs=2, protocol="G", track="recovery",
+                                    variant="V0", matching="difficulty",
+                                    training_seed=int(table["training_seed"].iloc[0])).outcomes
+    timing = [c for c in table.columns if c.endswith("_s")]
+    pd.testing.assert_frame_equal(direct.drop(columns=timing), table.drop(columns=timing), check_dtype=False)
     with pytest.raises(ValueError, match="not in the condition order"):
         frozen_state_groups(picked, condition_order=[order[0]])
     with pytest.raises(ValueError, match="snapshot bytes"):

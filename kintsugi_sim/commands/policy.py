@@ -114,7 +114,7 @@ def evaluate(
 
     import pandas as pd
 
-    from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts, snapshot_starts
+    from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
     from kintsugi_sim.policy.load import load_any_policy
     from kintsugi_stats.tables import write_table
 
@@ -133,11 +133,28 @@ def evaluate(
         size = image_size or _dataset_image_size(manifest)
         seed = training_seed if training_seed is not None else int(manifest.get("seed", 0))
         labels = dict(protocol=protocol, track=track, variant=variant, matching=matching, training_seed=seed)
+        disturbances = None
+        if track == "disturbed":
+            from kintsugi_sim.disturbances import DisturbanceSchedule
+
+            disturbances = DisturbanceSchedule(seed=disturbance_seed)
+
+        def evaluate_group(condition, starts):
+            if n_workers == 1:
+                return evaluate_policy(policy, starts, image_size=size, num_envs=envs, attempts=attempts,
+                                       eval_seed=eval_seed, progress=True, disturbances=disturbances,
+                                       condition=condition, **labels)
+            from kintsugi_sim.policy.parallel_eval import evaluate_checkpoint_parallel
+
+            return evaluate_checkpoint_parallel(checkpoint, starts, workers=n_workers, image_size=size,
+                                                num_envs=envs, attempts=attempts, eval_seed=eval_seed,
+                                                n_action_steps=n_action_steps, threads=1, progress=True,
+                                                disturbances=disturbances, condition=condition, **labels)
+
         if snapshots is None:
-            groups = [(None, nominal_starts(episodes, eval_seed))]
+            result = evaluate_group(None, nominal_starts(episodes, eval_seed))
         else:
-            from kintsugi_sim.policy.frozen_eval import frozen_state_groups
-            from kintsugi_sim.task.conditions import condition_by_id
+            from kintsugi_sim.policy.frozen_eval import evaluate_by_condition
 
             from kintsugi_stats.frozen_set import HASH_SUFFIX, read_frozen_set
 
@@ -146,31 +163,7 @@ def evaluate(
                 order = record.get("condition_order")
             else:
                 table, order = pd.read_parquet(snapshots), None
-            groups = [(condition_by_id(c), snapshot_starts(g)) for c, g in frozen_state_groups(table, order)]
-        disturbances = None
-        if track == "disturbed":
-            from kintsugi_sim.disturbances import DisturbanceSchedule
-
-            disturbances = DisturbanceSchedule(seed=disturbance_seed)
-        parts = []
-        for condition, starts in groups:
-            if n_workers == 1:
-                parts.append(evaluate_policy(policy, starts, image_size=size, num_envs=envs, attempts=attempts,
-                                             eval_seed=eval_seed, progress=True, disturbances=disturbances,
-                                             condition=condition, **labels))
-            else:
-                from kintsugi_sim.policy.parallel_eval import evaluate_checkpoint_parallel
-
-                parts.append(evaluate_checkpoint_parallel(checkpoint, starts, workers=n_workers, image_size=size,
-                                                          num_envs=envs, attempts=attempts, eval_seed=eval_seed,
-                                                          n_action_steps=n_action_steps, threads=1, progress=True,
-                                                          disturbances=disturbances, condition=condition, **labels))
-        from kintsugi_sim.policy.evaluate import EvalResult, EvalStats
-
-        stats = EvalStats()
-        for part in parts:
-            stats.add(part.stats)
-        result = EvalResult(outcomes=pd.concat([part.outcomes for part in parts], ignore_index=True), stats=stats)
+            result = evaluate_by_condition(evaluate_group, table, order)
         write_table(result.outcomes, out, "eval_outcomes")
     o, s = result.outcomes, result.stats
     typer.echo(f"success {int(o['success'].sum())}/{len(o)}; terminations {o['termination'].value_counts().to_dict()}; "

@@ -6,17 +6,19 @@ be restored into an environment of its own condition, so :func:`evaluate_frozen_
 by ``condition_id`` and runs :func:`~kintsugi_sim.policy.evaluate.evaluate_policy` once per condition
 (an env built with that condition), then stacks the rows in the given condition order.  Rows, attempt
 seeds and start IDs are those of ``evaluate_policy``; a table without ``condition_id`` is nominal.
+:func:`evaluate_by_condition` is the loop itself, for a caller that evaluates each group its own way (the
+``policy eval`` CLI runs a group in worker processes).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import pandas as pd
 
 from kintsugi_sim.policy.evaluate import EvalResult, EvalStats, evaluate_policy, snapshot_starts
 
-__all__ = ["evaluate_frozen_states", "frozen_state_groups"]
+__all__ = ["evaluate_by_condition", "evaluate_frozen_states", "frozen_state_groups"]
 
 _BYTES_COLUMNS = ("bytes", "snapshot_bytes")
 
@@ -54,6 +56,34 @@ def frozen_state_groups(states: pd.DataFrame, condition_order: Sequence[str] | N
     return [(c, table[table["condition_id"].astype(str) == c]) for c in order if c in present]
 
 
+def evaluate_by_condition(evaluate_group: Callable[..., EvalResult], states: pd.DataFrame,
+                          condition_order: Sequence[str] | None = None) -> EvalResult:
+    """Run ``evaluate_group(condition, starts)`` once per condition of ``states`` and stack the results.
+
+    Parameters
+    ----------
+    evaluate_group : callable
+        ``(condition, starts) -> EvalResult``, with ``condition`` a
+        :class:`~kintsugi_sim.task.conditions.Condition` and ``starts`` the group's
+        :func:`~kintsugi_sim.policy.evaluate.snapshot_starts`.
+    states, condition_order :
+        See :func:`frozen_state_groups`.
+
+    Returns
+    -------
+    EvalResult
+        Rows of every condition, stacked in condition order; timings summed.
+    """
+    from kintsugi_sim.task.conditions import condition_by_id
+
+    frames, stats = [], EvalStats()
+    for condition_id, group in frozen_state_groups(states, condition_order):
+        result = evaluate_group(condition_by_id(condition_id), snapshot_starts(group))
+        frames.append(result.outcomes)
+        stats.add(result.stats)
+    return EvalResult(outcomes=pd.concat(frames, ignore_index=True), stats=stats)
+
+
 def evaluate_frozen_states(policy, states: pd.DataFrame, *, condition_order: Sequence[str] | None = None,
                            **eval_kwargs) -> EvalResult:
     """Evaluate ``policy`` from every frozen state in an env of the state's own condition.
@@ -74,14 +104,8 @@ def evaluate_frozen_states(policy, states: pd.DataFrame, *, condition_order: Seq
     EvalResult
         Rows of every condition, stacked in condition order; timings summed.
     """
-    from kintsugi_sim.task.conditions import condition_by_id
-
     if "condition" in eval_kwargs:
         raise TypeError("evaluate_frozen_states takes each state's condition from its condition_id column")
-    frames, stats = [], EvalStats()
-    for condition_id, group in frozen_state_groups(states, condition_order):
-        result = evaluate_policy(policy, snapshot_starts(group), condition=condition_by_id(condition_id),
-                                 **eval_kwargs)
-        frames.append(result.outcomes)
-        stats.add(result.stats)
-    return EvalResult(outcomes=pd.concat(frames, ignore_index=True), stats=stats)
+    return evaluate_by_condition(
+        lambda condition, starts: evaluate_policy(policy, starts, condition=condition, **eval_kwargs),
+        states, condition_order)
