@@ -218,12 +218,16 @@ def test_rerecording_must_reproduce_the_shipped_tables(inputs, whole):
     config, _ = whole
     again = _config(inputs, "rerecord")
     (again.out / "recovery").mkdir(parents=True)
-    for name in ("V2_acquisition.parquet", "V2_demo_manifest.parquet"):
-        shutil.copy(config.out / "recovery" / name, again.out / "recovery" / name)
+    shutil.copy(config.out / "recovery" / "V2_demo_manifest.parquet", again.out / "recovery")
+    first_recording = pd.read_parquet(config.out / "recovery" / "V2_acquisition.parquet").assign(wall_time_s=12.5)
+    first_recording.to_parquet(again.out / "recovery" / "V2_acquisition.parquet", index=False)
     row = run_unit(Unit("record", "record/V2", {"variant": "V2"}), again)
     assert row["status"] == "done"
     shipped = pd.read_parquet(config.out / "recovery" / "V2_demo_manifest.parquet")
     pd.testing.assert_frame_equal(pd.read_parquet(again.dataset_dir("V2") / "demo_manifest.parquet"), shipped)
+    # the shipped acquisition table keeps the first recording's wall times; the log has this one's
+    pd.testing.assert_frame_equal(pd.read_parquet(again.out / "recovery" / "V2_acquisition.parquet"), first_recording)
+    assert json.loads(row["detail"])["record_wall_time_s"] != 12.5 * len(first_recording)
 
     tampered = _config(inputs, "rerecord_tampered")
     (tampered.out / "recovery").mkdir(parents=True)

@@ -172,9 +172,12 @@ def _record(unit: Unit, config: DownstreamConfig) -> dict:
         recording = {}
     shipped = config.out / "recovery" / f"{variant}_demo_manifest.parquet"
     if shipped.exists():
+        # a re-recording on a new machine: the shipped tables stay as they are (they keep the first
+        # recording's wall times; this one's total is in the unit log's detail)
         _check_reproduced(pd.read_parquet(shipped), manifest, variant)
-    _atomic_parquet(acquisition, config.out / "recovery" / f"{variant}_acquisition.parquet")
-    _atomic_parquet(manifest, config.out / "recovery" / f"{variant}_demo_manifest.parquet")
+    else:
+        _atomic_parquet(acquisition, config.out / "recovery" / f"{variant}_acquisition.parquet")
+        _atomic_parquet(manifest, shipped)
     return {"demos": int(len(manifest)), "attempts": int(len(acquisition)),
             "record_wall_time_s": float(acquisition["wall_time_s"].sum()), "recording": recording.get("expert", "")}
 
