@@ -225,6 +225,30 @@ print(f"recoverability measurement: {measurement['trials']} continuations from {
 cost_view
 
 # %% [markdown]
+# ## Leakage audit of the training data against the evaluation sets
+#
+# The shipped record of CI's audit (`downstream/leakage_audit.parquet`, `kintsugi audit leakage --out`; a
+# test re-runs it on the shipped files and requires the same table): every training input (the V1–V4
+# recovery starts, the matched training manifest, its source episodes with reset seeds) against every
+# evaluation set (Protocol B's 64 nominal resets, Protocol A's frozen states and their snapshots,
+# Protocol G's frozen set), over the four key kinds. Per pair: distinct keys on each side, summed over
+# the key kinds both sides carry, and the overlapping ones.
+
+# %%
+audit_path = DOWNSTREAM / "leakage_audit.parquet"
+if audit_path.exists():
+    audit = pd.read_parquet(audit_path)
+    compared = audit[(audit["train_keys"] > 0) & (audit["eval_keys"] > 0)]
+    audit_view = compared.groupby(["manifest", "eval_set"], sort=False).agg(
+        key_kinds=("key_kind", ", ".join), train_keys=("train_keys", "sum"), eval_keys=("eval_keys", "sum"),
+        overlapping_keys=("overlapping_keys", "sum"))
+    print(f"{audit['manifest'].nunique()} training inputs × {audit['eval_set'].nunique()} evaluation sets; "
+          f"overlapping keys in all: {int(audit['overlapping_keys'].sum())}")
+else:
+    audit_view = pd.DataFrame({"note": ["no shipped leakage audit (downstream/leakage_audit.parquet)"]})
+audit_view
+
+# %% [markdown]
 # ## Campaign time per stage
 #
 # Wall time of the units logged as done (`downstream/units.parquet`; the last `done` row of a unit

@@ -348,6 +348,13 @@ def downstream_frames(rng: np.random.Generator) -> dict[str, pd.DataFrame]:
         "unit_id": [u for u, _, _ in log], "stage": [s for _, s, _ in log], "status": "done",
         "wall_time_s": [t for _, _, t in log], "finished_utc": "2026-12-17T00:00:00+00:00", "host": "fixture",
         "executor": "LocalPoolExecutor(2)", "config": "fixture", "detail": "{}"})
+    # the audit's summary (kintsugi audit leakage --out), with 2 planted overlapping seeds and a key kind
+    # one side lacks (not compared, so left out of the page's sums)
+    tables["downstream/leakage_audit.parquet"] = pd.DataFrame({
+        "manifest": "training_manifest.parquet", "manifest_kind": "demo_manifest",
+        "eval_set": ["protocol_a_frozen.parquet"] * 3, "eval_kind": "frozen_set",
+        "key_kind": ["episode_id", "seed", "snapshot_hash"], "train_keys": [12, 40, 0], "eval_keys": [9, 30, 30],
+        "overlapping_keys": [0, 2, 0]})
     return tables
 
 

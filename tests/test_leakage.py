@@ -196,11 +196,38 @@ def test_cli_overlap_exits_1_naming_records(tmp_path):
     leaked = int(reset_seeds(2026, 0, 64)[3])
     path = tmp_path / "demo_manifest.parquet"
     _manifest(seed=[leaked, 1, 2]).to_parquet(path)
-    result = runner.invoke(app, ["audit", "leakage", "--train", str(path), "--eval", "nominal:2026:64"])
+    out = tmp_path / "audit" / "leakage_audit.parquet"
+    result = runner.invoke(app, ["audit", "leakage", "--train", str(path), "--eval", "nominal:2026:64",
+                                 "--out", str(out)])
     assert result.exit_code == 1, result.output
     lines = [line for line in result.output.splitlines() if line.startswith("leakage:")]
     assert len(lines) == 1 and str(path) in lines[0] and "nominal(eval_seed=2026, n=64)" in lines[0]
     assert "seed" in lines[0] and str(leaked) in lines[0] and "V3-0000" in lines[0]
+    # the failing audit still leaves its summary: one overlapping seed, nothing else
+    summary = pd.read_parquet(out).set_index("key_kind")
+    assert summary.loc["seed", "overlapping_keys"] == 1 and summary["overlapping_keys"].sum() == 1
+
+
+def test_shipped_leakage_audit_matches_a_fresh_audit_of_the_shipped_manifests(tmp_path):
+    """``data/downstream/leakage_audit.parquet`` is the record of CI step 4(b): re-running it on the shipped
+    files must give the same summary, every overlap 0."""
+    shipped_path = REPO / "data/downstream/leakage_audit.parquet"
+    if not shipped_path.is_file():
+        pytest.skip("no shipped downstream leakage audit")
+    out = tmp_path / "audit.parquet"
+    # CI step 4(b), with the paths relative to the repository as the shipped record names them
+    args = ["audit", "leakage", "--out", str(out), "--eval", "nominal:2026:64", "--protocol-g-dir", "data/protocol_g"]
+    for name in ("recovery/recovery_starts", "downstream/training_manifest", "downstream/training_sources"):
+        args += ["--train", f"data/{name}.parquet"]
+    for name in ("recovery/protocol_a_frozen", "recovery/protocol_a_frozen_snapshots"):
+        args += ["--eval", f"data/{name}.parquet"]
+    with pytest.MonkeyPatch.context() as patch:
+        patch.chdir(REPO)
+        result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    fresh, shipped = pd.read_parquet(out), pd.read_parquet(shipped_path)
+    pd.testing.assert_frame_equal(fresh, shipped)
+    assert len(shipped) > 0 and (shipped["overlapping_keys"] == 0).all()
 
 
 @pytest.mark.parametrize("args, needle", [

@@ -313,7 +313,8 @@ EXPECTED_HEADINGS = {
            "Power of the comparisons"],
     "11": ["Table IV", "paper (Isaac Lab)", "Attempts within a state", "Paired differences",
            "Protocol A by difficulty bin",
-           "What the recovery data cost to acquire", "Campaign time per stage", "Projected campaign time",
+           "What the recovery data cost to acquire", "Leakage audit", "Campaign time per stage",
+           "Projected campaign time",
            "Units not yet run"],
 }
 
@@ -512,6 +513,9 @@ def test_page_11_table_iv_cell_difference_and_missing_units(downstream_built):
     root, _ = downstream_built
     data = root / "data"
     text = _text((root / "reports" / "11_downstream_comparison.html").read_text())
+    # the leakage audit: the fixture's 2 planted seeds, summed over the 2 key kinds both sides carry
+    assert "overlapping keys in all: 2" in text
+    assert "training_manifest.parquet protocol_a_frozen.parquet episode_id, seed 52 39 2" in text
     # Table IV, V3 under difficulty matching on Protocol A: mean of the three seeds' rates, t on 2 df (scipy)
     rates = _seed_rates(data, "V3_difficulty_b1_s*__A_recovery.parquet")
     low, high = stats.t.interval(0.95, len(rates) - 1, loc=rates.mean(), scale=stats.sem(rates))

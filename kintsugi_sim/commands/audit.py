@@ -25,6 +25,9 @@ def leakage(
         "a snapshots parquet, or a frozen set with its .sha256.json; repeat for several."),
     protocol_g_dir: Optional[Path] = typer.Option(
         None, "--protocol-g-dir", help="Protocol G folder: its frozen_set.parquet is audited too when present."),
+    out: Optional[Path] = typer.Option(
+        None, "--out", help="Write the per (manifest, eval set, key kind) summary here as parquet (written before "
+        "the exit code is decided, so a failing audit leaves its record too)."),
 ) -> None:
     """Fail (exit 1) if a training manifest shares an episode ID, seed, state ID or snapshot hash with an eval set."""
     for path in train:
@@ -50,6 +53,12 @@ def leakage(
         train_sets = [load_training_manifest(p) for p in train]
         eval_keys = [load_eval_set(s) for s in specs]
         result = audit_leakage(train_sets, eval_keys)
+    if out is not None:
+        from kintsugi_stats.atomic_io import atomic_replace
+
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_replace(out) as tmp:
+            result.summary.to_parquet(tmp, index=False)
     with pd.option_context("display.width", 250, "display.max_columns", 20, "display.max_colwidth", 70):
         typer.echo(result.summary.to_string(index=False))
     if note:
