@@ -215,12 +215,8 @@ def test_shipped_leakage_audit_matches_a_fresh_audit_of_the_shipped_manifests(tm
     if not shipped_path.is_file():
         pytest.skip("no shipped downstream leakage audit")
     out = tmp_path / "audit.parquet"
-    # CI step 4(b), with the paths relative to the repository as the shipped record names them
-    args = ["audit", "leakage", "--out", str(out), "--eval", "nominal:2026:64", "--protocol-g-dir", "data/protocol_g"]
-    for name in ("recovery/recovery_starts", "downstream/training_manifest", "downstream/training_sources"):
-        args += ["--train", f"data/{name}.parquet"]
-    for name in ("recovery/protocol_a_frozen", "recovery/protocol_a_frozen_snapshots"):
-        args += ["--eval", f"data/{name}.parquet"]
+    # CI step 4(b) verbatim, plus --out (paths relative to the repository, as the shipped record names them)
+    args = ["audit", "leakage", "--campaign", "data/downstream/campaign.json", "--out", str(out)]
     with pytest.MonkeyPatch.context() as patch:
         patch.chdir(REPO)
         result = runner.invoke(app, args)
@@ -236,6 +232,8 @@ def test_shipped_leakage_audit_matches_a_fresh_audit_of_the_shipped_manifests(tm
     (["--train", "EXAMPLE", "--eval", "nominal:1:2", "--protocol-g-dir", "no_such_dir"], "no_such_dir"),
     (["--train", "BRANCH_CAMPAIGNS", "--eval", "nominal:1:2"], "not a demo manifest"),
     (["--train", "EXAMPLE", "--eval", "EXAMPLE"], "state_id"),
+    (["--eval", "nominal:1:2"], "--train"),
+    (["--campaign", "no_such_campaign.json"], "no_such_campaign.json"),
 ])
 def test_cli_bad_input_is_one_line_exit_2(args, needle):
     paths = {"EXAMPLE": str(EXAMPLE_MANIFEST), "BRANCH_CAMPAIGNS": str(REPO / "data/branch_campaigns.parquet")}
@@ -258,3 +256,28 @@ def test_training_manifest_table_is_audited_like_a_demo_manifest():
     result = audit_leakage([keys], [nominal_keys(2026, 64)])
     assert result.overlaps[["key_kind", "key", "train_record"]].drop_duplicates().values.tolist() == [
         ["seed", str(leaked), "V2-0"]]
+
+
+def test_campaign_audit_inputs_follow_the_config(tmp_path):
+    """Before the match unit only the recovery starts are audited; after it also the manifest and sources;
+    Protocol B's starts come from the config's seed and count."""
+    from kintsugi_sim.downstream.config import DownstreamConfig
+
+    files = {name: tmp_path / f"{name}.parquet" for name in ("starts", "frozen", "frozen_snapshots", "g")}
+    for path in files.values():
+        path.write_bytes(b"")
+    config = DownstreamConfig(starts=str(files["starts"]), protocol_a=str(files["frozen"]),
+                              protocol_a_snapshots=str(files["frozen_snapshots"]), protocol_g=str(tmp_path / "none"),
+                              eval_seed_b=7, nominal_episodes=3, out_dir=str(tmp_path / "out"))
+    before = config.leakage_audit_inputs()
+    assert before.train == (files["starts"],)
+    assert before.eval_specs == ("nominal:7:3", str(files["frozen"]), str(files["frozen_snapshots"]))
+    (tmp_path / "out").mkdir()
+    for name in ("training_manifest", "training_sources"):
+        (tmp_path / "out" / f"{name}.parquet").write_bytes(b"")
+    config = DownstreamConfig(**{**config.to_dict(), "protocol_g": str(files["g"])})
+    after = config.leakage_audit_inputs()
+    assert [p.name for p in after.train] == ["starts.parquet", "training_manifest.parquet", "training_sources.parquet"]
+    assert after.eval_specs[-1] == str(files["g"])
+    with pytest.raises(FileNotFoundError, match="protocol_a_snapshots"):
+        DownstreamConfig(**{**config.to_dict(), "protocol_a_snapshots": str(tmp_path / "gone")}).leakage_audit_inputs()

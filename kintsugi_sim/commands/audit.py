@@ -18,18 +18,34 @@ EXIT_LEAKAGE = 1
 @app.command()
 def leakage(
     train: list[Path] = typer.Option(
-        ..., "--train", help="Training manifest: a demo_manifest, episodes (e.g. the source corpus episodes a "
+        [], "--train", help="Training manifest: a demo_manifest, episodes (e.g. the source corpus episodes a "
         "recovery dataset is built from) or snapshots parquet; repeat for several."),
     eval_sets: list[str] = typer.Option(
-        ..., "--eval", help="Evaluation start set: nominal:EVAL_SEED:COUNT (nominal resets, e.g. nominal:2026:64), "
+        [], "--eval", help="Evaluation start set: nominal:EVAL_SEED:COUNT (nominal resets, e.g. nominal:2026:64), "
         "a snapshots parquet, or a frozen set with its .sha256.json; repeat for several."),
     protocol_g_dir: Optional[Path] = typer.Option(
         None, "--protocol-g-dir", help="Protocol G folder: its frozen_set.parquet is audited too when present."),
+    campaign: Optional[Path] = typer.Option(
+        None, "--campaign", help="Downstream campaign JSON (e.g. data/downstream/campaign.json): audit the training "
+        "inputs it uses (recovery starts and, once matched, its training manifest and sources) against the "
+        "evaluation sets it uses (Protocol A frozen set and snapshots, Protocol B nominal starts, Protocol G), "
+        "in addition to any --train / --eval."),
     out: Optional[Path] = typer.Option(
         None, "--out", help="Write the per (manifest, eval set, key kind) summary here as parquet (written before "
         "the exit code is decided, so a failing audit leaves its record too)."),
 ) -> None:
     """Fail (exit 1) if a training manifest shares an episode ID, seed, state ID or snapshot hash with an eval set."""
+    train, eval_sets = list(train), list(eval_sets)
+    if campaign is not None:
+        require_file(campaign, "--campaign")
+        from kintsugi_sim.downstream.config import load_config
+
+        with one_line_errors(f"kintsugi audit leakage --campaign {campaign}"):
+            inputs = load_config(campaign).leakage_audit_inputs()
+        train += [p for p in inputs.train if p not in train]
+        eval_sets += [s for s in inputs.eval_specs if s not in eval_sets]
+    if not train or not eval_sets:
+        fail("give at least one --train and one --eval (or --campaign)")
     for path in train:
         require_file(path, "--train")
     for spec in eval_sets:

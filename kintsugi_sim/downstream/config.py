@@ -15,7 +15,7 @@ import json
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-__all__ = ["DownstreamConfig", "load_config", "V0_POLICIES", "EVAL_KINDS"]
+__all__ = ["DownstreamConfig", "LeakageAuditInputs", "load_config", "V0_POLICIES", "EVAL_KINDS"]
 
 #: The nominal-only V0 policies (issue 11), evaluated beside the recovery variants.
 V0_POLICIES = {42: "data/vla/v0_s42", 1234: "data/vla/v0_s1234", 2026: "data/vla/v0_s2026"}
@@ -167,6 +167,47 @@ class DownstreamConfig:
 
     def nominal_dirs(self) -> list[Path]:
         return [self.work / name for name in self.nominal_datasets]
+
+    def leakage_audit_inputs(self) -> "LeakageAuditInputs":
+        """What ``kintsugi audit leakage --campaign`` checks: every training input against every eval set.
+
+        Training inputs: the recovery starts and, once the match unit has run, the training manifest and its
+        source episodes (with their reset seeds).  Evaluation sets: Protocol B's nominal starts
+        (``nominal:eval_seed_b:nominal_episodes``), Protocol A's frozen set and its snapshots, and Protocol G's
+        frozen set when it exists.
+
+        Raises
+        ------
+        FileNotFoundError
+            The recovery starts or the Protocol A set is missing (named).
+        """
+        for name in ("starts", "protocol_a", "protocol_a_snapshots"):
+            if not Path(getattr(self, name)).is_file():
+                raise FileNotFoundError(f"campaign setting {name}: no file at {getattr(self, name)}")
+        train = [Path(self.starts)]
+        matched = [self.out / "training_manifest.parquet", self.out / "training_sources.parquet"]
+        if all(path.is_file() for path in matched):
+            train += matched
+        evals = [f"nominal:{self.eval_seed_b}:{self.nominal_episodes}", self.protocol_a, self.protocol_a_snapshots]
+        if Path(self.protocol_g).is_file():
+            evals.append(self.protocol_g)
+        return LeakageAuditInputs(train=tuple(train), eval_specs=tuple(evals))
+
+
+@dataclass(frozen=True)
+class LeakageAuditInputs:
+    """Inputs of one leakage audit (:func:`kintsugi_sim.audit.leakage.audit_leakage`).
+
+    Attributes
+    ----------
+    train : tuple of Path
+        Training manifests (demo manifests, episodes or snapshots tables).
+    eval_specs : tuple of str
+        Evaluation start sets: ``nominal:EVAL_SEED:COUNT`` or a table path.
+    """
+
+    train: tuple
+    eval_specs: tuple
 
 
 def load_config(path: str | Path, **overrides) -> DownstreamConfig:
