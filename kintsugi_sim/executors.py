@@ -84,6 +84,47 @@ class Executor(ABC):
         return f"{type(self).__name__}(num_workers={self.num_workers})"
 
 
+def _imap_ready_loop(ready: Callable[[], Sequence[Any]], capacity: int, *, submit: Callable[[Any], Any],
+                     wait_any: Callable[[list], Sequence[Any]], collect: Callable[[Any], Any]
+                     ) -> Iterator[tuple[Any, Any]]:
+    """The scheduling loop of :meth:`Executor.imap_ready` for executors that keep ``capacity`` units running.
+
+    Parameters
+    ----------
+    ready : callable
+        As in :meth:`Executor.imap_ready`.
+    capacity : int
+        Units running at once (one per worker).
+    submit : callable
+        ``submit(unit) -> handle``: start a unit on a free worker.
+    wait_any : callable
+        ``wait_any(handles) -> finished handles`` (at least one); blocks until one finishes.
+    collect : callable
+        ``collect(handle) -> result``: the unit's result (raises the unit's error) and frees its worker.
+    """
+    queue: deque = deque()
+    running: dict[Any, Any] = {}
+    error: Exception | None = None
+    while True:
+        if error is None:
+            queue.extend(ready())
+            while queue and len(running) < capacity:
+                unit = queue.popleft()
+                running[submit(unit)] = unit
+        if not running:
+            break
+        for handle in wait_any(list(running)):
+            unit = running.pop(handle)
+            try:
+                result = collect(handle)
+            except Exception as exc:  # a failed unit: let the running ones finish and be yielded first
+                error = error or exc
+                continue
+            yield unit, result
+    if error is not None:
+        raise error
+
+
 class SerialExecutor(Executor):
     """Runs every unit in the calling process with one worker (debugging, tests, replay)."""
 
@@ -164,27 +205,12 @@ class LocalPoolExecutor(Executor):
 
     def imap_ready(self, factory, ready):
         pool = self._ensure_pool(factory)
-        queue: deque = deque()
-        running: dict = {}
-        error: BaseException | None = None
-        while True:
-            if error is None:
-                queue.extend(ready())
-                # one unit per worker: a unit that becomes ready later is not stuck behind a pre-submitted backlog
-                while queue and len(running) < self.num_workers:
-                    unit = queue.popleft()
-                    running[pool.submit(_pool_call, 0, unit)] = unit
-            if not running:
-                break
-            done, _ = wait(running, return_when=FIRST_COMPLETED)
-            for future in done:
-                unit = running.pop(future)
-                if future.exception() is not None:
-                    error = error or future.exception()
-                    continue
-                yield unit, future.result()[1]
-        if error is not None:
-            raise error
+        # one unit per worker: a unit that becomes ready later is not stuck behind a pre-submitted backlog
+        return _imap_ready_loop(
+            ready, self.num_workers,
+            submit=lambda unit: pool.submit(_pool_call, 0, unit),
+            wait_any=lambda futures: wait(futures, return_when=FIRST_COMPLETED)[0],
+            collect=lambda future: future.result()[1])
 
     def close(self) -> None:
         if self._pool is not None:
@@ -271,28 +297,20 @@ class RayExecutor(Executor):
     def imap_ready(self, factory, ready):
         ray = self._ray
         idle = list(self._ensure_actors(factory))
-        queue: deque = deque()
-        running: dict[Any, tuple[Any, Any]] = {}
-        error: BaseException | None = None
-        while True:
-            if error is None:
-                queue.extend(ready())
-                while queue and idle:
-                    actor, unit = idle.pop(), queue.popleft()
-                    running[actor.run.remote(0, unit)] = (actor, unit)
-            if not running:
-                break
-            done, _ = ray.wait(list(running), num_returns=1)
-            actor, unit = running.pop(done[0])
-            idle.append(actor)
-            try:
-                result = ray.get(done[0])[1]
-            except Exception as exc:  # a failed unit: let the running ones finish and be yielded first
-                error = error or exc
-                continue
-            yield unit, result
-        if error is not None:
-            raise error
+        actor_of: dict[Any, Any] = {}
+
+        def submit(unit):
+            actor = idle.pop()
+            ref = actor.run.remote(0, unit)
+            actor_of[ref] = actor
+            return ref
+
+        def collect(ref):
+            idle.append(actor_of.pop(ref))
+            return ray.get(ref)[1]
+
+        return _imap_ready_loop(ready, len(idle), submit=submit,
+                                wait_any=lambda refs: ray.wait(refs, num_returns=1)[0], collect=collect)
 
     def _kill_actors(self) -> None:
         for actor in self._actors:
