@@ -226,6 +226,24 @@ def test_shipped_leakage_audit_matches_a_fresh_audit_of_the_shipped_manifests(tm
     assert len(shipped) > 0 and (shipped["overlapping_keys"] == 0).all()
 
 
+def test_cli_audits_each_input_once_however_it_is_spelled():
+    """``--campaign`` already audits Protocol G; naming its folder again (or one manifest twice, spelled two
+    ways) must not add duplicate summary rows."""
+    relative = EXAMPLE_MANIFEST.relative_to(REPO)
+    args = ["audit", "leakage", "--train", str(relative), "--train", f"./{relative}",
+            "--eval", "nominal:2026:64", "--eval", "nominal:2026:64"]
+    with pytest.MonkeyPatch.context() as patch:
+        patch.chdir(REPO)
+        once = runner.invoke(app, args)
+        if (REPO / "data/protocol_g/frozen_set.parquet").is_file():
+            both = runner.invoke(app, ["audit", "leakage", "--campaign", "data/downstream/campaign.json",
+                                       "--protocol-g-dir", "data/protocol_g"])
+            alone = runner.invoke(app, ["audit", "leakage", "--campaign", "data/downstream/campaign.json"])
+            assert both.exit_code == 0 and both.output == alone.output, both.output
+    assert once.exit_code == 0, once.output
+    assert "no leakage: 1 training manifest(s) × 1 evaluation set(s)" in once.output
+
+
 @pytest.mark.parametrize("args, needle", [
     (["--train", "missing.parquet", "--eval", "nominal:1:2"], "missing.parquet"),
     (["--train", "EXAMPLE", "--eval", "nominal:1"], "nominal:EVAL_SEED:COUNT"),

@@ -15,6 +15,24 @@ app = typer.Typer(no_args_is_help=True)
 EXIT_LEAKAGE = 1
 
 
+def _same_input_key(spec: str | Path) -> str:
+    """Key under which two spellings of one input (``data/x.parquet`` and ``./data/x.parquet``) are equal."""
+    spec = str(spec)
+    return spec if spec.startswith("nominal:") else str(Path(spec).resolve())
+
+
+def _without_repeats(specs: list) -> list:
+    """``specs`` in order, each input once (so ``--campaign`` plus an explicit ``--eval`` is not audited twice)."""
+    seen: set[str] = set()
+    kept = []
+    for spec in specs:
+        key = _same_input_key(spec)
+        if key not in seen:
+            seen.add(key)
+            kept.append(spec)
+    return kept
+
+
 @app.command()
 def leakage(
     train: list[Path] = typer.Option(
@@ -42,8 +60,9 @@ def leakage(
 
         with one_line_errors(f"kintsugi audit leakage --campaign {campaign}"):
             inputs = load_config(campaign).leakage_audit_inputs()
-        train += [p for p in inputs.train if p not in train]
-        eval_sets += [s for s in inputs.eval_specs if s not in eval_sets]
+        train += list(inputs.train)
+        eval_sets += list(inputs.eval_specs)
+    train, eval_sets = _without_repeats(train), _without_repeats(eval_sets)
     if not train or not eval_sets:
         fail("give at least one --train and one --eval (or --campaign)")
     for path in train:
@@ -62,7 +81,7 @@ def leakage(
             fail(f"--protocol-g-dir: folder {protocol_g_dir} does not exist")
         frozen = protocol_g_dir / "frozen_set.parquet"
         if frozen.is_file():
-            specs.append(str(frozen))
+            specs = _without_repeats(specs + [str(frozen)])
         else:
             note = f"Protocol G frozen set {frozen} not present: not audited."
     with one_line_errors("kintsugi audit leakage"):
