@@ -24,6 +24,7 @@ from kintsugi_sim.downstream.campaign import campaign_status, pending_units, run
 from kintsugi_sim.downstream.config import DownstreamConfig, load_config  # noqa: E402
 from kintsugi_sim.downstream.units import plan_units  # noqa: E402
 from kintsugi_sim.recovery.select import STARTS_COLUMNS  # noqa: E402
+from kintsugi_stats.cache_dirs import is_cache_dir  # noqa: E402
 
 SIZE = 32
 
@@ -120,6 +121,7 @@ def test_whole_campaign_writes_every_table(whole):
     status = campaign_status(config).set_index("stage")
     assert (status["planned"] == status["done"]).all()
     assert not pending_units(config)
+    assert is_cache_dir(config.work)  # the datasets are scratch: tagged, so the report provenance skips them
 
 
 def test_eval_rows_are_paired_across_policies(whole):

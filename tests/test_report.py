@@ -19,6 +19,7 @@ from statsmodels.stats.proportion import proportion_confint
 from typer.testing import CliRunner
 
 from kintsugi_sim.cli import app
+from kintsugi_stats.cache_dirs import mark_cache_dir
 from kintsugi_stats.reporting import (
     DATA_DIR_ENV,
     GENERATOR_MARK,
@@ -162,6 +163,27 @@ def test_hashes_match_hashlib(toy):
     # independent value: hashlib over the file's bytes
     assert files.sha256 == hashlib.sha256((data / "toy.parquet").read_bytes()).hexdigest()
     assert files.rows == 3 and files.relative_path == "toy.parquet"
+
+
+def test_provenance_leaves_out_hidden_files_and_tagged_cache_folders(tmp_path):
+    """A folder tagged per the Cache Directory Tagging Specification (https://bford.info/cachedir/) is
+    scratch: it and everything under it are left out; a tag without the signature marks nothing."""
+    (tmp_path / "kept").mkdir()
+    (tmp_path / "kept" / "table.csv").write_text("a\n1\n")
+    (tmp_path / ".hidden").write_text("x")
+    mark_cache_dir(tmp_path / "kept" / "work", "test scratch")
+    (tmp_path / "kept" / "work" / "big.bin").write_bytes(b"0" * 10)
+    (tmp_path / "kept" / "work" / "deeper").mkdir()
+    (tmp_path / "kept" / "work" / "deeper" / "more.bin").write_bytes(b"1")
+    (tmp_path / "fake").mkdir()
+    (tmp_path / "fake" / "CACHEDIR.TAG").write_text("Signature: not the one\n")
+    (tmp_path / "fake" / "listed.txt").write_text("y")
+    listed = [f.relative_path for f in hash_data_files(tmp_path)]
+    assert listed == ["fake/CACHEDIR.TAG", "fake/listed.txt", "kept/table.csv"]
+    tag = (tmp_path / "kept" / "work" / "CACHEDIR.TAG").read_bytes()
+    assert tag.startswith(b"Signature: 8a477f597d28d172789f06886806bc55")  # the specification's signature
+    mark_cache_dir(tmp_path / "kept" / "work", "another purpose")  # an existing valid tag is kept as it is
+    assert (tmp_path / "kept" / "work" / "CACHEDIR.TAG").read_bytes() == tag
 
 
 def test_cli_build_pages_index_provenance_and_skip(toy_built):

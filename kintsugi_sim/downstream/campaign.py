@@ -27,6 +27,7 @@ import pandas as pd
 
 from kintsugi_sim.downstream.config import DownstreamConfig
 from kintsugi_sim.downstream.units import (STAGES, DownstreamWorker, Unit, plan_units, shipped_done, unit_done)
+from kintsugi_stats.cache_dirs import mark_cache_dir
 
 __all__ = ["UNIT_LOG", "LOG_COLUMNS", "pending_units", "run_campaign", "campaign_status"]
 
@@ -128,6 +129,9 @@ def run_campaign(config: DownstreamConfig, *, stages: Sequence[str] | None = Non
     from kintsugi_sim.executors import make_executor
 
     _selected([], stages, None)  # names an unknown stage before anything runs
+    # the work dir's datasets are regenerable scratch, not shipped: the tag keeps them out of the report
+    # provenance (and out of backups)
+    mark_cache_dir(config.work, "the downstream campaign's regenerable datasets (kintsugi downstream run)")
     written = []
     factory = DownstreamWorker(config.to_dict())
     host = platform.node()

@@ -9,6 +9,8 @@ from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version as _dist_version
 from pathlib import Path
 
+from kintsugi_stats.cache_dirs import is_cache_dir
+
 LIBRARIES_SHOWN = ("numpy", "scipy", "pandas", "pyarrow", "statsmodels", "matplotlib", "nbclient")
 """Distributions whose versions the index page lists."""
 
@@ -41,6 +43,9 @@ class DataFile:
 def hash_data_files(data_dir: str | os.PathLike) -> list[DataFile]:
     """sha256, size and (for parquet) row count of every non-hidden file under ``data_dir``.
 
+    Hidden files and folders and cache folders (a ``CACHEDIR.TAG``, :mod:`kintsugi_stats.cache_dirs`: the
+    regenerable scratch space that is not shipped) are left out, with everything under them.
+
     Parameters
     ----------
     data_dir : path-like
@@ -58,10 +63,15 @@ def hash_data_files(data_dir: str | os.PathLike) -> list[DataFile]:
     data_dir = Path(data_dir)
     if not data_dir.is_dir():
         raise FileNotFoundError(f"data folder {data_dir} does not exist")
+    paths = []
+    for folder, subfolders, names in os.walk(data_dir):
+        subfolders[:] = [name for name in subfolders
+                         if not name.startswith(".") and not is_cache_dir(Path(folder, name))]
+        paths += [Path(folder, name) for name in names if not name.startswith(".")]
     files = []
-    for path in sorted(data_dir.rglob("*")):
+    for path in sorted(paths):
         rel = path.relative_to(data_dir)
-        if not path.is_file() or any(part.startswith(".") for part in rel.parts):
+        if not path.is_file():
             continue
         digest = hashlib.sha256()
         with path.open("rb") as fh:
