@@ -3,8 +3,10 @@
 import functools
 import json
 import os
+import shutil
 
 import numpy as np
+import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
@@ -18,7 +20,9 @@ from kintsugi_sim.protocol_g.pool import collect_candidates  # noqa: E402
 from kintsugi_sim.protocol_g.schedule import CALIBRATION_SEED, EVALUATION_SEED  # noqa: E402
 from kintsugi_sim.seeds import branch_seeds  # noqa: E402
 from kintsugi_sim.task.conditions import condition_by_id  # noqa: E402
+from kintsugi_stats.cache_dirs import is_cache_dir  # noqa: E402
 from kintsugi_stats.frozen_set import FrozenSetIntegrityError, difficulty_bin  # noqa: E402
+from kintsugi_stats.reporting.provenance import hash_data_files  # noqa: E402
 from kintsugi_stats.tables import read_table, validate_table, write_table  # noqa: E402
 
 TEACHER = functools.partial(ppo_expert_factory, checkpoint="data/teachers/teacher_s42.pt", noise_std=0.1)
@@ -33,7 +37,7 @@ def folder(tmp_path_factory):
                               perturbations=1)
     T.write_pool(pool, directory)
     run = calibrate(T.read_pool_states(directory), TEACHER, trials=CAL_TRIALS, num_envs=4, waves=2,
-                    store_dir=directory / "work" / "calibration.store", progress=False)
+                    store_dir=T.work_dir(directory) / "calibration.store", progress=False)
     assert run.complete and run.waves_done == 2
     write_table(run.outcomes, directory / T.CALIBRATION_FILE, "branch_outcomes")
     return directory, pool
@@ -51,6 +55,29 @@ def test_pool_has_teacher_states_and_valid_perturbations(folder):
     assert states["state_id"].is_unique and (states["condition_id"] == CONDITION).all()
     assert ((states["mass_multiplier"] >= 1.55) & (states["mass_multiplier"] <= 1.70)).all()  # heavy profile
     validate_table(pool.episodes, "episodes")
+
+
+def test_trial_stores_are_tagged_scratch_that_the_report_provenance_leaves_out(folder):
+    directory, _ = folder
+    assert is_cache_dir(directory / "work") and any((directory / "work" / "calibration.store").iterdir())
+    listed = {f.relative_path for f in hash_data_files(directory)}
+    assert {T.POOL_FILE, T.POOL_SNAPSHOTS_FILE, T.CALIBRATION_FILE} <= listed
+    assert not any(path.startswith("work/") for path in listed)
+
+
+def test_calibrate_command_gives_the_library_table_and_tags_its_work_dir(folder, tmp_path):
+    directory, _ = folder
+    for name in (T.POOL_FILE, T.POOL_SNAPSHOTS_FILE, T.POOL_EPISODES_FILE):
+        shutil.copy(directory / name, tmp_path / name)
+    from kintsugi_sim.commands.protocol_g import app
+
+    result = CliRunner().invoke(app, ["calibrate", "--dir", str(tmp_path), "--trials", str(CAL_TRIALS),
+                                      "--executor", "serial", "--envs", "4", "--waves", "2"])
+    assert result.exit_code == 0, result.output
+    assert is_cache_dir(tmp_path / "work")
+    by_command = read_table(tmp_path / T.CALIBRATION_FILE, "branch_outcomes")
+    by_library = read_table(directory / T.CALIBRATION_FILE, "branch_outcomes")
+    pd.testing.assert_frame_equal(by_command, by_library)
 
 
 def test_calibration_uses_its_own_seed_schedule_and_waves_partition_the_pool(folder):
@@ -72,7 +99,7 @@ def test_freeze_then_evaluate_and_reselection_is_refused(folder):
     p_hat = counts.loc[frozen["state_id"], "successes"] / CAL_TRIALS
     assert frozen["bin"].tolist() == difficulty_bin(p_hat.to_numpy()).tolist()
     assert not (frozen["bin"] == "below").any() and frozen.groupby("bin").size().le(2).all()
-    bins = __import__("pandas").read_parquet(directory / T.POOL_BINS_FILE)
+    bins = pd.read_parquet(directory / T.POOL_BINS_FILE)
     assert len(bins) == len(pool.states) and bins["selected"].sum() == len(frozen)
     assert not bins.loc[bins["bin"] == "below", "selected"].any()
     # Written once: the library and the command both refuse a second selection.

@@ -117,7 +117,7 @@ def calibrate(
     import time
 
     from kintsugi_sim.protocol_g.measure import calibrate as run_calibration
-    from kintsugi_sim.protocol_g.tables import read_pool_states
+    from kintsugi_sim.protocol_g.tables import read_pool_states, work_dir
     from kintsugi_stats.tables import write_table
 
     out = directory / "calibration_outcomes.parquet"
@@ -126,7 +126,8 @@ def calibrate(
         factory = _teacher_factory(teacher, noise_std)
         started = time.perf_counter()
         with _executor(executor, workers) as pool:
-            result = run_calibration(states, factory, trials=trials, store_dir=directory / "work" / "calibration.store",
+            result = run_calibration(states, factory, trials=trials,
+                                     store_dir=work_dir(directory) / "calibration.store",
                                      executor=pool, num_envs=envs, waves=waves, progress=True)
             described = pool.describe()
         if result.complete:

@@ -15,6 +15,7 @@ file                               content
 ``pool_bins.parquet``              calibration counts and bins of every candidate, ``selected`` flag
 ``frozen_set.parquet`` (+ hash)    the 90 frozen states with snapshot bytes, written once
 ``teacher_eval.parquet``           eval_outcomes rows: recovery attempts and nominal-start episodes
+``work/``                          the resumable trial stores (not shipped; tagged with a ``CACHEDIR.TAG``)
 =================================  ======================================================================
 """
 
@@ -25,11 +26,23 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from kintsugi_stats.cache_dirs import mark_cache_dir
 
 POOL_FILE, POOL_EPISODES_FILE = "pool.parquet", "pool_episodes.parquet"
 POOL_SNAPSHOTS_FILE = "pool_snapshots.parquet"
 CALIBRATION_FILE, POOL_BINS_FILE = "calibration_outcomes.parquet", "pool_bins.parquet"
 FROZEN_FILE, TEACHER_EVAL_FILE = "frozen_set.parquet", "teacher_eval.parquet"
+
+
+def work_dir(directory: str | Path) -> Path:
+    """The trial-store folder ``<directory>/work``, created and tagged as a cache folder.
+
+    The resumable trial stores in it are regenerable (seeded) and not shipped, so the tag
+    (:mod:`kintsugi_stats.cache_dirs`) keeps them out of the report provenance.
+    """
+    work = Path(directory) / "work"
+    mark_cache_dir(work, "Protocol G's resumable trial stores (kintsugi protocol-g calibrate / evaluate)")
+    return work
 
 
 def conditions_table() -> pd.DataFrame:
@@ -63,7 +76,7 @@ def write_pool(pool, directory: str | Path) -> list[Path]:
     from kintsugi_stats.tables import write_table
 
     directory = Path(directory)
-    (directory / "work").mkdir(parents=True, exist_ok=True)
+    work_dir(directory)
     states = pool.states
     paths = [directory / POOL_FILE, directory / POOL_SNAPSHOTS_FILE]
     states.drop(columns=["snapshot_bytes"]).to_parquet(paths[0], index=False)
@@ -143,7 +156,7 @@ def evaluate_teacher_tables(directory: str | Path, teacher_factory, *, variant: 
     frozen, record = read_frozen_set(directory / FROZEN_FILE)
     check_disjoint_seeds(frozen["state_id"], int(max(record["calibration_trials_per_state"])), attempts)
     campaign = evaluate_frozen(frozen, teacher_factory, attempts=attempts, executor=executor, num_envs=num_envs,
-                               store_dir=directory / "work" / "evaluation.store")
+                               store_dir=work_dir(directory) / "evaluation.store")
     recovery = recovery_eval_rows(campaign.outcomes, frozen, variant, training_seed)
     present = set(frozen["condition_id"])
     conditions = [condition_by_id(c) for c in record["condition_order"] if c in present]
