@@ -51,6 +51,11 @@ class TrainingSettings:
     cosine_decay : bool
         Cosine learning-rate decay from the configured rate to 0 over ``steps`` (a function of the step
         only, so a resumed run follows the same schedule).
+    ema_decay : float or None
+        When set, an exponential moving average of the weights and buffers (Polyak averaging,
+        ``torch.optim.swa_utils.AveragedModel`` with ``get_ema_multi_avg_fn``) is updated after every
+        optimizer step with this decay, and the saved policy is the average instead of the last iterate.
+        ``None`` (the default) trains exactly as before.
     """
 
     steps: int = 4000
@@ -60,6 +65,11 @@ class TrainingSettings:
     log_every: int = 50
     threads: int = 2
     cosine_decay: bool = True
+    ema_decay: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.ema_decay is not None and not 0.0 < float(self.ema_decay) < 1.0:
+            raise ValueError(f"TrainingSettings.ema_decay must lie in (0, 1) or be None, got {self.ema_decay!r}")
 
 
 @dataclass
@@ -111,15 +121,34 @@ def _atomic_dir(target: Path, write) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+def _weight_average(policy, decay: float | None):
+    """The EMA of ``policy``'s weights and buffers, or ``None`` without a decay."""
+    if decay is None:
+        return None
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+    return AveragedModel(policy, multi_avg_fn=get_ema_multi_avg_fn(float(decay)), use_buffers=True)
+
+
 def _save_checkpoint(out_dir: Path, policy, optimizer, step: int, rng: np.random.Generator, log: list,
-                     elapsed: float, identity: dict) -> None:
+                     elapsed: float, identity: dict, average=None) -> None:
     def write(folder: Path) -> None:
         policy.save_pretrained(folder / "pretrained_model")
-        torch.save({"optimizer": optimizer.state_dict(), "step": step, "numpy_rng": rng.bit_generator.state,
-                    "torch_rng": torch.get_rng_state(), "loss_log": log, "elapsed_s": elapsed,
-                    "identity": identity}, folder / "training_state.pt")
+        state = {"optimizer": optimizer.state_dict(), "step": step, "numpy_rng": rng.bit_generator.state,
+                 "torch_rng": torch.get_rng_state(), "loss_log": log, "elapsed_s": elapsed, "identity": identity}
+        if average is not None:
+            state["weight_average"] = average.state_dict()
+        torch.save(state, folder / "training_state.pt")
 
     _atomic_dir(out_dir / "checkpoint", write)
+
+
+def _settings_record(settings: TrainingSettings) -> dict:
+    """``settings`` as written to the manifest; an unset ``ema_decay`` is left out (older manifests lack it)."""
+    record = asdict(settings)
+    if record["ema_decay"] is None:
+        del record["ema_decay"]
+    return record
 
 
 def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings: TrainingSettings, kind: str = "kintsugi_cnn",
@@ -151,6 +180,8 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
                 "overrides": json.loads(json.dumps(overrides or {}, default=list))}
     if selection:  # absent when every episode is used, so older checkpoints keep their identity
         identity["episode_selection"] = selection
+    if settings.ema_decay is not None:  # likewise absent without weight averaging
+        identity["ema_decay"] = float(settings.ema_decay)
     if data is None:
         # A cropped scene (and every ACT / SmolVLA input) is kept at the dataset's resolution; the policy
         # crops and resizes it, as at inference.
@@ -168,12 +199,14 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
     base_lr = float(cfg.optimizer_lr if hasattr(cfg, "optimizer_lr") else cfg.lr)
     optimizer = torch.optim.AdamW(policy.get_optim_params(), lr=base_lr, weight_decay=getattr(cfg, "weight_decay", 1e-4))
     rng = np.random.default_rng(settings.seed)
+    average = _weight_average(policy, settings.ema_decay)
     step, log, elapsed_before = 0, [], 0.0
     state_path = out_dir / "checkpoint" / "training_state.pt"
     if state_path.is_file():
         state = torch.load(state_path, map_location="cpu", weights_only=False)
         if state["identity"] != identity:
-            diff = sorted(k for k in identity if state["identity"].get(k) != identity[k])
+            diff = sorted(k for k in set(identity) | set(state["identity"])
+                          if state["identity"].get(k) != identity.get(k))
             raise ValueError(f"{state_path}: checkpoint was made with different {', '.join(diff)}; "
                              f"use another --out or delete the folder")
         from safetensors.torch import load_file
@@ -182,6 +215,8 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
         optimizer.load_state_dict(state["optimizer"])
         rng.bit_generator.state = state["numpy_rng"]
         torch.set_rng_state(state["torch_rng"])
+        if average is not None:
+            average.load_state_dict(state["weight_average"])
         step, log, elapsed_before = int(state["step"]), list(state["loss_log"]), float(state["elapsed_s"])
     started = time.perf_counter()
     bar = None
@@ -200,6 +235,8 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
+        if average is not None:
+            average.update_parameters(policy)
         step += 1
         if step % settings.log_every == 0 or step == settings.steps:
             elapsed = elapsed_before + time.perf_counter() - started
@@ -211,26 +248,28 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
             bar.update(1)
         if step % settings.checkpoint_every == 0 and step < settings.steps:
             _save_checkpoint(out_dir, policy, optimizer, step, rng, log, elapsed_before + time.perf_counter() - started,
-                             identity)
+                             identity, average)
         out_of_time = time_limit_s is not None and time.perf_counter() - started > time_limit_s
         if step < settings.steps and ((stop_at_step is not None and step >= stop_at_step) or out_of_time):
             break
     if bar is not None:
         bar.close()
     wall = elapsed_before + time.perf_counter() - started
-    _save_checkpoint(out_dir, policy, optimizer, step, rng, log, wall, identity)
+    _save_checkpoint(out_dir, policy, optimizer, step, rng, log, wall, identity, average)
     if step < settings.steps:
         return TrainingResult(policy=policy, manifest={"complete": False, "optimizer_steps": step},
                               loss_log=pd.DataFrame(log, columns=_LOSS_COLUMNS), out_dir=out_dir)
     loss_log = pd.DataFrame(log, columns=_LOSS_COLUMNS)
     loss_log.to_csv(out_dir / "loss_log.csv", index=False)
+    if average is not None:  # the saved policy is the weight average; the checkpoint keeps the last iterate
+        policy.load_state_dict(average.module.state_dict())
     policy.eval()
     _atomic_dir(out_dir / "pretrained_model", lambda folder: policy.save_pretrained(folder))
     manifest = {"policy_type": kind, "dataset": ",".join(str(r) for r in roots), "dataset_hash": data_digest,
                 "episodes": data.episodes, "frames": len(data), "optimizer_steps": step, "seed": settings.seed,
                 "batch_size": settings.batch_size, "wall_time_s": round(wall, 2),
                 "final_loss": float(loss_log["loss"].iloc[-1]) if len(loss_log) else None,
-                "settings": asdict(settings), "overrides": identity["overrides"],
+                "settings": _settings_record(settings), "overrides": identity["overrides"],
                 "torch_threads": int(settings.threads), "complete": True}
     if selection:
         manifest["episode_selection"] = selection
