@@ -6,6 +6,8 @@ from pathlib import Path
 
 import typer
 
+from kintsugi_stats.protocol import HORIZON, STATES_PER_BIN, TAU
+
 from kintsugi_sim.commands._cli_errors import (FORCE, check_output, fail, one_line_errors, require_dir, require_extra,
                                                require_file)
 
@@ -21,7 +23,7 @@ def select(
     out: Path = typer.Option(Path("data/recovery/recovery_starts.parquet"),
                              help="recovery_starts table to write; the per-episode windows go beside it "
                                   "(<out stem>_episodes.parquet)."),
-    tau: float = typer.Option(0.2, help="Threshold τ of the curves."),
+    tau: float = typer.Option(TAU, help="Threshold τ of the curves."),
     depths: str = typer.Option("0.15,0.5,0.85", help="Targeted depths of V3 / V4, comma-separated."),
     uniform: int = typer.Option(3, help="V2 starts per episode."),
     random_starts: int = typer.Option(3, "--random", help="V1 (perturbed) starts per episode."),
@@ -82,7 +84,7 @@ def record(
     seed: int = typer.Option(0, help="Root of the per-(start, attempt) noise seeds."),
     image_size: int = typer.Option(96, help="Height = width of both views (pixels); the V0 datasets use 96."),
     hold_steps: int = typer.Option(20, help="Steps recorded after the first success (as the V0 demos)."),
-    horizon: int = typer.Option(240, help="Policy-step limit per attempt (the native 250-step budget applies too)."),
+    horizon: int = typer.Option(HORIZON, help="Policy-step limit per attempt (the native 250-step budget applies too)."),
     work_dir: Path = typer.Option(None, help="Folder of the resumable per-start units (default: OUT.units)."),
     overwrite: bool = typer.Option(False, "--force", "--overwrite",
                                    help="Replace an existing dataset folder (units are reused; refused without it)."),
@@ -141,11 +143,15 @@ def protocol_a(
                              help="Frozen set to write once (read-only, with a .sha256.json record); the snapshots "
                                   "of its states go to <out stem>_snapshots.parquet, the candidate pool to "
                                   "<out stem>_pool.parquet."),
-    per_bin: int = typer.Option(30, min=1, help="States per difficulty bin (hard, medium, easy)."),
-    tau: float = typer.Option(0.2, help="Threshold τ of the windows."),
+    per_bin: int = typer.Option(STATES_PER_BIN, min=1, help="States per difficulty bin (hard, medium, easy)."),
+    tau: float = typer.Option(TAU, help="Threshold τ of the windows."),
+    exclude: Path = typer.Option(None, help="A frozen set whose states are removed from the candidates first: a "
+                                            "validation set disjoint from the test set, by the same rule."),
 ) -> None:
     """Select and freeze Protocol A's in-distribution recovery states from held-out failed episodes."""
     require_file(campaign, "--campaign")
+    if exclude is not None:
+        require_file(exclude, "--exclude")
     require_dir(corpus, "--corpus")
     if out.exists():
         fail(f"--out: the frozen set {out} already exists; a frozen set is written once and never reselected")
@@ -169,6 +175,14 @@ def protocol_a(
         episodes, traces, snapshots = load_source_corpus(corpus)
     with one_line_errors("kintsugi recovery protocol-a"):
         candidates, windows = protocol_a_candidates(outcomes, episodes, traces, snapshots, tau=tau)
+        excluded = {}
+        if exclude is not None:
+            from kintsugi_stats.frozen_set import read_frozen_set
+
+            other, record = read_frozen_set(exclude)
+            candidates = candidates[~candidates["state_id"].isin(set(other["state_id"]))].reset_index(drop=True)
+            excluded = {"excluded_frozen_set": str(exclude), "excluded_sha256": record["sha256"],
+                        "excluded_states": int(len(other))}
         result = select_protocol_a(candidates, windows, per_bin=per_bin)
     frozen = result.frozen
     import pandas as pd
@@ -184,7 +198,7 @@ def protocol_a(
     provenance = {"calibration_sha256": calibration_digest(candidates), "per_bin": per_bin, "tau": tau,
                   "round_robin_order": sorted(frozen["source_policy"].unique().tolist()),
                   "campaign": str(campaign), "snapshots_file": snapshots_out.name,
-                  "held_out_episodes": int(len(windows)), "candidates": int(len(candidates))}
+                  "held_out_episodes": int(len(windows)), "candidates": int(len(candidates)), **excluded}
     write_frozen_set(frozen, out, provenance)
     counts = result.counts
     typer.echo(f"{len(frozen)} frozen states from {frozen['source_episode_id'].nunique()} held-out episodes "
