@@ -296,6 +296,21 @@ def registered():
     return json.loads(DESIGN_FILE.read_text(encoding="utf-8"))
 
 
+@pytest.fixture(scope="module")
+def first_registration(registered):
+    """The shipped design with every open field reset to null: the design as first registered."""
+    import copy
+
+    design = copy.deepcopy(registered)
+    for dotted in design["freezable"]:
+        *parents, leaf = dotted.split(".")
+        node = design
+        for part in parents:
+            node = node[part]
+        node[leaf] = None
+    return design
+
+
 def test_shipped_design_file_is_valid_and_says_what_was_registered(registered):
     design = dz.load_design(DESIGN_FILE)
     assert design["primary"]["a"] == "V2" and design["primary"]["b"] == "V3"
@@ -305,7 +320,9 @@ def test_shipped_design_file_is_valid_and_says_what_was_registered(registered):
     assert design["sequential"]["max_labels"] == 30 and design["sequential"]["block_size"] == 6
     assert set(design["labels"]["campaign"]).isdisjoint({42, 1234, 2026})
     assert design["evaluation"]["attempts"] == {"A": 1, "B": 1, "G": 1}
-    assert design["recipe"]["start_set"] == "validation" and design["recipe"]["adopted"] is None
+    assert design["recipe"]["start_set"] == "validation"
+    adopted = design["recipe"]["adopted"]
+    assert adopted is None or adopted["recipe"] in ("baseline", "candidate")
     # the test start set named in the file is the shipped Protocol A frozen set
     frozen = pd.read_parquet(DATA / "recovery" / "protocol_a_frozen.parquet")
     assert dz.start_set_digest(frozen["state_id"]) == design["start_sets"]["test"]["A"]["start_ids_sha256"]
@@ -351,9 +368,12 @@ def test_validate_design_names_the_bad_field(registered, path, value, match):
         dz.validate_design(bad)
 
 
-def test_amendment_may_only_fill_open_fields(registered):
+def test_amendment_may_only_fill_open_fields(first_registration, registered):
     import copy
 
+    # the shipped file is an amendment of its first registration
+    assert set(dz.check_amendment(first_registration, registered)) <= set(registered["freezable"])
+    registered = first_registration
     amended = copy.deepcopy(registered)
     amended["recipe"]["candidate"] = {"weight_ema": 0.999}
     amended["start_sets"]["validation"]["A"]["sha256"] = "ab" * 32
