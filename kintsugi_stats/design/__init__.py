@@ -11,11 +11,22 @@ Pure functions on eval tables and the unit log; nothing here runs a simulator.  
 * :mod:`~kintsugi_stats.design.sequential` — group-sequential boundaries (Lan–DeMets O'Brien–Fleming,
   classic O'Brien–Fleming, Pocock), conditional power and the stopping decision;
 * :mod:`~kintsugi_stats.design.registration` — the pre-registered design file: schema, hash, amendments,
-  whether a result may be called primary, and the recipe stage's decision rule.
+  whether a result may be called primary, and the recipe stage's decision rule;
+* :mod:`~kintsugi_stats.design.analysis` — the registered analyses on eval rows: the recipe stage, the
+  primary look (group-sequential paired t, repeated confidence interval) and the Holm-adjusted secondaries.
 
 Everything is importable from here: ``from kintsugi_stats import design; design.sample_size(...)``.
 """
 
+from kintsugi_stats.design.analysis import (
+    PrimaryAnalysis,
+    RecipeStage,
+    label_differences,
+    label_rates,
+    primary_analysis,
+    recipe_stage,
+    secondary_family,
+)
 from kintsugi_stats.design.components import (
     COMPONENTS,
     LOGIT_COMPONENTS,
@@ -79,4 +90,6 @@ __all__ = [
     "DESIGN_SCHEMA", "DesignValidationError", "canonical_json", "design_hash", "start_set_digest",
     "validate_design", "load_design", "check_amendment", "PrimaryStatus", "primary_status", "RecipeDecision",
     "recipe_decision",
+    "label_rates", "label_differences", "RecipeStage", "recipe_stage", "PrimaryAnalysis", "primary_analysis",
+    "secondary_family",
 ]

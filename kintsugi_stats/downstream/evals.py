@@ -32,7 +32,7 @@ import pandas as pd
 from kintsugi_stats.tables import validate_table
 from kintsugi_stats.validation import reject_diverged, require_columns
 
-__all__ = ["TABLE_IV_COLUMNS", "VARIANTS", "EVAL_KINDS", "parse_eval_name", "load_downstream_evals"]
+__all__ = ["TABLE_IV_COLUMNS", "VARIANTS", "EVAL_KINDS", "parse_eval_name", "load_downstream_evals", "load_eval_folder"]
 
 #: Table IV columns, in the paper's order.
 TABLE_IV_COLUMNS = ("A_difficulty", "A_frames", "B_disturbed", "B_clean", "G")
@@ -135,15 +135,8 @@ def load_downstream_evals(data_dir: str | Path, main_budget: float = 1.0) -> pd.
         (named with the file and column).
     """
     data_dir = Path(data_dir)
-    parts = []
-    seen = set()
-    eval_dir = data_dir / "downstream" / "eval"
-    files = sorted(eval_dir.glob("*.parquet")) if eval_dir.is_dir() else []
-    for path in files:
-        info = parse_eval_name(path.name)
-        table = _check_file(pd.read_parquet(path), info, path)
-        seen.add((info["run_id"], info["kind"]))
-        parts.append((table, info, path))
+    parts = _read_eval_files(data_dir / "downstream" / "eval")
+    seen = {(info["run_id"], info["kind"]) for _, info, _ in parts}
     vla = data_dir / "vla"
     for path in sorted(vla.glob("v0_s*_eval_*_nominal.parquet")) if vla.is_dir() else []:
         match = _V0_B_FILE.match(path.name)
@@ -155,6 +148,37 @@ def load_downstream_evals(data_dir: str | Path, main_budget: float = 1.0) -> pd.
         if (info["run_id"], kind) in seen:
             continue
         parts.append((_check_file(pd.read_parquet(path), info, path), info, path))
+    return _labelled(parts, main_budget)
+
+
+def load_eval_folder(eval_dir: str | Path, main_budget: float = 1.0) -> pd.DataFrame:
+    """The eval tables of one campaign's ``eval/`` folder, labelled like :func:`load_downstream_evals`.
+
+    Parameters
+    ----------
+    eval_dir : path-like
+        A folder of ``<run_id>__<kind>.parquet`` tables (e.g. ``downstream/sequential/eval``); a missing
+        folder gives an empty table.
+    main_budget : float
+        Budget of the main comparison.
+
+    Returns
+    -------
+    pandas.DataFrame
+        As :func:`load_downstream_evals`, without V0's tables from ``vla/``.
+    """
+    return _labelled(_read_eval_files(Path(eval_dir)), main_budget)
+
+
+def _read_eval_files(eval_dir: Path) -> list:
+    parts = []
+    for path in sorted(eval_dir.glob("*.parquet")) if eval_dir.is_dir() else []:
+        info = parse_eval_name(path.name)
+        parts.append((_check_file(pd.read_parquet(path), info, path), info, path))
+    return parts
+
+
+def _labelled(parts: list, main_budget: float) -> pd.DataFrame:
     frames = []
     for table, info, path in parts:
         table = table.copy()
