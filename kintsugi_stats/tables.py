@@ -248,10 +248,12 @@ SPECS: dict[str, TableSpec] = {
             "training_seed": COUNT, "start_id": ID, "attempt_index": COUNT, "eval_seed": COUNT,
             "condition_id": ID, "success": ColumnSpec("bool"), "steps": COUNT, "termination": ID,
             "budget": ColumnSpec("float", ge=0, required=False),
+            "design_hash": ColumnSpec("str", required=False),
         },
         unique=(EVAL_KEY,),
         description="one row per policy evaluation attempt; the optional budget is the training run's normalized "
-                    "recovery-data budget (kintsugi_stats.training_manifest): validate a table one budget at a time",
+                    "recovery-data budget (kintsugi_stats.training_manifest): validate a table one budget at a time; the optional "
+                    "design_hash is the SHA-256 of the design file the unit ran under (kintsugi_stats.design)",
         key=EVAL_KEY,
     ),
     "coverage": TableSpec(

@@ -28,6 +28,10 @@ EVAL_KINDS = {"A_recovery": ("A", "recovery"), "B_clean": ("B", "clean"), "B_dis
 V0_MODEL = {"scene_size": 64, "wrist_size": 64, "scene_crop": [0.0833333, 0.1666667, 0.6666667, 0.6666667]}
 
 
+#: Settings added after the first campaign; left out of :meth:`DownstreamConfig.digest` while unset.
+OPTIONAL_SETTINGS = ("ema_decay", "design", "design_sha256", "parent_manifest")
+
+
 @dataclass(frozen=True)
 class DownstreamConfig:
     """Every setting of the downstream campaign.
@@ -74,6 +78,17 @@ class DownstreamConfig:
     eval_envs : int
         Slots evaluated together.
     out_dir, work_dir : str
+    ema_decay : float or None
+        Training recipe: decay of the weight average the saved policy takes
+        (:class:`kintsugi_sim.policy.train.TrainingSettings`); ``None`` trains without one.
+    design, design_sha256 : str or None
+        A pre-registered design file (``kintsugi_stats.design``) and the :func:`design_hash` it must
+        have: every unit refuses to run when the file's hash differs, records the hash in the unit log
+        and in ``run.json``, and eval rows carry it in a ``design_hash`` column.
+    parent_manifest : str or None
+        The match stage derives this campaign's training manifest from another campaign's instead of
+        matching afresh: each run gets the parent's rows of its (matching, budget, variant), which the
+        parent repeats identically for every training seed (matching does not depend on the seed).
     """
 
     variants: tuple = ("V1", "V2", "V3", "V4")
@@ -117,6 +132,10 @@ class DownstreamConfig:
     eval_envs: int = 16
     out_dir: str = "data/downstream"
     work_dir: str = "data/downstream/work"
+    ema_decay: float | None = None
+    design: str | None = None
+    design_sha256: str | None = None
+    parent_manifest: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("variants", "matchings", "budgets", "budget_variants", "training_seeds", "evals_main",
@@ -142,6 +161,10 @@ class DownstreamConfig:
                      "eval_envs", "record_attempts", "nominal_demos", "nominal_envs"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.ema_decay is not None and not 0.0 < float(self.ema_decay) < 1.0:
+            raise ValueError(f"ema_decay must lie in (0, 1) or be null, got {self.ema_decay!r}")
+        if (self.design is None) != (self.design_sha256 is None):
+            raise ValueError("design and design_sha256 go together: name the design file and the hash it must have")
 
     @property
     def out(self) -> Path:
@@ -157,11 +180,39 @@ class DownstreamConfig:
     def digest(self) -> str:
         """SHA-256 (16 hex) of the settings that decide the results, recorded with every unit.
 
-        ``work_dir`` is left out: where the regenerable datasets sit on one machine changes no row.
+        ``work_dir`` is left out: where the regenerable datasets sit on one machine changes no row; so are
+        the optional settings left unset (:data:`OPTIONAL_SETTINGS`), so older campaigns keep their digest.
         """
-        settings = {k: v for k, v in self.to_dict().items() if k != "work_dir"}
+        settings = {k: v for k, v in self.to_dict().items()
+                    if k != "work_dir" and not (k in OPTIONAL_SETTINGS and v is None)}
         text = json.dumps(settings, sort_keys=True)
         return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+    def check_design(self) -> str | None:
+        """The design hash every unit records, after checking the design file still has it.
+
+        Returns
+        -------
+        str or None
+            ``design_sha256`` (``None`` for a campaign without a design).
+
+        Raises
+        ------
+        ValueError
+            The design file's :func:`~kintsugi_stats.design.design_hash` differs from ``design_sha256``
+            (the design was edited after this campaign was configured), or the file is missing.
+        """
+        if self.design is None:
+            return None
+        from kintsugi_stats.design import design_hash
+
+        if not Path(self.design).is_file():
+            raise FileNotFoundError(f"campaign setting design: no file at {self.design}")
+        actual = design_hash(self.design)
+        if actual != self.design_sha256:
+            raise ValueError(f"campaign setting design_sha256 is {self.design_sha256[:12]}… but {self.design} now "
+                             f"hashes to {actual[:12]}…; units run only under the design they were configured for")
+        return actual
 
     def dataset_dir(self, variant: str) -> Path:
         """Recorded LeRobot dataset of a recovery variant (under ``work_dir``)."""

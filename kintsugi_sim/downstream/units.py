@@ -36,6 +36,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from kintsugi_sim.downstream.config import EVAL_KINDS, V0_POLICIES, DownstreamConfig
@@ -216,10 +217,52 @@ def _check_dataset_rows(rows: pd.DataFrame, dataset: Path, run: str) -> None:
                          f"episodes (first mismatched demo_id(s) {bad['demo_id'].tolist()[:5]})")
 
 
+def _derived_manifest(config: DownstreamConfig) -> dict:
+    """The match stage of a campaign with a ``parent_manifest``: the parent's rows of each run, relabelled.
+
+    Matching selects demos per (matching, budget, variant) and repeats the selection for every training
+    seed, so any one seed's rows are the run's selection; they are checked equal across the parent's seeds
+    before they are cross-joined with this campaign's seeds.
+    """
+    from kintsugi_stats.tables import validate_table
+
+    parent = pd.read_parquet(config.parent_manifest)
+    runs = [(m, float(b), v) for m in config.matchings for b in config.budgets for v in config.variants
+            if float(b) == float(config.main_budget) or (m == "difficulty" and v in config.budget_variants)]
+    pieces = []
+    for matching, budget, variant in runs:
+        rows = parent[(parent["matching"] == matching) & np.isclose(parent["budget"], budget)
+                      & (parent["variant"] == variant)]
+        if rows.empty:
+            raise ValueError(f"parent_manifest {config.parent_manifest} has no rows for {variant} {matching} "
+                             f"budget {budget:g}")
+        by_seed = {int(seed): group.drop(columns="training_seed").reset_index(drop=True)
+                   for seed, group in rows.groupby("training_seed")}
+        first_seed, first = next(iter(by_seed.items()))
+        for seed, group in by_seed.items():
+            if not group.equals(first):
+                raise ValueError(f"parent_manifest {config.parent_manifest}: {variant} {matching} budget {budget:g} "
+                                 f"selects different demos for training seeds {first_seed} and {seed}; a run's "
+                                 f"selection must not depend on its seed to be relabelled")
+        seeds = pd.DataFrame({"training_seed": [int(s) for s in config.training_seeds]})
+        pieces.append(first.merge(seeds, how="cross")[list(rows.columns)])
+    table = pd.concat(pieces, ignore_index=True)
+    validate_table(table, "training_manifest")
+    parent_sources = Path(config.parent_manifest).with_name("training_sources.parquet")
+    sources = pd.read_parquet(parent_sources if parent_sources.is_file() else config.source_episodes)
+    sources = sources[sources["episode_id"].isin(set(table["source_episode_id"]))].reset_index(drop=True)
+    _atomic_parquet(sources, config.out / "training_sources.parquet")
+    _atomic_parquet(table, config.out / "training_manifest.parquet")
+    return {"rows": int(len(table)), "runs": int(table.groupby(["matching", "budget", "variant", "training_seed"]).ngroups),
+            "parent_manifest": str(config.parent_manifest)}
+
+
 def _match(unit: Unit, config: DownstreamConfig) -> dict:
     from kintsugi_stats.tables import validate_table
     from kintsugi_stats.training_manifest import TrainingSettings, build_training_manifests
 
+    if config.parent_manifest is not None:
+        return _derived_manifest(config)
     demos = {v: pd.read_parquet(config.out / "recovery" / f"{v}_demo_manifest.parquet") for v in config.variants}
     nominal_frames = 0
     for folder in config.nominal_dirs():
@@ -264,7 +307,7 @@ def _train(unit: Unit, config: DownstreamConfig) -> dict:
                                     f"stage first (kintsugi downstream run --stage nominal)")
     _check_dataset_rows(rows, dataset, p["run_id"])
     settings = TrainingSettings(steps=config.steps, batch_size=config.batch_size, seed=int(p["training_seed"]),
-                                threads=config.threads)
+                                threads=config.threads, ema_decay=config.ema_decay)
     out_dir = config.out / "policies" / p["run_id"]
     result = train_policy(roots, out_dir, settings, overrides=dict(config.model),
                           episodes={str(dataset): rows["dataset_episode_index"].astype(int).tolist()})
@@ -273,6 +316,8 @@ def _train(unit: Unit, config: DownstreamConfig) -> dict:
               "recovery_frames": int(rows["n_frames"].sum()), "training_frames": int(result.manifest["frames"]),
               "optimizer_steps": int(result.manifest["optimizer_steps"]),
               "train_wall_time_s": float(result.manifest["wall_time_s"]), "campaign_config": config.digest()}
+    if config.design_sha256 is not None:
+        record["design_hash"] = config.design_sha256
     from kintsugi_stats.atomic_io import atomic_replace
 
     with atomic_replace(out_dir / RUN_FILE) as tmp:
@@ -283,7 +328,6 @@ def _train(unit: Unit, config: DownstreamConfig) -> dict:
 
 
 def _eval(unit: Unit, config: DownstreamConfig) -> dict:
-    import numpy as np
     import torch
 
     from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
@@ -325,6 +369,8 @@ def _eval(unit: Unit, config: DownstreamConfig) -> dict:
         table["bin"] = table["start_id"].map(dict(zip(frozen["state_id"], frozen["bin"])))
     table["budget"] = float(p["budget"])
     table["recovery_time_s"] = np.where(table["success"], table["steps"] * CONTROL_PERIOD_S, np.nan)
+    if config.design_sha256 is not None:
+        table["design_hash"] = config.design_sha256
     validate_table(table, "eval_outcomes")
     _atomic_parquet(table, _outputs(unit, config)[0])
     return {"successes": int(table["success"].sum()), "attempts": int(len(table)),
@@ -339,7 +385,10 @@ def run_unit(unit: Unit, config: DownstreamConfig) -> dict:
     started = time.perf_counter()
     if unit_done(unit, config):
         return {"unit_id": unit.unit_id, "stage": unit.stage, "status": "skipped", "wall_time_s": 0.0, "detail": "{}"}
+    design = config.check_design()
     detail = _STAGE_FUNCTIONS[unit.stage](unit, config)
+    if design is not None:
+        detail["design_hash"] = design
     return {"unit_id": unit.unit_id, "stage": unit.stage, "status": "done",
             "wall_time_s": time.perf_counter() - started, "detail": json.dumps(detail, sort_keys=True)}
 
