@@ -14,7 +14,7 @@ from kintsugi_sim.commands import demos, policy, report, sim, stats, teacher
 from kintsugi_sim.commands import protocol_g
 from kintsugi_sim.commands import recovery
 from kintsugi_sim.commands import audit
-from kintsugi_sim.commands import downstream
+from kintsugi_sim.commands import design, downstream
 from kintsugi_sim.commands._cli_errors import OneLineErrorGroup
 
 app = typer.Typer(
@@ -38,6 +38,7 @@ app.add_typer(demos.app, name="demos", help="Expert demonstrations as LeRobot da
 app.add_typer(policy.app, name="policy", help="Visuomotor policy (LeRobot conventions): train, eval.")
 app.add_typer(recovery.app, name="recovery", help="Recovery data: start selection (V1-V4) and recovery demos.")
 app.add_typer(audit.app, name="audit", help="Audits of shipped artefacts: train / evaluation leakage.")
+app.add_typer(design.app, name="design", help="The pre-registered design: recipe decision, sequential looks.")
 app.add_typer(downstream.app, name="downstream",
               help="The resumable V1-V4 campaign: record, match, train, evaluate (Protocols A, B, G).")
 

@@ -1,0 +1,110 @@
+"""``kintsugi design recipe`` and ``kintsugi design look`` on small synthetic campaign folders: the recipe
+decision and its freeze (an amendment the design accepts), the look's refusal to call rows of another
+design primary."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from kintsugi_sim.cli import app
+from kintsugi_stats.design import check_amendment, design_hash, load_design
+
+REPO = Path(__file__).resolve().parents[1]
+runner = CliRunner()
+
+
+def _eval_table(variant, label, successes, design_sha, kind="A_recovery", prefix="s"):
+    protocol, track = {"A_recovery": ("A", "recovery"), "B_clean": ("B", "clean")}[kind]
+    n = len(successes)
+    return pd.DataFrame({"protocol": protocol, "track": track, "variant": variant, "matching": "difficulty",
+                         "training_seed": label, "start_id": [f"{prefix}{i:03d}" for i in range(n)],
+                         "attempt_index": 0, "eval_seed": 7201, "condition_id": "nominal",
+                         "success": np.asarray(successes, dtype=bool), "steps": 100, "termination": "success",
+                         "budget": 1.0, "design_hash": design_sha})
+
+
+def _campaign_folder(root: Path, design_file: Path, tables: dict) -> Path:
+    (root / "eval").mkdir(parents=True)
+    (root / "campaign.json").write_text(json.dumps({"design": str(design_file),
+                                                    "design_sha256": design_hash(design_file)}))
+    for name, table in tables.items():
+        table.to_parquet(root / "eval" / f"{name}.parquet", index=False)
+    return root
+
+
+@pytest.fixture
+def design_copy(tmp_path):
+    target = tmp_path / "design.json"
+    shutil.copy(REPO / "data" / "downstream" / "design.json", target)
+    return target
+
+
+def test_recipe_decides_and_freezes_an_accepted_amendment(tmp_path, design_copy, monkeypatch):
+    monkeypatch.chdir(REPO)  # the design names the Protocol G set by its repository path
+    registered = load_design(design_copy)
+    labels = registered["labels"]["recipe"]
+    sha = design_hash(design_copy)
+    rng = np.random.default_rng(0)
+    spread = dict(zip(labels, np.linspace(-0.25, 0.25, len(labels))))
+    base = {f"V3_difficulty_b1_s{s}__A_recovery": _eval_table("V3", s, rng.random(72) < 0.5 + spread[s], sha)
+            for s in labels}
+    cand = {f"V3_difficulty_b1_s{s}__A_recovery": _eval_table("V3", s, rng.random(72) < 0.55 + 0.1 * spread[s], sha)
+            for s in labels}
+    baseline = _campaign_folder(tmp_path / "baseline", design_copy, base)
+    candidate = _campaign_folder(tmp_path / "ema", design_copy, cand)
+    args = ["design", "recipe", "--design", str(design_copy), "--baseline", str(baseline), "--candidate", str(candidate)]
+    shown = runner.invoke(app, args)
+    assert shown.exit_code == 0, shown.output
+    assert "adopt the candidate" in shown.output
+    assert design_hash(design_copy) == sha  # without --freeze nothing is written
+    frozen = runner.invoke(app, [*args, "--freeze"])
+    assert frozen.exit_code == 0, frozen.output
+    amended = json.loads(design_copy.read_text())
+    assert amended["recipe"]["adopted"]["recipe"] == "candidate"
+    assert amended["recipe"]["adopted"]["settings"]["ema_decay"] == 0.999
+    assert amended["start_sets"]["test"]["G"]["sha256"] is not None
+    assert sorted(check_amendment(registered, amended)) == ["recipe.adopted", "start_sets.test.G.sha256"]
+    again = runner.invoke(app, [*args, "--freeze"])  # the stage ran under the old hash: refused
+    assert again.exit_code != 0 and "recipe.adopted" in again.output
+
+
+def test_recipe_refuses_rows_of_another_design(tmp_path, design_copy):
+    labels = load_design(design_copy)["labels"]["recipe"]
+    tables = {f"V3_difficulty_b1_s{s}__A_recovery": _eval_table("V3", s, [1, 0, 1], "0" * 64) for s in labels}
+    baseline = _campaign_folder(tmp_path / "baseline", design_copy, tables)
+    candidate = _campaign_folder(tmp_path / "ema", design_copy, tables)
+    result = runner.invoke(app, ["design", "recipe", "--design", str(design_copy), "--baseline", str(baseline),
+                                 "--candidate", str(candidate)])
+    assert result.exit_code != 0
+    assert "carry design hash(es)" in result.output
+
+
+def test_look_reports_the_first_block_and_why_it_is_not_primary(tmp_path, design_copy, monkeypatch):
+    monkeypatch.chdir(REPO)
+    labels = load_design(design_copy)["labels"]["campaign"][:6]
+    rng = np.random.default_rng(1)
+    # 20 starts, not the registered 90-state test set: the look runs, but the rows cannot be primary
+    tables = {}
+    for s in labels:
+        for variant, rate in (("V2", 0.5), ("V3", 0.6)):
+            tables[f"{variant}_difficulty_b1_s{s}__A_recovery"] = _eval_table(variant, s, rng.random(20) < rate,
+                                                                            design_hash(design_copy))
+    campaign = _campaign_folder(tmp_path / "sequential", design_copy, tables)
+    out = tmp_path / "look.json"
+    result = runner.invoke(app, ["design", "look", "--design", str(design_copy), "--campaign", str(campaign),
+                                 "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "look 1: 6 labels" in result.output
+    record = json.loads(out.read_text())
+    assert record["n_labels"] == 6 and record["primary"] is False
+    assert any("registered test start set" in r for r in record["reasons"])
+    again = runner.invoke(app, ["design", "look", "--design", str(design_copy), "--campaign", str(campaign),
+                                "--out", str(out)])
+    assert again.exit_code != 0 and "already exists" in again.output
