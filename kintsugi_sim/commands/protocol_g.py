@@ -18,6 +18,8 @@ from pathlib import Path
 
 import typer
 
+from kintsugi_stats.protocol import PROTOCOL_G_ATTEMPTS, STATES_PER_BIN
+
 from kintsugi_sim.commands._cli_errors import (FORCE, check_output, fail, one_line_errors, parse_workers,
                                                require_extra, require_file)
 from kintsugi_sim.commands.sim import ExecutorKind
@@ -160,7 +162,7 @@ def calibrate(
 @app.command()
 def freeze(
     directory: Path = typer.Option(_DIR, "--dir", help="Protocol G folder (pool + calibration)."),
-    per_bin: int = typer.Option(30, help="Frozen states per difficulty bin (paper: 30)."),
+    per_bin: int = typer.Option(STATES_PER_BIN, help="Frozen states per difficulty bin (paper: 30)."),
     allow_short_bins: bool = typer.Option(False, help="Let a bin with fewer candidates give all it has (pilots)."),
     force: bool = typer.Option(False, "--force", help="Replace an existing pool_bins.parquet (the frozen set "
                                                       "itself is never replaced)."),
@@ -191,7 +193,7 @@ def evaluate(
     noise_std: float = typer.Option(_NOISE, help="Teacher continuation noise ν (action units)."),
     variant: str = typer.Option("teacher-s42", help="eval_outcomes variant label."),
     training_seed: int = typer.Option(42, help="Training seed of the teacher (eval_outcomes column)."),
-    attempts: int = typer.Option(5, help="Fresh attempts per frozen state (paper: 5)."),
+    attempts: int = typer.Option(PROTOCOL_G_ATTEMPTS, help="Fresh attempts per frozen state (paper: 5)."),
     nominal: int = typer.Option(4, help="Nominal-start episodes per condition (paper: 4)."),
     executor: ExecutorKind = typer.Option(ExecutorKind.local, help="Where work units run (local = process pool)."),
     workers: str = typer.Option("auto", help="Workers, or 'auto'."),

@@ -12,6 +12,8 @@ from typing import List, Optional
 
 import typer
 
+from kintsugi_stats.protocol import AUDIT_ATTEMPTS, TAU
+
 from kintsugi_sim.commands._cli_errors import (FORCE, check_output, fail, one_line_errors, require_extra, require_file,
                                                require_writable)
 
@@ -126,8 +128,8 @@ def audit(
                                                         "with --episodes, states are drawn from it."),
     episodes: Optional[Path] = typer.Option(None, help="Source episodes table (data/source_episodes.parquet)."),
     n_states: int = typer.Option(256, min=1, help="Off-nominal states to draw or collect (paper: 256)."),
-    attempts: int = typer.Option(5, min=1, help="Attempts per state and expert (paper: 5)."),
-    tau: float = typer.Option(0.2, help="Threshold of the binary agreement, in (0, 1)."),
+    attempts: int = typer.Option(AUDIT_ATTEMPTS, min=1, help="Attempts per state and expert (paper: 5)."),
+    tau: float = typer.Option(TAU, help="Threshold of the binary agreement, in (0, 1)."),
     seed: int = typer.Option(0, min=0, help="Campaign seed (states, branch seeds, bootstrap)."),
     noise_std: float = typer.Option(0.1, min=0.0, help="Continuation noise of every expert (action units, >= 0)."),
     scripted: bool = typer.Option(True, help="Include the scripted expert."),
