@@ -2,9 +2,14 @@
 
 Everything is measured in one run on this machine and printed as ratios:
 
-1. raw ``mujoco.mj_step`` rate of the task model (one core), in physics steps/s;
-2. branching throughput with a local pool of 1 and of 2 workers (trials/s, policy steps/s, and policy
-   steps × substeps as a fraction of the raw physics rate per worker);
+1. raw ``mujoco.mj_step`` rate of the task model (one core), in physics steps/s, from a mid-episode state,
+   and the raw rate of whole scripted-expert episodes (32 slots) replayed open loop on the same model —
+   the physics limit a campaign is held against is that rate × the cores used;
+2. branching throughput, all in one run on the same states and seeds: a local pool of 1 and of 2 worker
+   processes (loop engine), and one in-process worker whose env steps on MuJoCo's batch executor with 1 and
+   with 2 threads (``SerialExecutor(physics_threads=k)``); trials/s, policy steps/s, policy steps ×
+   substeps as a fraction of the whole-episode raw rate × workers (or threads), the 1 → 2 gains, and the
+   paper's rate beside ours; the four tables must be identical;
 3. total trials used by the batch ladder (paper), the per-slot ladder and the anytime-valid
    (beta-binomial) ladder on the same states and seeds, and how often their final below / above decisions
    agree; then the frontier-directed rule (``kintsugi_stats.ladder_replay``) scored on the batch
@@ -22,10 +27,16 @@ Everything is measured in one run on this machine and printed as ratios:
    steps × batch, launches, rounds, wall time, and decision / frontier agreement.  No simulation:
    ``--frontier-subset-only`` prints just these rows in seconds.
 
+The machine's load average is printed with the throughput rows: on the project's 2-core machine shared
+with a training job that keeps about one core busy, neither 2 processes nor 2 threads have a free core.
+With ``--cli-episodes N`` the first N failed episodes are also branched by ``kintsugi sim branch`` as a
+whole process (start-up, imports and table writing included; outputs in a temporary folder), once with
+``--executor local --workers 2`` and once with ``--executor serial --physics-threads 2``.
+
 Usage::
 
     python benchmarks/bench_branch.py --data data [--table data/branch_outcomes.parquet]
-        [--throughput-states 48] [--ladder-episodes 0 (= all)]
+        [--throughput-states 48] [--ladder-episodes 0 (= all)] [--skip-ladder] [--cli-episodes 12]
     python benchmarks/bench_branch.py --data data --frontier-subset data/branch_outcomes_frontier_subset.parquet \
         --frontier-subset-only
     python benchmarks/bench_branch.py --campaign-records data/branch_campaigns_corpus.parquet \
@@ -62,25 +73,79 @@ def raw_physics_rate(seconds: float = 2.0) -> tuple[float, int]:
     return steps / (time.perf_counter() - start), substeps
 
 
-def throughput(states: pd.DataFrame, workers: int, expert, num_envs: int) -> dict:
+def episode_raw_rate(num_envs: int = 32, rounds: int = 1) -> float:
+    """Raw ``mj_step`` physics steps/s of whole scripted-expert episodes replayed open loop, slot after slot."""
+    from bench_sim import closed_loop_batch, raw_replay
+
+    from kintsugi_sim.experts.scripted import ScriptedExpert
+    from kintsugi_sim.task.env import make_env
+
+    env = make_env(num_envs, seed=0)
+    expert = ScriptedExpert(num_envs, noise_std=0.1)
+    steps, seconds = 0, 0.0
+    for batch in range(rounds):
+        _, _, start, ctrls = closed_loop_batch(env, expert, batch)
+        n, t = raw_replay(env, start, ctrls)
+        steps, seconds = steps + n, seconds + t
+    return steps / seconds
+
+
+def throughput(states: pd.DataFrame, workers: int, expert, num_envs: int, physics_threads: int = 0) -> dict:
+    """Branching rate of one executor: a pool of ``workers`` processes, or with ``physics_threads`` > 0 one
+    in-process worker whose env steps on the batch engine with that many threads."""
     from kintsugi_sim.campaign import measure_recoverability
     from kintsugi_sim.campaign_config import CampaignConfig
-    from kintsugi_sim.executors import LocalPoolExecutor
+    from kintsugi_sim.executors import LocalPoolExecutor, SerialExecutor
 
     warm = CampaignConfig(budgets=(1,), tau=0.2, num_envs=num_envs, unit_trials=1, campaign_seed=999,
                           expert="external")
     timed = CampaignConfig(budgets=(5,), tau=0.2, num_envs=num_envs, unit_trials=2 * num_envs, campaign_seed=1,
                            expert="external")
-    with LocalPoolExecutor(workers) as pool:
+    executor = SerialExecutor(physics_threads) if physics_threads else LocalPoolExecutor(workers)
+    with executor as pool:
         # Warm every worker (process start, imports, model compile) outside the timed region: one
         # short unit per worker, submitted together so each idle worker takes one.
         measure_recoverability(states.iloc[-4 * workers:], warm, expert, executor=pool, progress=False)
         start = time.perf_counter()
         result = measure_recoverability(states, timed, expert, executor=pool, progress=False)
         wall = time.perf_counter() - start
-    return {"workers": workers, "trials": result.stats.trials, "policy_steps": result.stats.policy_steps,
+    label = f"{physics_threads} thread(s), 1 process" if physics_threads else f"{workers} process(es)"
+    return {"label": label, "workers": workers, "threads": physics_threads, "cores": max(workers, physics_threads),
+            "trials": result.stats.trials, "policy_steps": result.stats.policy_steps,
             "wall_s": wall, "trials_per_s": result.stats.trials / wall,
             "policy_steps_per_s": result.stats.policy_steps / wall, "outcomes": result.outcomes}
+
+
+#: The paper's branching rate as the issue states it (Isaac Lab on a GPU; 2 825 launches in 17 779 s).
+PAPER_POLICY_STEPS_PER_S_AT_MOST = 1250.0
+
+
+def cli_branch_rates(data: str, episodes: list[str], args) -> dict:
+    """``kintsugi sim branch`` on ``episodes`` as a whole process (outputs in a temporary folder), two executors."""
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    out = {}
+    runs = {"2 processes": ["--executor", "local", "--workers", "2"],
+            "2 threads, 1 process": ["--executor", "serial", "--physics-threads", "2"]}
+    for label, options in runs.items():
+        with tempfile.TemporaryDirectory(prefix="bench-branch-") as tmp:
+            table = Path(tmp) / "branch_outcomes.parquet"
+            command = [sys.executable, "-m", "kintsugi_sim.cli", "sim", "branch", "--data", data, "--out", str(table),
+                       "--budgets", "5", "--tau", str(args.tau), "--seed", str(args.seed), "--noise-std",
+                       str(args.noise_std), "--noise-correlation", str(args.noise_correlation), "--envs",
+                       str(args.num_envs), "--episodes", ",".join(episodes), *options]
+            start = time.perf_counter()
+            proc = subprocess.run(command, capture_output=True, text=True)
+            wall = time.perf_counter() - start
+            if proc.returncode != 0:
+                raise SystemExit(f"kintsugi sim branch ({label}) failed:\n{proc.stderr[-2000:]}")
+            frame = pd.read_parquet(table)
+        out[label] = {"trials": len(frame), "policy_steps": int(frame["policy_steps"].sum()), "wall_s": wall,
+                      "policy_steps_per_s": int(frame["policy_steps"].sum()) / wall, "outcomes": frame}
+    return out
 
 
 def _status(successes: np.ndarray, trials: np.ndarray, rule: str, tau: float) -> np.ndarray:
@@ -151,6 +216,8 @@ def main() -> None:
     parser.add_argument("--campaign-records", nargs="+", default=None,
                         help="branch_campaigns tables of shipped campaigns: print their measured rates.")
     parser.add_argument("--records-only", action="store_true", help="Only print the --campaign-records rows.")
+    parser.add_argument("--cli-episodes", type=int, default=0,
+                        help="Also time `kintsugi sim branch` as a whole process on this many failed episodes.")
     args = parser.parse_args()
 
     if args.campaign_records:
@@ -176,25 +243,60 @@ def main() -> None:
                            read_table(f"{args.data}/source_episodes.parquet", "episodes"))
     states = states[states["eligible"]].reset_index(drop=True)
 
+    import os
+
+    load_start = os.getloadavg()[0]
+    print(f"machine: {os.cpu_count()} CPUs, load average {load_start:.2f} at the start (the project's 2-core "
+          f"machine is shared with a training job that keeps about one core busy)")
     raw, substeps = raw_physics_rate()
     print(f"raw mj_step: {raw:,.0f} physics steps/s on one core = {raw / substeps:,.0f} control steps/s "
           f"({substeps} substeps per control step)")
+    episode_raw = episode_raw_rate()
+    print(f"raw mj_step of whole scripted-expert episodes (32 slots, open-loop replay, slot after slot): "
+          f"{episode_raw:,.0f} physics steps/s on one core; the physics limit of k cores is k x this")
 
     sample = states.iloc[np.linspace(0, len(states) - 1, args.throughput_states).astype(int)]
-    one = throughput(sample, 1, expert, args.num_envs)
-    two = throughput(sample, 2, expert, args.num_envs)
-    pd.testing.assert_frame_equal(one.pop("outcomes"), two.pop("outcomes"))  # identical tables
-    for r in (one, two):
-        frac = r["policy_steps_per_s"] * substeps / (raw * r["workers"])
-        print(f"{r['workers']} worker(s): {r['trials']} trials in {r['wall_s']:.1f} s = {r['trials_per_s']:.1f} "
-              f"trials/s, {r['policy_steps_per_s']:,.0f} policy steps/s; physics share of raw x workers: {frac:.2f}")
-    print(f"ratio 2 workers / 1 worker (trials/s): {two['trials_per_s'] / one['trials_per_s']:.2f}; "
-          f"tables identical: yes")
+    runs = [throughput(sample, 1, expert, args.num_envs), throughput(sample, 2, expert, args.num_envs),
+            throughput(sample, 1, expert, args.num_envs, physics_threads=1),
+            throughput(sample, 1, expert, args.num_envs, physics_threads=2)]
+    reference = runs[0]["outcomes"]
+    for r in runs:
+        pd.testing.assert_frame_equal(r.pop("outcomes"), reference)  # identical tables
+    one, two, thread_one, thread_two = runs
+    for r in runs:
+        frac = r["policy_steps_per_s"] * substeps / (episode_raw * r["cores"])
+        print(f"{r['label']}: {r['trials']} trials in {r['wall_s']:.1f} s = {r['trials_per_s']:.1f} trials/s, "
+              f"{r['policy_steps_per_s']:,.0f} policy steps/s; share of {r['cores']} x the whole-episode raw rate: "
+              f"{frac:.2f}")
+    print(f"1 -> 2 processes: x{two['trials_per_s'] / one['trials_per_s']:.2f}; 1 -> 2 threads: "
+          f"x{thread_two['trials_per_s'] / thread_one['trials_per_s']:.2f}; 2 threads / 2 processes: "
+          f"x{thread_two['trials_per_s'] / two['trials_per_s']:.2f}; tables identical: yes")
+    best = max(r["policy_steps_per_s"] for r in runs)
+    print(f"paper (Isaac Lab on a GPU): <= {PAPER_POLICY_STEPS_PER_S_AT_MOST:,.0f} policy steps/s; ours at best "
+          f"{best:,.0f} (x{best / PAPER_POLICY_STEPS_PER_S_AT_MOST:.2f}); load average now {os.getloadavg()[0]:.2f}")
 
-    figures = {"raw_physics_steps_per_s": raw, "tables_identical_1_vs_2_workers": True,
+    figures = {"raw_physics_steps_per_s": raw, "episode_raw_physics_steps_per_s": episode_raw,
+               "tables_identical_processes_and_threads": True, "load_average_start": load_start,
                "ratio_2_workers_over_1": two["trials_per_s"] / one["trials_per_s"],
+               "ratio_2_threads_over_1": thread_two["trials_per_s"] / thread_one["trials_per_s"],
+               "ratio_2_threads_over_2_workers": thread_two["trials_per_s"] / two["trials_per_s"],
+               "paper_policy_steps_per_s_at_most": PAPER_POLICY_STEPS_PER_S_AT_MOST,
                **{f"{k}_{r['workers']}_worker": r[k] for r in (one, two)
+                  for k in ("trials", "wall_s", "trials_per_s", "policy_steps_per_s")},
+               **{f"{k}_{r['threads']}_thread": r[k] for r in (thread_one, thread_two)
                   for k in ("trials", "wall_s", "trials_per_s", "policy_steps_per_s")}}
+    if args.cli_episodes:
+        episodes = sorted(states["source_episode_id"].unique())[: args.cli_episodes]
+        cli = cli_branch_rates(args.data, episodes, args)
+        tables = [r.pop("outcomes") for r in cli.values()]
+        pd.testing.assert_frame_equal(tables[0], tables[1])
+        print(f"\nkintsugi sim branch as a whole process, {len(episodes)} failed episodes, budget 5 "
+              f"(baseline: 2 x the whole-episode raw rate = {2 * episode_raw / substeps:,.0f} policy steps/s):")
+        for label, r in cli.items():
+            share = r["policy_steps_per_s"] * substeps / (2 * episode_raw)
+            print(f"  {label}: {r['trials']} trials, {r['policy_steps']:,} policy steps in {r['wall_s']:.1f} s = "
+                  f"{r['policy_steps_per_s']:,.0f} policy steps/s = {share:.2f} of the physics limit (goal >= 0.7)")
+        figures["cli_branch"] = cli
     if args.frontier_subset:
         figures.update(subset)
     if args.campaign_records:

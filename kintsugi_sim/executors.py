@@ -10,10 +10,17 @@ comparing tables from 1 worker, 2 workers and Ray.
 :meth:`Executor.imap_ready` runs units that become ready while others run (a campaign whose evaluation
 may start as soon as its policy is trained): the caller's ``ready()`` is asked for new units after every
 completion, and a worker that falls idle takes the next ready unit at once.
+
+Every executor takes ``physics_threads``: with a positive count, the envs its workers build step their
+slots on MuJoCo's batch executor with that many threads (:mod:`kintsugi_sim.task.batch_physics`;
+bit-identical outcomes), instead of the loop engine.  On one machine, one in-process worker with
+``physics_threads`` = cores (``SerialExecutor(physics_threads=2)``) shares the cores through threads in one
+process; the process pool and Ray are for many machines, or for work whose Python side dominates.
 """
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import sys
@@ -36,10 +43,35 @@ def default_num_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def _check_physics_threads(physics_threads: int) -> int:
+    if int(physics_threads) < 0:
+        raise ValueError(f"physics_threads must be >= 0 (0 = the loop engine), got {physics_threads}")
+    return int(physics_threads)
+
+
+def _physics_context(physics_threads: int):
+    """Context in which envs built get the batch engine with ``physics_threads`` threads (none for 0)."""
+    if not physics_threads:
+        return contextlib.nullcontext()
+    from kintsugi_sim.task.batch_physics import use_physics
+
+    return use_physics("batch", physics_threads)
+
+
+def _set_process_physics(physics_threads: int) -> None:
+    """Make the batch engine the default of every env this (worker) process builds, for its lifetime."""
+    if physics_threads:
+        from kintsugi_sim.task.batch_physics import set_default_physics
+
+        set_default_physics("batch", physics_threads)
+
+
 class Executor(ABC):
     """Runs units on workers built from a factory; subclasses decide where."""
 
     num_workers: int = 1
+    #: Threads of the batch physics engine of each worker's envs; 0 = the loop engine.
+    physics_threads: int = 0
 
     @abstractmethod
     def imap_unordered(self, factory: WorkerFactory, units: Sequence[Any]) -> Iterator[tuple[int, Any]]:
@@ -82,7 +114,8 @@ class Executor(ABC):
         self.close()
 
     def describe(self) -> str:
-        return f"{type(self).__name__}(num_workers={self.num_workers})"
+        threads = f", physics_threads={self.physics_threads}" if self.physics_threads else ""
+        return f"{type(self).__name__}(num_workers={self.num_workers}{threads})"
 
 
 def _imap_ready_loop(ready: Callable[[], Sequence[Any]], capacity: int, *, submit: Callable[[Any], Any],
@@ -127,22 +160,37 @@ def _imap_ready_loop(ready: Callable[[], Sequence[Any]], capacity: int, *, submi
 
 
 class SerialExecutor(Executor):
-    """Runs every unit in the calling process with one worker (debugging, tests, replay)."""
+    """Runs every unit in the calling process with one worker (debugging, tests, replay; one machine).
+
+    Parameters
+    ----------
+    physics_threads : int, optional
+        With a positive count the worker's envs step on MuJoCo's batch executor on that many threads
+        (the one-machine executor: threads before processes); 0 (default) keeps the loop engine.
+    """
 
     num_workers = 1
 
+    def __init__(self, physics_threads: int = 0):
+        self.physics_threads = _check_physics_threads(physics_threads)
+
     def imap_unordered(self, factory, units):
-        worker = factory()
+        # workers may build their envs lazily, on their first unit: every call runs inside the context
+        with _physics_context(self.physics_threads):
+            worker = factory()
         for index, unit in enumerate(units):
-            yield index, worker(unit)
+            with _physics_context(self.physics_threads):
+                result = worker(unit)
+            yield index, result
 
 
 # Module-level state of a pool worker process: the worker built by the factory in the initializer.
 _POOL_WORKER: Callable[[Any], Any] | None = None
 
 
-def _pool_init(factory: WorkerFactory) -> None:
+def _pool_init(factory: WorkerFactory, physics_threads: int = 0) -> None:
     global _POOL_WORKER
+    _set_process_physics(physics_threads)
     _POOL_WORKER = factory()
 
 
@@ -160,13 +208,17 @@ class LocalPoolExecutor(Executor):
         Process count; defaults to :func:`default_num_workers`.
     max_in_flight : int, optional
         Units submitted ahead per worker; bounds memory for large campaigns.
+    physics_threads : int, optional
+        Batch-engine threads of each worker process's envs (0, default: the loop engine).  Workers ×
+        threads above the cores oversubscribe them.
     """
 
-    def __init__(self, num_workers: int | None = None, max_in_flight: int = 4):
+    def __init__(self, num_workers: int | None = None, max_in_flight: int = 4, physics_threads: int = 0):
         self.num_workers = int(num_workers or default_num_workers())
         if self.num_workers < 1:
             raise ValueError(f"num_workers must be >= 1, got {num_workers}")
         self.max_in_flight = max(1, int(max_in_flight))
+        self.physics_threads = _check_physics_threads(physics_threads)
         self._pool: ProcessPoolExecutor | None = None
         self._factory: WorkerFactory | None = None
 
@@ -179,7 +231,7 @@ class LocalPoolExecutor(Executor):
             max_workers=self.num_workers,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_pool_init,
-            initargs=(factory,),
+            initargs=(factory, self.physics_threads),
         )
         self._factory = factory
         return self._pool
@@ -269,7 +321,8 @@ def start_local_ray(ray, num_cpus: int, attempts: int = RAY_START_ATTEMPTS, log=
 class _RayWorker:
     """Body of the Ray actor: builds its worker once, then runs units."""
 
-    def __init__(self, factory: WorkerFactory):
+    def __init__(self, factory: WorkerFactory, physics_threads: int = 0):
+        _set_process_physics(physics_threads)
         self._worker = factory()
 
     def run(self, index: int, unit: Any) -> tuple[int, Any]:
@@ -287,9 +340,13 @@ class RayExecutor(Executor):
         machine is retried once, with a line on stderr) and shuts it down on :meth:`close`.
     num_workers : int, optional
         Number of actors (default: the cluster's CPU count, or the local machine's).
+    physics_threads : int, optional
+        Batch-engine threads of each actor's envs (0, default: the loop engine); each actor then asks Ray
+        for that many CPUs.
     """
 
-    def __init__(self, address: str | None = None, num_workers: int | None = None):
+    def __init__(self, address: str | None = None, num_workers: int | None = None, physics_threads: int = 0):
+        self.physics_threads = _check_physics_threads(physics_threads)
         import ray
 
         self._ray = ray
@@ -311,8 +368,8 @@ class RayExecutor(Executor):
         if self._actors and self._factory is factory:
             return self._actors
         self._kill_actors()
-        remote_cls = self._ray.remote(num_cpus=1)(_RayWorker)
-        self._actors = [remote_cls.remote(factory) for _ in range(self.num_workers)]
+        remote_cls = self._ray.remote(num_cpus=max(1, self.physics_threads))(_RayWorker)
+        self._actors = [remote_cls.remote(factory, self.physics_threads) for _ in range(self.num_workers)]
         self._factory = factory
         return self._actors
 
@@ -371,16 +428,21 @@ class RayExecutor(Executor):
             self._started_here = False
 
     def describe(self) -> str:
-        return f"RayExecutor(address={self.address!r}, num_workers={self.num_workers})"
+        threads = f", physics_threads={self.physics_threads}" if self.physics_threads else ""
+        return f"RayExecutor(address={self.address!r}, num_workers={self.num_workers}{threads})"
 
 
 def make_executor(kind: str = "local", num_workers: int | None = None,
-                  address: str | None = None) -> Executor:
-    """Build an executor by name: ``"serial"``, ``"local"`` (process pool) or ``"ray"``."""
+                  address: str | None = None, physics_threads: int = 0) -> Executor:
+    """Build an executor by name: ``"serial"``, ``"local"`` (process pool) or ``"ray"``.
+
+    ``physics_threads`` > 0 puts every worker's envs on the batch physics engine with that many threads
+    (``"serial"`` then runs one process on that many threads); ``num_workers`` is unused by ``"serial"``.
+    """
     if kind == "serial":
-        return SerialExecutor()
+        return SerialExecutor(physics_threads=physics_threads)
     if kind == "local":
-        return LocalPoolExecutor(num_workers)
+        return LocalPoolExecutor(num_workers, physics_threads=physics_threads)
     if kind == "ray":
-        return RayExecutor(address=address, num_workers=num_workers)
+        return RayExecutor(address=address, num_workers=num_workers, physics_threads=physics_threads)
     raise ValueError(f"unknown executor {kind!r}; choose one of {EXECUTOR_KINDS}")

@@ -2,8 +2,10 @@
 
 Each slot owns an :class:`mujoco.MjData` and its own copy of the condition's :class:`mujoco.MjModel`
 (the copy carries the slot's per-episode target mass, inertia and friction; they are part of the slot's
-snapshot).  One control step = one differential-IK update + ``SUBSTEPS`` physics steps, done in C by a
-single ``mj_step(..., nstep)`` call per slot.
+snapshot).  One control step = one differential-IK update + ``SUBSTEPS`` physics steps, done in C: by a
+single ``mj_step(..., nstep)`` call per slot (physics ``"loop"``), or by one
+:class:`mujoco.batch.Batch` call for all stepped slots on ``nthread`` threads (physics ``"batch"``,
+:mod:`kintsugi_sim.task.batch_physics`; bit-identical outcomes).
 
 Action (7-D, each in [-1, 1]; values outside are clipped to the box, NaN raises):
 
@@ -31,6 +33,7 @@ import mujoco
 import numpy as np
 
 from kintsugi_sim.snapshot import Snapshot, SnapshotMismatchError, compare_restored
+from kintsugi_sim.task.batch_physics import DIVERGENCE_WARNINGS, BatchPhysics, MirrorDatas, resolve_physics
 from kintsugi_sim.task.conditions import MIN_OBJECT_SEPARATION_M, NOMINAL, Condition, EpisodePhysics
 from kintsugi_sim.task.config import DEFAULT_TASK, OBS, TaskConfig
 from kintsugi_sim.task.failure_modes import finger_contacts
@@ -107,13 +110,9 @@ def _seed_rng(seed: int, *stream: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=tuple(stream)))
 
 
-_DIVERGENCE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
-                        mujoco.mjtWarning.mjWARN_BADQACC)
-
-
 def _divergence_warnings(data: mujoco.MjData) -> tuple[int, ...]:
     """Counts of MuJoCo's divergence warnings (bad qpos / qvel / qacc) recorded in ``data``."""
-    return tuple(int(data.warning[w].number) for w in _DIVERGENCE_WARNINGS)
+    return tuple(int(data.warning[w].number) for w in DIVERGENCE_WARNINGS)
 
 
 def _model_signature(model: mujoco.MjModel) -> str:
@@ -129,6 +128,22 @@ class LiftEnv:
     :meth:`reset` is called for them, and stepping a finished slot raises ``RuntimeError``.
     The task's constants come from the class attribute :attr:`task` (a frozen
     :class:`~kintsugi_sim.task.config.TaskConfig`; a subclass may set another).
+
+    Parameters
+    ----------
+    num_envs : int
+        Number of slots N.
+    seed : int
+        Env seed (source of default reset seeds).
+    condition : Condition, optional
+        Clutter and physics profile (default: nominal).
+    render_size : int or (height, width), optional
+        Image size of :meth:`render` (default 224).
+    physics : {"loop", "batch"}, optional
+        Physics engine (see the module docstring); default
+        :func:`kintsugi_sim.task.batch_physics.default_physics` (``"loop"`` unless an executor set another).
+    nthread : int, optional
+        Threads of the ``"batch"`` engine (>= 1); default from the same place (1).
     """
 
     task: TaskConfig = DEFAULT_TASK
@@ -139,7 +154,8 @@ class LiftEnv:
     obs_dim: int = PRIVILEGED_DIM
 
     def __init__(self, num_envs: int, seed: int, condition: Condition | None = None,
-                 render_size: tuple[int, int] | int | None = None) -> None:
+                 render_size: tuple[int, int] | int | None = None, physics: str | None = None,
+                 nthread: int | None = None) -> None:
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         self.num_envs = int(num_envs)
@@ -149,7 +165,16 @@ class LiftEnv:
         self.index = SceneIndex.from_model(self.base_model)
         self.model_signature = _model_signature(self.base_model)
         self.models = [copy.deepcopy(self.base_model) for _ in range(self.num_envs)]
-        self.datas = [mujoco.MjData(m) for m in self.models]
+        self._mirrors = [mujoco.MjData(m) for m in self.models]
+        #: Physics engine settings (:class:`~kintsugi_sim.task.batch_physics.PhysicsSettings`).
+        self.physics = resolve_physics(physics, nthread)
+        self._batch: BatchPhysics | None = None
+        if self.physics.engine == "batch":
+            self._batch = BatchPhysics(self.base_model, self.models, self._mirrors, self.physics.nthread)
+            #: Per-slot ``MjData`` (with the batch engine, brought up to date on access).
+            self.datas = MirrorDatas(self._batch)
+        else:
+            self.datas = self._mirrors
         self._const_scratch = mujoco.MjData(self.base_model)  # work space of mj_setConst (same sizes for all slots)
         self._nominal_mass = float(self.base_model.body_mass[self.index.cube_body])
         self._nominal_inertia = self.base_model.body_inertia[self.index.cube_body].copy()
@@ -210,10 +235,12 @@ class LiftEnv:
         return self._obs.copy()
 
     def _reset_slot(self, slot: int, seed: int) -> None:
-        model, data, idx = self.models[slot], self.datas[slot], self.index
+        model, data, idx = self.models[slot], self._mirrors[slot], self.index
         physics = self.condition.sample_physics(_seed_rng(seed, _STREAM_PHYSICS))
         self._write_physics(slot, physics)
         mujoco.mj_resetData(model, data)
+        if self._batch is not None:
+            self._batch.mirror_reset(slot)
         data.qpos[idx.arm_qpos] = HOME_ARM_QPOS
         data.qpos[idx.finger_qpos] = FINGER_OPEN_M
         data.ctrl[idx.arm_ctrl] = HOME_ARM_QPOS
@@ -273,6 +300,9 @@ class LiftEnv:
         model, idx = self.models[slot], self.index
         inertial_changed = (model.body_mass[idx.cube_body] != mass
                             or not np.array_equal(model.body_inertia[idx.cube_body], inertia))
+        if self._batch is not None and (inertial_changed
+                                        or not np.array_equal(model.geom_friction[idx.cube_geom], friction)):
+            self._batch.models_changed()
         model.body_mass[idx.cube_body] = mass
         model.body_inertia[idx.cube_body] = inertia
         model.geom_friction[idx.cube_geom] = friction
@@ -287,7 +317,7 @@ class LiftEnv:
 
     def _refresh(self, slot: int) -> None:
         """Recompute kinematics (for IK and observations) and the slot's observation row."""
-        model, data = self.models[slot], self.datas[slot]
+        model, data = self.models[slot], self._mirrors[slot]
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
         fill_privileged(model, data, self.index, self.prev_action[slot], self._obs[slot])
@@ -323,14 +353,17 @@ class LiftEnv:
     def _step_slots(self, actions: np.ndarray, slots: np.ndarray, advance_clocks: bool) -> StepResult:
         prev = self.prev_action.copy()
         targets = self._ik_targets(slots, actions[slots])
-        for k, slot in enumerate(slots):
-            self._advance(int(slot), actions[slot], targets[k], advance_clocks)
+        if self._batch is None:
+            for k, slot in enumerate(slots):
+                self._advance(int(slot), actions[slot], targets[k], advance_clocks)
+        else:
+            self._advance_batch(slots, actions, targets, advance_clocks)
         stepped = np.zeros(self.num_envs, dtype=bool)
         stepped[slots] = True
         return self._evaluate(stepped, actions, prev, check_timeout=advance_clocks)
 
     def _advance(self, slot: int, action: np.ndarray, arm_targets: np.ndarray, advance_clocks: bool) -> None:
-        model, data, idx = self.models[slot], self.datas[slot], self.index
+        model, data, idx = self.models[slot], self._mirrors[slot], self.index
         data.ctrl[idx.arm_ctrl] = arm_targets
         data.ctrl[idx.finger_ctrl] = FINGER_OPEN_M if action[6] >= 0.0 else 0.0
         warnings_before = _divergence_warnings(data)
@@ -338,14 +371,31 @@ class LiftEnv:
         if _divergence_warnings(data) != warnings_before:
             # MuJoCo resets a diverged MjData to qpos0 and carries on, so the observation alone can look sane.
             self.diverged[slot] = True
+        self._after_physics(slot, action, advance_clocks)
+
+    def _advance_batch(self, slots: np.ndarray, actions: np.ndarray, arm_targets: np.ndarray,
+                       advance_clocks: bool) -> None:
+        """:meth:`_advance` for all ``slots`` at once on the batch engine (same writes, same order of effects)."""
+        physics, idx = self._batch, self.index
+        physics.push(slots)
+        physics.ctrl[slots[:, None], idx.arm_ctrl] = arm_targets
+        physics.ctrl[slots[:, None], idx.finger_ctrl] = np.where(actions[slots, 6] >= 0.0, FINGER_OPEN_M, 0.0)[:, None]
+        self.diverged[slots] |= physics.step(slots, SUBSTEPS)
+        for slot in slots:
+            slot = int(slot)
+            physics.pull_state(slot)
+            self._after_physics(slot, actions[slot], advance_clocks)
+
+    def _after_physics(self, slot: int, action: np.ndarray, advance_clocks: bool) -> None:
+        """Clocks, goal resampling and the observation of ``slot`` after its physics steps."""
         self.prev_action[slot] = action
         if advance_clocks:
             self.episode_step[slot] += 1
             self.command_steps_left[slot] -= 1
         if self.command_steps_left[slot] <= 0:
             self.command_resamples[slot] += 1
-            data.mocap_pos[idx.goal_mocap] = self._sample_goal(int(self.reset_seeds[slot]),
-                                                              int(self.command_resamples[slot]))
+            goal = self._sample_goal(int(self.reset_seeds[slot]), int(self.command_resamples[slot]))
+            self._mirrors[slot].mocap_pos[self.index.goal_mocap] = goal
             self.command_steps_left[slot] = self.task.command_resample_steps
         self._refresh(slot)
 
@@ -385,6 +435,10 @@ class LiftEnv:
     def privileged_obs(self) -> np.ndarray:
         """Privileged observation of all slots, shape (N, 45) (layout: :mod:`~kintsugi_sim.task.observations`)."""
         return self._obs.copy()
+
+    def controls(self) -> np.ndarray:
+        """Actuator controls applied in every slot's last step (or set by its reset), shape (N, nu)."""
+        return np.stack([data.ctrl for data in self._mirrors])
 
     def vla_state(self) -> np.ndarray:
         """VLA state of all slots, shape (N, 8): EE position (3), EE quaternion wxyz (4), previous gripper action."""
@@ -433,11 +487,12 @@ class LiftEnv:
             self._renderer = mujoco.Renderer(self.base_model, height=height, width=width)
         images: dict[str, list[np.ndarray]] = {"scene": [], "wrist": []}
         for slot in slots:
+            data = self._mirrors[int(slot)] if self._batch is None else self._batch.materialize(int(slot))
             # Cameras and lights are placed by mj_camlight, which the control loop does not otherwise run;
             # it writes only derived camera/light poses, so it cannot change the physics.
-            mujoco.mj_camlight(self.models[int(slot)], self.datas[int(slot)])
+            mujoco.mj_camlight(self.models[int(slot)], data)
             for key, cam in (("scene", SCENE_CAMERA), ("wrist", WRIST_CAMERA)):
-                self._renderer.update_scene(self.datas[int(slot)], camera=cam)
+                self._renderer.update_scene(data, camera=cam)
                 images[key].append(self._renderer.render().copy())
         return {k: np.stack(v) for k, v in images.items()}
 
@@ -451,7 +506,7 @@ class LiftEnv:
     def snapshot(self, slot: int) -> Snapshot:
         """Capture the complete restorable state of ``slot`` (see :class:`~kintsugi_sim.snapshot.Snapshot`)."""
         slot = self._check_slot(slot)
-        model, data = self.models[slot], self.datas[slot]
+        model, data = self.models[slot], self._mirrors[slot]  # the mirror's state is current with either engine
         state = np.empty(mujoco.mj_stateSize(model, _STATE_SPEC))
         mujoco.mj_getState(model, data, state, _STATE_SPEC)
         return Snapshot(physics_state=state, state_spec=int(_STATE_SPEC), episode_step=int(self.episode_step[slot]),
@@ -479,7 +534,9 @@ class LiftEnv:
             raise SnapshotMismatchError(f"state_spec: snapshot has {snapshot.state_spec}, expected {int(_STATE_SPEC)}")
         if verify:
             snapshot.verify_integrity()
-        model, data = self.models[slot], self.datas[slot]
+        model, data = self.models[slot], self._mirrors[slot]
+        if self._batch is not None:
+            self._batch.materialize(slot)  # derived fields of the last step first, as the loop engine keeps them
         expected = mujoco.mj_stateSize(model, _STATE_SPEC)
         if snapshot.physics_state.shape != (expected,):
             raise SnapshotMismatchError(f"physics_state: length {snapshot.physics_state.shape} != {expected}")
@@ -562,7 +619,9 @@ class LiftEnv:
         if self.done[slot]:
             raise RuntimeError(f"set_cube_velocity: slot {slot} already finished; restore or reset it first")
         dof = self.index.cube_dof
-        self.datas[slot].qvel[dof:dof + 2] = velocity_xy
+        if self._batch is not None:
+            self._batch.materialize(slot)
+        self._mirrors[slot].qvel[dof:dof + 2] = velocity_xy
         self._refresh(slot)
 
     def continue_after_success(self, slots: Sequence[int]) -> None:
@@ -602,7 +661,8 @@ class LiftEnv:
 
 
 def make_env(num_envs: int, seed: int, condition: Condition | None = None,
-             render_size: tuple[int, int] | int | None = None) -> LiftEnv:
+             render_size: tuple[int, int] | int | None = None, physics: str | None = None,
+             nthread: int | None = None) -> LiftEnv:
     """Build a :class:`LiftEnv` with ``num_envs`` slots of ``condition`` (default: nominal).
 
     Parameters
@@ -615,5 +675,9 @@ def make_env(num_envs: int, seed: int, condition: Condition | None = None,
         Clutter and physics profile (:mod:`kintsugi_sim.task.conditions`).
     render_size : int or (height, width), optional
         Image size of :meth:`LiftEnv.render` (default 224×224).
+    physics : {"loop", "batch"}, optional
+        Physics engine; default :func:`kintsugi_sim.task.batch_physics.default_physics`.
+    nthread : int, optional
+        Threads of the ``"batch"`` engine (>= 1).
     """
-    return LiftEnv(num_envs, seed, condition, render_size)
+    return LiftEnv(num_envs, seed, condition, render_size, physics=physics, nthread=nthread)
