@@ -207,3 +207,26 @@ def fields(value, path=""):
 
 
 table(pd.DataFrame(fields(design), columns=["field", "value (JSON)"]))
+
+# %% [markdown]
+# ## Where the design stands
+#
+# The registered stages in order: the recipe stage (V3 on the recipe labels under the baseline and the
+# candidate recipe, Protocol A validation starts, one attempt) and then the sequential campaign (V2 and V3 on
+# the campaign labels, blocks of 6). `kintsugi_stats.design.design_progress` reads their eval tables; the
+# answer sentence is the one page 11 opens with.
+
+# %%
+progress = dz.design_progress(DATA_DIR)
+display(note(progress.answer))
+display(note("Open fields of the design: " + (", ".join(f"`{f}`" for f in progress.open_fields) or "none")))
+recipe_rates = progress.recipe_units.pivot(index="label", columns="recipe", values="rate")
+recipe_rates = (recipe_rates * 100).rename(columns={"baseline": "baseline (%)", "ema": "weight EMA (%)"})
+display(table(recipe_rates.reset_index(), decimals={"baseline (%)": 1, "weight EMA (%)": 1}, missing="not evaluated yet"))
+if progress.recipe is not None:
+    decision = progress.recipe.decision
+    display(note(f"Recipe rule: seed SD {100 * decision.sd_baseline:.1f} pp (baseline) vs "
+                 f"{100 * decision.sd_candidate:.1f} pp (candidate), ratio {decision.sd_ratio:.2f} (adopt at ≤ "
+                 f"{design['recipe']['decision_rule']['sd_ratio_max']}), mean difference "
+                 f"{100 * decision.mean_difference:+.1f} pp: "
+                 + ("adopt the candidate." if decision.adopt else "keep the baseline.")))

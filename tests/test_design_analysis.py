@@ -141,3 +141,45 @@ def test_the_shipped_design_is_the_amended_one_with_its_validation_set():
     assert design["start_sets"]["validation"]["A"]["sha256"] == digest.hexdigest()
     assert design["recipe"]["candidate"]["ema_decay"] == 0.999
     assert len(design_hash(DESIGN_FILE)) == 64 and start_set_digest(test["state_id"])
+
+
+def _write_eval(folder, variant, label, successes, start_ids, sha):
+    folder.mkdir(parents=True, exist_ok=True)
+    n = len(successes)
+    table = pd.DataFrame({"protocol": "A", "track": "recovery", "variant": variant, "matching": "difficulty",
+                          "training_seed": label, "start_id": list(start_ids)[:n], "attempt_index": 0,
+                          "eval_seed": 2027, "condition_id": "nominal", "success": np.asarray(successes, dtype=bool),
+                          "steps": 100, "termination": "success", "budget": 1.0, "design_hash": sha})
+    table.to_parquet(folder / f"{variant}_difficulty_b1_s{label}__A_recovery.parquet", index=False)
+
+
+def test_design_progress_says_what_the_answer_waits_for_and_then_gives_it(tmp_path):
+    import shutil
+
+    from kintsugi_stats.design import design_progress
+
+    data = tmp_path / "data"
+    (data / "downstream").mkdir(parents=True)
+    (data / "recovery").mkdir()
+    shutil.copy(DESIGN_FILE, data / "downstream" / "design.json")
+    for name in ("protocol_a_frozen.parquet", "protocol_a_frozen.parquet.sha256.json"):
+        shutil.copy(DESIGN_FILE.parents[1] / "recovery" / name, data / "recovery" / name)
+    design = load_design(DESIGN_FILE)
+    sha = design_hash(DESIGN_FILE)
+    empty = design_progress(data)
+    assert "recipe stage has 0 of 12 validation evaluations" in empty.answer and empty.primary is None
+    rng = np.random.default_rng(2)
+    for name in ("baseline", "ema"):
+        for label in design["labels"]["recipe"]:
+            _write_eval(data / "downstream" / "recipe" / name / "eval", "V3", label, rng.random(72) < 0.5,
+                        [f"v{i}" for i in range(72)], sha)
+    staged = design_progress(data)
+    assert staged.recipe is not None and "the recipe stage is complete" in staged.answer
+    states = pd.read_parquet(data / "recovery" / "protocol_a_frozen.parquet")["state_id"].tolist()
+    for label in design["labels"]["campaign"][:6]:
+        for variant, rate in (("V2", 0.5), ("V3", 0.6)):
+            _write_eval(data / "downstream" / "sequential" / "eval", variant, label, rng.random(90) < rate, states, sha)
+    looked = design_progress(data)
+    assert looked.primary.n_labels == 6 and looked.primary.status.primary, looked.primary.status.reasons
+    assert looked.answer.startswith("V3 − V2") and "on 6 seed labels" in looked.answer
+    assert f"{100 * looked.primary.difference:+.1f} pp" in looked.answer

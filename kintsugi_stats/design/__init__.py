@@ -13,7 +13,8 @@ Pure functions on eval tables and the unit log; nothing here runs a simulator.  
 * :mod:`~kintsugi_stats.design.registration` — the pre-registered design file: schema, hash, amendments,
   whether a result may be called primary, and the recipe stage's decision rule;
 * :mod:`~kintsugi_stats.design.analysis` — the registered analyses on eval rows: the recipe stage, the
-  primary look (group-sequential paired t, repeated confidence interval) and the Holm-adjusted secondaries.
+  primary look (group-sequential paired t, repeated confidence interval) and the Holm-adjusted secondaries;
+* :mod:`~kintsugi_stats.design.progress` — where the design's stages stand and its answer so far.
 
 Everything is importable from here: ``from kintsugi_stats import design; design.sample_size(...)``.
 """
@@ -53,6 +54,7 @@ from kintsugi_stats.design.power import (
     unpaired_power,
     with_effect,
 )
+from kintsugi_stats.design.progress import DesignProgress, design_progress
 from kintsugi_stats.design.registration import (
     DESIGN_SCHEMA,
     DesignValidationError,
@@ -91,5 +93,5 @@ __all__ = [
     "validate_design", "load_design", "check_amendment", "PrimaryStatus", "primary_status", "RecipeDecision",
     "recipe_decision",
     "label_rates", "label_differences", "RecipeStage", "recipe_stage", "PrimaryAnalysis", "primary_analysis",
-    "secondary_family",
+    "secondary_family", "DesignProgress", "design_progress",
 ]
