@@ -222,7 +222,8 @@ display(note(progress.answer))
 display(note("Open fields of the design: " + (", ".join(f"`{f}`" for f in progress.open_fields) or "none")))
 recipe_rates = progress.recipe_units.pivot(index="label", columns="recipe", values="rate")
 recipe_rates = (recipe_rates * 100).rename(columns={"baseline": "baseline (%)", "ema": "weight EMA (%)"})
-display(table(recipe_rates.reset_index(), decimals={"baseline (%)": 1, "weight EMA (%)": 1}, missing="not evaluated yet"))
+display(table(recipe_rates.reset_index(), decimals={"baseline (%)": 1, "weight EMA (%)": 1},
+              missing="not evaluated yet"))
 if progress.recipe is not None:
     decision = progress.recipe.decision
     display(note(f"Recipe rule: seed SD {100 * decision.sd_baseline:.1f} pp (baseline) vs "
