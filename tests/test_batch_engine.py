@@ -205,8 +205,8 @@ def test_divergence_is_flagged_in_the_same_steps():
         start = env.snapshot(1)
         dof = env.index.cube_dof
         records = []
-        # Slot 1 diverges, is restored (MuJoCo's warning counters survive mj_setState) and diverges again,
-        # then is reset (counters zeroed) and diverges once more.
+        # Slot 1 diverges, is restored and diverges again (the restore zeroes MuJoCo's warning counters,
+        # which mj_setState alone keeps), then is reset and diverges once more: every kick is flagged.
         for kick in range(4):
             if kick == 3:
                 env.reset(slots=[1], seeds=[4])
@@ -220,8 +220,8 @@ def test_divergence_is_flagged_in_the_same_steps():
         records.append({"rows": _rows(env)})
         runs[(engine, nthread)] = records
     reference = runs[("loop", 1)]
-    assert reference[0]["termination"].tolist() == ["none", "unstable", "none"]
-    assert reference[3]["termination"].tolist() == ["none", "unstable", "none"]
+    for kick in range(4):
+        assert reference[kick]["termination"].tolist() == ["none", "unstable", "none"], kick
     for key, records in runs.items():
         _assert_same(reference, records, str(key))
 

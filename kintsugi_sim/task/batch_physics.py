@@ -152,6 +152,10 @@ class BatchPhysics:
         self.batch.warning[slot] = 0
         self.pull_needed[slot] = False
 
+    def clear_warnings(self, slot: int) -> None:
+        """Zero ``slot``'s warning counters in the batch (a restore zeroes the mirror's the same way)."""
+        self.batch.warning[slot] = 0
+
     def materialize(self, slot: int) -> mujoco.MjData:
         """Copy the batch's whole ``MjData`` of ``slot`` into the mirror if it is newer, then its kinematics.
 

@@ -110,6 +110,13 @@ def _seed_rng(seed: int, *stream: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=tuple(stream)))
 
 
+def _clear_warnings(data: mujoco.MjData) -> None:
+    """Zero every MuJoCo warning counter of ``data`` (as ``mj_resetData`` does)."""
+    for warning in range(int(mujoco.mjtWarning.mjNWARNING)):
+        data.warning[warning].number = 0
+        data.warning[warning].lastinfo = 0
+
+
 def _divergence_warnings(data: mujoco.MjData) -> tuple[int, ...]:
     """Counts of MuJoCo's divergence warnings (bad qpos / qvel / qacc) recorded in ``data``."""
     return tuple(int(data.warning[w].number) for w in DIVERGENCE_WARNINGS)
@@ -543,6 +550,11 @@ class LiftEnv:
         params = snapshot.model_params
         self._write_cube_params(slot, float(params[0]), params[1:4], params[4:7])
         mujoco.mj_setState(model, data, snapshot.physics_state, _STATE_SPEC)
+        # mj_setState keeps MuJoCo's warning counters, and a counter already at 1 does not move on a repeated
+        # warning: without zeroing them a restored slot's next divergence would go unflagged.
+        _clear_warnings(data)
+        if self._batch is not None:
+            self._batch.clear_warnings(slot)
         self.episode_step[slot] = snapshot.episode_step
         self.command_steps_left[slot] = snapshot.command_steps_left
         self.command_resamples[slot] = snapshot.command_resamples
