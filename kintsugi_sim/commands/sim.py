@@ -67,6 +67,13 @@ class ClockMode(str, Enum):
     fixed = "fixed"
 
 
+class TeacherNoise(str, Enum):
+    """Continuation randomness ν of a PPO teacher branching (``sim branch --teacher``)."""
+
+    policy = "policy"
+    ar1 = "ar1"
+
+
 class KeepSnapshots(str, Enum):
     """Which source snapshots ``sim rollouts`` keeps."""
 
@@ -240,6 +247,9 @@ def branch(
     executor: ExecutorKind = typer.Option(ExecutorKind.local, help="Where work units run (local = process pool)."),
     workers: str = typer.Option("auto", help="Worker processes: a positive integer, or 'auto' (the machine's CPUs)."),
     ray_address: Optional[str] = typer.Option(None, help="Existing Ray cluster address (with --executor ray)."),
+    physics_threads: int = typer.Option(
+        0, min=0, help="Threads per worker env on MuJoCo's batch executor (bit-identical tables); 0 = the loop "
+                       "engine. One machine: --executor serial --physics-threads <cores>."),
     budgets: str = typer.Option("5,15,30", help="Ladder of total trials per state (strictly increasing)."),
     tau: float = typer.Option(0.2, help="Recoverability threshold τ in (0, 1)."),
     horizon: int = typer.Option(240, min=1, help="Policy-step limit H per continuation."),
@@ -248,13 +258,18 @@ def branch(
                                          "fixed: H steps whatever the episode clock (sensitivity variant)."),
     rule: LadderRule = typer.Option(LadderRule.batch, help="Ladder refinement rule."),
     seed: int = typer.Option(0, min=0, help="Campaign seed of the branch-seed schedule."),
-    noise_std: float = typer.Option(0.3, help="Continuation noise ν of the scripted expert (action units, >= 0)."),
+    noise_std: float = typer.Option(0.3, help="Continuation noise ν of the scripted expert, or of the teacher with "
+                                              "--teacher-noise ar1 (stationary std, action units, >= 0)."),
     noise_correlation: float = typer.Option(
         0.8, help="AR(1) coefficient ρ of the continuation noise per control step, in [0, 1) (0 = i.i.d.)."),
     envs: int = typer.Option(8, min=1, help="Slots per worker environment."),
     teacher: Optional[Path] = typer.Option(
-        None, help="Branch with this PPO teacher checkpoint instead of the scripted expert; continuations sample "
-                   "the teacher's own Gaussian policy per trial seed (--noise-std/--noise-correlation unused)."),
+        None, help="Branch with this PPO teacher checkpoint instead of the scripted expert (see --teacher-noise)."),
+    teacher_noise: TeacherNoise = typer.Option(
+        TeacherNoise.policy,
+        help="With --teacher: policy = sample the teacher's own Gaussian per trial seed (--noise-std/"
+             "--noise-correlation unused); ar1 = the teacher's mean action plus the scripted expert's AR(1) "
+             "noise of --noise-std / --noise-correlation, seeded per trial (docs/horizon_experts.md)."),
     only_episodes: Optional[str] = typer.Option(
         None, "--episodes", help="Comma-separated source_episode_id values to branch [default: every failed episode]."),
     historical_only: bool = typer.Option(
@@ -276,13 +291,19 @@ def branch(
                                 campaign_seed=seed, noise_std=noise_std, noise_correlation=noise_correlation,
                                 num_envs=envs, expert="scripted" if teacher is None else "external")
     expert_factory = None
+    if teacher is None and teacher_noise is not TeacherNoise.policy:
+        fail(f"--teacher-noise {teacher_noise.value} needs --teacher (the scripted expert always uses AR(1) noise)")
     if teacher is not None:
         import functools
 
         from kintsugi_sim.experts.ppo import ppo_expert_factory
 
         require_file(teacher, "--teacher checkpoint")
-        expert_factory = functools.partial(ppo_expert_factory, checkpoint=str(teacher), sample_policy=True)
+        if teacher_noise is TeacherNoise.policy:
+            expert_factory = functools.partial(ppo_expert_factory, checkpoint=str(teacher), sample_policy=True)
+        else:
+            expert_factory = functools.partial(ppo_expert_factory, checkpoint=str(teacher), noise_std=noise_std,
+                                               noise_correlation=noise_correlation)
     require_dir(data, "--data")
     snapshots_path = require_file(data / "snapshots.parquet", "snapshots table")
     episodes_path = require_file(data / "source_episodes.parquet", "source episodes table")
@@ -324,7 +345,7 @@ def branch(
     store = store or out.with_name(out.name + ".store")
     started = time.perf_counter()
     with one_line_errors(f"trial store {store}", StoreIntegrityError):
-        with make_executor(executor.value, num_workers, ray_address) as pool:
+        with make_executor(executor.value, num_workers, ray_address, physics_threads=physics_threads) as pool:
             result = measure_recoverability(states, config, expert_factory, store_dir=store, executor=pool,
                                             progress=True)
     with one_line_errors():

@@ -4,9 +4,12 @@ The teacher acts through the same :class:`~kintsugi_sim.experts.base.Expert` int
 expert, so the branch engine can use either:
 
 * the action is the actor's **deterministic mean** on the privileged observation (N, 45) → (N, 7);
-* continuation noise ν is i.i.d. Gaussian of standard deviation ``noise_std`` (action units) on the six
-  motion channels, drawn from one :class:`numpy.random.Generator` per slot seeded by :meth:`PPOExpert.reset`
-  — the same convention as :class:`~kintsugi_sim.experts.scripted.ScriptedExpert`;
+* continuation noise ν is Gaussian of stationary standard deviation ``noise_std`` (action units) on the
+  six motion channels, i.i.d. per control step (``noise_correlation`` ρ = 0) or a stationary AR(1) process
+  of coefficient ρ — the scripted expert's noise, from the same code
+  (:class:`~kintsugi_sim.experts.noise.AR1Noise`: one :class:`numpy.random.Generator` per slot seeded by
+  :meth:`PPOExpert.reset` with the trial's branch seed), added to the actor's deterministic mean; with
+  ρ = 0 it is the per-step sequence ``rng.normal(0, noise_std, 6)`` of earlier tables, unchanged;
 * or, with ``sample_policy=True``, ν is **sampling from the teacher's own Gaussian policy**: every
   control step the action is mean + σ ⊙ ξ on all seven channels, σ the actor's learned standard
   deviation (:func:`policy_std`) and ξ standard normal from the same per-slot seeded generators — what
@@ -31,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from kintsugi_sim.experts.noise import AR1Noise
 from kintsugi_sim.task.config import DEFAULT_TASK
 from kintsugi_sim.task.observations import PRIVILEGED_DIM
 
@@ -247,28 +251,35 @@ class PPOExpert:
     actor : rsl_rl.models.MLPModel
         Actor reading the ``"policy"`` group (45-D privileged vector).
     noise_std : float
-        Standard deviation of the continuation noise ν on the motion channels (action units, ≥ 0).
+        Stationary standard deviation of the continuation noise ν on the motion channels (action units, ≥ 0).
     seed : int
         Seed of the initial per-slot generators (``reset`` replaces them).
     teacher_id : str
         Identity of the weights (e.g. ``"s42-<sha12>"``); goes into ``expert_id``.
     sample_policy : bool
         Sample every action from the actor's own Gaussian (σ = :func:`policy_std`) instead of adding
-        ``noise_std`` noise to the mean; ``noise_std`` must then be 0.  ``expert_id`` records
-        ``sample=policy`` and σ.
+        ``noise_std`` noise to the mean; ``noise_std`` and ``noise_correlation`` must then be 0.
+        ``expert_id`` records ``sample=policy`` and σ.
+    noise_correlation : float
+        AR(1) coefficient ρ ∈ [0, 1) of the continuation noise per control step (0 = i.i.d.);
+        ``expert_id`` records it as ``rho=<ρ>`` when > 0, as the scripted expert's does.
 
     Use :meth:`from_checkpoint` to load a trained teacher.
     """
 
     def __init__(self, num_envs: int, actor, noise_std: float = 0.0, seed: int = 0,
-                 teacher_id: str = "untrained", sample_policy: bool = False) -> None:
+                 teacher_id: str = "untrained", sample_policy: bool = False,
+                 noise_correlation: float = 0.0) -> None:
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if not np.isfinite(noise_std) or noise_std < 0:
             raise ValueError(f"noise_std must be a finite number >= 0, got {noise_std}")
-        if sample_policy and noise_std != 0:
-            raise ValueError(f"sample_policy=True draws the teacher's own Gaussian; noise_std must be 0, "
-                             f"got {noise_std}")
+        if not (np.isfinite(noise_correlation) and 0.0 <= noise_correlation < 1.0):
+            raise ValueError(f"noise_correlation must be in [0, 1), got {noise_correlation}")
+        for name, value in (("noise_std", noise_std), ("noise_correlation", noise_correlation)):
+            if sample_policy and value != 0:
+                raise ValueError(f"sample_policy=True draws the teacher's own Gaussian; {name} must be 0, "
+                                 f"got {value}")
         import torch
         from tensordict import TensorDict
 
@@ -277,37 +288,36 @@ class PPOExpert:
         self.actor = actor
         self.actor.eval()
         self.noise_std = float(noise_std)
+        self.noise_correlation = float(noise_correlation)
         self.teacher_id = str(teacher_id)
         self.sample_policy = bool(sample_policy)
         self.action_std = policy_std(actor) if self.sample_policy else None
+        self._noise = AR1Noise(self.num_envs, dim=6, correlation=self.noise_correlation, seed=seed)
         if self.sample_policy:
             sigma = ",".join(f"{v:.4g}" for v in self.action_std)
             self.expert_id = f"ppo-v1({self.teacher_id},sample=policy,std=[{sigma}])"
         else:
-            self.expert_id = f"ppo-v1({self.teacher_id},noise={self.noise_std:g})"
-        self.seeds = np.random.SeedSequence(seed).generate_state(self.num_envs, np.uint32).astype(np.int64)
-        self._rngs = [np.random.default_rng(int(s)) for s in self.seeds]
+            self.expert_id = f"ppo-v1({self.teacher_id},noise={self.noise_std:g}{self._noise.tag()})"
+        self.seeds = self._noise.seeds
+
+    @property
+    def _rngs(self) -> list:
+        """The per-slot generators (the AR(1) noise's; policy sampling draws from them too)."""
+        return self._noise.rngs
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, num_envs: int, noise_std: float = 0.0, seed: int = 0,
-                        sample_policy: bool = False) -> "PPOExpert":
+                        sample_policy: bool = False, noise_correlation: float = 0.0) -> "PPOExpert":
         """Load a teacher checkpoint; ``teacher_id`` is ``"s<training seed>-<first 12 hex of the file hash>"``."""
         loaded = load_checkpoint(path)
         train_seed = loaded.record.get("seed", "na")
         return cls(num_envs, loaded.actor, noise_std=noise_std, seed=seed,
-                   teacher_id=f"s{train_seed}-{loaded.sha256[:12]}", sample_policy=sample_policy)
+                   teacher_id=f"s{train_seed}-{loaded.sha256[:12]}", sample_policy=sample_policy,
+                   noise_correlation=noise_correlation)
 
     def reset(self, slots: np.ndarray, seeds: np.ndarray) -> None:
         """Re-seed the noise generators of ``slots`` with ``seeds`` (one non-negative int per slot)."""
-        slots = np.asarray(slots, dtype=np.int64).reshape(-1)
-        seeds = np.asarray(seeds, dtype=np.int64).reshape(-1)
-        if slots.shape != seeds.shape:
-            raise ValueError(f"reset: {len(slots)} slots but {len(seeds)} seeds")
-        if slots.size and (slots.min() < 0 or slots.max() >= self.num_envs):
-            raise IndexError(f"reset: slots {slots.tolist()} out of range for num_envs={self.num_envs}")
-        for slot, seed in zip(slots, seeds):
-            self.seeds[slot] = seed
-            self._rngs[slot] = np.random.default_rng(int(seed))
+        self._noise.reset(slots, seeds)
 
     def mean_action(self, obs: np.ndarray) -> np.ndarray:
         """The actor's deterministic mean, shape (N, 7), float64, not clipped, gripper not binarized.
@@ -342,16 +352,19 @@ class PPOExpert:
         if self.sample_policy:
             action += self.action_std * np.stack([rng.standard_normal(action.shape[1]) for rng in self._rngs])
         elif self.noise_std > 0:
-            action[:, _MOTION] += np.stack([rng.normal(0.0, self.noise_std, 6) for rng in self._rngs])
+            action[:, _MOTION] += self.noise_std * self._noise.draw()
         binarize_gripper(action)
         return np.clip(action, -1.0, 1.0)
 
 
 def ppo_expert_factory(num_envs: int, checkpoint: str, noise_std: float = 0.0,
-                       sample_policy: bool = False) -> PPOExpert:
+                       sample_policy: bool = False, noise_correlation: float = 0.0) -> PPOExpert:
     """Picklable factory for worker processes: ``functools.partial(ppo_expert_factory, checkpoint=..., ...)``.
 
     ``sample_policy=True`` gives the teacher-sampled branch expert (continuations sample the teacher's own
-    Gaussian policy, seeded per trial by the branch seed).
+    Gaussian policy, seeded per trial by the branch seed); ``noise_std`` σ > 0 with ``noise_correlation``
+    ρ > 0 gives the teacher's mean plus the scripted expert's AR(1) continuation noise (the second-expert
+    campaign: σ 0.3, ρ 0.8, ``docs/horizon_experts.md``).
     """
-    return PPOExpert.from_checkpoint(checkpoint, num_envs, noise_std=noise_std, sample_policy=sample_policy)
+    return PPOExpert.from_checkpoint(checkpoint, num_envs, noise_std=noise_std, sample_policy=sample_policy,
+                                     noise_correlation=noise_correlation)

@@ -13,7 +13,8 @@ expert continues correctly from any restored mid-episode state:
 
 Continuation noise ν: Gaussian noise of stationary standard deviation ``noise_std`` on the six motion
 channels (in action units), drawn from one :class:`numpy.random.Generator` per slot seeded by
-:meth:`reset`, so repeated branches from one state differ and the same branch seed repeats exactly.
+:meth:`reset`, so repeated branches from one state differ and the same branch seed repeats exactly
+(:class:`~kintsugi_sim.experts.noise.AR1Noise`, shared with the PPO teacher).
 With ``noise_correlation`` ρ = 0 the noise is i.i.d. per control step; with ρ > 0 it is a stationary AR(1)
 process e_t = ρ e_{t−1} + √(1 − ρ²) ξ_t (first draw e_0 = ξ_0), i.e. excursions that last about
 1 / (1 − ρ) control steps.  White noise is averaged out by the closed loop within a few steps; correlated
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from kintsugi_sim.experts.noise import AR1Noise
 from kintsugi_sim.task.config import DEFAULT_TASK, OBS
 
 _PREGRASP_HEIGHT_M = 0.08
@@ -35,7 +37,6 @@ _EMPTY_GAP_M = 0.008
 _SETTLED_SPEED = 0.02
 _LIFT_CLEARANCE_M = 0.06
 _OFF_TABLE_HEIGHT_M = 0.04
-_NOISE_BLOCK = 256
 _MIN_GRASP_HEIGHT_M = 0.022  # TCP height that keeps the fingertips just above the table
 
 
@@ -84,26 +85,19 @@ class ScriptedExpert:
         self.drop_probability = float(drop_probability)
         self.grasp_offset_m = float(grasp_offset_m)
         self.noise_correlation = float(noise_correlation)
-        correlation_tag = f",rho={self.noise_correlation:g}" if self.noise_correlation > 0 else ""
+        self._noise = AR1Noise(self.num_envs, dim=6, correlation=self.noise_correlation, seed=seed)
         self.expert_id = (f"scripted-v1(noise={self.noise_std:g},drop={self.drop_probability:g},"
-                          f"offset={self.grasp_offset_m:g}{correlation_tag})")
-        self.seeds = np.random.SeedSequence(seed).generate_state(self.num_envs, np.uint32).astype(np.int64)
-        self._rngs = [np.random.default_rng(int(s)) for s in self.seeds]
-        self._noise = np.zeros((self.num_envs, _NOISE_BLOCK, 6))
-        self._noise_pos = np.full(self.num_envs, _NOISE_BLOCK)  # block exhausted -> drawn on first use
-        self._ar_state = np.zeros((self.num_envs, 6))
-        self._ar_fresh = np.ones(self.num_envs, dtype=bool)  # next draw starts the AR(1) chain
+                          f"offset={self.grasp_offset_m:g}{self._noise.tag()})")
+        self.seeds = self._noise.seeds
+
+    @property
+    def _rngs(self) -> list:
+        """The per-slot generators of the noise; the drop events draw from them too."""
+        return self._noise.rngs
 
     def reset(self, slots: np.ndarray, seeds: np.ndarray) -> None:
         """Re-seed the noise generators of ``slots`` with ``seeds`` (one non-negative int per slot)."""
-        slots, seeds = np.asarray(slots, dtype=np.int64).reshape(-1), np.asarray(seeds, dtype=np.int64).reshape(-1)
-        if slots.shape != seeds.shape:
-            raise ValueError(f"reset: {len(slots)} slots but {len(seeds)} seeds")
-        for slot, seed in zip(slots, seeds):
-            self.seeds[slot] = seed
-            self._rngs[slot] = np.random.default_rng(int(seed))
-            self._noise_pos[slot] = _NOISE_BLOCK
-            self._ar_fresh[slot] = True
+        self._noise.reset(slots, seeds)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Actions (N, 7) in [-1, 1] for privileged observations (N, 45)."""
@@ -162,22 +156,8 @@ class ScriptedExpert:
         return np.clip(action, -1.0, 1.0)
 
     def _next_noise(self) -> np.ndarray:
-        """One standard-normal (N, 6) draw; each slot's generator fills blocks of 256 steps at a time.
-
-        Each slot's noise sequence depends only on its seed (drawn in blocks to save per-step calls).
-        """
-        for slot in np.flatnonzero(self._noise_pos >= _NOISE_BLOCK):
-            self._noise[slot] = self._rngs[slot].standard_normal((_NOISE_BLOCK, 6))
-            self._noise_pos[slot] = 0
-        draw = self._noise[np.arange(self.num_envs), self._noise_pos]
-        self._noise_pos += 1
-        if self.noise_correlation == 0.0:
-            return draw
-        rho = self.noise_correlation
-        chained = rho * self._ar_state + np.sqrt(1.0 - rho * rho) * draw
-        self._ar_state = np.where(self._ar_fresh[:, None], draw, chained)
-        self._ar_fresh[:] = False
-        return self._ar_state.copy()
+        """One standard-normal (N, 6) draw of the continuation noise (:meth:`AR1Noise.draw`)."""
+        return self._noise.draw()
 
     @staticmethod
     def _orientation_error(ee_quat: np.ndarray, cube_quat: np.ndarray) -> np.ndarray:
