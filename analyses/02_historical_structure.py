@@ -397,3 +397,51 @@ for study, (clock_ids, clock_curves, _) in clock_results.items():
     ax_hist.set_title("p̂ distribution")
     legend_below(fig, axes=[ax_curve], ncol=3)
     show(fig)
+
+# %% [markdown]
+# ## Watch the rollouts
+#
+# One failed source episode of the corpus and three continuations branched from it, as clips a reader can
+# play (scene view | wrist view at the recorded 96 × 96 pixels; the banner gives the episode clock and the
+# outcome). The episode is picked by a fixed rule (`kintsugi_sim.policy.media`): the first historical V0 s42
+# failure whose terminal frontier at τ = 0.2 sits at the corpus's median frontier step and whose last
+# checkpoint before the frontier has 0 < p̂ < 1. The episode itself is shown as its 25 shipped checkpoints,
+# each restored exactly and shown at the episode's own speed (one checkpoint per 10 control steps), the
+# banner giving each checkpoint's p̂ (green at or above τ, red below); the continuations are the campaign's
+# own trials (scripted expert with AR(1) noise, the trial's branch seed), re-run from the restored
+# checkpoint, each with the outcome its row in `branch_outcomes_corpus.parquet` records. Files:
+# `data/media/` (`manifest.json` names each clip's state, seed, outcome and the command that renders it
+# again). Size budget of this page: page ≤ 2.5 MB, of which media ≤ 0.6 MB.
+
+# %%
+from kintsugi_stats.display.media import MediaPage
+
+media = MediaPage(DATA_DIR, "02", media_budget_mb=0.6, page_budget_mb=2.5)
+display(media.budget_note())
+if media.items:
+    film = media.item("p02-source-episode")
+    continuations = [media.item(i) for i in media.ids("p02-continuation")]
+    shown_curve = curves[curves["source_episode_id"] == film.record["start_id"]] if HAS_CORPUS else curves.iloc[:0]
+    if not shown_curve.empty:
+        fig, ax = figure(width_px=800, height_in=3.2)
+        ax.plot(shown_curve["checkpoint_step"], shown_curve["p_hat"], "o-", color="tab:blue", ms=4,
+                label="p̂ at each checkpoint (30 continuations)")
+        ax.fill_between(shown_curve["checkpoint_step"], shown_curve["lower"], shown_curve["upper"], color="tab:blue",
+                        alpha=0.15, label="Wilson 95 %")
+        ax.axhline(0.2, color="black", ls=":", lw=1, label="τ = 0.2")
+        for item, marker in zip(continuations, ("^", "v", "x")):
+            step = item.record["checkpoint_step"]
+            p = float(shown_curve.loc[shown_curve["checkpoint_step"] == step, "p_hat"].iloc[0])
+            ax.plot([step], [p], marker, color="tab:green" if item.outcome["success"] else "tab:red", ms=9,
+                    label=f"clip: trial {item.record['trial_index']} from step {step}, "
+                          f"{'success' if item.outcome['success'] else item.outcome['termination']}")
+        ax.set_xlabel("checkpoint step (control steps)")
+        ax.set_ylabel("p̂")
+        ax.set_ylim(-0.03, 1.03)
+        ax.set_title(f"Recoverability curve of {film.record['start_id']}")
+        legend_below(fig, ncol=2)
+        show(fig)
+    display(media.gallery([film.item_id]))
+    display(media.image("p02-frontier-strip", caption="The checkpoints around the terminal frontier, restored from "
+                        "the shipped snapshots: p̂ with its successes / trials under each (green ≥ τ, red < τ)."))
+    display(media.gallery([item.item_id for item in continuations]))

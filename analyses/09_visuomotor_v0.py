@@ -128,3 +128,22 @@ if levers_csv.is_file():
     display(table(shown, missing="not recorded for this run"))
 else:
     display(note("No `data/vla/levers/levers.csv`."))
+
+# %% [markdown]
+# ## Watch the rollouts
+#
+# V0 s42 on four of its 64 clean nominal starts: the first success and the first attempt of each failure
+# mode in the evaluation's row order (modes by falling count; a fixed rule of `kintsugi_sim.policy.media`,
+# no choice by hand). Each clip is the policy re-run on that start with the evaluation's seed and renders
+# what the policy saw (scene | wrist at the checkpoint's 96 × 96 input size, one frame per control step);
+# its outcome is the row of `data/vla/v0_s42_eval_clean_nominal.parquet`, checked when the clip was
+# rendered. The banner gives the episode clock and the outcome. Files: `data/media/` (`manifest.json`).
+# Size budget of this page: page ≤ 1 MB, of which media ≤ 0.4 MB.
+
+# %%
+from kintsugi_stats.display.media import MediaPage
+
+media = MediaPage(DATA_DIR, "09", media_budget_mb=0.4, page_budget_mb=1.0)
+display(media.budget_note())
+if media.items:
+    display(media.gallery(media.ids("p09-")))

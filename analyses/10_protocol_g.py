@@ -354,3 +354,23 @@ if not old_policy.empty:
             lambda t: f"{int((t == 'unstable').sum())}/{len(t)}")
     display(table(compare.rename_axis(index="variant"), decimals=1,
                   missing="no current G evaluation of this variant"))
+
+# %% [markdown]
+# ## Watch the rollouts
+#
+# V0 s42 from one frozen state of each of the eight shifted clutter–physics conditions: condition k (in the
+# frozen set's round-robin order) shows its first state of difficulty bin k mod 3 (hard, medium, easy, …),
+# whatever its outcome (a fixed rule of `kintsugi_sim.policy.media`). Each clip restores the state in its
+# own condition's scene, with its distractors and physics, and re-runs V0 with the evaluation's seed; the
+# outcome is the row of `data/downstream/eval/V0_none_b0_s42__G_recovery.parquet`, checked when the clip
+# was rendered. Scene | wrist at 96 × 96, one frame per control step from the restore (5 warm-up steps,
+# then the policy). Files: `data/media/` (`manifest.json`). Size budget of this page: page ≤ 1.25 MB, of
+# which media ≤ 0.6 MB.
+
+# %%
+from kintsugi_stats.display.media import MediaPage
+
+media = MediaPage(DATA_DIR.parent, "10", media_budget_mb=0.6, page_budget_mb=1.25)
+display(media.budget_note())
+if media.items:
+    display(media.gallery(media.ids("p10-"), scale=1.5))

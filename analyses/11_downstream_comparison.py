@@ -380,3 +380,28 @@ display(note(f"{len(missing)} of {len(progress)} planned units not yet run"
 if not missing.empty:
     display(table(missing.rename(columns={"unit_id": "unit", "training_seed": "training seed"}),
                   missing="not a property of this unit's stage"))
+
+# %% [markdown]
+# ## Watch the rollouts
+#
+# The same Protocol A frozen state under V0–V4 (seed 42; V1–V4 difficulty matching, budget 1): the first
+# state in the frozen set's order whose first attempt ends differently under V2 and V3 (a fixed rule of
+# `kintsugi_sim.policy.media`; one state, not a sample: the rates are in the tables above). Each clip
+# restores the state and re-runs the policy with the evaluation's seed (5 warm-up steps, then at most the
+# state's remaining budget); its outcome is the row of the variant's
+# `data/downstream/eval/<run>__A_recovery.parquet`, checked when the clip was rendered. Below the clips, a
+# frame sheet per variant: scene | wrist at eight moments of the same rollout. Files: `data/media/`
+# (`manifest.json`). Size budget of this page: page ≤ 1.5 MB, of which media ≤ 0.8 MB.
+
+# %%
+from kintsugi_stats.display.media import MediaPage
+
+media = MediaPage(DATA_DIR, "11", media_budget_mb=0.8, page_budget_mb=1.5)
+display(media.budget_note())
+if media.items:
+    clips = media.ids("p11-", media="video")
+    pair = [i for i in clips if i.startswith(("p11-V2-", "p11-V3-"))]
+    display(media.gallery(pair))
+    display(media.gallery([i for i in clips if i not in pair], scale=1.5))
+    for item_id in media.ids("frame-sheet-"):
+        display(media.image(item_id))

@@ -85,12 +85,93 @@ def qa(
 
     with one_line_errors(f"kintsugi demos qa {dataset}"):
         report = run_qa(dataset, manifest)
-    typer.echo(report.table.to_string(index=False))
+    for line in [*_dataset_summary(dataset, manifest), "", *_check_lines(report.results)]:
+        typer.echo(line)
     if not report.passed:
         for line in report.failures():
             typer.echo(f"FAIL {line}", err=True)
         raise typer.Exit(code=1)
     typer.echo(f"all {len(report.table)} checks passed")
+
+
+#: What each QA check counts in its ``examined`` column, and what it checks (one line).
+_QA_CHECKS = {
+    "no_privileged_keys": ("keys", "only views, state, action and flags"),
+    "views_distinct": ("frames", "scene and wrist differ in every frame"),
+    "views_synchronized": ("frames", "both views per frame, 0..T-1, t = i / fps, none frozen"),
+    "ends_at_success": ("frames", "success and done on the last frame, after the hold"),
+    "actions_valid": ("frames", "finite; actions in [-1, 1]"),
+    "manifest_consistent": ("episodes", "manifest = these episodes and frame counts"),
+}
+
+
+def _aligned(rows: list[tuple[str, ...]], right: tuple[int, ...] = ()) -> list[str]:
+    """Rows of cells as lines with aligned columns (``right``: right-aligned column indices)."""
+    widths = [max(len(row[k]) for row in rows) for k in range(len(rows[0]))]
+    return ["  ".join(cell.rjust(w) if k in right else cell.ljust(w)
+                      for k, (cell, w) in enumerate(zip(row, widths))).rstrip() for row in rows]
+
+
+def _dataset_summary(dataset: Path, manifest: Path) -> list[str]:
+    """What the dataset holds, from ``meta/info.json`` and the demo manifest (fields absent there are left out)."""
+    import json
+
+    import pandas as pd
+
+    try:
+        info = json.loads((dataset / "meta" / "info.json").read_text())
+    except (OSError, ValueError):
+        info = {}
+    features = info.get("features") or {}
+    fps = info.get("fps")
+    rows = [("dataset", f"{dataset} (LeRobotDataset {info.get('codebase_version', '?')}, "
+                        f"{info.get('robot_type', 'robot ?')})")]
+    if "total_episodes" in info:
+        splits = ", ".join(f"{k} {v}" for k, v in (info.get("splits") or {}).items())
+        rows.append(("episodes", f"{info['total_episodes']}" + (f" (split {splits})" if splits else "")))
+    try:
+        demos = pd.read_parquet(manifest)
+    except (OSError, ValueError):
+        demos = pd.DataFrame()
+    if "total_frames" in info:
+        text = f"{info['total_frames']}"
+        if fps:
+            text += f" at {fps} fps = {info['total_frames'] / fps:.1f} s"
+        if "n_frames" in demos.columns and len(demos):
+            n = demos["n_frames"]
+            text += f"; per episode {n.min()}-{n.max()} frames (median {n.median():g})"
+        rows.append(("frames", text))
+    views = [f"{key.rsplit('.', 1)[-1]} {spec['shape'][0]}x{spec['shape'][1]} px"
+             for key, spec in features.items()
+             if key.startswith("observation.images.") and len(spec.get("shape", [])) == 3]
+    if views:
+        rows.append(("camera views", ", ".join(views)))
+    dims = [f"{name} {features[key]['shape'][0]}-D"
+            for name, key in (("state", "observation.state"), ("action", "action")) if key in features]
+    if dims:
+        rows.append(("state, action", ", ".join(dims)))
+    if len(demos):
+        parts = [f"{len(demos)} demos"]
+        for column, label in (("variant", "variant"), ("source_tag", "source")):
+            if column in demos.columns:
+                parts.append(f"{label} {', '.join(sorted(str(v) for v in demos[column].dropna().unique()))}")
+        if "hold_frames" in demos.columns:
+            holds = sorted(int(v) for v in demos["hold_frames"].unique())
+            parts.append(f"hold {'/'.join(map(str, holds))} frames after the first success")
+        rows.append(("manifest", f"{manifest.name}: " + "; ".join(parts)))
+    return _aligned(rows)
+
+
+def _check_lines(results) -> list[str]:
+    """One aligned row per check: result, what it examined (with its unit), the first failure or what it checks."""
+    rows = [("check", "result", "examined", "", "what it checks / first failure")]
+    for r in results:
+        unit, what = _QA_CHECKS.get(r.check, ("rows", ""))
+        where = ", ".join(part for part in (None if r.episode is None else f"episode {r.episode}",
+                                            None if r.frame is None else f"frame {r.frame}") if part)
+        detail = f"{where}: {r.detail}" if where else r.detail
+        rows.append((r.check, "pass" if r.passed else "FAIL", str(r.examined), unit, what if r.passed else detail))
+    return _aligned(rows, right=(2,))
 
 
 @app.command("strip-hold")

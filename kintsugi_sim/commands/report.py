@@ -7,7 +7,8 @@ from typing import List, Optional
 
 import typer
 
-from kintsugi_sim.commands._cli_errors import echo_error, fail, require_writable
+from kintsugi_sim.commands._cli_errors import (FORCE, check_output, echo_error, fail, one_line_errors, require_dir,
+                                              require_extra, require_writable)
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -52,3 +53,51 @@ def build(
     built = sum(page.status == "built" for page in result.pages)
     typer.echo(f"wrote {result.out_dir / 'index.html'}: {built} built, {len(result.pages) - built} skipped "
                f"of {len(result.pages)} pages in {result.seconds:.1f} s")
+
+
+@app.command("media")
+def media(
+    data: Path = typer.Option(Path("data"), "--data", help="Data folder with the shipped policies and tables."),
+    out: Path = typer.Option(..., "--out", help="Folder the clips, frame sheets and manifest.json are written to "
+                                                "(no default: the shipped media live in data/media/, name it and "
+                                                "pass --force to regenerate them)."),
+    only: Optional[List[str]] = typer.Option(
+        None, "--only", help="Render only this clip or image ID (repeatable; an image comes with its clip); other "
+                             "entries of an existing OUT/manifest.json are kept."),
+    reselect: bool = typer.Option(
+        False, "--reselect", help="Choose the rollouts afresh by the selection rules (kintsugi_sim.policy.media) "
+                                  "instead of reading them from DATA/media/manifest.json."),
+    force: bool = FORCE,
+) -> None:
+    """Render the report pages' rollout clips (MP4) and frame sheets (PNG) again, each checked against the
+    shipped evaluation row it shows, and write OUT/manifest.json.
+
+    The rollouts are those recorded in DATA/media/manifest.json (or chosen by the fixed rules with
+    --reselect); a rerun that does not reproduce its row stops with the clip named and writes nothing for it.
+    Needs the simulator and the policy stack (the 'vla' extra) and offscreen OpenGL (MUJOCO_GL=egl).
+    """
+    import os
+
+    from kintsugi_stats.display.media import MANIFEST_NAME, MEDIA_DIR
+
+    require_dir(data, "--data")
+    manifest = data / MEDIA_DIR / MANIFEST_NAME
+    if not reselect and not manifest.is_file():
+        fail(f"--data: {manifest} does not exist; pass --reselect to choose the rollouts by the selection rules")
+    require_extra("vla", "mujoco", "torch", "lerobot", "av", "PIL", command="kintsugi report media")
+    from kintsugi_sim.policy.media import media_outputs, render_media, select_clips, specs_from_manifest
+
+    with one_line_errors("kintsugi report media"):
+        specs = select_clips(data) if reselect else specs_from_manifest(manifest)
+        names = media_outputs(specs, only)
+    for name in names:
+        check_output(out / name, "--out", force)
+    from kintsugi_sim.gl_backend import ensure_gl_backend
+
+    ensure_gl_backend("kintsugi report media")
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    from kintsugi_sim.policy.media import MediaMismatchError
+
+    with one_line_errors("kintsugi report media", MediaMismatchError):
+        written = render_media(specs, data, out, only=only, log=typer.echo)
+    typer.echo(f"wrote {len(names) - 1} files and {written}")

@@ -9,7 +9,9 @@ Used by the notebooks in ``analyses/`` (never by the statistics modules, which r
   and wide tables transposed or split into parts that fit the page;
 * :mod:`~kintsugi_stats.display.figures` — :func:`figure` and :func:`show`: figures of a width the page
   shows unscaled, readable fonts, legends outside the data, tick labels that fit, all checked before the
-  figure is shown.
+  figure is shown;
+* :mod:`~kintsugi_stats.display.media` — :class:`MediaPage`: the shipped rollout clips and frame sheets of
+  ``data/media/`` embedded in the page (base64 data URIs, hash-checked) within the budget the page states.
 """
 
 from kintsugi_stats.display.cells import (
@@ -38,6 +40,7 @@ from kintsugi_stats.display.figures import (
     wrap_labels,
     wrap_ytick_labels,
 )
+from kintsugi_stats.display.media import MediaBudgetError, MediaPage, read_media_manifest
 from kintsugi_stats.display.tables import WIDTH_BUDGET_CHARS, ReportTable, note, table
 
 __all__ = [
@@ -49,6 +52,8 @@ __all__ = [
     "MIN_FONT_PT",
     "WIDTH_BUDGET_CHARS",
     "FigureLayoutError",
+    "MediaBudgetError",
+    "MediaPage",
     "ReportTable",
     "count",
     "figure",
@@ -62,6 +67,7 @@ __all__ = [
     "note",
     "percent",
     "percent_interval",
+    "read_media_manifest",
     "show",
     "table",
     "wilson_percent",
