@@ -21,7 +21,7 @@
 # V3 − V2 has about 6 % power at the paper's +5.8 pp (page 12), so an interval that covers 0 here says
 # nothing either way. The decisive comparison is pre-registered in `data/downstream/design.json`
 # (docs/design.md): new seed labels shared by V2 and V3, a paired t on label differences, a group-sequential
-# stopping rule. Its answer will open this section once its units have run.
+# stopping rule. Its answer opens the page, below; until its units have run it says what the answer waits for.
 
 # %%
 REQUIRES = ["downstream/units.parquet"]
@@ -35,6 +35,7 @@ import numpy as np
 import pandas as pd
 from IPython.display import display
 
+from kintsugi_stats import design as dz
 from kintsugi_stats import downstream as ds
 from kintsugi_stats.display import count, figure, integer, legend_below, note, percent, percent_interval, show, table
 
@@ -73,6 +74,24 @@ display(note(f"{len(evals[['run_id', 'kind']].drop_duplicates())} eval tables "
              f"{'`downstream/campaign.json`' if campaign else 'defaults (no campaign.json)'}."))
 for message in notes:
     display(note(f"Note: {message}"))
+
+# %% [markdown]
+# ## The pre-registered answer
+#
+# The primary contrast of `data/downstream/design.json` — V3 − V2 on Protocol A under difficulty matching at
+# budget 1.0, a paired t on seed-label differences with O'Brien–Fleming-type group-sequential boundaries —
+# from the units run under the final design only (`kintsugi_stats.design.design_progress`; stages and their
+# state on page 12). The repeated confidence interval keeps its level across the looks; everything after this
+# section is exploratory.
+
+# %%
+design_state = dz.design_progress(DATA_DIR) if (DOWNSTREAM / "design.json").exists() else None
+display(note(design_state.answer if design_state else "No design file (downstream/design.json) in this data folder."))
+if design_state is not None and design_state.primary is not None and not design_state.primary.sequential.looks.empty:
+    display(table(design_state.primary.sequential.looks[["look", "n_labels", "difference", "t", "t_critical", "p_value",
+                                                      "nominal_p", "crossed", "conditional_power"]],
+                  decimals={"difference": 3, "t": 2, "t_critical": 2, "p_value": 4, "nominal_p": 4,
+                            "conditional_power": 2}))
 
 # %% [markdown]
 # ## Table IV: ours (MuJoCo) beside the paper (Isaac Lab)
