@@ -108,3 +108,23 @@ def test_look_reports_the_first_block_and_why_it_is_not_primary(tmp_path, design
     again = runner.invoke(app, ["design", "look", "--design", str(design_copy), "--campaign", str(campaign),
                                 "--out", str(out)])
     assert again.exit_code != 0 and "already exists" in again.output
+
+
+def test_configure_writes_the_stage_configs_once(tmp_path, design_copy, monkeypatch):
+    base = json.loads((REPO / "data" / "downstream" / "campaign.json").read_text())
+    base["out_dir"] = "out"
+    (tmp_path / "base.json").write_text(json.dumps(base))
+    monkeypatch.chdir(tmp_path)
+    args = ["design", "configure", "recipe", "--design", str(design_copy), "--base", "base.json"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    for name, ema in (("baseline", None), ("ema", 0.999)):
+        written = json.loads((tmp_path / "out" / "recipe" / name / "campaign.json").read_text())
+        assert written["ema_decay"] == ema and written["design_sha256"] == design_hash(design_copy)
+        assert written["out_dir"] == f"out/recipe/{name}" and written["parent_manifest"] == "out/training_manifest.parquet"
+    again = runner.invoke(app, args)
+    assert again.exit_code != 0 and "already exists" in again.output
+    design = json.loads(design_copy.read_text())
+    if design["recipe"]["adopted"] is None:
+        early = runner.invoke(app, ["design", "configure", "campaign", "--design", str(design_copy), "--base", "base.json"])
+        assert early.exit_code != 0 and "must be frozen before the campaign" in early.output
