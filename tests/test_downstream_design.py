@@ -124,3 +124,28 @@ def test_stage_configs_are_derived_from_the_design(tmp_path, monkeypatch):
     assert len([u for u in block if u.startswith("eval/")]) == 2 * 6 * 4  # no V0 unit after block 1
     with pytest.raises(ValueError, match="block must lie in"):
         block_patterns(frozen, 6)
+
+
+@pytest.mark.parametrize("tamper", [False, True])
+def test_a_derived_campaigns_recording_must_reproduce_the_parents_demos(tmp_path, tamper):
+    from kintsugi_sim.downstream.units import _record
+
+    manifest = pd.read_parquet(DOWNSTREAM / "recovery" / "V3_demo_manifest.parquet")
+    acquisition = pd.read_parquet(DOWNSTREAM / "recovery" / "V3_acquisition.parquet")
+    if tamper:  # one demo recorded with another frame count on this machine
+        manifest.loc[0, "n_frames"] += 1
+    config = DownstreamConfig(variants=("V3",), matchings=("difficulty",), budgets=(1.0,), budget_variants=(),
+                              training_seeds=(7001,), out_dir=str(tmp_path / "out"), work_dir=str(tmp_path / "work"),
+                              parent_manifest=str(DOWNSTREAM / "training_manifest.parquet"))
+    dataset = config.dataset_dir("V3")  # a recorded dataset's two tables stand in for the recording
+    dataset.mkdir(parents=True)
+    manifest.to_parquet(dataset / "demo_manifest.parquet", index=False)
+    acquisition.to_parquet(dataset / "acquisition.parquet", index=False)
+    unit = next(u for u in plan_units(config) if u.unit_id == "record/V3")
+    if tamper:
+        with pytest.raises(RuntimeError, match="differs from the shipped"):
+            _record(unit, config)
+        assert not (tmp_path / "out" / "recovery").exists()
+    else:
+        assert _record(unit, config)["demos"] == len(manifest)
+        assert pd.read_parquet(tmp_path / "out" / "recovery" / "V3_demo_manifest.parquet").equals(manifest)

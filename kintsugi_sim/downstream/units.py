@@ -172,6 +172,11 @@ def _record(unit: Unit, config: DownstreamConfig) -> dict:
         acquisition, manifest = result.acquisition, result.manifest
         recording = {}
     shipped = config.out / "recovery" / f"{variant}_demo_manifest.parquet"
+    if config.parent_manifest is not None:
+        # the derived training manifest selects frames by the parent campaign's demo manifest
+        parent_demos = Path(config.parent_manifest).parent / "recovery" / f"{variant}_demo_manifest.parquet"
+        if parent_demos.exists():
+            _check_reproduced(pd.read_parquet(parent_demos), manifest, variant)
     if shipped.exists():
         # a re-recording on a new machine: the shipped tables stay as they are (they keep the first
         # recording's wall times; this one's total is in the unit log's detail)
