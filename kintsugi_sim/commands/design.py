@@ -29,7 +29,7 @@ def _campaign_evals(folder: Path, design_sha256: str | None, option: str):
     if evals.empty:
         fail(f"{option}: {folder / 'eval'} holds no eval table yet")
     if design_sha256 is not None:
-        hashes = sorted(map(str, evals.get("design_hash", []).dropna().unique())) if "design_hash" in evals else []
+        hashes = sorted(map(str, evals["design_hash"].dropna().unique())) if "design_hash" in evals else []
         if hashes != [design_sha256]:
             fail(f"{option}: the eval rows of {folder} carry design hash(es) {[h[:12] for h in hashes]}, not the "
                  f"campaign's {design_sha256[:12]}…")
