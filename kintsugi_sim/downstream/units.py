@@ -232,8 +232,7 @@ def _derived_manifest(config: DownstreamConfig) -> dict:
     from kintsugi_stats.tables import validate_table
 
     parent = pd.read_parquet(config.parent_manifest)
-    runs = [(m, float(b), v) for m in config.matchings for b in config.budgets for v in config.variants
-            if float(b) == float(config.main_budget) or (m == "difficulty" and v in config.budget_variants)]
+    runs = list(dict.fromkeys((r["matching"], r["budget"], r["variant"]) for r in _runs(config)))
     pieces = []
     for matching, budget, variant in runs:
         rows = parent[(parent["matching"] == matching) & np.isclose(parent["budget"], budget)
