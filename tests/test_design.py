@@ -388,6 +388,42 @@ def test_amendment_may_only_fill_open_fields(first_registration, registered):
         dz.check_amendment(amended, again)
 
 
+def test_design_paths_resolve_under_any_data_folder_and_name_the_field(tmp_path, registered):
+    import shutil
+
+    from kintsugi_stats.frozen_set import read_frozen_set
+
+    tables = tmp_path / "shipped_tables"  # a data folder not called "data", outside the working directory
+    (tables / "recovery").mkdir(parents=True)
+    for name in ("protocol_a_frozen.parquet", "protocol_a_frozen.parquet.sha256.json"):
+        shutil.copy(DATA / "recovery" / name, tables / "recovery" / name)
+    field = "start_sets.test.A.frozen_set"
+    resolved = dz.resolve_design_path(registered, field, tables)
+    assert resolved == tables / "recovery" / "protocol_a_frozen.parquet"
+    frozen, _ = read_frozen_set(resolved)  # the copy is the registered test set, by its recorded digest
+    assert dz.start_set_digest(frozen["state_id"]) == registered["start_sets"]["test"]["A"]["start_ids_sha256"]
+    assert dz.resolve_design_path(registered, field, DATA) == DATA / "recovery" / "protocol_a_frozen.parquet"
+
+    # the Protocol G set was not copied: the error names the field, the design's path and the path tried
+    with pytest.raises(FileNotFoundError) as missing:
+        dz.resolve_design_path(registered, "start_sets.test.G.frozen_set", tables)
+    message = str(missing.value)
+    assert "'start_sets.test.G.frozen_set'" in message and "'data/protocol_g/frozen_set.parquet'" in message
+    assert f"no file at {tables / 'protocol_g' / 'frozen_set.parquet'}" in message
+
+    import copy
+
+    for value, needle in (("recovery/protocol_a_frozen.parquet", "is not a repository path data/"),
+                          ("data/../recovery/protocol_a_frozen.parquet", "is not a repository path data/"),
+                          ("data", "is not a repository path data/"), (None, "must be a path data/")):
+        bad = copy.deepcopy(registered)
+        bad["start_sets"]["test"]["A"]["frozen_set"] = value
+        with pytest.raises(dz.DesignValidationError, match=rf"field '{field}'.*{needle}"):
+            dz.resolve_design_path(bad, field, tables)
+    with pytest.raises(dz.DesignValidationError, match="field 'start_sets.test.H.frozen_set' is missing"):
+        dz.resolve_design_path(registered, "start_sets.test.H.frozen_set", tables)
+
+
 def _primary_rows(labels, digest_states, hash_value):
     rows = []
     for label in labels:

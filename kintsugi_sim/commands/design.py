@@ -17,6 +17,7 @@ from kintsugi_sim.commands._cli_errors import check_output, fail, one_line_error
 app = typer.Typer(no_args_is_help=True)
 
 _DESIGN = typer.Option(Path("data/downstream/design.json"), help="The pre-registered design file.")
+_DATA = typer.Option(Path("data"), "--data", help="The data folder the design's data/... paths name.")
 
 
 def _campaign_evals(folder: Path, design_sha256: str | None, option: str):
@@ -81,10 +82,11 @@ def recipe(
     candidate: Path = typer.Option(Path("data/downstream/recipe/ema"), help="The candidate recipe's campaign folder."),
     freeze: bool = typer.Option(False, help="Write the decision (recipe.adopted) and the Protocol G test set's "
                                             "hash into the design file: the amendment the campaign runs under."),
+    data: Path = _DATA,
 ) -> None:
     """The recipe stage's decision on the validation starts (the design's recipe.decision_rule)."""
     require_file(design, "--design")
-    from kintsugi_stats.design import check_amendment, design_hash, load_design, recipe_stage
+    from kintsugi_stats.design import check_amendment, design_hash, load_design, recipe_stage, resolve_design_path
     from kintsugi_stats.display.cells import percent
 
     with one_line_errors(f"reading {design}"):
@@ -122,7 +124,8 @@ def recipe(
         "sd_baseline": round(decision.sd_baseline, 6), "sd_candidate": round(decision.sd_candidate, 6),
         "sd_ratio": round(decision.sd_ratio, 6), "mean_difference": round(decision.mean_difference, 6),
         "n_labels": decision.n_labels, "reasons": decision.reasons, "stage_design_hash": hashes["baseline"]}
-    g_path = Path(amended["start_sets"]["test"]["G"]["frozen_set"])
+    with one_line_errors(f"reading {design}"):
+        g_path = resolve_design_path(amended, "start_sets.test.G.frozen_set", data)
     with one_line_errors(f"reading {g_path}"):
         _, record = read_frozen_set(g_path)
     if amended["start_sets"]["test"]["G"]["sha256"] is None:
@@ -139,19 +142,23 @@ def look(
     campaign: Path = typer.Option(Path("data/downstream/sequential"), help="The sequential campaign's folder."),
     out: Optional[Path] = typer.Option(None, help="Also write the look as JSON to this file."),
     force: bool = typer.Option(False, help="Replace an existing --out."),
+    data: Path = _DATA,
 ) -> None:
     """The registered primary analysis at the looks reached so far, and the secondary family once it stops."""
     require_file(design, "--design")
     if out is not None:
         check_output(out, "--out", force)
-    from kintsugi_stats.design import design_hash, load_design, primary_analysis, secondary_family, start_set_digest
+    from kintsugi_stats.design import (design_hash, load_design, primary_analysis, resolve_design_path,
+                                       secondary_family, start_set_digest)
     from kintsugi_stats.frozen_set import read_frozen_set
 
     with one_line_errors(f"reading {design}"):
         registered = load_design(design)
     expected = design_hash(design)
     evals = _campaign_evals(campaign, None, "--campaign")
-    test_set = Path(registered["start_sets"]["test"][registered["primary"]["protocol"]]["frozen_set"])
+    with one_line_errors(f"reading {design}"):
+        test_set = resolve_design_path(registered, f"start_sets.test.{registered['primary']['protocol']}.frozen_set",
+                                       data)
     with one_line_errors(f"reading {test_set}"):
         frozen, _ = read_frozen_set(test_set)
     with one_line_errors("kintsugi design look"):

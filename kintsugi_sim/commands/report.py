@@ -65,8 +65,9 @@ def media(
         None, "--only", help="Render only this clip or image ID (repeatable; an image comes with its clip); other "
                              "entries of an existing OUT/manifest.json are kept."),
     reselect: bool = typer.Option(
-        False, "--reselect", help="Choose the rollouts afresh by the selection rules (kintsugi_sim.policy.media) "
-                                  "instead of reading them from DATA/media/manifest.json."),
+        False, "--reselect", help="Choose the rollouts afresh by the selection rules "
+                                  "(kintsugi_sim.policy.media.selection) instead of reading them from "
+                                  "DATA/media/manifest.json."),
     force: bool = FORCE,
 ) -> None:
     """Render the report pages' rollout clips (MP4) and frame sheets (PNG) again, each checked against the

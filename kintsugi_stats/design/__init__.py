@@ -12,6 +12,7 @@ Pure functions on eval tables and the unit log; nothing here runs a simulator.  
   classic O'Brien–Fleming, Pocock), conditional power and the stopping decision;
 * :mod:`~kintsugi_stats.design.registration` — the pre-registered design file: schema, hash, amendments,
   whether a result may be called primary, and the recipe stage's decision rule;
+* :mod:`~kintsugi_stats.design.paths` — the files the design names (``data/...``) under a data folder;
 * :mod:`~kintsugi_stats.design.analysis` — the registered analyses on eval rows: the recipe stage, the
   primary look (group-sequential paired t, repeated confidence interval) and the Holm-adjusted secondaries;
 * :mod:`~kintsugi_stats.design.progress` — where the design's stages stand and its answer so far.
@@ -41,6 +42,7 @@ from kintsugi_stats.design.components import (
     seed_rate_anova,
     variance_components,
 )
+from kintsugi_stats.design.paths import DATA_PREFIX, resolve_design_path
 from kintsugi_stats.design.power import (
     DESIGNS,
     LogitModel,
@@ -91,7 +93,7 @@ __all__ = [
     "conditional_power", "SequentialDecision", "sequential_decision",
     "DESIGN_SCHEMA", "DesignValidationError", "canonical_json", "design_hash", "start_set_digest",
     "validate_design", "load_design", "check_amendment", "PrimaryStatus", "primary_status", "RecipeDecision",
-    "recipe_decision",
+    "recipe_decision", "DATA_PREFIX", "resolve_design_path",
     "label_rates", "label_differences", "RecipeStage", "recipe_stage", "PrimaryAnalysis", "primary_analysis",
     "secondary_family", "DesignProgress", "design_progress",
 ]

@@ -20,6 +20,7 @@ from pathlib import Path
 import pandas as pd
 
 from kintsugi_stats.design.analysis import PrimaryAnalysis, RecipeStage, primary_analysis, recipe_stage
+from kintsugi_stats.design.paths import resolve_design_path
 from kintsugi_stats.design.registration import design_hash, load_design, start_set_digest
 
 __all__ = ["RECIPE_FOLDERS", "DesignProgress", "design_progress"]
@@ -68,12 +69,6 @@ def _is_open(design: dict, dotted: str) -> bool:
     return node is None
 
 
-def _resolve(data_dir: Path, path: str) -> Path:
-    """A design's repository path (``data/...``) under ``data_dir``, wherever the data folder lies."""
-    parts = Path(path).parts
-    return data_dir.joinpath(*parts[1:]) if parts and parts[0] == "data" else Path(path)
-
-
 def design_progress(data_dir: str | Path) -> DesignProgress:
     """Read the design and stage outputs under ``data_dir/downstream`` (module docstring) and say where
     they stand.
@@ -90,7 +85,8 @@ def design_progress(data_dir: str | Path) -> DesignProgress:
     Raises
     ------
     FileNotFoundError
-        No ``design.json`` in the folder.
+        No ``design.json`` in the folder, or (once the campaign has eval rows) no primary test set where
+        the design names it.
     """
     data_dir = Path(data_dir)
     root = data_dir / "downstream"
@@ -116,8 +112,8 @@ def design_progress(data_dir: str | Path) -> DesignProgress:
     if not campaign.empty:
         from kintsugi_stats.frozen_set import read_frozen_set
 
-        test = design["start_sets"]["test"][design["primary"]["protocol"]]
-        frozen, _ = read_frozen_set(_resolve(data_dir, test["frozen_set"]))
+        test_set = f"start_sets.test.{design['primary']['protocol']}.frozen_set"
+        frozen, _ = read_frozen_set(resolve_design_path(design, test_set, data_dir))
         primary = primary_analysis(campaign, design, sha, start_set_digest(frozen["state_id"]))
     return DesignProgress(design_hash=sha, open_fields=open_fields, recipe_units=recipe_units, recipe=recipe,
                           primary=primary, answer=_answer(design, recipe_units, recipe, primary))
