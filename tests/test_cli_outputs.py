@@ -212,7 +212,7 @@ def test_shipped_checkpoints_carry_the_size_their_demonstrations_were_rendered_a
 
 
 def test_shipped_v0_checkpoint_needs_no_image_size_and_refuses_another(tmp_path, simulator_present):
-    from kintsugi_sim.commands.policy import checked_image_size
+    from kintsugi_sim.commands._source_options import checked_image_size
 
     checkpoint = REPO / "data/vla/v0_s42"
     if not checkpoint.is_dir():

@@ -12,7 +12,7 @@ import typer
 
 from kintsugi_sim.commands._cli_errors import (FORCE, check_output, fail, one_line_errors, parse_workers,
                                                require_dir, require_extra, require_file, require_writable)
-from kintsugi_sim.commands.sim import KeepSnapshots, check_source_folder
+from kintsugi_sim.commands._source_options import KeepSnapshots, check_source_folder, checked_image_size
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -332,18 +332,6 @@ def _training_manifest(checkpoint: Path) -> dict:
         if path.is_file():
             return json.loads(path.read_text())
     return {}
-
-
-def checked_image_size(checkpoint: Path, image_size: Optional[int]) -> int:
-    """The checkpoint's own input size (config.json); a different ``--image-size`` is refused, naming both."""
-    from kintsugi_sim.policy.checkpoint import checkpoint_image_size
-
-    with one_line_errors(f"{checkpoint}"):
-        trained = checkpoint_image_size(checkpoint)
-    if image_size is not None and image_size != trained:
-        fail(f"--image-size {image_size} differs from the {trained} px views {checkpoint} was trained on "
-             f"(config.json input_features); the policy only sees its training size: leave --image-size out")
-    return trained
 
 
 @app.command()

@@ -14,22 +14,11 @@ import typer
 
 from kintsugi_sim.commands._cli_errors import (FORCE, check_output, fail, one_line_errors, parse_int_list,
                                                parse_workers, require_dir, require_extra, require_file)
+from kintsugi_sim.commands._source_options import KeepSnapshots, check_source_folder, checked_image_size
 
 app = typer.Typer(no_args_is_help=True)
 
 _SIM_MODULES = ("mujoco", "gymnasium")
-
-#: The files ``sim rollouts`` / ``policy rollouts`` / ``sim corpus`` write into their ``--out-dir``.
-SOURCE_TABLE_FILES = ("source_episodes.parquet", "source_traces.parquet", "snapshots.parquet")
-
-
-def check_source_folder(out_dir: Path, force: bool, option: str = "--out-dir") -> None:
-    """Refuse an ``--out-dir`` that is a file or already holds source tables (unless ``force``)."""
-    if out_dir.exists() and not out_dir.is_dir():
-        fail(f"{option}: {out_dir} is a file, expected a folder")
-    for name in SOURCE_TABLE_FILES:
-        check_output(out_dir / name, option, force)
-
 
 def campaign_record_path(out: Path) -> Path:
     """Where ``sim branch`` writes its per-stage campaign record, derived from its ``--out``.
@@ -72,14 +61,6 @@ class TeacherNoise(str, Enum):
 
     policy = "policy"
     ar1 = "ar1"
-
-
-class KeepSnapshots(str, Enum):
-    """Which source snapshots ``sim rollouts`` keeps."""
-
-    failed = "failed"
-    all = "all"
-    none = "none"
 
 
 def _check_noise(noise_std: float, noise_correlation: float | None = None) -> None:

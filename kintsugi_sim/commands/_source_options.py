@@ -1,0 +1,50 @@
+"""Options and checks shared by the commands that write source rollouts (``sim rollouts``, ``sim corpus``,
+``policy rollouts``) or run a saved policy (``policy eval``, ``sim rollouts --policy-checkpoint``).
+
+They live here rather than in one command group so that ``commands.sim`` and ``commands.policy`` do not
+import each other.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from pathlib import Path
+from typing import Optional
+
+from kintsugi_sim.commands._cli_errors import check_output, fail, one_line_errors
+
+__all__ = ["KeepSnapshots", "SOURCE_TABLE_FILES", "check_source_folder", "checked_image_size"]
+
+#: The files ``sim rollouts`` / ``policy rollouts`` / ``sim corpus`` write into their ``--out-dir``.
+SOURCE_TABLE_FILES = ("source_episodes.parquet", "source_traces.parquet", "snapshots.parquet")
+
+
+class KeepSnapshots(str, Enum):
+    """Which source snapshots a rollout command keeps."""
+
+    failed = "failed"
+    all = "all"
+    none = "none"
+
+
+def check_source_folder(out_dir: Path, force: bool, option: str = "--out-dir") -> None:
+    """Refuse an ``--out-dir`` that is a file or already holds source tables (unless ``force``)."""
+    if out_dir.exists() and not out_dir.is_dir():
+        fail(f"{option}: {out_dir} is a file, expected a folder")
+    for name in SOURCE_TABLE_FILES:
+        check_output(out_dir / name, option, force)
+
+
+def checked_image_size(checkpoint: Path, image_size: Optional[int]) -> int:
+    """The checkpoint's own input size in pixels (its ``config.json``).
+
+    A ``--image-size`` different from it is refused, naming both sizes; ``None`` takes the checkpoint's.
+    """
+    from kintsugi_sim.policy.checkpoint import checkpoint_image_size
+
+    with one_line_errors(f"{checkpoint}"):
+        trained = checkpoint_image_size(checkpoint)
+    if image_size is not None and image_size != trained:
+        fail(f"--image-size {image_size} differs from the {trained} px views {checkpoint} was trained on "
+             f"(config.json input_features); the policy only sees its training size: leave --image-size out")
+    return trained
