@@ -97,7 +97,9 @@ table(points_view[["variant", "budget", "n_seeds", "seeds", "mean (%)", "SD (pp)
 # means draws of a curve did not cross q inside the budgets: unbounded). Secondary: the shared-start
 # bootstrap, conditional on both curves crossing q inside the budgets. On the cost axis the measurement
 # is charged in full to both curves (both select from it), so where it dominates the acquisition steps
-# R_q on that axis is close to 1 whatever the demonstrations axis shows.
+# R_q on that axis is close to 1 whatever the demonstrations axis shows. A ratio is reported as a finding
+# only when its point is finite and its primary interval is bounded on both sides; otherwise the table says
+# *not estimable* and why.
 
 # %%
 targets = [("demonstrations", _paper.loc["demonstrations", "q_pct"] / 100, "paper (demonstrations)"),
@@ -150,7 +152,8 @@ for (axis, q, source), stream in zip(targets, streams):
         "95 % CI (primary)": f"[{bound(r.lower)}, {bound(r.upper)}]", "df": r.df,
         "censored draws (%)": 100 * r.censored_draws if np.isfinite(r.censored_draws) else None,
         "bootstrap 95 % CI (secondary)": f"[{bound(r.bootstrap_lower)}, {bound(r.bootstrap_upper)}]",
-        "warnings": ", ".join(WARNING_TEXT[n].split(":")[0] for n in notes_here) or "none"})
+        "warnings": ", ".join(WARNING_TEXT[n].split(":")[0] for n in notes_here) or "none",
+        "verdict": r.verdict})
     methods.add(r.method)
     rows.append(row)
 for axis in ("demonstrations", "frames"):
@@ -158,6 +161,14 @@ for axis in ("demonstrations", "frames"):
     rows.append({"axis": axis, "q": f"{p['q_pct']:.1f} % (paper (Isaac Lab))", "B_uniform": f"{p['uniform']:.3f}",
                  "B_targeted": f"{p['targeted']:.3f}", "R_q": f"{p['r_q']:.2f}"})
 rq_view = pd.DataFrame(rows).astype(object)
+estimated = [key for key, r in results.items() if r.estimable]
+display(note(
+    ("Verdict: R_q is estimated at " + "; ".join(f"{axis} ({source})" for axis, source in estimated)
+     if estimated else
+     "Verdict: R_q is not estimable on this budget grid, at any q above: each point is censored or its primary "
+     "95 % interval is unbounded (EfficiencyRatio.verdict). The point values are shown for the record, not as "
+     "findings; the registered campaign (page 11) runs budget 1.0 only and does not extend the grid.")
+    + " A ratio counts as estimated only with a finite point and a primary interval bounded on both sides."))
 display(note(f"Root seed {SEED} (bootstrap resamples, then the seed-aware interval's draws), {N_RESAMPLES} resamples."))
 table(rq_view, key_columns=2, decimals={"df": 0, "censored draws (%)": 1},
       missing="not reported by the paper (its R_q comes without an interval), or R_q not computed",

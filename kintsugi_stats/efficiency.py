@@ -177,6 +177,29 @@ class EfficiencyRatio:
     bootstrap_unit: str = ""
 
     @property
+    def estimable(self) -> bool:
+        """Whether ``R_q`` counts as estimated: see :attr:`verdict`."""
+        return self.verdict == "estimated"
+
+    @property
+    def verdict(self) -> str:
+        """``"estimated"`` or ``"not estimable: <reason>"``.
+
+        ``R_q`` is reported as a finding only when the point ratio is finite (both point curves cross ``q``
+        inside the budgets) and the primary interval is bounded on both sides (``0 < lower`` and
+        ``upper < inf``); a censored point or an interval reaching 0 or infinity says the budget grid does
+        not pin the ratio down, whatever the point value.
+        """
+        if not np.isfinite(self.ratio):
+            uniform, targeted = (status.replace("_", "-") for status in (self.status_uniform, self.status_targeted))
+            return f"not estimable: point R_q censored (uniform {uniform}, targeted {targeted})"
+        if np.isnan(self.lower) or np.isnan(self.upper):
+            return "not estimable: no primary interval (no outcome tables)"
+        if self.lower <= 0 or np.isinf(self.upper):
+            return "not estimable: the primary 95 % interval is unbounded"
+        return "estimated"
+
+    @property
     def savings(self) -> float:
         """Fraction of the uniform budget the targeted selector saves, ``1 − 1/R_q``."""
         return 1.0 - self.budget_targeted / self.budget_uniform

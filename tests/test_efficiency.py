@@ -343,3 +343,49 @@ def test_start_and_binomial_parts_keep_the_normal_quantile():
     assert result.lower == pytest.approx(ratio_at(0.6 + se * stats.norm.ppf(0.025)), rel=0.01)
     assert result.upper == pytest.approx(ratio_at(0.6 + se * stats.norm.ppf(0.975)), rel=0.01)
     assert result.upper < ratio_at(0.6 + se * stats.t.ppf(0.975, 2)) - 0.01  # not the t_2 bound
+
+
+def test_verdict_reports_r_q_only_when_point_and_interval_are_bounded():
+    # Three cases built by hand on the constant-start design above.
+    budgets = [1.0, 2.0, 3.0]
+    # (a) The t-interval design of test_seed_aware_interval_against_t_quantiles: every seed's targeted
+    #     curve crosses 0.3 inside [1, 2], so the draws stay bounded -> estimated.
+    bounded = efficiency_ratio(budgets, None, budgets, None, q=0.3,
+                               outcomes_uniform=constant_start_tables([(0.2,) * 3, (0.4,) * 3, (0.6,) * 3]),
+                               outcomes_targeted=constant_start_tables([(0.2,) * 3, (0.5, 0.6, 0.7), (0.8,) * 3]),
+                               n_resamples=2_000, rng=5)
+    assert 0 < bounded.lower < bounded.ratio < bounded.upper < np.inf
+    assert bounded.verdict == "estimated" and bounded.estimable
+    # (b) A left-censored point (test_seed_aware_interval_is_given_when_the_point_is_censored's design).
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        censored = efficiency_ratio(
+            budgets, None, budgets, None, q=0.45,
+            outcomes_uniform=constant_start_tables([(0.2, 0.2, 0.2), (0.4, 0.4, 0.4), (0.6, 0.6, 0.6)]),
+            outcomes_targeted=constant_start_tables([(0.3, 0.6, 0.6), (0.6, 0.7, 0.7), (0.8, 0.8, 0.8)]),
+            n_resamples=2_000, rng=4)
+    assert censored.verdict == "not estimable: point R_q censored (uniform reached, targeted left-censored)"
+    assert not censored.estimable
+    # (c) A finite point whose seeds disagree so much that some draws never reach q: the upper bound is
+    #     infinite. Targeted seeds at budget 3 are 0.1 / 0.5 / 0.9 (mean 0.5 >= q = 0.45; a draw below 0.45
+    #     with the budget-2 point at 0.3 never crosses), so the point is finite and the interval unbounded.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        wide = efficiency_ratio(
+            budgets, None, budgets, None, q=0.45,
+            outcomes_uniform=constant_start_tables([(0.2,) * 3, (0.4,) * 3, (0.6,) * 3]),
+            outcomes_targeted=constant_start_tables([(0.3,) * 3, (0.3,) * 3, (0.1, 0.5, 0.9)]),
+            n_resamples=2_000, rng=6)
+    assert np.isfinite(wide.ratio) and (wide.lower == 0 or np.isinf(wide.upper))
+    assert wide.verdict == "not estimable: the primary 95 % interval is unbounded"
+    # Each end of the interval on its own, on results built directly (a finite point R_q = 1.2).
+    from kintsugi_stats.efficiency import EfficiencyRatio
+
+    for lower, upper in ((0.0, 2.0), (0.8, np.inf), (0.0, np.inf)):
+        result = EfficiencyRatio(q=0.5, budget_uniform=1.2, budget_targeted=1.0, ratio=1.2, lower=lower, upper=upper)
+        assert result.verdict == "not estimable: the primary 95 % interval is unbounded", (lower, upper)
+    assert EfficiencyRatio(q=0.5, budget_uniform=1.2, budget_targeted=1.0, ratio=1.2, lower=0.8,
+                           upper=2.0).estimable
+    # Without outcome tables there is no interval to judge.
+    assert efficiency_ratio(budgets, [0.2, 0.4, 0.6], budgets, [0.2, 0.6, 0.8], q=0.3).verdict == (
+        "not estimable: no primary interval (no outcome tables)")
