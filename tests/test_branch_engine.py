@@ -206,8 +206,10 @@ def test_resume_after_sigkill_gives_identical_rows(tmp_path, states, batch_campa
     """)
     proc = subprocess.Popen([sys.executable, "-c", script],
                             env={**os.environ, "FAKE_ENV_STEP_SLEEP_S": "0.0005"})
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and len(list(store.glob("part-*.parquet"))) < 5:
+    # generous: on a loaded 2-core machine the child's imports alone can take a minute
+    deadline = time.monotonic() + 600
+    while (time.monotonic() < deadline and proc.poll() is None
+           and len(list(store.glob("part-*.parquet"))) < 5):
         time.sleep(0.01)
     proc.send_signal(signal.SIGKILL)
     proc.wait()

@@ -412,11 +412,9 @@ EXPECTED_HEADINGS = {
 
 
 @pytest.fixture(scope="module")
-def built(tmp_path_factory):
-    root = tmp_path_factory.mktemp("analyses_build")
-    write_fixture_data(root / "data")
-    result = build_reports(root / "data", root / "reports", ANALYSES, jobs=2)
-    return root, result
+def built(fixture_reports):
+    """Every page on the fixture tables (built once per test run, tests/conftest.py)."""
+    return fixture_reports
 
 
 def test_every_analysis_page_builds_with_headings_images_and_no_errors(built):
@@ -576,12 +574,9 @@ def test_optional_notebooks_and_sections_without_their_tables(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def downstream_built(tmp_path_factory):
-    """Pages 06 and 11 alone, built on the fixture's downstream tables."""
-    root = tmp_path_factory.mktemp("downstream_build")
-    write_fixture_data(root / "data")
-    result = build_reports(root / "data", root / "reports", ANALYSES, only=["06", "11"], jobs=2)
-    return root, result
+def downstream_built(fixture_reports):
+    """The shared fixture build, whose pages 06 and 11 read the fixture's downstream tables."""
+    return fixture_reports
 
 
 def _seed_rates(data: Path, pattern: str) -> np.ndarray:
@@ -592,8 +587,9 @@ def _seed_rates(data: Path, pattern: str) -> np.ndarray:
 
 def test_downstream_pages_build_without_errors(downstream_built):
     root, result = downstream_built
-    assert {p.notebook.name[:2]: p.status for p in result.pages} == {"06": "built", "11": "built"}
-    for page in result.pages:
+    pages = [p for p in result.pages if p.notebook.name[:2] in ("06", "11")]
+    assert {p.notebook.name[:2]: p.status for p in pages} == {"06": "built", "11": "built"}
+    for page in pages:
         text = (root / "reports" / page.notebook.page).read_text()
         assert "Traceback" not in text and 'data-mime-type="application/vnd.jupyter.stderr"' not in text
         assert FIGURE.search(text), page.notebook.name
