@@ -35,6 +35,7 @@ from kintsugi_stats.efficiency import SEED_T_METHOD, efficiency_ratio
 from kintsugi_stats.intervals import WILSON_Z, wilson_interval
 from kintsugi_stats.protocol import LADDER_BUDGETS, TAU
 from kintsugi_stats.sequences import hedged_log_capital, log_mixture_martingale
+from kintsugi_stats.tables import required_columns
 from kintsugi_stats.validation import (
     check_alpha,
     check_budget_axis,
@@ -175,11 +176,8 @@ def _coverage_row(p: float, method: str, covered_at_stop, covered_always, trials
 
 # --------------------------------------------------------------------------- shared table layout
 
-#: Columns of a coverage table (schema ``coverage`` in :mod:`kintsugi_stats.tables`).
-COVERAGE_COLUMNS = (
-    "check", "function", "method", "role", "model", "setting", "metric", "nominal", "rate", "mc_se",
-    "n_replicates", "verdict", "seed",
-)
+#: Columns of a coverage table (schema ``coverage`` in :mod:`kintsugi_stats.table_specs`).
+COVERAGE_COLUMNS = required_columns("coverage")
 #: Metrics: error rates should be ≤ nominal, coverage ≥ nominal; power is reported without a verdict.
 ERROR_METRICS = ("false_rejection_rate", "false_claim_rate")
 

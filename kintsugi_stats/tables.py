@@ -1,7 +1,8 @@
 """Schemas of the tables that connect Kintsugi's layers (docs/method.md §3), and validated parquet I/O.
 
-Each table has one :class:`TableSpec`: typed columns (kind, nullability, range / allowed values), row-wise
-consistency checks (e.g. successes ≤ trials) and unique keys. The column checks run through pandera
+Each table has one :class:`TableSpec` (defined in :mod:`kintsugi_stats.table_specs`, collected in
+:data:`SPECS`): typed columns (kind, nullability, range / allowed values), row-wise consistency checks
+(e.g. successes ≤ trials) and unique keys. The column checks run through pandera
 (lazily, so every failure is collected); :class:`TableValidationError` reports them all, each naming the
 table, the column(s), the check and the offending row index labels.
 
@@ -21,8 +22,7 @@ which are validated when present. Optional columns:
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -30,50 +30,16 @@ import pandas as pd
 import pandera.pandas as pa
 
 from kintsugi_stats.atomic_io import atomic_replace
+from kintsugi_stats.table_specs import SPECS, TABLE_NAMES, ColumnSpec, RowCheck, TableSpec
 
-TABLE_NAMES = (
-    "episodes", "traces", "snapshots", "branch_outcomes", "curves", "demo_manifest", "eval_outcomes",
-    "branch_campaigns",
-)
+__all__ = ["SPECS", "TABLE_NAMES", "ColumnSpec", "RowCheck", "TableSpec", "TableValidationError", "read_table",
+           "required_columns", "table_spec", "validate_table", "write_table"]
+
 MAX_ROWS_IN_MESSAGE = 10
 
 
 class TableValidationError(ValueError):
     """A table does not match its schema; the message names table, column(s) and row index labels."""
-
-
-@dataclass(frozen=True)
-class ColumnSpec:
-    """One column: kind, nullability, optional range [ge, le] and allowed values."""
-
-    kind: str
-    nullable: bool = False
-    ge: float | None = None
-    le: float | None = None
-    isin: tuple | None = None
-    required: bool = True
-
-
-@dataclass(frozen=True)
-class RowCheck:
-    """A row-wise condition over several columns; ``test(df)`` returns True for valid rows."""
-
-    name: str
-    columns: tuple[str, ...]
-    test: Callable[[pd.DataFrame], pd.Series]
-
-
-@dataclass(frozen=True)
-class TableSpec:
-    """Schema of one table."""
-
-    name: str
-    columns: dict[str, ColumnSpec]
-    unique: tuple[tuple[str, ...], ...] = ()
-    row_checks: tuple[RowCheck, ...] = ()
-    one_of: tuple[tuple[str, ...], ...] = ()  # at least one column of each group must exist
-    description: str = ""
-    key: tuple[str, ...] = ()
 
 
 def _is_str(s: pd.Series) -> pd.Series:
@@ -129,186 +95,10 @@ def _pandera_column(name: str, spec: ColumnSpec) -> pa.Column:
     return pa.Column(None, checks=checks, nullable=spec.nullable, required=False, name=name)
 
 
-# ---------------------------------------------------------------------------------------------- specs
-
-ID = ColumnSpec("str")
-COUNT = ColumnSpec("int", ge=0)
-PROBABILITY = ColumnSpec("float", ge=0.0, le=1.0)
-_TOL = 1e-9
-
-
-def _le(a: str, b: str) -> RowCheck:
-    return RowCheck(f"{a} <= {b}", (a, b), lambda df: df[a].isna() | df[b].isna() | (df[a] <= df[b] + _TOL))
-
-
-BRANCH_OUTCOME_KEY = ("campaign_id", "expert_id", "state_id", "trial_index")
-CURVE_KEY = ("campaign_id", "expert_id", "source_episode_id", "checkpoint_index")
-EVAL_KEY = ("protocol", "track", "variant", "matching", "training_seed", "start_id", "attempt_index")
-
-SPECS: dict[str, TableSpec] = {
-    "episodes": TableSpec(
-        "episodes",
-        {
-            "episode_id": ID, "policy_id": ID, "reset_id": COUNT, "slot": COUNT, "seed": COUNT,
-            "condition_id": ID, "success": ColumnSpec("bool"), "length_steps": ColumnSpec("int", ge=1),
-            "termination": ID, "t_dev": ColumnSpec("float", nullable=True, ge=0),
-        },
-        unique=(("episode_id",),),
-        row_checks=(_le("t_dev", "length_steps"),),
-        description="one row per source rollout",
-    ),
-    "traces": TableSpec(
-        "traces",
-        {
-            "episode_id": ID, "step": COUNT, "cube_height": ColumnSpec("float"),
-            "cube_goal_dist": ColumnSpec("float", ge=0), "ee_cube_dist": ColumnSpec("float", ge=0),
-            "grasped": ColumnSpec("bool"), "progress": PROBABILITY,
-        },
-        unique=(("episode_id", "step"),),
-        description="per-step task signals of each source rollout",
-    ),
-    "snapshots": TableSpec(
-        "snapshots",
-        {
-            "state_id": ID, "episode_id": ID, "checkpoint_index": COUNT, "checkpoint_step": COUNT,
-            "slot": COUNT, "path": ColumnSpec("str", required=False),
-            "bytes": ColumnSpec("bytes", required=False),
-        },
-        unique=(("state_id",), ("episode_id", "checkpoint_index")),
-        one_of=(("path", "bytes"),),
-        description="saved simulator states (state_id is a content hash)",
-    ),
-    "branch_outcomes": TableSpec(
-        "branch_outcomes",
-        {
-            "campaign_id": ID, "expert_id": ID, "state_id": ID, "source_episode_id": ID, "source_policy": ID,
-            "reset_id": COUNT, "slot": COUNT, "checkpoint_index": COUNT, "checkpoint_step": COUNT,
-            "trial_index": COUNT, "branch_seed": COUNT, "ladder_stage": ColumnSpec("int", ge=1),
-            "horizon": ColumnSpec("int", ge=1), "success": ColumnSpec("bool"),
-            "steps_to_success": ColumnSpec("float", nullable=True, ge=0), "termination": ID,
-            "condition_id": ID,
-            "warmup_success": ColumnSpec("bool", required=False),
-            "wall_time_s": ColumnSpec("float", ge=0, required=False),
-            "executor": ColumnSpec("str", required=False),
-            "policy_steps": ColumnSpec("int", ge=0, required=False),
-        },
-        unique=(BRANCH_OUTCOME_KEY, ("campaign_id", "expert_id", "state_id", "branch_seed")),
-        row_checks=(_le("steps_to_success", "horizon"),),
-        description="one row per restore-and-branch continuation",
-        key=BRANCH_OUTCOME_KEY,
-    ),
-    "curves": TableSpec(
-        "curves",
-        {
-            "campaign_id": ID, "expert_id": ID, "source_episode_id": ID, "checkpoint_index": COUNT,
-            "checkpoint_step": COUNT, "state_id": ID, "successes": COUNT, "trials": ColumnSpec("int", ge=1),
-            "p_hat": PROBABILITY, "lower": PROBABILITY, "upper": PROBABILITY,
-            "status": ColumnSpec("str", isin=("below", "above", "unresolved")),
-        },
-        unique=(CURVE_KEY,),
-        row_checks=(
-            _le("successes", "trials"), _le("lower", "p_hat"), _le("p_hat", "upper"),
-            RowCheck("p_hat == successes / trials", ("p_hat", "successes", "trials"),
-                     lambda df: (df["p_hat"] - df["successes"] / df["trials"]).abs() <= _TOL),
-        ),
-        description="derived, one row per checkpoint",
-        key=CURVE_KEY,
-    ),
-    "branch_campaigns": TableSpec(
-        "branch_campaigns",
-        {
-            "campaign_id": ID, "expert_id": ID, "ladder_stage": ColumnSpec("int", ge=1),
-            "budget": ColumnSpec("int", ge=1), "states": COUNT, "trials": COUNT, "batch_launches": COUNT,
-            "policy_steps": COUNT, "work_units": COUNT, "runs": COUNT, "trials_timed": COUNT,
-            "wall_time_s": ColumnSpec("float", ge=0), "workers": COUNT, "executor": ColumnSpec("str"),
-            "rule": ColumnSpec("str", isin=("batch", "per_slot", "anytime", "frontier")),
-            "tau": ColumnSpec("float", ge=0, le=1),
-            "clock": ColumnSpec("str", isin=("remaining_budget", "fixed")),
-        },
-        unique=(("campaign_id", "expert_id", "ladder_stage"),),
-        row_checks=(_le("batch_launches", "trials"), _le("states", "trials"), _le("trials_timed", "trials")),
-        description="one row per ladder stage of a branch campaign: work done, launches, wall time (s)",
-        key=("campaign_id", "expert_id", "ladder_stage"),
-    ),
-    "demo_manifest": TableSpec(
-        "demo_manifest",
-        {
-            "demo_id": ID, "variant": ID, "source_episode_id": ID, "start_state_id": ID, "start_step": COUNT,
-            "depth": ColumnSpec("float", nullable=True, ge=0, le=1), "source_tag": ID,
-            "difficulty_bin": ColumnSpec("str", nullable=True), "n_frames": ColumnSpec("int", ge=1),
-            "sim_steps": COUNT, "seed": COUNT, "split": ID,
-        },
-        unique=(("demo_id",),),
-        description="one row per exported recovery demonstration",
-    ),
-    "eval_outcomes": TableSpec(
-        "eval_outcomes",
-        {
-            "protocol": ColumnSpec("str", isin=("A", "B", "G")), "track": ID, "variant": ID, "matching": ID,
-            "training_seed": COUNT, "start_id": ID, "attempt_index": COUNT, "eval_seed": COUNT,
-            "condition_id": ID, "success": ColumnSpec("bool"), "steps": COUNT, "termination": ID,
-            "budget": ColumnSpec("float", ge=0, required=False),
-            "design_hash": ColumnSpec("str", required=False),
-        },
-        unique=(EVAL_KEY,),
-        description="one row per policy evaluation attempt; the optional budget is the training run's normalized "
-                    "recovery-data budget (kintsugi_stats.training_manifest): validate a table one budget at a time; the optional "
-                    "design_hash is the SHA-256 of the design file the unit ran under (kintsugi_stats.design)",
-        key=EVAL_KEY,
-    ),
-    "coverage": TableSpec(
-        "coverage",
-        {
-            "check": ID, "function": ID, "method": ID, "role": ColumnSpec("str", isin=("primary", "secondary")),
-            "model": ID, "setting": ID,
-            "metric": ColumnSpec("str", isin=("false_rejection_rate", "false_claim_rate", "coverage",
-                                              "coverage_at_stop", "coverage_bounded", "power", "mean_estimate",
-                                              "mean_width", "censored_share", "unbounded_share")),
-            "nominal": ColumnSpec("float", nullable=True, ge=0.0, le=1.0), "rate": PROBABILITY,
-            "mc_se": ColumnSpec("float", ge=0.0), "n_replicates": ColumnSpec("int", ge=1),
-            "verdict": ColumnSpec("str", isin=("holds", "fails", "")), "seed": COUNT,
-        },
-        unique=(("check", "function", "method", "setting", "metric"),),
-        description="measured coverage / error rates of the package's intervals and tests (bench_coverage.py)",
-    ),
-    "training_manifest": TableSpec(
-        "training_manifest",
-        {
-            "matching": ColumnSpec("str", isin=("difficulty", "frame_budget")), "budget": ColumnSpec("float", ge=0),
-            "variant": ID, "training_seed": COUNT, "demo_id": ID, "source_episode_id": ID, "start_state_id": ID, "seed": COUNT,
-            "difficulty_bin": ID, "n_frames": ColumnSpec("int", ge=1), "sim_steps": COUNT,
-            "selection_rank": COUNT, "run_demos": ColumnSpec("int", ge=1), "run_frames": ColumnSpec("int", ge=1),
-            "run_sim_steps": COUNT, "nominal_frames": COUNT, "training_frames": ColumnSpec("int", ge=1),
-            "optimizer_steps": ColumnSpec("int", ge=1), "batch_size": ColumnSpec("int", ge=1),
-            "optimizer_exposure": ColumnSpec("float", ge=0),
-            "frame_allowance": ColumnSpec("float", nullable=True, ge=1),
-        },
-        unique=(("matching", "budget", "variant", "training_seed", "demo_id"),),
-        row_checks=(
-            _le("n_frames", "run_frames"), _le("run_frames", "training_frames"),
-            _le("run_frames", "frame_allowance"),
-            RowCheck("training_frames == run_frames + nominal_frames",
-                     ("training_frames", "run_frames", "nominal_frames"),
-                     lambda df: df["training_frames"] == df["run_frames"] + df["nominal_frames"]),
-            RowCheck("optimizer_exposure == optimizer_steps * batch_size / training_frames",
-                     ("optimizer_exposure", "optimizer_steps", "batch_size", "training_frames"),
-                     lambda df: (df["optimizer_exposure"] - df["optimizer_steps"] * df["batch_size"]
-                                 / df["training_frames"]).abs() <= 1e-9 * df["optimizer_exposure"].abs().clip(lower=1)),
-        ),
-        description="one row per recovery demonstration a training run (matching, budget, variant, training_seed) uses, "
-                    "with the run's demos, recovery frames (run_frames), shared nominal frames, optimizer steps, "
-                    "batch size and optimizer exposure = steps × batch_size / training_frames; seed is the demo's "
-                    "own recorded seed; frame_allowance is null under difficulty matching "
-                    "(kintsugi_stats.training_manifest)",
-        key=("matching", "budget", "variant", "training_seed", "demo_id"),
-    ),
-}
-
-
 def table_spec(name: str) -> TableSpec:
-    """The :class:`TableSpec` of a table by name (one of :data:`TABLE_NAMES`)."""
+    """The :class:`TableSpec` of a table by name (a key of :data:`SPECS`)."""
     if name not in SPECS:
-        raise ValueError(f"unknown table {name!r}; known tables are {TABLE_NAMES}")
+        raise ValueError(f"unknown table {name!r}; known tables are {list(SPECS)}")
     return SPECS[name]
 
 
@@ -343,7 +133,7 @@ def validate_table(df: pd.DataFrame, name: str, columns: Sequence[str] | None = 
     df : DataFrame
         The table; extra columns are allowed.
     name : str
-        Table name, one of :data:`TABLE_NAMES`.
+        Table name, a key of :data:`SPECS`.
     columns : sequence of str, optional
         Validate only these columns (required ones must exist) and only the row checks and unique keys
         made of them — for functions that consume part of a table.
@@ -423,7 +213,7 @@ def read_table(path: str | Path, name: str) -> pd.DataFrame:
     path : str or Path
         Parquet file (or dataset directory).
     name : str
-        Table name, one of :data:`TABLE_NAMES`.
+        Table name, a key of :data:`SPECS`.
 
     Returns
     -------
