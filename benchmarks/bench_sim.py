@@ -35,9 +35,9 @@ import numpy as np
 from mujoco import batch as mj_batch
 
 from kintsugi_sim.experts.scripted import ScriptedExpert
-from kintsugi_sim.snapshot import Snapshot
 from kintsugi_sim.task.env import make_env
 from kintsugi_sim.task.scene import SUBSTEPS
+from kintsugi_sim.task.snapshot import Snapshot
 
 from _results import write_results
 

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from kintsugi_sim.snapshot import Snapshot
+from kintsugi_sim.task.snapshot import Snapshot
 from kintsugi_stats.protocol import HORIZON, WARMUP_STEPS
 
 #: Termination code of a continuation that used up ``horizon`` before its native episode budget.
@@ -110,7 +110,7 @@ class ContinuationRunner:
     warmup_steps : int
         Hold steps after a restore (5 in the paper).
     snapshot_loader : callable
-        ``bytes -> Snapshot``; defaults to ``kintsugi_sim.snapshot.Snapshot.from_bytes``.
+        ``bytes -> Snapshot``; defaults to ``kintsugi_sim.task.snapshot.Snapshot.from_bytes``.
     clock : {"remaining_budget", "fixed"}
         ``"remaining_budget"``: at most ``min(horizon, remaining native budget)`` policy steps;
         ``"fixed"``: exactly ``horizon`` policy steps available, the env's clock rewound after warm-up
@@ -299,7 +299,7 @@ class BranchWorkerFactory:
     horizon, warmup_steps : int
         Continuation protocol, see :class:`ContinuationRunner`.
     snapshot_loader : callable or None
-        ``bytes -> Snapshot``; None uses :class:`kintsugi_sim.snapshot.Snapshot`.
+        ``bytes -> Snapshot``; None uses :class:`kintsugi_sim.task.snapshot.Snapshot`.
     clock : str
         Clock mode, see :class:`ContinuationRunner`.
     """

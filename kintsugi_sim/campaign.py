@@ -204,7 +204,7 @@ def measure_recoverability(
     env_factory : callable
         Picklable ``(num_envs, condition_id) -> env`` run inside each worker.
     snapshot_loader : callable, optional
-        ``bytes -> Snapshot``; default :meth:`kintsugi_sim.snapshot.Snapshot.from_bytes`.
+        ``bytes -> Snapshot``; default :meth:`kintsugi_sim.task.snapshot.Snapshot.from_bytes`.
     campaign_id : str, optional
         Defaults to a hash of the measurement settings and state IDs.
 

@@ -1,10 +1,11 @@
 """Pick MuJoCo's OpenGL backend before MuJoCo is imported.
 
 MuJoCo reads ``MUJOCO_GL`` when its rendering module loads and defaults to GLFW, which needs a display: on
-a headless machine (every CI box) the first render dies in a long GLFW traceback.  The rendering commands
-call :func:`ensure_gl_backend` first: with ``MUJOCO_GL`` unset and no display, it sets EGL when libEGL
-loads, else OSMesa when libOSMesa loads, and otherwise stops with one line that says what to install and
-set.  A ``MUJOCO_GL`` the user set is kept as it is.
+a headless machine (every CI box) the first render dies in a long GLFW traceback.  With ``MUJOCO_GL`` unset
+and no display, :func:`choose_gl_backend` picks EGL when libEGL loads, else OSMesa when libOSMesa loads,
+and otherwise raises :class:`GlBackendError` saying what to install and set.  A ``MUJOCO_GL`` the user set
+is kept as it is.  The rendering commands apply the choice first, through
+:func:`kintsugi_sim.commands._gl_backend.ensure_gl_backend`, which stops with that message in one line.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import ctypes
 import os
 from collections.abc import Mapping, Sequence
 
-__all__ = ["GL_LIBRARIES", "GlBackendError", "choose_gl_backend", "ensure_gl_backend"]
+__all__ = ["GL_LIBRARIES", "GlBackendError", "choose_gl_backend"]
 
 #: Shared libraries that make a headless backend usable, tried in this order (EGL first: it is faster).
 GL_LIBRARIES: dict[str, tuple[str, ...]] = {
@@ -81,23 +82,3 @@ def choose_gl_backend(environ: Mapping[str, str] | None = None,
         + " not found): install " + " or ".join(_PACKAGES.get(b, b) for b in order)
         + ", or set MUJOCO_GL=egl|osmesa|glfw for the backend you have")
 
-
-def ensure_gl_backend(command: str = "this command") -> str | None:
-    """Set ``MUJOCO_GL`` in ``os.environ`` from :func:`choose_gl_backend`; one ``error:`` line if none works.
-
-    Call it before anything imports MuJoCo's renderer; worker processes inherit the variable.
-
-    Returns
-    -------
-    str or None
-        The backend set (or already set), None when a display is there.
-    """
-    try:
-        backend = choose_gl_backend()
-    except GlBackendError as err:
-        from kintsugi_sim.commands._cli_errors import fail
-
-        fail(f"{command} renders camera views, but {err}")
-    if backend is not None:
-        os.environ["MUJOCO_GL"] = backend
-    return backend

@@ -44,7 +44,7 @@ class SourceRollouts:
         One row per episode and control step (step 0 = after reset): :data:`TRACE_COLUMNS`.
     snapshots : pandas.DataFrame
         One row per checkpoint of a failed episode: state_id, episode_id, checkpoint_index,
-        checkpoint_step, slot, bytes (serialized :class:`~kintsugi_sim.snapshot.Snapshot`).
+        checkpoint_step, slot, bytes (serialized :class:`~kintsugi_sim.task.snapshot.Snapshot`).
     """
 
     episodes: pd.DataFrame

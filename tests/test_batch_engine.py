@@ -20,11 +20,11 @@ from kintsugi_sim.campaign import branch_states, measure_recoverability  # noqa:
 from kintsugi_sim.campaign_config import CampaignConfig  # noqa: E402
 from kintsugi_sim.executors import LocalPoolExecutor, SerialExecutor, make_executor  # noqa: E402
 from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
-from kintsugi_sim.snapshot import Snapshot  # noqa: E402
 from kintsugi_sim.task.batch_physics import default_physics, use_physics  # noqa: E402
 from kintsugi_sim.task.conditions import condition_by_id  # noqa: E402
 from kintsugi_sim.task.env import make_env  # noqa: E402
 from kintsugi_sim.task.failure_modes import FailureTracker  # noqa: E402
+from kintsugi_sim.task.snapshot import Snapshot  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 SUPERSEDED = DATA / "protocol_g" / "superseded_v1"

@@ -88,7 +88,7 @@ def test_ray_local_gives_the_same_table(serial, states):
 def test_fixed_clock_ignores_the_snapshot_clock(states):
     import dataclasses
 
-    from kintsugi_sim.snapshot import Snapshot
+    from kintsugi_sim.task.snapshot import Snapshot
 
     late = states.sort_values("checkpoint_step").iloc[-1]
     snap = Snapshot.from_bytes(late["snapshot_bytes"])

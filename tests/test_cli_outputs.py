@@ -296,7 +296,8 @@ def test_headless_eval_without_gl_fails_in_one_line_before_the_work(tmp_path, si
 
 def test_headless_machine_gets_egl_set_for_mujoco(monkeypatch):
     from kintsugi_sim import gl_backend
+    from kintsugi_sim.commands._gl_backend import ensure_gl_backend
 
     _headless(monkeypatch)
     monkeypatch.setattr(gl_backend, "GL_LIBRARIES", {"egl": ("libc.so.6",), "osmesa": ("libc.so.6",)})
-    assert gl_backend.ensure_gl_backend() == "egl" and os.environ["MUJOCO_GL"] == "egl"
+    assert ensure_gl_backend() == "egl" and os.environ["MUJOCO_GL"] == "egl"

@@ -82,7 +82,7 @@ def test_disturbed_source_rollouts_keep_the_schedule_in_the_snapshots():
     """A teacher-free check: the degraded expert under the schedule yields episodes and restorable snapshots."""
     from kintsugi_sim.experts.degraded import degraded_expert_factory
     from kintsugi_sim.rollouts import run_source_rollouts
-    from kintsugi_sim.snapshot import Snapshot
+    from kintsugi_sim.task.snapshot import Snapshot
 
     schedule = DisturbanceSchedule(push_step=5, open_step=12, open_steps=4)
     envs = []

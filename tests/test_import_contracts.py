@@ -14,7 +14,7 @@ pytest.importorskip("importlinter", reason="import-linter comes with the test ex
 
 REPO = Path(__file__).resolve().parents[1]
 LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")
-N_CONTRACTS = 4  # the [[tool.importlinter.contracts]] tables of pyproject.toml
+N_CONTRACTS = 5  # the [[tool.importlinter.contracts]] tables of pyproject.toml
 
 
 def _lint(cwd: Path, pythonpath: Path | None = None) -> subprocess.CompletedProcess:
@@ -32,18 +32,25 @@ def test_the_repository_keeps_every_contract():
     assert (REPO / "pyproject.toml").read_text().count("[[tool.importlinter.contracts]]") == N_CONTRACTS
 
 
-def test_a_statistics_module_importing_the_builder_the_formatting_layer_or_the_simulator_breaks_the_contracts(
+def test_forbidden_imports_of_a_statistics_module_and_sibling_import_cycles_break_the_contracts(
         tmp_path):
-    shutil.copytree(REPO / "kintsugi_stats", tmp_path / "kintsugi_stats",
-                    ignore=shutil.ignore_patterns("__pycache__"))
+    for package in ("kintsugi_stats", "kintsugi_sim"):
+        shutil.copytree(REPO / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")
     (tmp_path / "kintsugi_stats" / "_probe.py").write_text(
         "import jupytext\nfrom kintsugi_stats.reporting import build_reports\nimport kintsugi_sim.seeds\n"
-        "from kintsugi_stats.display import table\n"
+        "from kintsugi_stats.display import table\nimport kintsugi_stats._probe_back\n"
     )
+    # A sibling import cycle in each package: between children of kintsugi_stats, and one level deeper,
+    # between children of kintsugi_sim.task.
+    (tmp_path / "kintsugi_stats" / "_probe_back.py").write_text("import kintsugi_stats._probe\n")
+    (tmp_path / "kintsugi_sim" / "task" / "_probe.py").write_text("from kintsugi_sim.task import _probe_back\n")
+    (tmp_path / "kintsugi_sim" / "task" / "_probe_back.py").write_text("from kintsugi_sim.task import _probe\n")
     proc = _lint(tmp_path, pythonpath=tmp_path)
     assert proc.returncode == 1, proc.stdout + proc.stderr
     assert f"0 kept, {N_CONTRACTS} broken" in proc.stdout
     for edge in ("kintsugi_stats._probe -> kintsugi_sim", "kintsugi_stats._probe -> jupytext",
                  "kintsugi_stats._probe -> kintsugi_stats.reporting", "kintsugi_stats._probe -> kintsugi_stats.display"):
         assert edge in proc.stdout, edge
+    for package in ("kintsugi_stats", "kintsugi_sim.task"):
+        assert f"No cycles are allowed in {package}." in proc.stdout, package

@@ -203,8 +203,8 @@ def test_snapshot_eval_and_policy_rollout_snapshots_restore_exactly(trained):
     from kintsugi_sim.policy.evaluate import evaluate_policy, snapshot_starts
     from kintsugi_sim.policy.rollout import VisuomotorSourcePolicy
     from kintsugi_sim.rollouts import run_source_rollouts
-    from kintsugi_sim.snapshot import Snapshot
     from kintsugi_sim.task.env import make_env
+    from kintsugi_sim.task.snapshot import Snapshot
 
     src = VisuomotorSourcePolicy(trained.policy, image_size=SIZE)
     rollouts = run_source_rollouts(src.factory, 1, 2, campaign_seed=4, checkpoint_every=10, keep="all",

@@ -214,7 +214,7 @@ def test_one_trial_replays_identically_in_any_slot(states, teacher_checkpoint):
 
 
 def _trajectory(checkpoint, snapshot_bytes, seed, steps=20):
-    from kintsugi_sim.snapshot import Snapshot
+    from kintsugi_sim.task.snapshot import Snapshot
 
     env = make_env(1, seed=0)
     env.restore(0, Snapshot.from_bytes(snapshot_bytes))

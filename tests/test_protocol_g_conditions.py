@@ -12,10 +12,10 @@ import mujoco  # noqa: E402
 from kintsugi_sim.protocol_g.perturb import MAX_PENETRATION_M, OFFSET_XY_M, OFFSET_YAW_RAD, perturb_cube  # noqa: E402
 from kintsugi_sim.protocol_g.schedule import perturbation_rng  # noqa: E402
 from kintsugi_sim.protocol_g.tables import conditions_table  # noqa: E402
-from kintsugi_sim.snapshot import Snapshot  # noqa: E402
 from kintsugi_sim.task import conditions as C  # noqa: E402
 from kintsugi_sim.task.env import make_env  # noqa: E402
 from kintsugi_sim.task.scene import build_model  # noqa: E402
+from kintsugi_sim.task.snapshot import Snapshot  # noqa: E402
 from kintsugi_stats.paper import PHYSICS_PROFILES  # noqa: E402
 
 

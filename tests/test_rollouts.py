@@ -12,9 +12,9 @@ pytest.importorskip("mujoco")
 
 from kintsugi_sim.experts.degraded import DegradedExpert, degraded_expert_factory, draw_schedule  # noqa: E402
 from kintsugi_sim.rollouts import run_source_rollouts  # noqa: E402
-from kintsugi_sim.snapshot import Snapshot  # noqa: E402
 from kintsugi_sim.task.env import make_env  # noqa: E402
 from kintsugi_sim.task.observations import PRIVILEGED_LAYOUT  # noqa: E402
+from kintsugi_sim.task.snapshot import Snapshot  # noqa: E402
 from kintsugi_stats.tables import validate_table  # noqa: E402
 
 K = 50

@@ -19,11 +19,11 @@ import pytest
 mujoco = pytest.importorskip("mujoco", reason="simulator tests need the 'sim' extra: pip install -e '.[sim]'")
 
 from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
-from kintsugi_sim.snapshot import Snapshot  # noqa: E402
 from kintsugi_sim.task.conditions import NOMINAL, condition_by_id  # noqa: E402
 from kintsugi_sim.task.env import make_env  # noqa: E402
 from kintsugi_sim.task.failure_modes import FailureTracker  # noqa: E402
 from kintsugi_sim.task.scene import build_model  # noqa: E402
+from kintsugi_sim.task.snapshot import Snapshot  # noqa: E402
 from kintsugi_sim.task.terminations import is_unstable  # noqa: E402
 
 SUPERSEDED = Path(__file__).resolve().parents[1] / "data" / "protocol_g" / "superseded_v1"

@@ -8,9 +8,9 @@ import pytest
 pytest.importorskip("mujoco", reason="simulator tests need the 'sim' extra: pip install -e '.[sim]'")
 
 from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
-from kintsugi_sim.snapshot import Snapshot, SnapshotMismatchError  # noqa: E402
 from kintsugi_sim.task.conditions import protocol_g_conditions  # noqa: E402
 from kintsugi_sim.task.env import make_env  # noqa: E402
+from kintsugi_sim.task.snapshot import Snapshot, SnapshotMismatchError  # noqa: E402
 
 N = 4
 

@@ -201,7 +201,7 @@ def _snapshot_blobs(snapshots: pd.DataFrame, name: str, base: Path | None) -> li
 
 
 def _reset_seed(blob: bytes, name: str, state_id: str) -> int:
-    # Snapshot.to_bytes writes an .npz with a scalar ``reset_seed`` (kintsugi_sim.snapshot); reading only
+    # Snapshot.to_bytes writes an .npz with a scalar ``reset_seed`` (kintsugi_sim.task.snapshot); reading only
     # that entry keeps the audit free of the simulator.
     try:
         with np.load(io.BytesIO(blob), allow_pickle=False) as npz:

@@ -42,7 +42,7 @@ def record(
     if expert == "ppo":
         require_file(teacher, "--teacher")
     check_output(out, "--out", overwrite)
-    from kintsugi_sim.gl_backend import ensure_gl_backend
+    from kintsugi_sim.commands._gl_backend import ensure_gl_backend
 
     ensure_gl_backend("kintsugi demos record")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")

@@ -42,7 +42,7 @@ def run(
     require_extra("vla", "lerobot", "torch", command="kintsugi downstream run")
     require_extra("sim", "mujoco", command="kintsugi downstream run")
     settings = _load(config, work_dir)
-    from kintsugi_sim.gl_backend import ensure_gl_backend
+    from kintsugi_sim.commands._gl_backend import ensure_gl_backend
 
     ensure_gl_backend("kintsugi downstream run")  # recording and evaluation units render camera views
     os.environ.setdefault("HF_HUB_OFFLINE", "1")

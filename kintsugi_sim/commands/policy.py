@@ -157,7 +157,7 @@ def evaluate(
     check_output(eval_info_path(out), "--out", force, what="eval_info")
     if videos:
         check_output(side_path(out, VIDEOS_SUFFIX), "--out", force, what="videos folder")
-    from kintsugi_sim.gl_backend import ensure_gl_backend
+    from kintsugi_sim.commands._gl_backend import ensure_gl_backend
 
     ensure_gl_backend("kintsugi policy eval")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -357,7 +357,7 @@ def rollouts(
     require_dir(checkpoint, "--checkpoint")
     size = checked_image_size(checkpoint, None)
     check_source_folder(out_dir, force)
-    from kintsugi_sim.gl_backend import ensure_gl_backend
+    from kintsugi_sim.commands._gl_backend import ensure_gl_backend
 
     ensure_gl_backend("kintsugi policy rollouts")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")

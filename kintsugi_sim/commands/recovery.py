@@ -103,7 +103,7 @@ def record(
     if noise_std < 0:
         fail(f"--noise-std must be >= 0, got {noise_std}")
     check_output(out, "--out", overwrite)
-    from kintsugi_sim.gl_backend import ensure_gl_backend
+    from kintsugi_sim.commands._gl_backend import ensure_gl_backend
 
     ensure_gl_backend("kintsugi recovery record")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")

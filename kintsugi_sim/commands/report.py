@@ -93,7 +93,7 @@ def media(
         names = media_outputs(specs, only)
     for name in names:
         check_output(out / name, "--out", force)
-    from kintsugi_sim.gl_backend import ensure_gl_backend
+    from kintsugi_sim.commands._gl_backend import ensure_gl_backend
 
     ensure_gl_backend("kintsugi report media")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")

@@ -133,8 +133,8 @@ def rollouts(
     require_extra("sim", *_SIM_MODULES, command="kintsugi sim")
     check_source_folder(out_dir, force)
     if policy_checkpoint is not None:
+        from kintsugi_sim.commands._gl_backend import ensure_gl_backend
         from kintsugi_sim.commands.policy import checked_image_size
-        from kintsugi_sim.gl_backend import ensure_gl_backend
 
         image_size = checked_image_size(policy_checkpoint, None)
         ensure_gl_backend("kintsugi sim rollouts --policy-checkpoint")

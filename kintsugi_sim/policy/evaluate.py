@@ -172,8 +172,8 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
     """
     import torch
 
-    from kintsugi_sim.snapshot import Snapshot
     from kintsugi_sim.task.env import make_env
+    from kintsugi_sim.task.snapshot import Snapshot
 
     if attempts < 1 or num_envs < 1:
         raise ValueError(f"need attempts >= 1 and num_envs >= 1, got {attempts}, {num_envs}")

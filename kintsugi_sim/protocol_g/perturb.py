@@ -23,10 +23,10 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from kintsugi_sim.snapshot import Snapshot
 from kintsugi_sim.task.conditions import MIN_OBJECT_SEPARATION_M
 from kintsugi_sim.task.observations import fill_privileged
 from kintsugi_sim.task.scene import TABLE_GEOM
+from kintsugi_sim.task.snapshot import Snapshot
 
 #: Offset ranges of one perturbation: x and y in metres, yaw in radians (uniform, symmetric).
 OFFSET_XY_M = 0.05

@@ -46,8 +46,8 @@ import pandas as pd
 from kintsugi_sim.demos.export import DemoDatasetWriter, DemoEpisode
 from kintsugi_sim.experts.scripted import ScriptedExpert
 from kintsugi_sim.recovery.select import validate_starts
-from kintsugi_sim.snapshot import Snapshot
 from kintsugi_sim.task.conditions import condition_by_id
+from kintsugi_sim.task.snapshot import Snapshot
 from kintsugi_stats.atomic_io import atomic_replace, atomic_write_bytes
 from kintsugi_stats.protocol import HORIZON, RECORD_ATTEMPTS
 from kintsugi_stats.tables import write_table
@@ -177,12 +177,12 @@ def load_start_snapshots(snapshots: str | Path | pd.DataFrame, state_ids) -> dic
     """Snapshots of ``state_ids`` from a snapshots table (file with a ``bytes`` column, or a DataFrame).
 
     Only the requested rows are read from a file (a pyarrow filter on ``state_id``). Each snapshot is
-    deserialized with :meth:`~kintsugi_sim.snapshot.Snapshot.from_bytes`, which verifies its content hash.
+    deserialized with :meth:`~kintsugi_sim.task.snapshot.Snapshot.from_bytes`, which verifies its content hash.
 
     Returns
     -------
     dict
-        state_id → :class:`~kintsugi_sim.snapshot.Snapshot`.
+        state_id → :class:`~kintsugi_sim.task.snapshot.Snapshot`.
 
     Raises
     ------

@@ -1,1 +1,1 @@
-"""The lift-and-transport task: scene, batched env, observations, rewards, terminations, conditions."""
+"""The lift-and-transport task: scene, batched env, observations, rewards, terminations, conditions, snapshots."""

@@ -12,7 +12,7 @@ MuJoCo documents the batch as bit-identical to a loop over one ``MjData`` per si
 count; ``tests/test_batch_engine.py`` checks it on this task (observations, state rows, outcomes of branch
 campaigns, shipped snapshots, heavy-object models, divergence).
 
-The batch's rows (``mjSTATE_INTEGRATION``, the representation of :class:`~kintsugi_sim.snapshot.Snapshot`)
+The batch's rows (``mjSTATE_INTEGRATION``, the representation of :class:`~kintsugi_sim.task.snapshot.Snapshot`)
 hold the slots' state while stepping.  Each slot keeps an ``MjData`` *mirror* that the rest of the package
 reads and writes as before (``env.datas[slot]``): resets, restores, pushes and external edits happen on the
 mirror, whose integration state is copied into the row before each of the slot's steps

@@ -32,7 +32,6 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-from kintsugi_sim.snapshot import Snapshot, SnapshotMismatchError, compare_restored
 from kintsugi_sim.task.batch_physics import DIVERGENCE_WARNINGS, BatchPhysics, MirrorDatas, resolve_physics
 from kintsugi_sim.task.conditions import MIN_OBJECT_SEPARATION_M, NOMINAL, Condition, EpisodePhysics
 from kintsugi_sim.task.config import DEFAULT_TASK, OBS, TaskConfig
@@ -41,6 +40,7 @@ from kintsugi_sim.task.observations import PRIVILEGED_DIM, fill_privileged, vla_
 from kintsugi_sim.task.rewards import reward_terms_from_obs
 from kintsugi_sim.task.scene import (CONTROL_PERIOD_S, FINGER_OPEN_M, HOME_ARM_QPOS, SCENE_CAMERA, SUBSTEPS,
                                      WRIST_CAMERA, SceneIndex, build_model)
+from kintsugi_sim.task.snapshot import Snapshot, SnapshotMismatchError, compare_restored
 from kintsugi_sim.task.terminations import TERMINATION_CODES, is_success, termination_terms
 from kintsugi_stats.protocol import WARMUP_STEPS
 
@@ -511,7 +511,7 @@ class LiftEnv:
 
     # --------------------------------------------------------------- snapshot
     def snapshot(self, slot: int) -> Snapshot:
-        """Capture the complete restorable state of ``slot`` (see :class:`~kintsugi_sim.snapshot.Snapshot`)."""
+        """Capture the complete restorable state of ``slot`` (see :class:`~kintsugi_sim.task.snapshot.Snapshot`)."""
         slot = self._check_slot(slot)
         model, data = self.models[slot], self._mirrors[slot]  # the mirror's state is current with either engine
         state = np.empty(mujoco.mj_stateSize(model, _STATE_SPEC))
@@ -528,7 +528,7 @@ class LiftEnv:
 
         With ``verify`` (default) the content hash is rechecked and the restored physics state, model
         parameters and recomputed observation are compared with the snapshot (tolerance 2e-5, goal
-        bit-exact); any difference raises :class:`~kintsugi_sim.snapshot.SnapshotMismatchError`.
+        bit-exact); any difference raises :class:`~kintsugi_sim.task.snapshot.SnapshotMismatchError`.
         """
         slot = self._check_slot(slot)
         if snapshot.condition_id != self.condition.condition_id:

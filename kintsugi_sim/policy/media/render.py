@@ -110,9 +110,9 @@ def _curve(data: Path, branch: str, episode_id: str) -> pd.DataFrame:
 
 def _render_source_checkpoints(spec: ClipSpec, data: Path) -> Rendered:
     from kintsugi_sim.policy.video import compose_frame
-    from kintsugi_sim.snapshot import Snapshot
     from kintsugi_sim.task.conditions import condition_by_id
     from kintsugi_sim.task.env import make_env
+    from kintsugi_sim.task.snapshot import Snapshot
     from kintsugi_stats.tables import read_table
 
     episode = one_row(read_table(data / spec.table, "episodes"), spec.table, episode_id=spec.start_id)
