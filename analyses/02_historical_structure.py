@@ -36,7 +36,8 @@ from kintsugi_stats.curves import (
 )
 from IPython.display import display
 
-from kintsugi_stats.display import figure, fixed, legend_below, note, show, table, wilson_percent
+from kintsugi_stats.display import figure, legend_below, note, show, table
+from kintsugi_stats.display.cells import median_range, number, wilson_share
 from kintsugi_stats.intervals import wilson_interval
 from kintsugi_stats.paper import HISTORICAL_FRONTIER_COUNTS, HISTORICAL_STRUCTURE
 from kintsugi_stats.tables import read_table
@@ -115,21 +116,6 @@ METRICS = {
 }
 
 
-def share_cell(count, n, derived: bool = False) -> str | None:
-    """Percentage of n with its Wilson 95 % interval, e.g. '60.6 % [52.0, 68.7]'; None when not given."""
-    if count is None:
-        return None
-    return wilson_percent(int(count), int(n)) + (" †" if derived else "")
-
-
-def cell(value, derived: bool = False) -> str | None:
-    """A count as it is, a fraction or mean with 3 decimals; None when not given."""
-    if value is None or (isinstance(value, float) and np.isnan(value)):
-        return None
-    text = fixed(value, 3) if isinstance(value, float) else str(value)
-    return text + (" †" if derived else "")
-
-
 NOT_IN_PAPER = "the paper gives no value at this τ"
 NO_FRONTIER = "no stable frontier in these episodes, so no frontier position"
 
@@ -139,15 +125,15 @@ for metric, label in METRICS.items():
     row = {"metric": label}
     for tau in TAUS:
         if metric in SHARES:
-            row[f"ours τ={tau}"] = share_cell(ours.loc[tau, SHARES[metric]], ours.loc[tau, "n_episodes"])
+            row[f"ours τ={tau}"] = wilson_share(ours.loc[tau, SHARES[metric]], ours.loc[tau, "n_episodes"])
         else:
-            row[f"ours τ={tau}"] = cell(ours.loc[tau, metric])
+            row[f"ours τ={tau}"] = number(ours.loc[tau, metric])
     for tau in TAUS:
         if metric in SHARES:
             key = (SHARES[metric], tau)
-            row[f"paper (Isaac Lab) τ={tau}"] = share_cell(PAPER.get(key), N_PAPER, derived=key in DERIVED)
+            row[f"paper (Isaac Lab) τ={tau}"] = wilson_share(PAPER.get(key), N_PAPER, derived=key in DERIVED)
         else:
-            row[f"paper (Isaac Lab) τ={tau}"] = cell(PAPER.get((metric, tau)), derived=(metric, tau) in DERIVED)
+            row[f"paper (Isaac Lab) τ={tau}"] = number(PAPER.get((metric, tau)), derived=(metric, tau) in DERIVED)
     rows.append(row)
 table(pd.DataFrame(rows), missing={**{f"paper (Isaac Lab) τ={tau}": NOT_IN_PAPER for tau in TAUS},
                                    **{f"ours τ={tau}": NO_FRONTIER for tau in TAUS}},
@@ -178,13 +164,6 @@ if HAS_CORPUS:
 columns["degraded expert (comparison)"] = (degraded_curves, episodes)
 
 
-def position_cell(s) -> str | None:
-    if not np.isfinite(s["frontier_position_median"]):
-        return None
-    return (f"{s['frontier_position_median']:.2f} ({s['frontier_position_p5']:.2f}, "
-            f"{s['frontier_position_p95']:.2f}) over {int(s['frontier_count'])}")
-
-
 group_rows = {}
 for name, (c, episode_table) in columns.items():
     summary = structure_summary(c, taus=TAUS, episode_lengths=episode_table).set_index("tau")
@@ -194,12 +173,14 @@ for name, (c, episode_table) in columns.items():
         s_tau = summary.loc[tau]
         n = int(s_tau["n_episodes"])
         column[(f"τ = {tau}", "failed episodes")] = str(n)
-        column[(f"τ = {tau}", "stable frontier (%) [Wilson 95 %]")] = share_cell(s_tau["frontier_count"], n)
-        column[(f"τ = {tau}", "non-monotone: separated rise (%) [Wilson 95 %]")] = share_cell(
+        column[(f"τ = {tau}", "stable frontier (%) [Wilson 95 %]")] = wilson_share(s_tau["frontier_count"], n)
+        column[(f"τ = {tau}", "non-monotone: separated rise (%) [Wilson 95 %]")] = wilson_share(
             s_tau["non_monotone_count"], n)
-        column[(f"τ = {tau}", "with recovery islands (%) [Wilson 95 %]")] = share_cell(s_tau["island_count"], n)
+        column[(f"τ = {tau}", "with recovery islands (%) [Wilson 95 %]")] = wilson_share(s_tau["island_count"], n)
         column[(f"τ = {tau}", "threshold crossings per curve (mean)")] = f"{s_tau['mean_crossings']:.2f}"
-        column[(f"τ = {tau}", "frontier position, median (p5, p95) over frontiers")] = position_cell(s_tau)
+        column[(f"τ = {tau}", "frontier position, median (p5, p95) over frontiers")] = median_range(
+            s_tau["frontier_position_median"], s_tau["frontier_position_p5"], s_tau["frontier_position_p95"],
+            s_tau["frontier_count"])
     column[("checkpoints", "checkpoints (states)")] = str(spread["checkpoints"])
     column[("checkpoints", "continuations (trials)")] = str(spread["trials"])
     column[("checkpoints", "checkpoints with 0 < p̂ < 1 (%)")] = (
@@ -217,13 +198,12 @@ for tau in TAUS:
     for label, metric in (("stable frontier (%) [Wilson 95 %]", "frontier_count"),
                           ("non-monotone: separated rise (%) [Wilson 95 %]", "non_monotone_count"),
                           ("with recovery islands (%) [Wilson 95 %]", "island_count")):
-        paper_column[(f"τ = {tau}", label)] = share_cell(PAPER.get((metric, tau)), N_PAPER,
+        paper_column[(f"τ = {tau}", label)] = wilson_share(PAPER.get((metric, tau)), N_PAPER,
                                                         derived=(metric, tau) in DERIVED)
-    paper_column[(f"τ = {tau}", "threshold crossings per curve (mean)")] = cell(PAPER.get(("mean_crossings", tau)))
-    paper_column[(f"τ = {tau}", "frontier position, median (p5, p95) over frontiers")] = (
-        f"{PAPER[('frontier_position_median', tau)]:.3f} ({PAPER[('frontier_position_p5', tau)]:.3f}, "
-        f"{PAPER[('frontier_position_p95', tau)]:.3f}) over {PAPER[('frontier_count', tau)]}"
-        if ("frontier_position_median", tau) in PAPER else None)
+    paper_column[(f"τ = {tau}", "threshold crossings per curve (mean)")] = number(PAPER.get(("mean_crossings", tau)))
+    paper_column[(f"τ = {tau}", "frontier position, median (p5, p95) over frontiers")] = median_range(
+        PAPER.get(("frontier_position_median", tau)), PAPER.get(("frontier_position_p5", tau)),
+        PAPER.get(("frontier_position_p95", tau)), PAPER.get(("frontier_count", tau)), decimals=3)
 group_rows["paper (Isaac Lab)"] = paper_column
 group_table = pd.DataFrame(group_rows)
 group_table.index.names = ["", "metric"]
@@ -304,7 +284,7 @@ show(fig)
 # trials of one state are not independent).
 
 # %%
-from kintsugi_stats.curves import paired_threshold_shift
+from kintsugi_stats.curves import clock_study, paired_threshold_shift
 
 CLOCK_STUDIES = {  # name -> (fixed-clock table, the remaining-budget table it pairs with, its failed ids, episodes)
     "source corpus (127 historical episodes)": (DATA_DIR / "branch_outcomes_corpus_clock_fixed.parquet",
@@ -313,38 +293,7 @@ CLOCK_STUDIES = {  # name -> (fixed-clock table, the remaining-budget table it p
                              corpus_episodes if HAS_CORPUS else None),
     "degraded-expert campaign": (DATA_DIR / "branch_outcomes_clock_fixed.parquet", branch, failed_ids, episodes),
 }
-
-
-def clock_study(fixed_path, reference, ids, episode_table):
-    """Curves under both clocks on the fixed table's failed episodes, and the structure rows of each."""
-    fixed = read_table(fixed_path, "branch_outcomes")
-    shared = sorted(set(fixed["source_episode_id"]) & ids)
-    tables = {"remaining budget (paper)": reference[reference["source_episode_id"].isin(shared)],
-              "fixed 240 steps": fixed[fixed["source_episode_id"].isin(shared)]}
-    study_curves = {name: curve_table(table) for name, table in tables.items()}
-    rows = {}
-    for name, c in study_curves.items():
-        s = structure_summary(c, taus=(0.2,), episode_lengths=episode_table).iloc[0]
-        n = int(s["n_episodes"])
-        rows[name] = {
-            "failed episodes": str(n),
-            "stable frontier (%) [Wilson 95 %]": share_cell(s["frontier_count"], n),
-            "no stable frontier (count)": str(int(s["none_count"])),
-            "non-monotone: separated rise (%) [Wilson 95 %]": share_cell(s["non_monotone_count"], n),
-            "with recovery islands (%) [Wilson 95 %]": share_cell(s["island_count"], n),
-            "threshold crossings per curve (mean)": cell(float(s["mean_crossings"])),
-            "frontier position, median (p5, p95)": (
-                f"{s['frontier_position_median']:.2f} ({s['frontier_position_p5']:.2f}, "
-                f"{s['frontier_position_p95']:.2f}) over {int(s['frontier_count'])} frontiers"
-                if np.isfinite(s["frontier_position_median"]) else None),
-            "checkpoints": str(len(c)),
-            "checkpoint p̂, mean": f"{c['p_hat'].mean():.3f}",
-            "checkpoints with p̂ ≥ τ (%)": f"{100 * (c['p_hat'] >= 0.2).mean():.1f}",
-            "checkpoints with 0 < p̂ < 1 (%)": f"{100 * ((c['p_hat'] > 0) & (c['p_hat'] < 1)).mean():.1f}",
-            "continuation success, trials pooled (%)": f"{100 * tables[name]['success'].mean():.1f} of {len(tables[name])}",
-        }
-    return shared, study_curves, pd.DataFrame(rows).rename_axis("at τ = 0.2")
-
+CLOCK_NAMES = ("remaining budget (paper)", "fixed 240 steps")
 
 clock_results = {}
 for study, (path, reference, ids, episode_table) in CLOCK_STUDIES.items():
@@ -352,9 +301,29 @@ for study, (path, reference, ids, episode_table) in CLOCK_STUDIES.items():
         display(note(f"{study}: `{path.name}` (or its remaining-budget campaign) is absent, skipped "
                      "(data/README.md, 'Clock sensitivity', has the command that makes it)."))
         continue
-    clock_results[study] = clock_study(path, reference, ids, episode_table)
-    display(note(f"**{study}**: {len(clock_results[study][0])} failed episodes branched under both clocks, τ = 0.2."))
-    display(table(clock_results[study][2], missing=NO_FRONTIER))
+    clock_results[study] = clock_study(reference, read_table(path, "branch_outcomes"), ids,
+                                       episode_lengths=episode_table, tau=0.2, names=CLOCK_NAMES)
+    display(note(f"**{study}**: {len(clock_results[study].episode_ids)} failed episodes branched under both clocks, τ = 0.2."))
+    clock_columns = {}
+    for name, row in clock_results[study].summary.iterrows():
+        n_row = int(row["n_episodes"])
+        clock_columns[name] = {
+            "failed episodes": str(n_row),
+            "stable frontier (%) [Wilson 95 %]": wilson_share(row["frontier_count"], n_row),
+            "no stable frontier (count)": str(int(row["none_count"])),
+            "non-monotone: separated rise (%) [Wilson 95 %]": wilson_share(row["non_monotone_count"], n_row),
+            "with recovery islands (%) [Wilson 95 %]": wilson_share(row["island_count"], n_row),
+            "threshold crossings per curve (mean)": number(float(row["mean_crossings"])),
+            "frontier position, median (p5, p95)": median_range(
+                row["frontier_position_median"], row["frontier_position_p5"], row["frontier_position_p95"],
+                row["frontier_count"], unit="frontiers"),
+            "checkpoints": str(int(row["checkpoints"])),
+            "checkpoint p̂, mean": f"{row['mean_p_hat']:.3f}",
+            "checkpoints with p̂ ≥ τ (%)": f"{row['at_or_above_pct']:.1f}",
+            "checkpoints with 0 < p̂ < 1 (%)": f"{row['interior_pct']:.1f}",
+            "continuation success, trials pooled (%)": f"{row['trial_success_pct']:.1f} of {int(row['trials'])}",
+        }
+    display(table(pd.DataFrame(clock_columns).rename_axis("at τ = 0.2"), missing=NO_FRONTIER))
 
 # %% [markdown]
 # What share of a curve is the clock: of the checkpoints whose p̂ is below τ = 0.2 under the paper's
@@ -363,8 +332,8 @@ for study, (path, reference, ids, episode_table) in CLOCK_STUDIES.items():
 # below-τ stretch is lifted carry a Wilson 95 % interval on their count.
 
 # %%
-for study, (clock_ids, clock_curves, _) in clock_results.items():
-    shift = paired_threshold_shift(*clock_curves.values(), tau=0.2)
+for study, result in clock_results.items():
+    shift = paired_threshold_shift(*result.curves.values(), tau=0.2)
     lifted, below = int(shift["lifted"].sum()), int(shift["below_reference"].sum())
     with_below = shift["below_reference"] > 0
     all_clock = int((with_below & (shift["lifted"] == shift["below_reference"])).sum())
@@ -376,14 +345,14 @@ for study, (clock_ids, clock_curves, _) in clock_results.items():
     display(note(f"**{study}**: of the {below} checkpoints below τ = 0.2 under the remaining-budget clock, {lifted} "
           f"({100 * lifted / max(below, 1):.0f} %) reach τ with a fixed 240-step horizon; the reverse happens at "
           f"{int(shift['lowered'].sum())} checkpoints. In {all_clock} of {int(with_below.sum())} episodes "
-          f"({share_cell(all_clock, int(with_below.sum()))}, Wilson 95 %) every below-τ checkpoint is lifted: there the "
+          f"({wilson_share(all_clock, int(with_below.sum()))}, Wilson 95 %) every below-τ checkpoint is lifted: there the "
           f"unrecoverable stretch of the curve is the clock alone. Curves whose below-τ stretch survives the "
           f"fixed clock: {len(kept)} ({', '.join(kept[:8]) or 'none'}{' …' if len(kept) > 8 else ''})."))
     display(table(shift.rename(columns=lambda c: c.replace("_", " ")), decimals=3))
 
-for study, (clock_ids, clock_curves, _) in clock_results.items():
+for study, result in clock_results.items():
     fig, (ax_curve, ax_hist) = figure(1, 2, height_in=4.2, gridspec_kw={"width_ratios": [3, 2]})
-    for (name, c), color in zip(clock_curves.items(), ("tab:blue", "tab:orange")):
+    for (name, c), color in zip(result.curves.items(), ("tab:blue", "tab:orange")):
         for k, (_, curve) in enumerate(c.groupby("source_episode_id")):
             ax_curve.plot(curve["checkpoint_step"], curve["p_hat"], color=color, lw=0.8, alpha=0.6,
                           label=name if k == 0 else None)

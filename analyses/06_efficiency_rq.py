@@ -109,10 +109,6 @@ if np.isfinite(q_ours):
 streams = np.random.SeedSequence(SEED).spawn(len(targets))
 
 
-def bound(value: float) -> str:
-    return "∞" if np.isinf(value) else fixed(value, 2)
-
-
 WARNING_TEXT = {  # the warnings efficiency_ratio raised, as the footnotes of the table
     "BudgetNotReachedWarning": "not reached: a curve never reaches q within the measured budgets",
     "BudgetCensoredWarning": "left-censored: a curve is already at q at its smallest budget",
@@ -149,9 +145,9 @@ for (axis, q, source), stream in zip(targets, streams):
         "B_targeted": shown(r.budget_targeted) if np.isfinite(r.budget_targeted) else r.status_targeted.replace("_", "-"),
         "R_q": (f"censored ({r.status_uniform} / {r.status_targeted})".replace("_", "-") if censored
                 else f"{r.ratio:.3f}"),
-        "95 % CI (primary)": f"[{bound(r.lower)}, {bound(r.upper)}]", "df": r.df,
+        "95 % CI (primary)": f"[{fixed(r.lower, 2)}, {fixed(r.upper, 2)}]", "df": r.df,
         "censored draws (%)": 100 * r.censored_draws if np.isfinite(r.censored_draws) else None,
-        "bootstrap 95 % CI (secondary)": f"[{bound(r.bootstrap_lower)}, {bound(r.bootstrap_upper)}]",
+        "bootstrap 95 % CI (secondary)": f"[{fixed(r.bootstrap_lower, 2)}, {fixed(r.bootstrap_upper, 2)}]",
         "warnings": ", ".join(WARNING_TEXT[n].split(":")[0] for n in notes_here) or "none",
         "verdict": r.verdict})
     methods.add(r.method)

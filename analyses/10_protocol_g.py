@@ -40,6 +40,7 @@ from IPython.display import display
 from kintsugi_stats import state_bootstrap_ci
 from kintsugi_stats.display import (count, figure, fit_xtick_labels, legend_right, note, percent, percent_interval,
                                     show, table)
+from kintsugi_stats.display.cells import value_range
 from kintsugi_stats.frozen_set import BINS, read_frozen_set
 from kintsugi_stats.intervals import wilson_interval
 from kintsugi_stats.paper import (PHYSICS_PROFILES, PROTOCOL_G_BINS, PROTOCOL_G_CONDITIONS, PROTOCOL_G_POOL,
@@ -84,20 +85,16 @@ profile_of = conditions.set_index("condition_id")["profile"]
 drawn = episodes.assign(profile=episodes["condition_id"].map(profile_of))
 
 
-def span(values: pd.Series) -> str:
-    return f"{values.min():.3f}–{values.max():.3f}"
-
-
 table_one = []
 for row in PHYSICS_PROFILES.itertuples():
     ours = drawn[drawn["profile"] == row.profile]
     table_one.append({
         "profile": row.profile, "episodes drawn": len(ours),
-        "static friction (ours, drawn; acts as MuJoCo friction)": span(ours["static_friction"]),
+        "static friction (ours, drawn; acts as MuJoCo friction)": value_range(*ours["static_friction"].agg(["min", "max"])),
         "static friction (paper range)": f"{row.static_friction_low:.2f}–{row.static_friction_high:.2f}",
-        "dynamic friction (ours, drawn; recorded only)": span(ours["dynamic_friction"]),
+        "dynamic friction (ours, drawn; recorded only)": value_range(*ours["dynamic_friction"].agg(["min", "max"])),
         "dynamic friction (paper range)": f"{row.dynamic_friction_low:.2f}–{row.dynamic_friction_high:.2f}",
-        "mass multiplier (ours, drawn)": span(ours["mass_multiplier"]),
+        "mass multiplier (ours, drawn)": value_range(*ours["mass_multiplier"].agg(["min", "max"])),
         "mass multiplier (paper range)": f"{row.mass_scale_low:.2f}–{row.mass_scale_high:.2f}",
     })
 table(pd.DataFrame(table_one).set_index("profile").T.rename_axis(index="profile", columns=None))

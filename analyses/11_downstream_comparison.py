@@ -37,7 +37,8 @@ from IPython.display import display
 
 from kintsugi_stats import design as dz
 from kintsugi_stats import downstream as ds
-from kintsugi_stats.display import count, figure, integer, legend_below, note, percent, percent_interval, show, table
+from kintsugi_stats.display import count, figure, integer, legend_below, note, percent, show, table
+from kintsugi_stats.display.cells import percent_or_interval, pp_interval
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
 DOWNSTREAM = DATA_DIR / "downstream"
@@ -105,16 +106,9 @@ if design_state is not None and design_state.primary is not None and not design_
 
 
 # %%
-def cell(row) -> str:
-    if row.n_seeds == 0:
-        return "not run yet"
-    if np.isnan(row.lower):
-        return percent(row.mean_rate)
-    return percent_interval(row.mean_rate, row.lower, row.upper)
-
-
 table_iv_view = pd.DataFrame([{
-    "column": row.column, "variant": row.variant, "ours [95 % t CI]": cell(row),
+    "column": row.column, "variant": row.variant, "ours [95 % t CI]": "not run yet" if row.n_seeds == 0 else percent_or_interval(
+        row.mean_rate, row.lower, row.upper),
     "SD between seeds (pp)": 100 * row.sd_between_seeds,
     "seeds": row.seeds or None, "k/n (pooled)": count(row.successes, row.attempts) if row.attempts else None,
     "paper (Isaac Lab)": None if np.isnan(row.paper_pct) else percent(row.paper_pct / 100),
@@ -216,10 +210,6 @@ with warnings.catch_warnings(record=True) as caught:
     floors = ds.floored_comparisons(evals)
 for w in caught:
     display(note(f"Note: {w.category.__name__}: {w.message}"))
-
-
-def pp_interval(low, high) -> str | None:
-    return None if not (np.isfinite(low) and np.isfinite(high)) else f"[{100 * low:+.1f}, {100 * high:+.1f}]"
 
 
 floored = floors[floors["difference"].notna()]

@@ -37,6 +37,7 @@ from IPython.display import display
 from kintsugi_stats.agreement import DegenerateAgreementWarning, teacher_agreement
 from kintsugi_stats.curves import curve_table, structure_summary
 from kintsugi_stats.display import count, figure, legend_below, note, show, table, wilson_percent
+from kintsugi_stats.display.cells import count_share
 from kintsugi_stats.horizon import (
     curves_at_horizon,
     decomposition_by_group,
@@ -233,8 +234,7 @@ display(note(
 def episode_tables(groups: pd.DataFrame) -> None:
     """Two tables, one row per group each: the episodes of each class as 'k/n: p % [Wilson 95 %]', then the
     checkpoints below τ by class."""
-    cells = groups.assign(cell=[f"{count(c, n)}: {wilson_percent(c, n)}" if n else None
-                                for c, n in zip(groups["count"], groups["with_below"])])
+    cells = groups.assign(cell=[count_share(c, n) for c, n in zip(groups["count"], groups["with_below"])])
     wide = cells.pivot_table(index=["grouping", "group"], columns="category", values="cell", aggfunc="first",
                              sort=False, dropna=False)
     counts = groups.groupby(["grouping", "group"], sort=False)[

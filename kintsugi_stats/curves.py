@@ -550,3 +550,100 @@ def checkpoint_spread(curves: pd.DataFrame, tau: float = TAU) -> dict:
         "at_or_above_pct": 100.0 * above / n,
         "step_variance_explained": eta_squared,
     }
+
+
+@dataclass(frozen=True)
+class ClockStudy:
+    """The same failed episodes branched under two continuation clocks, and the structure of each.
+
+    Attributes
+    ----------
+    episode_ids : list
+        The failed source episodes present in both campaigns, sorted.
+    branches : dict of str to DataFrame
+        Per clock name, the branch-outcome rows of those episodes (one row per trial).
+    curves : dict of str to DataFrame
+        Per clock name, their curves table (:func:`curve_table`).
+    summary : DataFrame
+        One row per clock (index ``clock``, in the order of the names): the :func:`structure_summary`
+        columns at τ (``n_episodes, frontier_count, none_count, non_monotone_count, island_count,
+        mean_crossings, frontier_position_median, frontier_position_p5, frontier_position_p95`` …), then
+        ``checkpoints``, ``mean_p_hat`` (checkpoints weighted equally), ``at_or_above_pct`` (checkpoints
+        with p̂ ≥ τ, %), ``interior_pct`` (0 < p̂ < 1, %), ``trials`` and ``trial_success_pct`` (trials
+        pooled, %). Checkpoint and trial shares carry no interval: checkpoints of one episode, and trials
+        of one state, are not independent.
+    """
+
+    episode_ids: list
+    branches: dict
+    curves: dict
+    summary: pd.DataFrame
+
+
+def clock_study(
+    reference: pd.DataFrame,
+    variant: pd.DataFrame,
+    episode_ids,
+    episode_lengths: Mapping | pd.Series | pd.DataFrame | None = None,
+    tau: float = TAU,
+    names: tuple[str, str] = ("reference", "variant"),
+) -> ClockStudy:
+    """Curve structure of the same failed episodes under two clocks (e.g. remaining budget vs fixed 240 steps).
+
+    The variant campaign (typically run on a subset of the reference's episodes) fixes the episodes: those
+    of ``episode_ids`` that it holds and the reference holds too; both campaigns are then cut to them.
+
+    Parameters
+    ----------
+    reference, variant : DataFrame
+        Branch-outcome tables (docs/method.md §3; :func:`curve_table` validates them), one campaign
+        each, branched from the same snapshots.
+    episode_ids : iterable
+        The failed source episodes to study (``source_episode_id`` values).
+    episode_lengths : optional
+        As in :func:`summarize_curves`, for the normalized frontier position (t_f / episode length).
+    tau : float
+        Threshold in (0, 1) on p̂ and on the Wilson bounds.
+    names : tuple of two str
+        The clocks' names, keys of the result's dicts and index of its summary.
+
+    Returns
+    -------
+    ClockStudy
+
+    Raises
+    ------
+    ValueError
+        τ outside (0, 1), two equal names, a table without ``source_episode_id`` or ``success``, or no
+        episode of ``episode_ids`` in both tables.
+    """
+    if not 0.0 < float(tau) < 1.0:
+        raise ValueError(f"tau must be in (0, 1), got {tau!r}")
+    if len(names) != 2 or names[0] == names[1]:
+        raise ValueError(f"names must be two different clock names, got {names!r}")
+    for name, table in zip(names, (reference, variant)):
+        missing = [c for c in ("source_episode_id", "success") if c not in table.columns]
+        if missing:
+            raise ValueError(f"{name} branch table is missing column(s) {missing}")
+    ids = set(episode_ids)
+    shared = sorted(set(variant["source_episode_id"]) & ids & set(reference["source_episode_id"]))
+    if not shared:
+        raise ValueError(f"no episode of episode_ids is in both the {names[0]} and the {names[1]} branch table")
+    branches = {name: table[table["source_episode_id"].isin(shared)] for name, table in zip(names, (reference, variant))}
+    curves = {name: curve_table(table, tau=tau) for name, table in branches.items()}
+    rows = []
+    for name, c in curves.items():
+        s = structure_summary(c, taus=(tau,), episode_lengths=episode_lengths).iloc[0].drop("tau")
+        p_hat = c["p_hat"]
+        rows.append({"clock": name, **s.to_dict(),
+                     "checkpoints": len(c),
+                     "mean_p_hat": float(p_hat.mean()),
+                     "at_or_above_pct": float(100 * (p_hat >= tau).mean()),
+                     "interior_pct": float(100 * ((p_hat > 0) & (p_hat < 1)).mean()),
+                     "trials": len(branches[name]),
+                     "trial_success_pct": float(100 * branches[name]["success"].mean())})
+    summary = pd.DataFrame(rows).set_index("clock")
+    counts = ["n_episodes", "frontier_count", "all_below_count", "none_count", "non_monotone_count", "island_count",
+              "checkpoints", "trials"]
+    summary[counts] = summary[counts].astype(np.int64)
+    return ClockStudy(episode_ids=shared, branches=branches, curves=curves, summary=summary)

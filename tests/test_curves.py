@@ -308,3 +308,49 @@ def test_checkpoint_spread_counts_interior_and_at_or_above_states():
     assert spread["step_variance_explained"] == pytest.approx(1 - np.sum((p - means) ** 2) / np.sum((p - p.mean()) ** 2))
     with pytest.raises(ValueError, match="tau must be in"):
         checkpoint_spread(curves, tau=0.0)
+
+
+def test_clock_study_cuts_both_clocks_to_shared_failed_episodes():
+    from kintsugi_stats.curves import clock_study
+
+    # reference (30 trials per checkpoint): ep0 1, 0.1, 0 (localized frontier: U(0/30) < 0.2 ≤ U(3/30)),
+    # ep1 0.5, 0.3 (none), ep2 only here; variant: ep0 1, 0.5, 0.2 and ep1 0.1, 0.3 (both none), x0 not asked for
+    reference = branch_outcomes([[30, 3, 0], [15, 9], [0, 0]])
+    variant = pd.concat([branch_outcomes([[30, 15, 6], [3, 9]]),
+                         branch_outcomes([[5]], episode_prefix="x")]).assign(campaign_id="c2")
+    lengths = {"ep0": 100, "ep1": 50, "ep2": 50}
+    study = clock_study(reference, variant, {"ep0", "ep1", "ep2", "ep7"}, episode_lengths=lengths, tau=0.2,
+                        names=("remaining", "fixed"))
+    assert study.episode_ids == ["ep0", "ep1"]
+    assert list(study.curves) == list(study.branches) == ["remaining", "fixed"]
+    assert set(study.branches["fixed"]["source_episode_id"]) == {"ep0", "ep1"}
+    summary = study.summary
+    assert summary.index.tolist() == ["remaining", "fixed"]
+    assert summary[["n_episodes", "frontier_count", "none_count", "checkpoints", "trials"]].values.tolist() == [
+        [2, 1, 1, 5, 150], [2, 0, 2, 5, 150]]
+    # by hand: p̂ = (1, 0.1, 0, 0.5, 0.3) and (1, 0.5, 0.2, 0.1, 0.3); trials pooled 57/150 and 63/150
+    np.testing.assert_allclose(summary["mean_p_hat"], [1.9 / 5, 2.1 / 5])
+    np.testing.assert_allclose(summary["at_or_above_pct"], [60.0, 80.0])
+    np.testing.assert_allclose(summary["interior_pct"], [60.0, 80.0])
+    np.testing.assert_allclose(summary["trial_success_pct"], [100 * 57 / 150, 100 * 63 / 150])
+    assert np.isnan(summary.loc["fixed", "frontier_position_median"])
+    # the structure columns are structure_summary's on each clock's own curves
+    expected = structure_summary(curve_table(reference[reference["source_episode_id"] != "ep2"]), taus=(0.2,),
+                                 episode_lengths=lengths).iloc[0]
+    for column in ("frontier_count", "non_monotone_count", "island_count", "mean_crossings",
+                   "frontier_position_median", "frontier_position_p5", "frontier_position_p95"):
+        assert summary.loc["remaining", column] == pytest.approx(expected[column])
+
+
+def test_clock_study_refuses_bad_input():
+    from kintsugi_stats.curves import clock_study
+
+    reference, variant = branch_outcomes([[30, 3]]), branch_outcomes([[3, 0]], episode_prefix="x")
+    with pytest.raises(ValueError, match="no episode of episode_ids is in both"):
+        clock_study(reference, variant, {"ep0", "x0"})
+    with pytest.raises(ValueError, match="tau must be in"):
+        clock_study(reference, reference, {"ep0"}, tau=1.0)
+    with pytest.raises(ValueError, match="two different clock names"):
+        clock_study(reference, reference, {"ep0"}, names=("a", "a"))
+    with pytest.raises(ValueError, match=r"variant branch table is missing column\(s\) \['success'\]"):
+        clock_study(reference, reference.drop(columns="success"), {"ep0"})

@@ -192,3 +192,174 @@ def count(successes, n) -> str:
     if k != round(k) or total != round(total):
         raise ValueError(f"count() needs whole numbers, got {successes!r}/{n!r}")
     return f"{int(k)}/{int(total)}"
+
+
+DERIVED_MARK = " †"
+"""Appended to a cell whose value the page computed from a source's own counts (the table's note says so)."""
+
+
+def _mark(text: str, derived: bool) -> str:
+    return text + (DERIVED_MARK if derived else "")
+
+
+def wilson_share(successes, n, derived: bool = False, decimals: int = 1) -> str | None:
+    """:func:`wilson_percent` for a count that may not be given: ``"60.6 % [52.0, 68.7]"``, ``None`` if not.
+
+    Parameters
+    ----------
+    successes, n : int or None
+        Counts, ``0 <= successes <= n``; ``successes`` missing (``None``, NaN) means "not given".
+    derived : bool
+        Append :data:`DERIVED_MARK` (the value was computed from the source's counts).
+    decimals : int
+
+    Returns
+    -------
+    str or None
+        ``None`` when ``successes`` is missing, so that :func:`~kintsugi_stats.display.table` footnotes
+        the cell; :data:`DASH` (marked if derived) when ``n`` is 0.
+    """
+    if is_missing(successes):
+        return None
+    return _mark(wilson_percent(successes, n, decimals), derived)
+
+
+def count_share(successes, n, decimals: int = 1) -> str | None:
+    """A count and its percentage with the Wilson 95 % interval: ``"12/42: 28.6 % [17.2, 43.6]"``.
+
+    Parameters
+    ----------
+    successes, n : int
+        Counts, ``0 <= successes <= n``.
+    decimals : int
+
+    Returns
+    -------
+    str or None
+        ``None`` when ``n`` is missing or 0 (no share to give).
+    """
+    if is_missing(n) or int(n) == 0:
+        return None
+    return f"{count(successes, n)}: {wilson_percent(successes, n, decimals)}"
+
+
+def number(value, decimals: int = 3, derived: bool = False) -> str | None:
+    """A count as it is (``"12"``), a float (a fraction, a mean) with ``decimals`` decimals (``"0.412"``).
+
+    Parameters
+    ----------
+    value : int, float or None
+        A Python or numpy float (``float`` subclass, e.g. ``numpy.float64``) is shown with
+        :func:`fixed`; anything else (an integer count) with ``str``.
+    decimals : int
+    derived : bool
+        Append :data:`DERIVED_MARK`.
+
+    Returns
+    -------
+    str or None
+        ``None`` when the value is missing (``None``, NaN).
+    """
+    if is_missing(value):
+        return None
+    return _mark(fixed(value, decimals) if isinstance(value, float) else str(value), derived)
+
+
+def median_range(median, low, high, n=None, decimals: int = 2, unit: str = "") -> str | None:
+    """A median with two quantiles and the count it is over: ``"0.52 (0.10, 0.90) over 12 frontiers"``.
+
+    Parameters
+    ----------
+    median, low, high : float
+        The median and the lower / upper quantile (e.g. p5 and p95), in the same unit.
+    n : int, optional
+        How many values the quantiles are over; omitted from the text when ``None``.
+    decimals : int
+        Decimals of the three numbers.
+    unit : str
+        What ``n`` counts (``"frontiers"``), written after it.
+
+    Returns
+    -------
+    str or None
+        ``None`` when the median is missing or not finite (no values to summarize).
+    """
+    if is_missing(median) or not math.isfinite(_finite(median, "median")):
+        return None
+    text = f"{fixed(median, decimals)} ({fixed(low, decimals)}, {fixed(high, decimals)})"
+    if n is not None:
+        text += f" over {int(n)}" + (f" {unit}" if unit else "")
+    return text
+
+
+def value_range(low, high, decimals: int = 3) -> str:
+    """A range of values, ``"0.812–1.204"`` (en dash, both ends with ``decimals`` decimals).
+
+    Parameters
+    ----------
+    low, high : float
+        The smallest and largest value, e.g. ``series.min()`` and ``series.max()``.
+    decimals : int
+
+    Returns
+    -------
+    str
+        A missing end shows as :data:`DASH`.
+
+    Raises
+    ------
+    ValueError
+        ``low > high``.
+    """
+    if not (is_missing(low) or is_missing(high)) and float(low) > float(high):
+        raise ValueError(f"low = {low!r} exceeds high = {high!r}")
+    return f"{fixed(low, decimals)}–{fixed(high, decimals)}"
+
+
+def percent_or_interval(estimate, lower, upper, decimals: int = 1) -> str:
+    """:func:`percent_interval` when both bounds are given, else the percentage alone (``"52.2 %"``).
+
+    For estimates whose interval may not exist (e.g. a t interval over fewer than two seeds).
+
+    Parameters
+    ----------
+    estimate, lower, upper : float
+        Fractions in [0, 1]; a missing bound (NaN, ``None``) means "no interval".
+    decimals : int
+
+    Returns
+    -------
+    str
+    """
+    if is_missing(lower) or is_missing(upper):
+        return percent(estimate, decimals)
+    return percent_interval(estimate, lower, upper, decimals)
+
+
+def pp_interval(lower, upper, decimals: int = 1) -> str | None:
+    """An interval on a difference of fractions, in signed percentage points: ``"[-3.1, +4.7]"``.
+
+    Parameters
+    ----------
+    lower, upper : float
+        Bounds as differences of fractions (``0.047`` is +4.7 pp), ``lower <= upper``.
+    decimals : int
+
+    Returns
+    -------
+    str or None
+        ``None`` when a bound is missing or infinite (an unbounded interval; the table footnotes it).
+
+    Raises
+    ------
+    ValueError
+        ``lower > upper``.
+    """
+    if is_missing(lower) or is_missing(upper):
+        return None
+    low, high = _finite(lower, "lower"), _finite(upper, "upper")
+    if not (math.isfinite(low) and math.isfinite(high)):
+        return None
+    if low > high:
+        raise ValueError(f"lower = {lower!r} exceeds upper = {upper!r}")
+    return f"[{100 * low:+.{decimals}f}, {100 * high:+.{decimals}f}]"
