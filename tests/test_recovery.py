@@ -250,7 +250,8 @@ def _record_starts(rollouts, variant="V3") -> pd.DataFrame:
         rows.append(dict(variant=variant, start_id=f"{variant}-{snap['episode_id']}-k{k:02d}",
                          source_episode_id=snap["episode_id"], state_id=snap["state_id"],
                          checkpoint_index=int(snap["checkpoint_index"]), start_step=step, depth=step / 130.0,
-                         target_depth=step / 130.0, start_kind="targeted", t_dev=0, t_f=130,
+                         target_depth=step / 130.0,
+                         start_kind="random_perturbation" if variant == "V1" else "targeted", t_dev=0, t_f=130,
                          source_tag="frontier", difficulty=0.5, difficulty_bin="medium",
                          perturbation_seed=11 if variant == "V1" else -1, condition_id="nominal", tau=0.2))
     return pd.DataFrame(rows, columns=list(STARTS_COLUMNS))

@@ -27,11 +27,12 @@ from kintsugi_stats.tables import SPECS, TableValidationError, read_table, requi
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "data"
 
-#: Shipped files of each table (glob patterns relative to the repository root).
+#: Shipped files of each table (glob patterns relative to the repository root; ``data/downstream/**`` covers the
+#: shipped campaign and the design's stage campaigns under recipe/ and sequential/).
 SHIPPED = {
     "recovery_starts": ("data/recovery/recovery_starts.parquet", "data/recovery/pilot_*_starts.parquet"),
     "recovery_start_episodes": ("data/recovery/recovery_starts_episodes.parquet",),
-    "acquisition": ("data/downstream/recovery/*_acquisition.parquet", "data/recovery/*_acquisition.parquet"),
+    "acquisition": ("data/downstream/**/recovery/*_acquisition.parquet", "data/recovery/*_acquisition.parquet"),
     "protocol_a_frozen": ("data/recovery/protocol_a_frozen.parquet", "data/recovery/protocol_a_validation.parquet"),
     "frozen_pool": ("data/recovery/protocol_a_*_pool.parquet",),
     "protocol_g_conditions": ("data/protocol_g/conditions.parquet", "data/protocol_g/*/conditions.parquet"),
@@ -39,13 +40,13 @@ SHIPPED = {
     "protocol_g_pool_bins": ("data/protocol_g/pool_bins.parquet", "data/protocol_g/*/pool_bins.parquet"),
     "protocol_g_pool_snapshots": ("data/protocol_g/pool_snapshots.parquet", "data/protocol_g/*/pool_snapshots.parquet"),
     "protocol_g_frozen": ("data/protocol_g/frozen_set.parquet", "data/protocol_g/*/frozen_set.parquet"),
-    "unit_log": ("data/downstream/units.parquet", "data/downstream/recipe/*/units.parquet"),
+    "unit_log": ("data/downstream/**/units.parquet",),
     "leakage_audit": ("data/downstream/leakage_audit.parquet",),
     "teacher_agreement": ("data/teacher_agreement.parquet",),
     # tables whose specs came first (their writers already go through write_table)
     "episodes": ("data/source_episodes.parquet", "data/source_corpus/source_episodes.parquet",
                  "data/nominal_episodes.parquet", "data/teacher_nominal_episodes.parquet",
-                 "data/downstream/training_sources.parquet", "data/protocol_g/pool_episodes.parquet",
+                 "data/downstream/**/training_sources.parquet", "data/protocol_g/pool_episodes.parquet",
                  "data/protocol_g/*/pool_episodes.parquet"),
     "traces": ("data/source_traces.parquet", "data/source_corpus/source_traces.parquet"),
     "snapshots": ("data/snapshots.parquet", "data/source_corpus/snapshots.parquet",
@@ -54,10 +55,10 @@ SHIPPED = {
                         "data/protocol_g/calibration_outcomes.parquet",
                         "data/protocol_g/*/calibration_outcomes.parquet"),
     "branch_campaigns": ("data/branch_campaigns*.parquet",),
-    "eval_outcomes": ("data/downstream/eval/*.parquet", "data/downstream/superseded_g_v1/*.parquet",
+    "eval_outcomes": ("data/downstream/**/eval/*.parquet", "data/downstream/superseded_g_v1/*.parquet",
                       "data/protocol_g/teacher_eval.parquet", "data/protocol_g/*/teacher_eval.parquet"),
-    "demo_manifest": ("data/downstream/recovery/*_demo_manifest.parquet",),
-    "training_manifest": ("data/downstream/training_manifest.parquet",),
+    "demo_manifest": ("data/downstream/**/recovery/*_demo_manifest.parquet",),
+    "training_manifest": ("data/downstream/**/training_manifest.parquet",),
     "coverage": ("data/coverage.parquet",),
 }
 NEW_SPECS = ("recovery_starts", "recovery_start_episodes", "acquisition", "protocol_a_frozen", "frozen_pool",
@@ -66,7 +67,9 @@ NEW_SPECS = ("recovery_starts", "recovery_start_episodes", "acquisition", "proto
 
 
 def _files(name: str) -> list[Path]:
-    return sorted({p for pattern in SHIPPED[name] for p in REPO.glob(pattern)})
+    """Shipped files of one table; the downstream campaigns' scratch datasets (downstream/work) are not shipped."""
+    work = DATA / "downstream" / "work"
+    return sorted({p for pattern in SHIPPED[name] for p in REPO.glob(pattern) if work not in p.parents})
 
 
 def _in_lerobot_dataset(path: Path) -> bool:

@@ -92,11 +92,10 @@ def leakage(
         eval_keys = [load_eval_set(s) for s in specs]
         result = audit_leakage(train_sets, eval_keys)
     if out is not None:
-        from kintsugi_stats.atomic_io import atomic_replace
+        from kintsugi_stats.tables import write_table
 
-        out.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_replace(out) as tmp:
-            result.summary.to_parquet(tmp, index=False)
+        with one_line_errors("kintsugi audit leakage --out"):
+            write_table(result.summary, out, "leakage_audit")
     with pd.option_context("display.width", 250, "display.max_columns", 20, "display.max_colwidth", 70):
         typer.echo(result.summary.to_string(index=False))
     if note:

@@ -67,11 +67,11 @@ def conditions(directory: Path = typer.Option(_DIR, "--dir", help="Protocol G fo
     require_extra("sim", "mujoco", command="protocol-g conditions")
     _check_outputs(directory, ("conditions.parquet",), force)
     from kintsugi_sim.protocol_g.tables import conditions_table
+    from kintsugi_stats.tables import write_table
 
     with one_line_errors():
         table = conditions_table()
-        directory.mkdir(parents=True, exist_ok=True)
-        table.to_parquet(directory / "conditions.parquet", index=False)
+        write_table(table, directory / "conditions.parquet", "protocol_g_conditions")
     typer.echo(table.drop(columns=["distractors"]).to_string(index=False))
     typer.echo(f"wrote {directory / 'conditions.parquet'}")
 

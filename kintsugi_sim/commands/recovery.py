@@ -44,8 +44,7 @@ def select(
     except ValueError:
         fail(f"--depths must be comma-separated numbers, got {depths!r}")
     from kintsugi_sim.recovery.select import SelectionConfig, load_source_corpus, select_recovery_starts
-    from kintsugi_stats.atomic_io import atomic_replace
-    from kintsugi_stats.tables import read_table
+    from kintsugi_stats.tables import read_table, write_table
 
     with one_line_errors("kintsugi recovery select"):
         config = SelectionConfig(tau=tau, depths=depth_values, uniform_per_episode=uniform,
@@ -58,10 +57,11 @@ def select(
     with one_line_errors("kintsugi recovery select"):
         result = select_recovery_starts(outcomes, episodes, traces, snapshots, config, campaign_id=campaign_id,
                                         expert_id=expert_id)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    for table, path in ((result.starts, out), (result.episodes, episodes_out)):
-        with atomic_replace(path) as tmp:
-            table.to_parquet(tmp, index=False)
+    with one_line_errors("kintsugi recovery select"):
+        # the episodes table first: select_recovery_starts has already validated the starts, so a bad table
+        # leaves neither file
+        write_table(result.episodes, episodes_out, "recovery_start_episodes")
+        write_table(result.starts, out, "recovery_starts")
     starts = result.starts
     per_variant = starts.groupby("variant").size().to_dict()
     tags = result.episodes["source_tag"].replace("", "skipped").value_counts().to_dict()
@@ -107,13 +107,12 @@ def record(
 
     ensure_gl_backend("kintsugi recovery record")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    import pandas as pd
-
     from kintsugi_sim.recovery.record import RecordConfig, record_recovery_demos, recording_experts
     from kintsugi_sim.recovery.select import validate_starts
+    from kintsugi_stats.tables import read_table
 
     with one_line_errors(f"reading {starts}"):
-        table = validate_starts(pd.read_parquet(starts))
+        table = validate_starts(read_table(starts, "recovery_starts"))
     with one_line_errors(f"loading {teacher}" if expert == "ppo" else "kintsugi recovery record"):
         executed, labels, expert_id = recording_experts(expert, noise_std, teacher)
     with one_line_errors("kintsugi recovery record"):
@@ -161,9 +160,8 @@ def protocol_a(
     check_output(out, "--out", False)
     from kintsugi_sim.recovery.protocol_a import protocol_a_candidates, select_protocol_a
     from kintsugi_sim.recovery.select import load_source_corpus
-    from kintsugi_stats.atomic_io import atomic_replace
     from kintsugi_stats.frozen_set import calibration_digest, write_frozen_set
-    from kintsugi_stats.tables import read_table, validate_table
+    from kintsugi_stats.tables import read_table, validate_table, write_table
 
     snapshots_out = out.with_name(f"{out.stem}_snapshots.parquet")
     pool_out = out.with_name(f"{out.stem}_pool.parquet")
@@ -192,9 +190,10 @@ def protocol_a(
         states = pd.read_parquet(corpus / "snapshots.parquet", filters=[("state_id", "in", wanted)])
         states = states.set_index("state_id").loc[wanted].reset_index()  # frozen-set order
         validate_table(states, "snapshots")
-    for table, path in ((states, snapshots_out), (result.pool, pool_out)):
-        with atomic_replace(path) as tmp:
-            table.to_parquet(tmp, index=False)
+    with one_line_errors("kintsugi recovery protocol-a"):
+        validate_table(frozen, "protocol_a_frozen")
+        write_table(states, snapshots_out, "snapshots")
+        write_table(result.pool, pool_out, "frozen_pool")
     provenance = {"calibration_sha256": calibration_digest(candidates), "per_bin": per_bin, "tau": tau,
                   "round_robin_order": sorted(frozen["source_policy"].unique().tolist()),
                   "campaign": str(campaign), "snapshots_file": snapshots_out.name,

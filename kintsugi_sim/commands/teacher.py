@@ -161,7 +161,7 @@ def audit(
     from kintsugi_sim.executors import make_executor
     from kintsugi_sim.teachers.audit import (audit_experts, collect_off_nominal_states, run_teacher_audit,
                                              states_from_source_tables)
-    from kintsugi_stats.tables import write_table
+    from kintsugi_stats.tables import read_table, write_table
 
     with one_line_errors():
         experts = audit_experts({p.stem: p for p in paths}, noise_std=noise_std, include_scripted=scripted)
@@ -170,8 +170,8 @@ def audit(
             table = pd.read_parquet(states)
     elif snapshots is not None:
         with one_line_errors(f"drawing states from {snapshots} and {episodes}"):
-            table = states_from_source_tables(pd.read_parquet(snapshots), pd.read_parquet(episodes), n_states,
-                                              seed=seed)
+            table = states_from_source_tables(read_table(snapshots, "snapshots"), read_table(episodes, "episodes"),
+                                              n_states, seed=seed)
     else:
         table = collect_off_nominal_states(n_states, seed=seed, progress=True)
     typer.echo(f"audit: {len(table)} states x {attempts} attempts x {len(experts)} experts ({list(experts)})")
@@ -180,8 +180,7 @@ def audit(
         result = run_teacher_audit(table, experts, attempts=attempts, tau=tau, campaign_seed=seed,
                                    executor=executor, progress=True)
         write_table(result.outcomes, out, "branch_outcomes")
-    agreement_out.parent.mkdir(parents=True, exist_ok=True)
-    result.agreement.to_parquet(agreement_out, index=False)
+        write_table(result.agreement, agreement_out, "teacher_agreement")
     for row in result.totals.itertuples():
         typer.echo(f"{row.teacher}: {row.successes}/{row.trials} recoveries ({100 * row.rate:.1f} %)")
     typer.echo(result.agreement.to_string(index=False))

@@ -28,16 +28,14 @@ from kintsugi_sim.protocol_g.perturb import perturb_cube
 from kintsugi_sim.protocol_g.schedule import POOL_SEED, condition_seed, perturbation_rng
 from kintsugi_sim.seeds import perturbation_seed, reset_seeds
 from kintsugi_sim.task.conditions import HEAVY_OBJECT, HIGH_FRICTION, Condition
+from kintsugi_stats.tables import required_columns
 
 PROFILE_INDEX = {HIGH_FRICTION.name: 0, HEAVY_OBJECT.name: 1}
 
-#: Columns of the pool table besides :data:`kintsugi_sim.campaign.STATE_COLUMNS` (``snapshot_bytes`` is
-#: dropped from the shipped copy).
-POOL_COLUMNS = (
-    "candidate_kind", "parent_state_id", "perturbation_index", "dx_m", "dy_m", "dyaw_rad", "perturbation_draws",
-    "episode_step", "static_friction", "dynamic_friction", "mass_multiplier", "clutter_seed", "profile",
-    "distractor_family",
-)
+#: Columns of the pool table besides :data:`kintsugi_sim.campaign.STATE_COLUMNS` and ``eligible``, in the
+#: order of the ``protocol_g_pool`` spec (:mod:`kintsugi_stats.table_specs`; ``snapshot_bytes`` is dropped from
+#: the shipped copy).
+POOL_COLUMNS = tuple(c for c in required_columns("protocol_g_pool") if c not in (*STATE_COLUMNS, "eligible"))
 
 
 @dataclass

@@ -32,7 +32,7 @@ from kintsugi_stats.bootstrap import state_bootstrap_ci
 from kintsugi_stats.cache_dirs import mark_cache_dir
 from kintsugi_stats.frozen_set import calibration_digest, read_frozen_set, select_frozen_set, write_frozen_set
 from kintsugi_stats.protocol import PROTOCOL_G_ATTEMPTS, STATES_PER_BIN
-from kintsugi_stats.tables import read_table, write_table
+from kintsugi_stats.tables import read_table, validate_table, write_table
 
 POOL_FILE, POOL_EPISODES_FILE = "pool.parquet", "pool_episodes.parquet"
 POOL_SNAPSHOTS_FILE = "pool_snapshots.parquet"
@@ -79,8 +79,8 @@ def write_pool(pool, directory: str | Path) -> list[Path]:
     work_dir(directory)
     states = pool.states
     paths = [directory / POOL_FILE, directory / POOL_SNAPSHOTS_FILE]
-    states.drop(columns=["snapshot_bytes"]).to_parquet(paths[0], index=False)
-    states[["state_id", "snapshot_bytes"]].to_parquet(paths[1], index=False)
+    write_table(states.drop(columns=["snapshot_bytes"]), paths[0], "protocol_g_pool")
+    write_table(states[["state_id", "snapshot_bytes"]], paths[1], "protocol_g_pool_snapshots")
     paths.append(write_table(pool.episodes, directory / POOL_EPISODES_FILE, "episodes"))
     return paths
 
@@ -91,8 +91,8 @@ def read_pool_states(directory: str | Path) -> pd.DataFrame:
     for name in (POOL_FILE, POOL_SNAPSHOTS_FILE):
         if not (directory / name).is_file():
             raise FileNotFoundError(f"{directory / name} is missing; run `kintsugi protocol-g pool --dir {directory}`")
-    pool = pd.read_parquet(directory / POOL_FILE)
-    blobs = pd.read_parquet(directory / POOL_SNAPSHOTS_FILE)
+    pool = read_table(directory / POOL_FILE, "protocol_g_pool")
+    blobs = read_table(directory / POOL_SNAPSHOTS_FILE, "protocol_g_pool_snapshots")
     merged = pool.merge(blobs, on="state_id", how="left", validate="one_to_one")
     if merged["snapshot_bytes"].isna().any():
         lost = merged.loc[merged["snapshot_bytes"].isna(), "state_id"].head(3).tolist()
@@ -126,10 +126,11 @@ def freeze_from_tables(directory: str | Path, per_bin: int = STATES_PER_BIN, sho
     bins = states.drop(columns=["snapshot_bytes"]).merge(
         selection.pool[["state_id", "successes", "trials", "p_hat", "bin", "order_key", "cell_rank", "selected"]],
         on="state_id", how="left", validate="one_to_one")
-    bins.to_parquet(directory / POOL_BINS_FILE, index=False)
+    write_table(bins, directory / POOL_BINS_FILE, "protocol_g_pool_bins")
     frozen = selection.frozen.drop(columns=["condition_id"]).merge(states, on="state_id", how="left",
                                                                     validate="one_to_one")
     frozen = frozen.rename(columns={"successes": "calibration_successes", "trials": "calibration_trials"})
+    validate_table(frozen, "protocol_g_frozen")
     provenance = {"calibration_digest": calibration_digest(counts), "per_bin": int(per_bin), "short_bins": short_bins,
                   "condition_order": order, "calibration_campaign_id": str(outcomes["campaign_id"].iloc[0]),
                   "calibration_trials_per_state": sorted(counts["trials"].unique().tolist())}

@@ -34,13 +34,12 @@ from kintsugi_sim.recovery.select import SelectionConfig, select_recovery_starts
 from kintsugi_stats.curves import curve_table
 from kintsugi_stats.frozen_set import select_frozen_set
 from kintsugi_stats.protocol import STATES_PER_BIN, TAU
+from kintsugi_stats.tables import required_columns
 
 __all__ = ["ProtocolASelection", "protocol_a_candidates", "select_protocol_a", "FROZEN_COLUMNS"]
 
-#: Columns of the frozen Protocol A table, in order.
-FROZEN_COLUMNS = ("state_id", "source_episode_id", "source_policy", "checkpoint_index", "checkpoint_step",
-                  "t_dev", "t_f", "depth", "source_tag", "successes", "trials", "p_hat", "bin", "order_key",
-                  "cell_rank", "round", "selection_index")
+#: Columns of the frozen Protocol A table, in order (its spec in :mod:`kintsugi_stats.table_specs`).
+FROZEN_COLUMNS = required_columns("protocol_a_frozen")
 
 
 @dataclass(frozen=True)

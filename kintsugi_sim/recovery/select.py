@@ -44,9 +44,9 @@ import pandas as pd
 from kintsugi_stats.curves import analyze_curve, curve_table
 from kintsugi_stats.frozen_set import difficulty_bin
 from kintsugi_stats.protocol import TAU
-from kintsugi_stats.selection import (SOURCE_TAGS, deviation_time, island_aware_starts, selection_window,
-                                      targeted_starts, uniform_starts)
-from kintsugi_stats.tables import TableValidationError, read_table, validate_table
+from kintsugi_stats.selection import (deviation_time, island_aware_starts, selection_window, targeted_starts,
+                                      uniform_starts)
+from kintsugi_stats.tables import TableValidationError, read_table, required_columns, validate_table
 
 __all__ = ["VARIANTS", "STARTS_COLUMNS", "EPISODE_COLUMNS", "SelectionConfig", "RecoverySelection",
            "select_recovery_starts", "load_source_corpus", "validate_starts", "start_id_for"]
@@ -55,13 +55,10 @@ __all__ = ["VARIANTS", "STARTS_COLUMNS", "EPISODE_COLUMNS", "SelectionConfig", "
 VARIANTS = ("V1", "V2", "V3", "V4")
 #: ``start_kind`` of each variant's rows (V4 mixes "targeted" and "island").
 _KIND = {"V1": "random_perturbation", "V2": "uniform", "V3": "targeted"}
-#: Columns of the ``recovery_starts`` table, in order.
-STARTS_COLUMNS = ("variant", "start_id", "source_episode_id", "state_id", "checkpoint_index", "start_step",
-                  "depth", "target_depth", "start_kind", "t_dev", "t_f", "source_tag", "difficulty",
-                  "difficulty_bin", "perturbation_seed", "condition_id", "tau")
-#: Columns of the per-episode table of a selection.
-EPISODE_COLUMNS = ("source_episode_id", "length_steps", "n_checkpoints", "measured_checkpoints", "t_dev",
-                   "detector", "frontier_status", "t_f", "source_tag", "selected", "skip_reason")
+#: Columns of the ``recovery_starts`` table, in order (its spec in :mod:`kintsugi_stats.table_specs`).
+STARTS_COLUMNS = required_columns("recovery_starts")
+#: Columns of the per-episode table of a selection, in order (spec ``recovery_start_episodes``).
+EPISODE_COLUMNS = required_columns("recovery_start_episodes")
 UNMEASURED_BIN = "unmeasured"
 #: Spawn-key domain of the selection's generators (kept apart from kintsugi_sim.seeds' 1–4 and Protocol G's
 #: 11–13).
@@ -380,37 +377,23 @@ def _variant_starts(variant: str, window, summary, checkpoints: np.ndarray, conf
 
 
 def validate_starts(starts: pd.DataFrame) -> pd.DataFrame:
-    """Check a ``recovery_starts`` table; returns it unchanged.
+    """Check a ``recovery_starts`` table against its spec and that it has rows; returns it unchanged.
 
     Raises
     ------
+    TypeError
+        ``starts`` is not a DataFrame.
+    kintsugi_stats.tables.TableValidationError
+        Any failure of the ``recovery_starts`` spec (:mod:`kintsugi_stats.table_specs`): a missing column,
+        a duplicate ``start_id``, an unknown variant, start kind or source tag, a depth outside [0, 1], a
+        start outside its window, a V1 row without a perturbation seed, an empty ``state_id``, … — each
+        naming the column(s) and rows.
     ValueError
-        A missing column, a duplicate ``start_id``, an unknown variant or source tag, a depth outside
-        [0, 1], a start outside its window, or a V1 row without a perturbation seed — naming the column.
+        The table has no rows.
     """
     if not isinstance(starts, pd.DataFrame):
         raise TypeError(f"recovery_starts must be a pandas DataFrame, got {type(starts).__name__}")
-    missing = [c for c in STARTS_COLUMNS if c not in starts.columns]
-    if missing:
-        raise ValueError(f"recovery_starts: missing column(s) {missing}")
+    validate_table(starts, "recovery_starts")
     if starts.empty:
         raise ValueError("recovery_starts: the table has no rows")
-    duplicated = starts["start_id"].duplicated()
-    if duplicated.any():
-        raise ValueError(f"recovery_starts: column 'start_id' repeats {starts.loc[duplicated, 'start_id'].iloc[0]!r}")
-    checks = (
-        ("variant", ~starts["variant"].isin(VARIANTS), f"not one of {list(VARIANTS)}"),
-        ("source_tag", ~starts["source_tag"].isin(SOURCE_TAGS), f"not one of {list(SOURCE_TAGS)}"),
-        ("depth", ~starts["depth"].between(0.0, 1.0), "outside [0, 1]"),
-        ("start_step", (starts["start_step"] < starts["t_dev"]) | (starts["start_step"] > starts["t_f"]),
-         "outside [t_dev, t_f]"),
-        ("perturbation_seed", (starts["variant"] == "V1") & (starts["perturbation_seed"] < 0),
-         "negative on a V1 row"),
-        ("state_id", starts["state_id"].isna() | (starts["state_id"].astype(str) == ""), "empty"),
-    )
-    for column, bad, what in checks:
-        if bad.any():
-            row = starts.loc[bad].iloc[0]
-            raise ValueError(f"recovery_starts: column '{column}' is {what} at start_id {row['start_id']!r} "
-                             f"(value {row[column]!r})")
     return starts
