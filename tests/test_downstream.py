@@ -53,7 +53,8 @@ def inputs(tmp_path_factory):
             rows.append(dict(variant=variant, start_id=f"{variant}-{snap['episode_id']}-k{k:02d}",
                              source_episode_id=snap["episode_id"], state_id=snap["state_id"],
                              checkpoint_index=int(snap["checkpoint_index"]), start_step=int(snap["checkpoint_step"]),
-                             depth=0.9, target_depth=0.9, start_kind="targeted", t_dev=0, t_f=130,
+                             depth=0.9, target_depth=0.9, t_dev=0, t_f=130,
+                             start_kind="uniform" if variant == "V2" else "targeted",
                              source_tag="frontier", difficulty=0.6, difficulty_bin="medium", perturbation_seed=-1,
                              condition_id="nominal", tau=0.2))
     pd.DataFrame(rows, columns=list(STARTS_COLUMNS)).to_parquet(root / "starts.parquet", index=False)
@@ -276,6 +277,8 @@ def test_two_drivers_appending_to_the_unit_log_lose_no_row(inputs, tmp_path):
         pool.map(_append_rows, [(settings, "a", 25), (settings, "b", 25)])
     log = _read_log(DownstreamConfig(**settings))
     assert len(log) == 50 and log["unit_id"].is_unique
+    # the lock file is hidden, so the report provenance of a data folder does not list it
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [".units.parquet.lock", "units.parquet"]
 
 
 @pytest.mark.slow

@@ -10,6 +10,8 @@ import os
 import numpy as np
 import pytest
 
+from kintsugi_stats.cache_dirs import is_cache_dir
+
 pytest.importorskip("lerobot")
 pytest.importorskip("mujoco")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -51,6 +53,8 @@ def test_saved_policy_is_the_ema_of_the_plain_runs_iterates(dataset, tmp_path):
     for stop in (1, 2, 3):
         train_policy(dataset, tmp_path / "plain", _settings(), overrides=TINY, stop_at_step=stop)
         iterates.append(_weights(tmp_path / "plain" / "checkpoint" / "pretrained_model"))
+        # a resumable checkpoint is scratch: tagged, so that report provenance and backups skip it
+        assert is_cache_dir(tmp_path / "plain" / "checkpoint")
     train_policy(dataset, tmp_path / "plain", _settings(), overrides=TINY)
     iterates.append(_weights(tmp_path / "plain" / "pretrained_model"))
     train_policy(dataset, tmp_path / "ema", _settings(ema_decay=0.5), overrides=TINY)

@@ -91,13 +91,14 @@ def _append_log(config: DownstreamConfig, row: dict) -> None:
     """Append one row to the unit log.
 
     The read-modify-write holds an exclusive ``flock`` on a lock file beside the log, so that two drivers
-    running disjoint ``--only`` selections side by side never lose each other's rows.
+    running disjoint ``--only`` selections side by side never lose each other's rows. The lock file is
+    hidden (``.units.parquet.lock``): it is not data, and the report provenance skips hidden files.
     """
     from kintsugi_stats.atomic_io import atomic_replace
 
     path = config.out / UNIT_LOG
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_name(path.name + ".lock"), "w") as lock:
+    with open(path.with_name(f".{path.name}.lock"), "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         log = _read_log(config)
         log = pd.concat([log, pd.DataFrame([row], columns=list(LOG_COLUMNS))], ignore_index=True)

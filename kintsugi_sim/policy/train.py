@@ -27,6 +27,7 @@ import pandas as pd
 import torch
 
 from kintsugi_sim.policy.data import TrainingData, dataset_hash, episode_selection, load_training_datasets
+from kintsugi_stats.cache_dirs import mark_cache_dir
 
 __all__ = ["TrainingSettings", "TrainingResult", "train_policy", "build_policy", "MANIFEST_NAME"]
 
@@ -133,6 +134,8 @@ def _weight_average(policy, decay: float | None):
 def _save_checkpoint(out_dir: Path, policy, optimizer, step: int, rng: np.random.Generator, log: list,
                      elapsed: float, identity: dict, average=None) -> None:
     def write(folder: Path) -> None:
+        # scratch until the run finishes (then removed): tagged so that report provenance and backups skip it
+        mark_cache_dir(folder, "a training run's resumable checkpoint, removed when the run finishes")
         policy.save_pretrained(folder / "pretrained_model")
         state = {"optimizer": optimizer.state_dict(), "step": step, "numpy_rng": rng.bit_generator.state,
                  "torch_rng": torch.get_rng_state(), "loss_log": log, "elapsed_s": elapsed, "identity": identity}
