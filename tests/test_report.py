@@ -719,3 +719,7 @@ def test_core_constraints_pin_exactly_the_installed_core_closure():
         assert name in pinned, name
     differing = {name: (pinned[name], closure[name]) for name in pinned if closure[name] != pinned[name]}
     assert not differing, f"installed versions differ from .ci/constraints-core.txt: {differing}"
+    # every pin installs on the oldest Python pyproject admits (Debian bookworm's 3.11.2 among them)
+    floor = lock_core.python_floor()
+    assert str(floor) == "3.11"
+    assert lock_core.pins_excluding(floor, pinned) == {}
