@@ -104,6 +104,7 @@ def test_plan_has_every_unit_once(inputs):
     assert {u.stage for u in pending_units(config)} == {"nominal", "record"}
 
 
+@pytest.mark.slow  # 40-100 s in CI (--durations)
 def test_whole_campaign_writes_every_table(whole):
     config, log = whole
     assert (log["status"] == "done").all() and len(log) == len(plan_units(config))
@@ -140,6 +141,7 @@ def test_eval_rows_are_paired_across_policies(whole):
     assert (b["protocol"] == "B").all() and (b["track"] == "clean").all() and len(b) == 1
 
 
+@pytest.mark.slow  # 40-100 s in CI (--durations)
 def test_piecewise_campaign_gives_identical_tables(inputs, whole):
     config, _ = whole
     piece = _config(inputs, "piecewise")

@@ -130,6 +130,7 @@ def test_resume_continues_identically(dataset, tmp_path):
                      overrides=TINY)
 
 
+@pytest.mark.slow  # 40-100 s in CI (--durations)
 def test_eval_harness_writes_valid_table(trained):
     from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
 
@@ -147,6 +148,7 @@ def test_eval_harness_writes_valid_table(trained):
     pd.testing.assert_frame_equal(table, again.outcomes)  # slot count does not change outcomes
 
 
+@pytest.mark.slow  # 40-100 s in CI (--durations)
 def test_eval_on_two_workers_gives_the_one_worker_table(trained, tmp_path):
     """``policy eval --workers 2`` (spawned processes, whole batches each) writes the 1-worker table exactly."""
     from typer.testing import CliRunner
@@ -301,6 +303,7 @@ def test_sim_rollouts_accepts_a_policy_checkpoint(trained, tmp_path):
     assert len(snapshots) == expected and (snapshots["checkpoint_step"] % 10 == 0).all()
 
 
+@pytest.mark.slow  # 40-100 s in CI (--durations)
 def test_disturbed_track_changes_outcomes_and_is_policy_independent(trained, tmp_path):
     """Protocol B disturbed: the schedule applies in eval and in rollouts, only to nominal starts."""
     from typer.testing import CliRunner

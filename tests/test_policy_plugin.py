@@ -140,6 +140,7 @@ def test_write_processor_files_makes_a_kintsugi_checkpoint_loadable_by_lerobot(t
 
 @pytest.mark.slow
 @pytest.mark.render
+@pytest.mark.slow  # 40-100 s in CI (--durations)
 def test_lerobot_train_on_the_example_dataset_and_kintsugi_eval_of_its_checkpoint(tmp_path):
     """``lerobot-train --policy.type=kintsugi_cnn`` offline for 3 steps; ``kintsugi policy eval`` loads the
     checkpoint it writes, evaluates one start and writes the table, eval_info.json and one video."""
@@ -190,6 +191,7 @@ def test_lerobot_train_on_the_example_dataset_and_kintsugi_eval_of_its_checkpoin
 
 @pytest.mark.slow
 @pytest.mark.render
+@pytest.mark.slow  # 40-100 s in CI (--durations)
 def test_lerobot_eval_runs_a_shipped_policy_on_the_kintsugi_lift_env_as_kintsugi_does(tmp_path):
     """``lerobot-eval --env.type=kintsugi_lift --seed S`` on V0 s42 = Kintsugi's evaluation of reset seed S: the
     same success, and lerobot's video of the episode has one frame per step Kintsugi counted."""
