@@ -573,20 +573,14 @@ def test_optional_notebooks_and_sections_without_their_tables(tmp_path):
     assert "teacher_nominal_episodes.parquet is absent" in page07 and "PPO s42 " not in page07.split("paper")[0]
 
 
-@pytest.fixture(scope="module")
-def downstream_built(fixture_reports):
-    """The shared fixture build, whose pages 06 and 11 read the fixture's downstream tables."""
-    return fixture_reports
-
-
 def _seed_rates(data: Path, pattern: str) -> np.ndarray:
     """Per-seed success rates of the eval files matching ``pattern`` (one file per seed), seed order."""
     paths = sorted((data / "downstream" / "eval").glob(pattern))
     return np.array([pd.read_parquet(p)["success"].mean() for p in paths])
 
 
-def test_downstream_pages_build_without_errors(downstream_built):
-    root, result = downstream_built
+def test_downstream_pages_build_without_errors(built):
+    root, result = built
     pages = [p for p in result.pages if p.notebook.name[:2] in ("06", "11")]
     assert {p.notebook.name[:2]: p.status for p in pages} == {"06": "built", "11": "built"}
     for page in pages:
@@ -597,8 +591,8 @@ def test_downstream_pages_build_without_errors(downstream_built):
             assert heading in text, (page.notebook.name, heading)
 
 
-def test_page_11_table_iv_cell_difference_and_missing_units(downstream_built):
-    root, _ = downstream_built
+def test_page_11_table_iv_cell_difference_and_missing_units(built):
+    root, _ = built
     data = root / "data"
     text = _text((root / "reports" / "11_downstream_comparison.html").read_text())
     # the leakage audit: the fixture's 2 planted seeds, summed over the 2 key kinds both sides carry
@@ -634,8 +628,8 @@ def test_page_11_table_iv_cell_difference_and_missing_units(downstream_built):
     assert re.search(r"measurement simulator steps \(charged\) 0 [\d,]+ [\d,]+ [\d,]+", text)
 
 
-def test_page_11_counts_mixed_policy_state_pairs_from_the_files(downstream_built):
-    root, _ = downstream_built
+def test_page_11_counts_mixed_policy_state_pairs_from_the_files(built):
+    root, _ = built
     text = _text((root / "reports" / "11_downstream_comparison.html").read_text())
     section = text.split("Attempts within a state")[1].split("Paired differences")[0]
     # V3 under difficulty matching on Protocol A, counted by hand from its three eval files
@@ -650,8 +644,8 @@ def test_page_11_counts_mixed_policy_state_pairs_from_the_files(downstream_built
     assert re.search(cell, section), (cell, section)
 
 
-def test_page_06_r_q_at_the_paper_level_from_the_runs(downstream_built):
-    root, _ = downstream_built
+def test_page_06_r_q_at_the_paper_level_from_the_runs(built):
+    root, _ = built
     data = root / "data"
     text = _text((root / "reports" / "06_efficiency_rq.html").read_text())
     budgets = np.array([0.5, 1.0, 1.5])
