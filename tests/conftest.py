@@ -6,6 +6,8 @@ Two paths through the suite:
   policy training, Monte-Carlo checks, report builds) are deselected, and the header says how many.
 * ``python -m pytest -q --full`` — every test; README command 2 and ``.ci/run`` use it.
 
+Either path runs in parallel with pytest-xdist: ``python -m pytest -q -n auto``.
+
 An explicit ``-m`` expression chooses for itself (``-m slow`` runs only the slow tests).
 
 Every test that asks for a built set of report pages (:func:`fixture_reports`) is slow by construction: the
@@ -15,6 +17,8 @@ every test file that reads them.
 
 from __future__ import annotations
 
+import os
+import pickle
 from pathlib import Path
 
 import pytest
@@ -51,18 +55,35 @@ def pytest_report_header(config: pytest.Config) -> str:
     return "fast path: tests marked slow are deselected (pass --full to run them too)"
 
 
+def _build_fixture_reports(root: Path):
+    from fixtures_report import write_fixture_data
+
+    from kintsugi_stats.reporting import build_reports
+
+    write_fixture_data(root / "data")
+    return build_reports(root / "data", root / "reports", ANALYSES, jobs=2)
+
+
 @pytest.fixture(scope="session")
 def fixture_reports(tmp_path_factory: pytest.TempPathFactory):
     """Every analysis page built once from the fixture tables: ``(root, BuildResult)``.
 
     ``root / "data"`` holds the tables (:func:`fixtures_report.write_fixture_data`), ``root / "reports"``
     the pages. Tests must not modify either.
+
+    Under pytest-xdist (``-n auto``) the first worker that asks builds the pages into the run's shared
+    temporary folder while holding a file lock; the others wait for it and read the same build, so a
+    parallel run still builds once.
     """
-    from fixtures_report import write_fixture_data
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        root = tmp_path_factory.mktemp("fixture_reports")
+        return root, _build_fixture_reports(root)
+    from filelock import FileLock
 
-    from kintsugi_stats.reporting import build_reports
-
-    root = tmp_path_factory.mktemp("fixture_reports")
-    write_fixture_data(root / "data")
-    result = build_reports(root / "data", root / "reports", ANALYSES, jobs=2)
-    return root, result
+    root = tmp_path_factory.getbasetemp().parent / "fixture_reports"
+    finished = root.with_name("fixture_reports.pickle")
+    with FileLock(str(root.with_name("fixture_reports.lock"))):
+        if not finished.exists():
+            root.mkdir(exist_ok=True)
+            finished.write_bytes(pickle.dumps(_build_fixture_reports(root)))
+        return root, pickle.loads(finished.read_bytes())

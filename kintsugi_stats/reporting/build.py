@@ -16,7 +16,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal, Sequence
 
-from kintsugi_stats.reporting.execution import ExecutedNotebook, NotebookExecutionError, execute_notebooks
+from kintsugi_stats.reporting.execution import (
+    ExecutedNotebook,
+    NotebookExecutionError,
+    execute_notebooks,
+    warm_font_cache,
+)
 from kintsugi_stats.reporting.notebooks import NotebookSpec, default_analyses_dir, discover_notebooks
 from kintsugi_stats.reporting.provenance import DataFile, hash_data_files, package_version
 from kintsugi_stats.reporting.rendering import (
@@ -229,6 +234,8 @@ def build_reports(
         else:
             bar.done(f"  built    {result.spec.page:<40} {result.seconds:6.1f} s")
 
+    if runnable:
+        warm_font_cache(data_dir)
     try:
         outcomes = execute_notebooks(runnable, data_dir, jobs=jobs, timeout_s=timeout_s, on_done=report)
     finally:

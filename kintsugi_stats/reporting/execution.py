@@ -17,6 +17,7 @@ import itertools
 import os
 import platform
 import re
+import subprocess
 import sys
 import tempfile
 import time
@@ -166,6 +167,30 @@ def kernel_environment(data_dir: Path) -> dict[str, str]:
     # debugpy (imported by ipykernel) prints a "frozen modules" note on stderr without this.
     env["PYDEVD_DISABLE_FILE_VALIDATION"] = "1"
     return env
+
+
+def warm_font_cache(data_dir: Path) -> None:
+    """Build matplotlib's font cache once, in a throwaway interpreter with the kernels' environment.
+
+    Under a home where matplotlib has never run (a fresh machine, CI) the first import builds the cache and,
+    if that takes more than a few seconds (a loaded machine), warns "Matplotlib is building the font cache"
+    on stderr.  Inside a kernel that warning would become an output of the first figure cell, so a page's
+    bytes would depend on the machine's history and load; built here first, every kernel finds the cache.
+
+    Parameters
+    ----------
+    data_dir : pathlib.Path
+        The data folder the kernels will get (only to form the same environment).
+
+    Raises
+    ------
+    RuntimeError
+        The interpreter could not import matplotlib; the message holds its stderr.
+    """
+    proc = subprocess.run([sys.executable, "-c", "import matplotlib.font_manager"], env=kernel_environment(data_dir),
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"building matplotlib's font cache failed: {proc.stderr.strip()}")
 
 
 def _stream_text(output) -> str:
