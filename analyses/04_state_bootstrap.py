@@ -38,12 +38,12 @@ import pandas as pd
 from kintsugi_stats import state_bootstrap_ci
 from kintsugi_stats.display import figure, legend_below, note, percent_interval, show, table
 from kintsugi_stats.intervals import wilson_interval
+from kintsugi_stats.protocol import FIRST_STAGE_TRIALS  # every checkpoint got these, whatever its outcomes
 from kintsugi_stats.tables import read_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
 SEED = 20260104
 N_RESAMPLES = 10_000
-FIRST_STAGE = 5  # the ladder's first budget: every checkpoint got these continuations whatever its outcomes
 
 branch = read_table(DATA_DIR / "branch_outcomes.parquet", "branch_outcomes")
 episode_ids = sorted(branch["source_episode_id"].unique())
@@ -68,11 +68,12 @@ k, n = int(branch["success"].sum()), len(branch)
 wilson = wilson_interval(k, n)
 rows = [  # rao_blackwell is the default estimand on this ladder table; named for clarity
     boot_row("episode bootstrap (primary)", cluster="source_episode_id", estimand="rao_blackwell"),
-    boot_row("episode bootstrap", cluster="source_episode_id", estimand="first_stage", first_trials=FIRST_STAGE),
+    boot_row("episode bootstrap", cluster="source_episode_id", estimand="first_stage",
+             first_trials=FIRST_STAGE_TRIALS),
     boot_row("episode bootstrap", cluster="source_episode_id", estimand="state_mean"),
     boot_row("episode bootstrap", cluster="source_episode_id", estimand="pooled"),
     boot_row("state bootstrap, checkpoints as if independent", cluster="state_id", estimand="first_stage",
-             first_trials=FIRST_STAGE),
+             first_trials=FIRST_STAGE_TRIALS),
     boot_row("state bootstrap, checkpoints as if independent", cluster="state_id", estimand="pooled"),
     {"interval": "Wilson, continuations as if independent", "unit resampled": "continuation (none)", "units": n,
      "estimand": "pooled", "rate (%)": 100 * k / n, "lower (%)": 100 * wilson.lower, "upper (%)": 100 * wilson.upper},

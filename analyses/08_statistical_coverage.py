@@ -30,7 +30,6 @@
 REQUIRES = ["coverage.parquet"]
 
 import os
-import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +37,8 @@ import pandas as pd
 from IPython.display import display
 
 from kintsugi_stats.display import figure, legend_below, note, show, table
+from kintsugi_stats.display.coverage import panel_labels
+from kintsugi_stats.protocol import LADDER_BUDGETS, TAU
 from kintsugi_stats.tables import read_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
@@ -87,26 +88,6 @@ as_miss = errors["metric"].str.startswith("coverage")
 errors["miss"] = 100 * np.where(as_miss, 1 - errors["rate"], errors["rate"])
 errors["nominal_miss"] = 100 * np.where(as_miss, 1 - errors["nominal"], errors["nominal"])
 errors["spread"] = 200 * errors["mc_se"]
-
-
-def panel_labels(rows: pd.DataFrame) -> tuple[str, list[str]]:
-    """A panel's title (the check, plus what all its rows share) and one short label per row."""
-    parts = [setting.split(", ") for setting in rows["setting"]]
-    shared = [p for p in parts[0] if all(p in other for other in parts)]
-    title_bits = [rows["check"].iloc[0]]
-    same_method = rows["method"].nunique() == 1
-    if same_method:
-        title_bits.append(rows["method"].iloc[0])
-    if shared and len(rows) > 1:
-        title_bits.append(", ".join(shared))
-    labels = []
-    for method, setting_parts in zip(rows["method"], parts):
-        rest = ", ".join(p for p in setting_parts if p not in shared or len(rows) == 1)
-        label = rest if same_method else (f"{method} · {rest}" if rest else method)
-        labels.append(textwrap.fill(label, 46, break_on_hyphens=False))
-    return textwrap.fill(" — ".join(title_bits), 80, break_on_hyphens=False), labels
-
-
 panels = [(check, rows) for check, rows in errors.groupby("check", sort=False)]
 layout = [panel_labels(rows) for _, rows in panels]
 # each panel's height in inches: 0.18 a label line and 0.12 between rows, plus its title and x tick labels
@@ -184,12 +165,14 @@ else:
 # %%
 from kintsugi_stats.rao_blackwell import LadderDesign, first_stage_lookup
 
-lookup = first_stage_lookup(LadderDesign((5, 15, 30), 0.2))
+_, MIDDLE, LAST = LADDER_BUDGETS
+lookup = first_stage_lookup(LadderDesign(LADDER_BUDGETS, TAU))
 later = lookup[lookup["stage"] > 1].assign(estimate_pct=lambda f: 100 * f["estimate"])
 stops = later.pivot(index="successes", columns="trials", values="estimate_pct")
 stops.columns = [f"estimate (%) after stopping at {n} trials" for n in stops.columns]
-stops.insert(0, "stopped rate at 30 trials (%)", 100 * stops.index / 30)
-stops.insert(0, "stopped rate at 15 trials (%)", np.where(stops.iloc[:, 1].notna(), 100 * stops.index / 15, np.nan))
+stops.insert(0, f"stopped rate at {LAST} trials (%)", 100 * stops.index / LAST)
+stops.insert(0, f"stopped rate at {MIDDLE} trials (%)", np.where(stops.iloc[:, 1].notna(), 100 * stops.index / MIDDLE,
+                                                                 np.nan))
 table(stops, decimals=1, missing="no ladder path stops there with this many successes")
 
 # %% [markdown]

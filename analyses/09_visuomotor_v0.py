@@ -21,9 +21,10 @@ import numpy as np
 import pandas as pd
 from IPython.display import display
 
-from kintsugi_stats.display import count, figure, legend_right, note, percent_interval, show, table
-from kintsugi_stats.intervals import wilson_interval
+from kintsugi_stats.display import figure, legend_right, note, show, table
+from kintsugi_stats.display.rates import rate_table
 from kintsugi_stats.paper import VARIANT_SUCCESS_PCT
+from kintsugi_stats.success_rates import success_rates, wilson_rates
 from kintsugi_stats.tables import read_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
@@ -31,23 +32,9 @@ GATE = 0.5
 
 outcomes = read_table(DATA_DIR / "vla" / "v0_eval_clean_nominal.parquet", "eval_outcomes")
 paper_v0 = float(VARIANT_SUCCESS_PCT.set_index("variant").loc["V0", "B_clean"]) / 100.0
-per_seed = (outcomes.groupby("training_seed")["success"].agg(successes="sum", attempts="size").reset_index())
-band = wilson_interval(per_seed["successes"].to_numpy(), per_seed["attempts"].to_numpy())
-per_seed["rate"] = per_seed["successes"] / per_seed["attempts"]
-per_seed["wilson_lower"], per_seed["wilson_upper"] = band.lower, band.upper
+per_seed = success_rates(outcomes, "training_seed")
 per_seed["gate_50pct"] = np.where(per_seed["rate"] >= GATE, "met", "not met")
 display(note(f"{outcomes['start_id'].nunique()} shared clean nominal starts; paper V0 (B clean): {100 * paper_v0:.1f} %."))
-
-
-def rate_table(frame: pd.DataFrame, keys: list[str]) -> pd.DataFrame:
-    """Key columns, successes as k/n and the success rate with its Wilson 95 % interval."""
-    return frame[keys].assign(**{
-        "successes": [count(k, n) for k, n in zip(frame["successes"], frame["attempts"])],
-        "success rate [Wilson 95 %]": [percent_interval(r, lo, hi) for r, lo, hi in
-                                       zip(frame["rate"], frame["wilson_lower"], frame["wilson_upper"])],
-    })
-
-
 table(rate_table(per_seed, ["training_seed"]).assign(**{"50 % gate": per_seed["gate_50pct"]})
       .rename(columns={"training_seed": "training seed"}))
 
@@ -94,11 +81,7 @@ disturbed_paths = sorted((DATA_DIR / "vla").glob("v0_s*_eval_disturbed_nominal.p
 if disturbed_paths:
     disturbed = pd.concat([read_table(path, "eval_outcomes") for path in disturbed_paths], ignore_index=True)
     paper_disturbed = float(VARIANT_SUCCESS_PCT.set_index("variant").loc["V0", "B_disturbed"]) / 100.0
-    tracks = (pd.concat([outcomes, disturbed]).groupby(["training_seed", "track"])["success"]
-              .agg(successes="sum", attempts="size").reset_index())
-    band = wilson_interval(tracks["successes"].to_numpy(), tracks["attempts"].to_numpy())
-    tracks["rate"] = tracks["successes"] / tracks["attempts"]
-    tracks["wilson_lower"], tracks["wilson_upper"] = band.lower, band.upper
+    tracks = success_rates(pd.concat([outcomes, disturbed]), ["training_seed", "track"])
     display(note(f"Paper V0: clean {100 * paper_v0:.1f} %, disturbed {100 * paper_disturbed:.1f} %."))
     display(table(rate_table(tracks, ["training_seed", "track"]).rename(columns={"training_seed": "training seed"}),
                   key_columns=2))
@@ -120,11 +103,8 @@ if levers_csv.is_file():
               for name in levers["eval_table"]]
     levers["successes"] = [int(c["sum"]) for c in counts]
     levers["attempts"] = [int(c["size"]) for c in counts]
-    band = wilson_interval(levers["successes"].to_numpy(), levers["attempts"].to_numpy())
-    levers["rate"] = levers["successes"] / levers["attempts"]
-    levers["wilson_lower"], levers["wilson_upper"] = band.lower, band.upper
-    shown = rate_table(levers, [c for c in levers.columns if c not in (
-        "eval_table", "successes", "attempts", "rate", "wilson_lower", "wilson_upper")])
+    shown = rate_table(wilson_rates(levers),
+                       [c for c in levers.columns if c not in ("eval_table", "successes", "attempts")])
     display(table(shown, missing="not recorded for this run"))
 else:
     display(note("No `data/vla/levers/levers.csv`."))

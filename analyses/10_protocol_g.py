@@ -41,16 +41,20 @@ from kintsugi_stats import state_bootstrap_ci
 from kintsugi_stats.display import (count, figure, fit_xtick_labels, legend_right, note, percent, percent_interval,
                                     show, table)
 from kintsugi_stats.display.cells import value_range
-from kintsugi_stats.frozen_set import BINS, read_frozen_set
+from kintsugi_stats.display.rates import count_cells, count_column
+from kintsugi_stats.divergence import divergence_by_profile, divergence_counts
+from kintsugi_stats.frozen_set import BELOW_BIN, BINS, read_frozen_set
 from kintsugi_stats.intervals import wilson_interval
 from kintsugi_stats.paper import (PHYSICS_PROFILES, PROTOCOL_G_BINS, PROTOCOL_G_CONDITIONS, PROTOCOL_G_POOL,
                                   PROTOCOL_G_TEACHER)
+from kintsugi_stats.success_rates import mean_of_seed_rates
 from kintsugi_stats.tables import read_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data")) / "protocol_g"
 SEED = 20261708  # bootstrap seed (the evaluation campaign seed)
 N_RESAMPLES = 10_000
 BIN_NAMES = [name for name, _, _ in BINS]
+SELECTABLE_FROM = BINS[0][1]  # p̂ of the hard bin's lower edge: candidates below it are never selected
 
 conditions = pd.read_parquet(DATA_DIR / "conditions.parquet")
 episodes = read_table(DATA_DIR / "pool_episodes.parquet", "episodes")
@@ -106,12 +110,12 @@ table(pd.DataFrame(table_one).set_index("profile").T.rename_axis(index="profile"
 # records and is never selected. Paper: 3,016 candidates, 450 below 0.2.
 
 # %%
-bin_order = ["below", *BIN_NAMES]
+bin_order = [BELOW_BIN, *BIN_NAMES]
 per_cell = (pool.groupby(["condition_id", "bin"]).size().unstack(fill_value=0)
             .reindex(index=order, columns=bin_order, fill_value=0))
 per_kind = pool.groupby(["candidate_kind", "bin"]).size().unstack(fill_value=0).reindex(columns=bin_order,
                                                                                         fill_value=0)
-colors = {"below": "tab:gray", "hard": "tab:red", "medium": "tab:orange", "easy": "tab:green"}
+colors = {BELOW_BIN: "tab:gray", "hard": "tab:red", "medium": "tab:orange", "easy": "tab:green"}
 fig, ax = figure(width_px=900, height_in=4.4)
 bottom = np.zeros(len(per_cell))
 for name in bin_order:
@@ -121,7 +125,7 @@ ax.set_xticks(range(len(per_cell)), [c.replace("G-", "").replace("_", " ") for c
 fit_xtick_labels(ax)
 ax.set_ylabel("candidates")
 ax.set_title(f"Calibration pool: {len(pool)} candidates (paper {PROTOCOL_G_POOL['states']}); "
-             f"below 0.2: {int(per_cell['below'].sum())} (paper {PROTOCOL_G_POOL['below_0_2']})")
+             f"below {SELECTABLE_FROM}: {int(per_cell[BELOW_BIN].sum())} (paper {PROTOCOL_G_POOL['below_0_2']})")
 legend_right(ax, title="bin")
 show(fig)
 pool_counts = pd.concat({"condition": per_cell, "candidate kind": per_kind}).assign(total=lambda d: d.sum(axis=1))
@@ -208,6 +212,8 @@ boot = state_bootstrap_ci(recovery, cluster="start_id", outcome="success", n_res
 k, n = int(recovery["success"].sum()), len(recovery)
 wl, wu = wilson_interval(k, n)
 successes = recovery[recovery["success"]]
+diverged_attempts = divergence_counts(evaluation).iloc[0]
+diverged_continuations = divergence_counts(calibration).iloc[0]
 paper_rate = PROTOCOL_G_TEACHER["pct"] / 100
 summary = pd.DataFrame([
     {"quantity": "recovery successes / attempts", "ours": count(k, n),
@@ -229,8 +235,8 @@ summary = pd.DataFrame([
      "ours": ", ".join(f"{t} {c}" for t, c in recovery.loc[~recovery["success"], "termination"].value_counts().items()),
      "paper": None},
     {"quantity": "diverged simulations (termination 'unstable'), all attempts and calibration continuations",
-     "ours": f"{int((evaluation['termination'] == 'unstable').sum())} of {len(evaluation)} attempts; "
-             f"{int((calibration['termination'] == 'unstable').sum())} of {len(calibration)} continuations",
+     "ours": f"{diverged_attempts['diverged']} of {diverged_attempts['rows']} attempts; "
+             f"{diverged_continuations['diverged']} of {diverged_continuations['rows']} continuations",
      "paper": None},
 ])
 table(summary, missing={"paper": "the paper reports none"})
@@ -289,12 +295,8 @@ else:
     legend_right(ax)
     show(fig)
 
-    def k_of_n(rows: pd.DataFrame, by: list[str]) -> pd.Series:
-        counts = rows.groupby(by)["success"].agg(["sum", "count"])
-        return pd.Series([count(k, n) for k, n in zip(counts["sum"], counts["count"])], index=counts.index)
-
-    per_condition = k_of_n(g_rows, ["variant", "condition_id"]).unstack("condition_id").reindex(columns=order)
-    per_condition.loc["teacher s42"] = k_of_n(recovery, ["condition_id"]).reindex(order)
+    per_condition = count_cells(g_rows, ["variant", "condition_id"]).unstack("condition_id").reindex(columns=order)
+    per_condition.loc["teacher s42"] = count_cells(recovery, "condition_id").reindex(order)
     display(table(per_condition.T.rename_axis(index="condition", columns=None),
                   missing="no attempt of this policy in this condition",
                   notes=["Cells: successes/attempts pooled over the training seeds."]))
@@ -312,43 +314,28 @@ else:
 OLD_DIR = DATA_DIR / "superseded_v1"
 old_eval = pd.read_parquet(OLD_DIR / "teacher_eval.parquet")
 old_calibration = pd.read_parquet(OLD_DIR / "calibration_outcomes.parquet", columns=["condition_id", "termination"])
-
-
-def by_profile(name: str, cal: pd.DataFrame, ev: pd.DataFrame) -> pd.DataFrame:
-    rec = ev[ev["track"] == "recovery"]
-    out = []
-    for profile in ("high_friction", "heavy_object"):
-        c = cal[cal["condition_id"].str.endswith(profile)]
-        r = rec[rec["condition_id"].str.endswith(profile)]
-        out.append({"tables": name, "profile": profile,
-                    "calibration diverged": f"{int((c['termination'] == 'unstable').sum())}/{len(c)}",
-                    "teacher attempts diverged": f"{int((r['termination'] == 'unstable').sum())}/{len(r)}",
-                    "teacher recovery": count(r["success"].sum(), len(r)),
-                    "teacher recovery (%)": percent(r["success"].mean())})
-    return pd.DataFrame(out)
-
-
 calibration_now = pd.read_parquet(DATA_DIR / "calibration_outcomes.parquet", columns=["condition_id", "termination"])
-before_after = pd.concat([by_profile("v1 (superseded)", old_calibration, old_eval),
-                          by_profile("current", calibration_now, evaluation)], ignore_index=True)
+profiles = pd.concat([divergence_by_profile(old_calibration, old_eval).assign(tables="v1 (superseded)"),
+                      divergence_by_profile(calibration_now, evaluation).assign(tables="current")], ignore_index=True)
+before_after = pd.DataFrame({
+    "tables": profiles["tables"], "profile": profiles["profile"],
+    "calibration diverged": count_column(profiles, "calibration_diverged", "calibration_continuations"),
+    "teacher attempts diverged": count_column(profiles, "attempts_diverged", "attempts"),
+    "teacher recovery": count_column(profiles, "successes", "attempts"),
+    "teacher recovery (%)": profiles["recovery_rate"].map(percent)})
 display(table(before_after, key_columns=2))
 
 old_policy_dir = DATA_DIR.parent / "downstream" / "superseded_g_v1"
 old_policy = pd.concat([pd.read_parquet(p) for p in sorted(old_policy_dir.glob("*__G_recovery.parquet"))],
                        ignore_index=True) if old_policy_dir.is_dir() else pd.DataFrame()
 if not old_policy.empty:
-    def seed_mean(rows: pd.DataFrame) -> pd.Series:
-        return rows.groupby(["variant", "training_seed"])["success"].mean().groupby("variant").mean()
-
     compare = pd.DataFrame({
-        "v1: mean of seed rates (%)": 100 * seed_mean(old_policy),
-        "v1: diverged attempts": old_policy.groupby("variant")["termination"].apply(
-            lambda t: f"{int((t == 'unstable').sum())}/{len(t)}"),
+        "v1: mean of seed rates (%)": 100 * mean_of_seed_rates(old_policy),
+        "v1: diverged attempts": count_column(divergence_counts(old_policy, "variant"), "diverged", "rows"),
     })
     if not g_rows.empty:
-        compare["current: mean of seed rates (%)"] = 100 * seed_mean(g_rows)
-        compare["current: diverged attempts"] = g_rows.groupby("variant")["termination"].apply(
-            lambda t: f"{int((t == 'unstable').sum())}/{len(t)}")
+        compare["current: mean of seed rates (%)"] = 100 * mean_of_seed_rates(g_rows)
+        compare["current: diverged attempts"] = count_column(divergence_counts(g_rows, "variant"), "diverged", "rows")
     display(table(compare.rename_axis(index="variant"), decimals=1,
                   missing="no current G evaluation of this variant"))
 

@@ -38,7 +38,7 @@ from IPython.display import display
 from kintsugi_stats import design as dz
 from kintsugi_stats import downstream as ds
 from kintsugi_stats.display import count, figure, integer, legend_below, note, percent, show, table
-from kintsugi_stats.display.cells import percent_or_interval, pp_interval
+from kintsugi_stats.display.cells import percent_or_interval, pp_interval, quantity
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
 DOWNSTREAM = DATA_DIR / "downstream"
@@ -286,13 +286,7 @@ COST_LABELS = {
 if cost.empty:
     display(note("No acquisition table yet (record stage not run)."))
 else:
-    def number(value) -> str | None:
-        value = float(value)
-        if not np.isfinite(value):
-            return None
-        return f"{value:,.0f}" if value.is_integer() else f"{value:,.1f}"
-
-    cost_view = cost.set_index("variant").T.map(number)
+    cost_view = cost.set_index("variant").T.map(quantity)
     cost_view.index = [COST_LABELS.get(name, name.replace("_", " ")) for name in cost_view.index]
     display(table(cost_view.rename_axis(index="per variant", columns=None),
                   missing="no kept demonstration: a per-demonstration cost is undefined"))

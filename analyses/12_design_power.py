@@ -14,7 +14,6 @@
 # %%
 REQUIRES = ["downstream/units.parquet", "downstream/design.json"]
 
-import json
 import os
 from pathlib import Path
 
@@ -25,6 +24,9 @@ from IPython.display import display
 from kintsugi_stats import design as dz
 from kintsugi_stats import downstream as ds
 from kintsugi_stats.display import figure, legend_below, note, show, table
+from kintsugi_stats.display.records import record_table
+from kintsugi_stats.frozen_set import BINS
+from kintsugi_stats.protocol import STATES_PER_BIN
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
 DESIGN_PATH = DATA_DIR / "downstream" / "design.json"
@@ -32,6 +34,7 @@ design = dz.load_design(DESIGN_PATH)
 PRIMARY = design["primary"]
 EFFECT = PRIMARY["planning_effect"]
 VARIANTS = ["V1", "V2", "V3", "V4"]
+N_STATES = len(BINS) * STATES_PER_BIN  # the frozen Protocol A set: 30 states in each difficulty bin
 evals = ds.load_downstream_evals(DATA_DIR)
 columns = [c for c in ("A_difficulty", "A_frames", "G") if set(VARIANTS) <= set(evals.loc[evals["column"] == c, "variant"])]
 
@@ -133,13 +136,14 @@ model = dz.LogitModel({"V2": fitted.variant_logits["V2"], "V3": fitted.variant_l
                       sd_variant_state=fitted.sd_variant_state, sd_label_state=fitted.sd_label_state)
 checks = []
 for design_name, n in (("unpaired", 3), ("paired", 3), ("paired", 12), ("unpaired", 40)):
-    sim = dz.simulated_power(model, "V2", "V3", n, 90, design=design_name, effect=EFFECT, n_sims=2000,
+    sim = dz.simulated_power(model, "V2", "V3", n, N_STATES, design=design_name, effect=EFFECT, n_sims=2000,
                              pilot_labels=1000, rng=1000 + n)
     checks.append({"design": design_name, "labels": n, "effect on the states (pp)": 100 * sim.effect,
                    "simulated power (%)": 100 * sim.power, "MC SE (pp)": 100 * sim.mc_se,
                    "analytic power (%)": 100 * sim.analytic_power, "pilot SD (probability)": sim.pilot_sd,
                    "seed": sim.seed})
-null = dz.simulated_power(model, "V2", "V3", 3, 90, design="unpaired", effect=0.0, n_sims=4000, pilot_labels=0, rng=7)
+null = dz.simulated_power(model, "V2", "V3", 3, N_STATES, design="unpaired", effect=0.0, n_sims=4000, pilot_labels=0,
+                          rng=7)
 display(table(pd.DataFrame(checks), decimals={"effect on the states (pp)": 2, "simulated power (%)": 2,
                                               "MC SE (pp)": 2, "analytic power (%)": 2, "pilot SD (probability)": 4}))
 display(note(f"Welch's t with 3 labels per arm under no difference rejects in {100 * null.power:.1f} % "
@@ -193,20 +197,7 @@ table(boundary_table.assign(power_fixed_sample=100 * boundary_table["power_fixed
 
 # %%
 display(note(f"Design hash: `{dz.design_hash(DESIGN_PATH)}`"))
-
-
-def fields(value, path=""):
-    """The design's leaves as (dotted path, value) rows; a list of plain values is one row."""
-    if isinstance(value, dict):
-        return [row for key, item in value.items() for row in fields(item, f"{path}.{key}" if path else key)]
-    if isinstance(value, list) and any(isinstance(item, (dict, list)) for item in value):
-        return [row for k, item in enumerate(value) for row in fields(item, f"{path}[{k}]")]
-    if isinstance(value, list):
-        return [(path, ", ".join(json.dumps(item, ensure_ascii=False) for item in value))]
-    return [(path, json.dumps(value, ensure_ascii=False))]
-
-
-table(pd.DataFrame(fields(design), columns=["field", "value (JSON)"]))
+table(record_table(design))
 
 # %% [markdown]
 # ## Where the design stands

@@ -27,6 +27,7 @@ REQUIRES = [
 
 import os
 import warnings
+from functools import partial
 from pathlib import Path
 
 import matplotlib.pyplot as plt
@@ -37,7 +38,7 @@ from IPython.display import display
 from kintsugi_stats.agreement import DegenerateAgreementWarning, teacher_agreement
 from kintsugi_stats.curves import curve_table, structure_summary
 from kintsugi_stats.display import count, figure, legend_below, note, show, table, wilson_percent
-from kintsugi_stats.display.cells import count_share
+from kintsugi_stats.display.horizon import episode_class_tables, starts_in_episodes
 from kintsugi_stats.horizon import (
     curves_at_horizon,
     decomposition_by_group,
@@ -52,12 +53,12 @@ from kintsugi_stats.horizon import (
 )
 from kintsugi_stats.intervals import wilson_interval
 from kintsugi_stats.labels import PAPER_TEACHER_SEEDS, expert_label, teacher_seed
+from kintsugi_stats.protocol import HORIZON as LONG_H
+from kintsugi_stats.protocol import TAU
 from kintsugi_stats.tables import read_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
-TAU = 0.2
-LONG_H = 240
-HORIZONS = (30, 60, 120, 180, 240)
+HORIZONS = (30, 60, 120, 180, LONG_H)
 SEED = 20260113
 N_RESAMPLES = 2_000
 
@@ -229,34 +230,8 @@ display(note(
     f"h = {LONG_H}. Below-τ checkpoints by class: " + ", ".join(
         f"{name.replace('_', ' ')} {int((decomposition['class'] == name).sum())}"
         for name in ("needs_more_time", "not_recoverable", "unresolved")) + "."))
-
-
-def episode_tables(groups: pd.DataFrame) -> None:
-    """Two tables, one row per group each: the episodes of each class as 'k/n: p % [Wilson 95 %]', then the
-    checkpoints below τ by class."""
-    cells = groups.assign(cell=[count_share(c, n) for c, n in zip(groups["count"], groups["with_below"])])
-    wide = cells.pivot_table(index=["grouping", "group"], columns="category", values="cell", aggfunc="first",
-                             sort=False, dropna=False)
-    counts = groups.groupby(["grouping", "group"], sort=False)[
-        ["episodes", "with_below", "checkpoints_below", "checkpoints_needs_more_time", "checkpoints_not_recoverable",
-         "checkpoints_unresolved"]].first()
-    shown = counts.join(wide[["clock_only", "not_recoverable", "unresolved"]]).reset_index()
-    shown.insert(0, "group ", [g if grouping == "all" else f"{grouping.replace('_', ' ')}: {g}"
-                               for grouping, g in zip(shown.pop("grouping"), shown.pop("group"))])
-    shown = shown.rename(columns={"group ": "group"})
-    display(table(shown[["group", "episodes", "with_below", "clock_only", "not_recoverable", "unresolved"]].rename(
-        columns={"with_below": "with a checkpoint below τ", "clock_only": "clock-only",
-                 "not_recoverable": "not recoverable"}),
-        missing="no episode of this group has a checkpoint below τ",
-        notes=["Episodes per class: count of the episodes with a checkpoint below τ, then the share with its "
-               "Wilson 95 % interval."]))
-    display(table(shown[["group", "checkpoints_below", "checkpoints_needs_more_time", "checkpoints_not_recoverable",
-                         "checkpoints_unresolved"]].rename(columns={
-        "checkpoints_below": "checkpoints below τ", "checkpoints_needs_more_time": "… need more time",
-        "checkpoints_not_recoverable": "… not recoverable", "checkpoints_unresolved": "… unresolved"})))
-
-
-episode_tables(by_group)
+for shown in episode_class_tables(by_group):
+    display(shown)
 
 # %% [markdown]
 # The same decomposition for the degraded-scripted-expert comparison campaign, on the failed episodes its
@@ -281,7 +256,8 @@ if DEGRADED_FIXED.exists() and DEGRADED.exists() and DEGRADED_EPISODES.exists():
     n_failed = int((~degraded_episodes["success"].astype(bool)).sum())
     display(note(f"Degraded-expert campaign: the fixed-clock subset branches {len(degraded_ids)} of its {n_failed} "
                  "failed episodes."))
-    episode_tables(degraded_groups)
+    for shown in episode_class_tables(degraded_groups):
+        display(shown)
 else:
     display(note("The degraded-expert comparison tables (`branch_outcomes.parquet`, "
                  "`branch_outcomes_clock_fixed.parquet`, `source_episodes.parquet`) are not all in the data folder."))
@@ -316,15 +292,7 @@ if not others:
 
 STARTS = DATA_DIR / "recovery" / "recovery_starts.parquet"
 starts = pd.read_parquet(STARTS) if STARTS.exists() else None
-
-
-def starts_in(episode_ids) -> str:
-    if starts is None:
-        return "recovery_starts.parquet absent"
-    moved = starts[starts["source_episode_id"].isin(set(episode_ids))]
-    per_variant = moved.groupby("variant").size()
-    return f"{len(moved)} of {len(starts)} ({', '.join(f'{v} {n}' for v, n in per_variant.items()) or 'none'})"
-
+starts_in = partial(starts_in_episodes, starts, absent=f"{STARTS.name} absent")
 
 comparisons = []
 for name, campaign, expert, rows in others:

@@ -11,7 +11,11 @@ Used by the notebooks in ``analyses/`` (never by the statistics modules, which r
   shows unscaled, readable fonts, legends outside the data, tick labels that fit, all checked before the
   figure is shown;
 * :mod:`~kintsugi_stats.display.media` — :class:`MediaPage`: the shipped rollout clips and frame sheets of
-  ``data/media/`` embedded in the page (base64 data URIs, hash-checked) within the budget the page states.
+  ``data/media/`` embedded in the page (base64 data URIs, hash-checked) within the budget the page states;
+* :mod:`~kintsugi_stats.display.rates` — success rates a column at a time (``k/n``, rate with its Wilson
+  interval); :mod:`~kintsugi_stats.display.records` — a JSON record as a table of its leaves;
+  :mod:`~kintsugi_stats.display.coverage` — titles and bar labels of the coverage figures;
+  :mod:`~kintsugi_stats.display.horizon` — the clock-versus-physics decomposition's tables.
 """
 
 from kintsugi_stats.display.cells import (

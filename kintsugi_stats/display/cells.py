@@ -265,6 +265,29 @@ def number(value, decimals: int = 3, derived: bool = False) -> str | None:
     return _mark(fixed(value, decimals) if isinstance(value, float) else str(value), derived)
 
 
+def quantity(value) -> str | None:
+    """A count or an amount with thousands separators: whole numbers as ``"4,643,048"``, others ``"12.5"``.
+
+    For tables that mix counts and per-unit costs in one column (steps, frames, seconds per item).
+
+    Parameters
+    ----------
+    value : int or float
+
+    Returns
+    -------
+    str or None
+        No decimals for a whole number, one decimal otherwise; ``None`` when the value is missing or not
+        finite (so that :func:`~kintsugi_stats.display.table` footnotes the cell).
+    """
+    if is_missing(value):
+        return None
+    number = _finite(value, "value")
+    if not math.isfinite(number):
+        return None
+    return f"{number:,.0f}" if number.is_integer() else f"{number:,.1f}"
+
+
 def median_range(median, low, high, n=None, decimals: int = 2, unit: str = "") -> str | None:
     """A median with two quantiles and the count it is over: ``"0.52 (0.10, 0.90) over 12 frontiers"``.
 
