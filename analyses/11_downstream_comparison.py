@@ -26,7 +26,6 @@
 # %%
 REQUIRES = ["downstream/units.parquet"]
 
-import json
 import os
 import warnings
 from pathlib import Path
@@ -53,7 +52,7 @@ def collect(caught):
 
 units_log = ds.read_unit_log(DOWNSTREAM / "units.parquet")
 campaign_path = DOWNSTREAM / "campaign.json"
-campaign = json.loads(campaign_path.read_text()) if campaign_path.exists() else None
+campaign = ds.load_config(campaign_path) if campaign_path.exists() else None
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")
     evals = ds.load_downstream_evals(DATA_DIR)
@@ -72,7 +71,7 @@ progress = ds.unit_progress(planned, units_log, present)
 display(note(f"{len(evals[['run_id', 'kind']].drop_duplicates())} eval tables "
              f"({evals['source_file'].nunique()} files), "
              f"{int(progress['done'].sum())} of {len(progress)} planned units done; campaign settings: "
-             f"{'`downstream/campaign.json`' if campaign else 'defaults (no campaign.json)'}."))
+             f"{'`downstream/campaign.json`' if campaign is not None else 'defaults (no campaign.json)'}."))
 for message in notes:
     display(note(f"Note: {message}"))
 

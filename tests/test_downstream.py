@@ -21,10 +21,10 @@ pytest.importorskip("lerobot")
 pytest.importorskip("torch")
 
 from kintsugi_sim.downstream.campaign import campaign_status, pending_units, run_campaign  # noqa: E402
-from kintsugi_sim.downstream.config import DownstreamConfig, load_config  # noqa: E402
-from kintsugi_sim.downstream.units import plan_units  # noqa: E402
 from kintsugi_sim.recovery.select import STARTS_COLUMNS  # noqa: E402
 from kintsugi_stats.cache_dirs import is_cache_dir  # noqa: E402
+from kintsugi_stats.downstream.config import DownstreamConfig, load_config  # noqa: E402
+from kintsugi_stats.downstream.plan import plan_units  # noqa: E402
 
 SIZE = 32
 
@@ -218,7 +218,8 @@ def test_episode_selection_keeps_only_the_named_episodes(whole):
 
 def test_rerecording_must_reproduce_the_shipped_tables(inputs, whole):
     """A new machine re-records a dataset whose tables are shipped: identical rows pass, a changed row stops it."""
-    from kintsugi_sim.downstream.units import Unit, run_unit
+    from kintsugi_sim.downstream.units import run_unit
+    from kintsugi_stats.downstream.plan import Unit
 
     config, _ = whole
     again = _config(inputs, "rerecord")

@@ -10,31 +10,45 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from kintsugi_sim.downstream.config import DownstreamConfig, load_config
-from kintsugi_sim.downstream.units import _derived_manifest, plan_units
+from kintsugi_sim.downstream.units import _derived_manifest, check_design
 from kintsugi_stats.design import design_hash, load_design
+from kintsugi_stats.downstream.config import DownstreamConfig, load_config
+from kintsugi_stats.downstream.plan import plan_units
 
 REPO = Path(__file__).resolve().parents[1]
 DOWNSTREAM = REPO / "data" / "downstream"
+#: Every shipped campaign with a unit log beside its config (the base campaign and the recipe stage's).
+SHIPPED_CAMPAIGNS = sorted(path.parent.relative_to(DOWNSTREAM).as_posix()
+                           for path in DOWNSTREAM.glob("**/campaign.json") if path.with_name("units.parquet").is_file())
 
 
-def test_the_shipped_campaign_keeps_the_digest_its_units_recorded():
-    config = load_config(DOWNSTREAM / "campaign.json")
-    logged = set(pd.read_parquet(DOWNSTREAM / "units.parquet")["config"])
-    assert config.digest() in logged
-    assert DownstreamConfig(ema_decay=0.999).digest() != DownstreamConfig().digest()
+@pytest.mark.parametrize("campaign", SHIPPED_CAMPAIGNS)
+def test_the_shipped_campaigns_keep_the_digest_their_units_recorded(campaign):
+    # a running campaign compares its config's digest with the one its units logged ("config" column, the
+    # digest at run time): the latest unit ran under the shipped config, so its digest must be unchanged
+    folder = DOWNSTREAM / campaign
+    log = pd.read_parquet(folder / "units.parquet")
+    assert load_config(folder / "campaign.json").digest() == log["config"].iloc[-1]
+
+
+def test_the_digest_leaves_out_only_the_work_dir_and_unset_optional_settings():
+    assert {".", "recipe/baseline", "recipe/ema"} <= set(SHIPPED_CAMPAIGNS)  # the digest test above saw them all
+    base = DownstreamConfig()
+    assert DownstreamConfig(work_dir="/elsewhere").digest() == base.digest()
+    assert DownstreamConfig(ema_decay=0.999).digest() != base.digest()
+    assert DownstreamConfig(steps=base.steps + 1).digest() != base.digest()
 
 
 def test_a_unit_refuses_to_run_when_the_design_changed(tmp_path):
     design = tmp_path / "design.json"
     shutil.copy(DOWNSTREAM / "design.json", design)
     config = DownstreamConfig(design=str(design), design_sha256=design_hash(design), out_dir=str(tmp_path / "out"))
-    assert config.check_design() == design_hash(design)
+    assert check_design(config) == design_hash(design)
     edited = json.loads(design.read_text())
     edited["primary"]["alpha"] = 0.1
     design.write_text(json.dumps(edited))
     with pytest.raises(ValueError, match="units run only under the design they were configured for"):
-        config.check_design()
+        check_design(config)
     with pytest.raises(ValueError, match="design and design_sha256 go together"):
         DownstreamConfig(design=str(design))
 

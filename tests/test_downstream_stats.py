@@ -18,6 +18,7 @@ from scipy import stats
 from kintsugi_stats import efficiency_ratio
 from kintsugi_stats.downstream import (
     COMPARISONS,
+    DownstreamConfig,
     acquisition_cost,
     attempt_agreement,
     budget_curves,
@@ -446,15 +447,23 @@ def test_planned_units_counts_and_progress():
     assert progress.set_index("unit_id").loc["train/V3_difficulty_b1_s42", "wall_time_s"] == 70
 
 
-def test_planned_units_match_the_campaign_driver():
-    units = pytest.importorskip("kintsugi_sim.downstream.units")
-    from kintsugi_sim.downstream.config import load_config
-
-    config = load_config(Path(__file__).resolve().parents[1] / "data" / "downstream" / "campaign.json")
-    import json
-
-    settings = json.loads((Path(__file__).resolve().parents[1] / "data" / "downstream" / "campaign.json").read_text())
-    assert planned_units(settings)["unit_id"].tolist() == [u.unit_id for u in units.plan_units(config)]
+def test_planned_units_of_a_config_are_its_plan():
+    # hand-listed: 1 nominal, 2 records, match, 2 runs (V2/V3 difficulty b1 s7), their A evals, V0's 3 A evals
+    config = DownstreamConfig(variants=("V2", "V3"), matchings=("difficulty",), budgets=(1.0,), budget_variants=(),
+                              training_seeds=(7,), nominal_datasets={"nominal_a": 5}, evals_main=("A_recovery",),
+                              evals_v0=("A_recovery",), evals_main_matchings={})
+    planned = planned_units(config)
+    assert planned["unit_id"].tolist() == [
+        "nominal/nominal_a", "record/V2", "record/V3", "match", "train/V2_difficulty_b1_s7",
+        "train/V3_difficulty_b1_s7", "eval/V2_difficulty_b1_s7__A_recovery", "eval/V3_difficulty_b1_s7__A_recovery",
+        "eval/V0_none_b0_s42__A_recovery", "eval/V0_none_b0_s1234__A_recovery", "eval/V0_none_b0_s2026__A_recovery"]
+    rows = planned.set_index("unit_id")
+    # the nominal dataset's recording seed (5) is not a training seed
+    assert np.isnan(rows.loc["nominal/nominal_a", "training_seed"]) and rows.loc["record/V3", "variant"] == "V3"
+    assert rows.loc["train/V3_difficulty_b1_s7", ["run_id", "budget", "training_seed", "main"]].tolist() == [
+        "V3_difficulty_b1_s7", 1.0, 7, True]
+    assert rows.loc["eval/V0_none_b0_s1234__A_recovery", ["variant", "matching", "budget", "kind"]].tolist() == [
+        "V0", "none", 0.0, "A_recovery"]
 
 
 def test_functions_accept_a_campaign_with_nothing_evaluated(tmp_path):

@@ -279,7 +279,7 @@ def test_training_manifest_table_is_audited_like_a_demo_manifest():
 def test_campaign_audit_inputs_follow_the_config(tmp_path):
     """Before the match unit only the recovery starts are audited; after it also the manifest and sources;
     Protocol B's starts come from the config's seed and count."""
-    from kintsugi_sim.downstream.config import DownstreamConfig
+    from kintsugi_stats.downstream.config import DownstreamConfig
 
     files = {name: tmp_path / f"{name}.parquet" for name in ("starts", "frozen", "frozen_snapshots", "g")}
     for path in files.values():

@@ -4,6 +4,7 @@ import inspect
 
 from kintsugi_stats import protocol
 from kintsugi_stats.curves import curve_table
+from kintsugi_stats.downstream.config import DownstreamConfig
 from kintsugi_stats.ladder import plan_next_stage
 
 
@@ -20,11 +21,15 @@ def test_statistics_defaults_read_the_protocol():
     assert inspect.signature(plan_next_stage).parameters["budgets"].default is protocol.LADDER_BUDGETS
     assert inspect.signature(plan_next_stage).parameters["tau"].default is protocol.TAU
     assert inspect.signature(curve_table).parameters["tau"].default is protocol.TAU
+    downstream = DownstreamConfig()
+    assert downstream.training_seeds == protocol.TRAINING_SEEDS
+    assert (downstream.attempts_a, downstream.attempts_g) == (protocol.PROTOCOL_A_ATTEMPTS,
+                                                              protocol.PROTOCOL_G_ATTEMPTS)
+    assert (downstream.record_attempts, downstream.horizon) == (protocol.RECORD_ATTEMPTS, protocol.HORIZON)
 
 
 def test_simulator_configs_read_the_protocol():
     from kintsugi_sim.campaign_config import CampaignConfig
-    from kintsugi_sim.downstream.config import DownstreamConfig
     from kintsugi_sim.recovery.record import RecordConfig
     from kintsugi_sim.task.config import TaskConfig
 
@@ -34,7 +39,3 @@ def test_simulator_configs_read_the_protocol():
         protocol.LADDER_BUDGETS, protocol.TAU, protocol.HORIZON, protocol.WARMUP_STEPS)
     record = RecordConfig()
     assert (record.attempts, record.horizon) == (protocol.RECORD_ATTEMPTS, protocol.HORIZON)
-    downstream = DownstreamConfig()
-    assert downstream.training_seeds == protocol.TRAINING_SEEDS
-    assert (downstream.attempts_a, downstream.attempts_g) == (protocol.PROTOCOL_A_ATTEMPTS,
-                                                              protocol.PROTOCOL_G_ATTEMPTS)

@@ -121,7 +121,7 @@ def test_shipped_files_of_the_earlier_specs_validate(name, path):
 
 
 def test_allowed_values_match_the_writing_code():
-    from kintsugi_stats.downstream.progress import STAGES
+    from kintsugi_stats.downstream.plan import STAGES
     from kintsugi_stats.frozen_set import BELOW_BIN, BINS
     from kintsugi_stats.selection import SOURCE_TAGS
 
@@ -130,13 +130,11 @@ def test_allowed_values_match_the_writing_code():
     assert SPECS["frozen_pool"].columns["bin"].isin == (*(b for b, _, _ in BINS), BELOW_BIN)
     select = pytest.importorskip("kintsugi_sim.recovery.select")
     leakage = pytest.importorskip("kintsugi_sim.audit.leakage")
-    units = pytest.importorskip("kintsugi_sim.downstream.units")
     assert table_specs.RECOVERY_VARIANTS == select.VARIANTS
     assert table_specs.UNMEASURED_BIN == select.UNMEASURED_BIN
     for variant, kind in select._KIND.items():
         assert table_specs.START_KINDS[variant] == (kind,)
     assert table_specs.LEAKAGE_KEY_KINDS == leakage.KEY_KINDS
-    assert table_specs.CAMPAIGN_STAGES == units.STAGES
 
 
 @pytest.mark.parametrize(("module", "constant", "name"), [

@@ -57,7 +57,7 @@ def leakage(
     train, eval_sets = list(train), list(eval_sets)
     if campaign is not None:
         require_file(campaign, "--campaign")
-        from kintsugi_sim.downstream.config import load_config
+        from kintsugi_stats.downstream.config import load_config
 
         with one_line_errors(f"kintsugi audit leakage --campaign {campaign}"):
             inputs = load_config(campaign).leakage_audit_inputs()

@@ -59,8 +59,8 @@ def configure(
     """Write a stage's campaign config(s), derived from the design (<base out_dir>/recipe/*, /sequential)."""
     require_file(design, "--design")
     require_file(base, "--base")
-    from kintsugi_sim.downstream.config import load_config
     from kintsugi_sim.downstream.design_stages import block_patterns, campaign_config, recipe_configs, write_config
+    from kintsugi_stats.downstream.config import load_config
 
     with one_line_errors("kintsugi design configure"):
         shipped = load_config(base)

@@ -19,7 +19,7 @@ _WORK = typer.Option(None, help="Folder of the large regenerable parts (datasets
 
 def _load(config: Path, work_dir: Optional[Path]):
     require_file(config, "--config")
-    from kintsugi_sim.downstream.config import load_config
+    from kintsugi_stats.downstream.config import load_config
 
     with one_line_errors(f"reading {config}"):
         return load_config(config, work_dir=None if work_dir is None else str(work_dir))

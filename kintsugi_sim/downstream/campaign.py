@@ -1,6 +1,6 @@
 """Run the downstream campaign through the executors, each unit as soon as its inputs exist; log every unit.
 
-:func:`run_campaign` plans every unit (:func:`kintsugi_sim.downstream.units.plan_units`), keeps the
+:func:`run_campaign` plans every unit (:func:`kintsugi_stats.downstream.plan.plan_units`), keeps the
 requested stages and unit-ID patterns, drops the units that are done, and hands the executor
 (:mod:`kintsugi_sim.executors`: local process pool by default, Ray by flag) every unit whose inputs exist;
 after each finished unit it asks again, so an evaluation starts right after its policy's training while
@@ -25,9 +25,10 @@ from datetime import datetime, timezone
 
 import pandas as pd
 
-from kintsugi_sim.downstream.config import DownstreamConfig
-from kintsugi_sim.downstream.units import (STAGES, DownstreamWorker, Unit, plan_units, shipped_done, unit_done)
+from kintsugi_sim.downstream.units import DownstreamWorker
 from kintsugi_stats.cache_dirs import mark_cache_dir
+from kintsugi_stats.downstream.config import DownstreamConfig
+from kintsugi_stats.downstream.plan import RUN_FILE, STAGES, Unit, plan_units, shipped_done, unit_done
 
 __all__ = ["UNIT_LOG", "LOG_COLUMNS", "pending_units", "run_campaign", "campaign_status"]
 
@@ -48,8 +49,6 @@ def _selected(units: Sequence[Unit], stages: Sequence[str] | None, only: Sequenc
 
 def _ready(unit: Unit, config: DownstreamConfig) -> bool:
     """Whether the inputs of ``unit`` from earlier stages exist (a blocked unit waits for a later call)."""
-    from kintsugi_sim.downstream.units import RUN_FILE
-
     if unit.stage == "match":
         return all((config.out / "recovery" / f"{v}_demo_manifest.parquet").exists() for v in config.variants)
     if unit.stage == "train":
@@ -119,7 +118,7 @@ def run_campaign(config: DownstreamConfig, *, stages: Sequence[str] | None = Non
     ----------
     config : DownstreamConfig
     stages : sequence of str, optional
-        Stages to run (default all of :data:`~kintsugi_sim.downstream.units.STAGES`).
+        Stages to run (default all of :data:`~kintsugi_stats.downstream.plan.STAGES`).
     only : sequence of str, optional
         ``fnmatch`` patterns on unit IDs (e.g. ``"train/V3_*"``).
     executor, workers, address :

@@ -2,7 +2,7 @@
 
 A design (``kintsugi_stats.design``) names its variants, seed labels, start sets, eval seeds, attempts and
 the training recipe; the stages that produce its data are ordinary downstream campaigns
-(:class:`~kintsugi_sim.downstream.config.DownstreamConfig`) whose settings come from it, so a stage cannot
+(:class:`~kintsugi_stats.downstream.config.DownstreamConfig`) whose settings come from it, so a stage cannot
 drift from what was registered:
 
 ``recipe``
@@ -24,7 +24,7 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
-from kintsugi_sim.downstream.config import DownstreamConfig
+from kintsugi_stats.downstream.config import DownstreamConfig
 
 __all__ = ["RECIPE_NAMES", "recipe_configs", "campaign_config", "block_patterns", "write_config"]
 
@@ -149,7 +149,7 @@ def block_patterns(design_path: str | Path, block: int) -> list[str]:
 
 
 def write_config(config: DownstreamConfig, path: str | Path) -> Path:
-    """Write ``config`` as a campaign JSON file (the format :func:`~kintsugi_sim.downstream.config.load_config`
+    """Write ``config`` as a campaign JSON file (the format :func:`~kintsugi_stats.downstream.config.load_config`
     reads); unset optional settings are written as null."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

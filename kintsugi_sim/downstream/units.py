@@ -1,26 +1,22 @@
-"""The downstream campaign's units and what each one does.
-
-Stages, in order; a unit of one stage needs the finished units of the stages before it:
+"""What each unit of the downstream campaign does (the plan is :mod:`kintsugi_stats.downstream.plan`).
 
 ``nominal``
-    one unit per nominal dataset: ``kintsugi demos record`` (PPO teacher s42, 100 demos, the V0 data);
+    ``kintsugi demos record`` (PPO teacher s42, 100 demos, the V0 data) into the nominal dataset's folder;
 ``record``
-    one unit per variant: :func:`kintsugi_sim.recovery.record.record_recovery_demos` from the variant's
-    starts (resumable per start inside the unit); its acquisition table and demo manifest are copied to
-    ``out_dir/recovery/``;
+    :func:`kintsugi_sim.recovery.record.record_recovery_demos` from the variant's starts (resumable per
+    start inside the unit); its acquisition table and demo manifest are copied to ``out_dir/recovery/``;
 ``match``
-    one unit: :func:`kintsugi_stats.training_manifest.build_training_manifests` over the variants' demo
-    manifests → ``out_dir/training_manifest.parquet``;
+    :func:`kintsugi_stats.training_manifest.build_training_manifests` over the variants' demo manifests
+    (or the parent campaign's manifest, relabelled) → ``out_dir/training_manifest.parquet``;
 ``train``
-    one unit per run (matching, budget, variant, training seed): :func:`kintsugi_sim.policy.train.train_policy`
-    on the nominal datasets plus the run's recovery demos (an episode selection of the variant's dataset)
-    → ``out_dir/policies/<run_id>/``; a killed run resumes from its last checkpoint;
+    :func:`kintsugi_sim.policy.train.train_policy` on the nominal datasets plus the run's recovery demos
+    (an episode selection of the variant's dataset) → ``out_dir/policies/<run_id>/``; a killed run resumes
+    from its last checkpoint;
 ``eval``
-    one unit per (policy, eval kind): Protocol A from the frozen recovery states, Protocol B clean /
-    disturbed nominal starts, Protocol G from its frozen set (per condition) →
-    ``out_dir/eval/<run_id>__<kind>.parquet``.  V0's three policies get their evaluations here too.
+    Protocol A from the frozen recovery states, Protocol B clean / disturbed nominal starts, Protocol G
+    from its frozen set (per condition) → ``out_dir/eval/<run_id>__<kind>.parquet``.
 
-A unit is *done* when its output exists; outputs are written atomically, so a campaign killed at any point
+A unit is *done* when its outputs exist; outputs are written atomically, so a campaign killed at any point
 continues where it stopped (``kintsugi downstream run`` again) with the same rows — every seed is in the
 configuration.  Units never read another unit's partial output.
 """
@@ -33,100 +29,18 @@ import shutil
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from kintsugi_sim.downstream.config import EVAL_KINDS, V0_POLICIES, DownstreamConfig
+from kintsugi_stats.design import design_hash
+from kintsugi_stats.downstream.config import DownstreamConfig
+from kintsugi_stats.downstream.evals import EVAL_KINDS
+from kintsugi_stats.downstream.plan import RUN_FILE, Unit, training_runs, unit_done, unit_outputs
 
-__all__ = ["STAGES", "Unit", "plan_units", "unit_done", "run_unit", "run_id", "DownstreamWorker"]
-
-STAGES = ("nominal", "record", "match", "train", "eval")
-#: Written last by a train unit (its done marker): the run's variant, matching, budget, demos and frames.
-RUN_FILE = "run.json"
-
-
-@dataclass(frozen=True)
-class Unit:
-    """One unit of work: its stage, a unique ID, and the parameters its stage needs."""
-
-    stage: str
-    unit_id: str
-    params: dict = field(default_factory=dict)
-
-
-def run_id(variant: str, matching: str, budget: float, seed: int) -> str:
-    """Folder name of a trained run, e.g. ``V3_difficulty_b1_s42``."""
-    return f"{variant}_{matching}_b{budget:g}_s{int(seed)}"
-
-
-def _runs(config: DownstreamConfig) -> list[dict]:
-    runs = []
-    for matching in config.matchings:
-        for budget in sorted(float(b) for b in config.budgets):
-            main = budget == float(config.main_budget)
-            if not main and matching != "difficulty":
-                continue
-            for variant in (config.variants if main else config.budget_variants):
-                for seed in config.training_seeds:
-                    runs.append(dict(variant=variant, matching=matching, budget=budget, training_seed=int(seed),
-                                     main=main, run_id=run_id(variant, matching, budget, seed)))
-    return runs
-
-
-def plan_units(config: DownstreamConfig) -> list[Unit]:
-    """Every unit of the campaign, in stage order (see module docstring)."""
-    units = [Unit("nominal", f"nominal/{name}", {"name": name, "seed": int(seed)})
-             for name, seed in config.nominal_datasets.items()]
-    units += [Unit("record", f"record/{v}", {"variant": v}) for v in config.variants]
-    units.append(Unit("match", "match", {}))
-    runs = _runs(config)
-    units += [Unit("train", f"train/{r['run_id']}", r) for r in runs]
-    for r in runs:
-        kinds = config.evals_main if r["main"] else config.evals_budget
-        for kind in kinds:
-            allowed = config.evals_main_matchings.get(kind) if r["main"] else None
-            if allowed is not None and r["matching"] not in allowed:
-                continue
-            units.append(Unit("eval", f"eval/{r['run_id']}__{kind}", {**r, "kind": kind, "policy": None}))
-    for seed, folder in sorted(V0_POLICIES.items()):
-        for kind in config.evals_v0:
-            rid = f"V0_none_b0_s{seed}"
-            units.append(Unit("eval", f"eval/{rid}__{kind}", dict(variant="V0", matching="none", budget=0.0,
-                                                                  training_seed=seed, main=True, run_id=rid,
-                                                                  kind=kind, policy=folder)))
-    return units
-
-
-def _outputs(unit: Unit, config: DownstreamConfig) -> list[Path]:
-    out = config.out
-    if unit.stage == "nominal":
-        return [config.work / unit.params["name"] / "meta" / "info.json"]
-    if unit.stage == "record":
-        v = unit.params["variant"]
-        return [out / "recovery" / f"{v}_acquisition.parquet", out / "recovery" / f"{v}_demo_manifest.parquet",
-                config.dataset_dir(v) / "demo_manifest.parquet"]
-    if unit.stage == "match":
-        return [out / "training_manifest.parquet"]
-    if unit.stage == "train":
-        return [out / "policies" / unit.params["run_id"] / RUN_FILE]
-    return [out / "eval" / f"{unit.params['run_id']}__{unit.params['kind']}.parquet"]
-
-
-def unit_done(unit: Unit, config: DownstreamConfig) -> bool:
-    """Whether every output of ``unit`` exists."""
-    return all(p.exists() for p in _outputs(unit, config))
-
-
-def shipped_done(unit: Unit, config: DownstreamConfig) -> bool:
-    """Whether the unit's *shipped* outputs exist (a record unit whose dataset is gone on a new machine
-    still counts as shipped: only the training runs that still need its frames must re-record it)."""
-    paths = _outputs(unit, config)
-    if unit.stage == "record":
-        paths = paths[:2]
-    return all(p.exists() for p in paths)
+__all__ = ["check_design", "run_unit", "DownstreamWorker"]
 
 
 def _atomic_parquet(table: pd.DataFrame, path: Path) -> None:
@@ -232,7 +146,7 @@ def _derived_manifest(config: DownstreamConfig) -> dict:
     from kintsugi_stats.tables import validate_table
 
     parent = pd.read_parquet(config.parent_manifest)
-    runs = list(dict.fromkeys((r["matching"], r["budget"], r["variant"]) for r in _runs(config)))
+    runs = list(dict.fromkeys((r["matching"], r["budget"], r["variant"]) for r in training_runs(config)))
     pieces = []
     for matching, budget, variant in runs:
         rows = parent[(parent["matching"] == matching) & np.isclose(parent["budget"], budget)
@@ -376,9 +290,34 @@ def _eval(unit: Unit, config: DownstreamConfig) -> dict:
     if config.design_sha256 is not None:
         table["design_hash"] = config.design_sha256
     validate_table(table, "eval_outcomes")
-    _atomic_parquet(table, _outputs(unit, config)[0])
+    _atomic_parquet(table, unit_outputs(unit, config)[0])
     return {"successes": int(table["success"].sum()), "attempts": int(len(table)),
             "eval_wall_time_s": time.perf_counter() - started}
+
+
+def check_design(config: DownstreamConfig) -> str | None:
+    """The design hash every unit records, after checking the design file still has it.
+
+    Returns
+    -------
+    str or None
+        ``config.design_sha256`` (``None`` for a campaign without a design).
+
+    Raises
+    ------
+    ValueError
+        The design file's :func:`~kintsugi_stats.design.design_hash` differs from ``design_sha256``
+        (the design was edited after this campaign was configured), or the file is missing.
+    """
+    if config.design is None:
+        return None
+    if not Path(config.design).is_file():
+        raise FileNotFoundError(f"campaign setting design: no file at {config.design}")
+    actual = design_hash(config.design)
+    if actual != config.design_sha256:
+        raise ValueError(f"campaign setting design_sha256 is {config.design_sha256[:12]}… but {config.design} now "
+                         f"hashes to {actual[:12]}…; units run only under the design they were configured for")
+    return actual
 
 
 _STAGE_FUNCTIONS = {"nominal": _nominal, "record": _record, "match": _match, "train": _train, "eval": _eval}
@@ -389,7 +328,7 @@ def run_unit(unit: Unit, config: DownstreamConfig) -> dict:
     started = time.perf_counter()
     if unit_done(unit, config):
         return {"unit_id": unit.unit_id, "stage": unit.stage, "status": "skipped", "wall_time_s": 0.0, "detail": "{}"}
-    design = config.check_design()
+    design = check_design(config)
     detail = _STAGE_FUNCTIONS[unit.stage](unit, config)
     if design is not None:
         detail["design_hash"] = design

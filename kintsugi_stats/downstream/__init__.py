@@ -1,11 +1,17 @@
-"""The downstream comparison (paper Sec. V-F, V-G): Table IV, paired differences, acquisition cost, S_v(B).
+"""The downstream comparison (paper Sec. V-F, V-G): the campaign's plan, Table IV, paired differences,
+acquisition cost, S_v(B).
 
-Pure functions on the tables the downstream campaign (``kintsugi_sim.downstream``) writes under
-``data/downstream/``; nothing here runs a simulator.  The campaign fills its tables unit by unit over days,
-so every function accepts any subset of them and says which cells are still empty rather than failing.
+The campaign's settings and plan, and pure functions on the tables it writes under ``data/downstream/``
+(``kintsugi_sim.downstream`` executes the units); nothing here runs a simulator.  The campaign fills its
+tables unit by unit over days, so every function accepts any subset of them and says which cells are still
+empty rather than failing.
 
 One module per topic (each docstring names the tables it reads):
 
+* :mod:`~kintsugi_stats.downstream.config` — :class:`DownstreamConfig` (every campaign setting, its
+  digest) and :func:`load_config`;
+* :mod:`~kintsugi_stats.downstream.plan` — :data:`STAGES`, :class:`Unit`, :func:`plan_units`,
+  :func:`run_id` and the files each unit writes (:func:`unit_outputs`);
 * :mod:`~kintsugi_stats.downstream.evals` — the Table IV columns, variants and eval kinds, and
   :func:`load_downstream_evals` (the eval tables, labelled with their Table IV column);
 * :mod:`~kintsugi_stats.downstream.comparisons` — :func:`table_iv`, :func:`per_bin_rates`,
@@ -14,7 +20,7 @@ One module per topic (each docstring names the tables it reads):
 * :mod:`~kintsugi_stats.downstream.costs` — :func:`measurement_steps`, :func:`acquisition_cost`;
 * :mod:`~kintsugi_stats.downstream.budget` — :class:`BudgetCurves`, :func:`budget_curves`,
   :func:`overlap_level` (the data-efficiency curves);
-* :mod:`~kintsugi_stats.downstream.progress` — the campaign's planned units, their progress and wall time.
+* :mod:`~kintsugi_stats.downstream.progress` — the planned units as a table, their progress and wall time.
 
 Everything is importable from here: ``from kintsugi_stats import downstream as ds; ds.table_iv(evals)``.
 """
@@ -30,6 +36,7 @@ from kintsugi_stats.downstream.comparisons import (
     per_bin_rates,
     table_iv,
 )
+from kintsugi_stats.downstream.config import V0_POLICIES, DownstreamConfig, load_config
 from kintsugi_stats.downstream.costs import acquisition_cost, measurement_steps
 from kintsugi_stats.downstream.evals import (
     EVAL_KINDS,
@@ -38,9 +45,8 @@ from kintsugi_stats.downstream.evals import (
     load_downstream_evals,
     parse_eval_name,
 )
+from kintsugi_stats.downstream.plan import STAGES, Unit, plan_units, run_id, unit_outputs
 from kintsugi_stats.downstream.progress import (
-    DEFAULT_CAMPAIGN,
-    STAGES,
     campaign_projection,
     campaign_times,
     detail_field,
@@ -54,7 +60,13 @@ __all__ = [
     "VARIANTS",
     "EVAL_KINDS",
     "STAGES",
-    "DEFAULT_CAMPAIGN",
+    "V0_POLICIES",
+    "DownstreamConfig",
+    "load_config",
+    "Unit",
+    "plan_units",
+    "run_id",
+    "unit_outputs",
     "COMPARISONS",
     "NON_INFERIORITY_MARGIN",
     "parse_eval_name",

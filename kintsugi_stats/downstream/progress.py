@@ -5,39 +5,26 @@ Tables read
 ``downstream/units.parquet``
     The campaign's unit log (``unit_id, stage, status, wall_time_s, detail, ...``).
 ``downstream/campaign.json``
-    The campaign settings that decide which units exist (:data:`DEFAULT_CAMPAIGN` when absent).
+    The campaign settings that decide which units exist (:func:`~kintsugi_stats.downstream.plan.plan_units`
+    of :func:`~kintsugi_stats.downstream.config.load_config`; the :class:`DownstreamConfig` defaults when
+    absent).
 """
 
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from kintsugi_stats.downstream.evals import EVAL_KINDS
-from kintsugi_stats.protocol import TRAINING_SEEDS
+from kintsugi_stats.downstream.config import DownstreamConfig
+from kintsugi_stats.downstream.plan import STAGES, plan_units
 from kintsugi_stats.validation import require_columns, require_no_missing
 
-__all__ = ["STAGES", "DEFAULT_CAMPAIGN", "campaign_times", "planned_units", "unit_progress", "campaign_projection",
-           "read_unit_log", "detail_field"]
-
-#: Stages of the campaign, in order (``kintsugi_sim.downstream.units.STAGES``).
-STAGES = ("nominal", "record", "match", "train", "eval")
-#: The campaign settings that decide which units exist (``data/downstream/campaign.json``, the defaults of
-#: ``kintsugi_sim.downstream.config.DownstreamConfig``).
-DEFAULT_CAMPAIGN = {
-    "variants": ["V1", "V2", "V3", "V4"], "matchings": ["difficulty", "frame_budget"], "budgets": [0.5, 1.0, 1.5],
-    "main_budget": 1.0, "budget_variants": ["V2", "V3"], "training_seeds": list(TRAINING_SEEDS),
-    "nominal_datasets": {"demos_v0": 0, "demos_v0_part2": 1},
-    "evals_main": ["A_recovery", "B_clean", "B_disturbed", "G_recovery"], "evals_budget": ["A_recovery"],
-    "evals_v0": ["A_recovery", "G_recovery"],
-    "evals_main_matchings": {"B_clean": ["difficulty"], "B_disturbed": ["difficulty"], "G_recovery": ["difficulty"]},
-}
-#: Seeds of the three V0 policies (``kintsugi_sim.downstream.config.V0_POLICIES``).
-V0_SEEDS = TRAINING_SEEDS
+__all__ = ["campaign_times", "planned_units", "unit_progress", "campaign_projection", "read_unit_log",
+           "detail_field"]
 
 _LOG_COLUMNS = ["unit_id", "stage", "status", "wall_time_s"]
 
@@ -84,20 +71,18 @@ def campaign_times(units_log: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _run_id(variant: str, matching: str, budget: float, seed: int) -> str:
-    return f"{variant}_{matching}_b{budget:g}_s{int(seed)}"
+#: Columns of :func:`planned_units`: the unit and the run fields a stage's units have.
+_PLANNED_COLUMNS = ["unit_id", "stage", "run_id", "variant", "matching", "budget", "training_seed", "kind", "main"]
 
 
-def planned_units(campaign: Mapping | None = None, v0_seeds: Sequence[int] = V0_SEEDS) -> pd.DataFrame:
-    """Every unit the campaign plans, as ``kintsugi_sim.downstream.units.plan_units`` does.
+def planned_units(config: DownstreamConfig | None = None) -> pd.DataFrame:
+    """Every unit the campaign plans (:func:`~kintsugi_stats.downstream.plan.plan_units`), as a table.
 
     Parameters
     ----------
-    campaign : mapping, optional
-        The campaign settings (``data/downstream/campaign.json``); keys absent take
-        :data:`DEFAULT_CAMPAIGN`'s values, other keys are ignored.
-    v0_seeds : sequence of int
-        Seeds of the V0 policies evaluated beside the variants.
+    config : DownstreamConfig, optional
+        The campaign settings (``load_config("data/downstream/campaign.json")``); default: the
+        :class:`DownstreamConfig` defaults.
 
     Returns
     -------
@@ -105,46 +90,12 @@ def planned_units(campaign: Mapping | None = None, v0_seeds: Sequence[int] = V0_
         ``unit_id, stage, run_id, variant, matching, budget, training_seed, kind, main`` (null where a
         stage has no such field), in stage order.
     """
-    settings = {**DEFAULT_CAMPAIGN, **{k: v for k, v in dict(campaign or {}).items() if k in DEFAULT_CAMPAIGN}}
-    for name in ("variants", "matchings", "budgets", "budget_variants", "training_seeds", "evals_main",
-                 "evals_budget", "evals_v0"):
-        if isinstance(settings[name], (str, bytes)) or not isinstance(settings[name], Iterable):
-            raise ValueError(f"campaign: {name!r} must be a list, got {settings[name]!r}")
-    for name in ("evals_main", "evals_budget", "evals_v0"):
-        bad = [k for k in settings[name] if k not in EVAL_KINDS]
-        if bad:
-            raise ValueError(f"campaign: {name!r} has unknown eval kind(s) {bad}; known: {sorted(EVAL_KINDS)}")
-    main_budget = float(settings["main_budget"])
+    units = plan_units(DownstreamConfig() if config is None else config)
     blank = {"run_id": None, "variant": None, "matching": None, "budget": np.nan, "training_seed": np.nan,
              "kind": None, "main": None}
-    units = [{**blank, "unit_id": f"nominal/{name}", "stage": "nominal"} for name in settings["nominal_datasets"]]
-    units += [{**blank, "unit_id": f"record/{v}", "stage": "record", "variant": v} for v in settings["variants"]]
-    units.append({**blank, "unit_id": "match", "stage": "match"})
-    runs = []
-    for matching in settings["matchings"]:
-        for budget in sorted(float(b) for b in settings["budgets"]):
-            main = budget == main_budget
-            if not main and matching != "difficulty":
-                continue
-            for variant in (settings["variants"] if main else settings["budget_variants"]):
-                for seed in settings["training_seeds"]:
-                    runs.append({"run_id": _run_id(variant, matching, budget, seed), "variant": variant,
-                                 "matching": matching, "budget": budget, "training_seed": int(seed), "main": main})
-    units += [{**blank, **r, "unit_id": f"train/{r['run_id']}", "stage": "train"} for r in runs]
-    allowed_by_kind = {k: list(v) for k, v in dict(settings["evals_main_matchings"]).items()}
-    for r in runs:
-        for kind in (settings["evals_main"] if r["main"] else settings["evals_budget"]):
-            allowed = allowed_by_kind.get(kind) if r["main"] else None
-            if allowed is not None and r["matching"] not in allowed:
-                continue
-            units.append({**blank, **r, "unit_id": f"eval/{r['run_id']}__{kind}", "stage": "eval", "kind": kind})
-    for seed in sorted(int(s) for s in v0_seeds):
-        for kind in settings["evals_v0"]:
-            rid = f"V0_none_b0_s{seed}"
-            units.append({**blank, "unit_id": f"eval/{rid}__{kind}", "stage": "eval", "run_id": rid, "variant": "V0",
-                          "matching": "none", "budget": 0.0, "training_seed": seed, "kind": kind, "main": True})
-    return pd.DataFrame(units, columns=["unit_id", "stage", "run_id", "variant", "matching", "budget",
-                                        "training_seed", "kind", "main"])
+    rows = [{**blank, **{k: v for k, v in u.params.items() if k in blank}, "unit_id": u.unit_id, "stage": u.stage}
+            for u in units]
+    return pd.DataFrame(rows, columns=_PLANNED_COLUMNS)
 
 
 def unit_progress(planned: pd.DataFrame, units_log: pd.DataFrame, present_outputs: Iterable[str] = ()) -> pd.DataFrame:

@@ -5,7 +5,8 @@ trained policies and evaluation rows.  Everything it needs to know is a :class:`
 shipped one is ``data/downstream/campaign.json``.  Paths are relative to the repository root (where the
 ``kintsugi`` command runs).  ``work_dir`` holds what is large and regenerable (LeRobot datasets, the
 recording units): it is not committed; ``out_dir`` holds what is small and shipped (acquisition tables,
-demo manifests, training manifests, policy checkpoints, eval tables, the unit log).
+demo manifests, training manifests, policy checkpoints, eval tables, the unit log).  The units a config
+plans, and the files each writes, are :mod:`kintsugi_stats.downstream.plan`.
 """
 
 from __future__ import annotations
@@ -15,15 +16,13 @@ import json
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
+from kintsugi_stats.downstream.evals import EVAL_KINDS
 from kintsugi_stats.protocol import HORIZON, PROTOCOL_A_ATTEMPTS, PROTOCOL_G_ATTEMPTS, RECORD_ATTEMPTS, TRAINING_SEEDS
 
-__all__ = ["DownstreamConfig", "LeakageAuditInputs", "load_config", "V0_POLICIES", "EVAL_KINDS"]
+__all__ = ["DownstreamConfig", "LeakageAuditInputs", "load_config", "V0_POLICIES", "V0_MODEL", "OPTIONAL_SETTINGS"]
 
 #: The nominal-only V0 policies, evaluated beside the recovery variants.
 V0_POLICIES = {42: "data/vla/v0_s42", 1234: "data/vla/v0_s1234", 2026: "data/vla/v0_s2026"}
-#: Evaluations a policy can get: protocol and track.
-EVAL_KINDS = {"A_recovery": ("A", "recovery"), "B_clean": ("B", "clean"), "B_disturbed": ("B", "disturbed"),
-              "G_recovery": ("G", "recovery")}
 #: The V0 model settings (data/vla/v0_campaign.sh): 64 px views, the scene crop around the workspace.
 V0_MODEL = {"scene_size": 64, "wrist_size": 64, "scene_crop": [0.0833333, 0.1666667, 0.6666667, 0.6666667]}
 
@@ -63,7 +62,8 @@ class DownstreamConfig:
     steps, batch_size, model, threads :
         Training: optimizer steps, frames per step, model overrides (V0's), torch threads per run.
     evals_main, evals_budget, evals_v0 : tuple of str
-        Which :data:`EVAL_KINDS` the main-budget runs, the other-budget runs and V0 get.
+        Which :data:`~kintsugi_stats.downstream.evals.EVAL_KINDS` the main-budget runs, the other-budget
+        runs and V0 get.
     evals_main_matchings : dict str → tuple
         Per eval kind, the matchings of the main runs that get it (default: every matching).
     protocol_a, protocol_a_snapshots : str
@@ -83,8 +83,9 @@ class DownstreamConfig:
         (:class:`kintsugi_sim.policy.train.TrainingSettings`); ``None`` trains without one.
     design, design_sha256 : str or None
         A pre-registered design file (``kintsugi_stats.design``) and the :func:`design_hash` it must
-        have: every unit refuses to run when the file's hash differs, records the hash in the unit log
-        and in ``run.json``, and eval rows carry it in a ``design_hash`` column.
+        have: every unit refuses to run when the file's hash differs
+        (``kintsugi_sim.downstream.units.check_design``), records the hash in the unit log and in
+        ``run.json``, and eval rows carry it in a ``design_hash`` column.
     parent_manifest : str or None
         The match stage derives this campaign's training manifest from another campaign's instead of
         matching afresh: each run gets the parent's rows of its (matching, budget, variant), which the
@@ -187,32 +188,6 @@ class DownstreamConfig:
                     if k != "work_dir" and not (k in OPTIONAL_SETTINGS and v is None)}
         text = json.dumps(settings, sort_keys=True)
         return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
-
-    def check_design(self) -> str | None:
-        """The design hash every unit records, after checking the design file still has it.
-
-        Returns
-        -------
-        str or None
-            ``design_sha256`` (``None`` for a campaign without a design).
-
-        Raises
-        ------
-        ValueError
-            The design file's :func:`~kintsugi_stats.design.design_hash` differs from ``design_sha256``
-            (the design was edited after this campaign was configured), or the file is missing.
-        """
-        if self.design is None:
-            return None
-        from kintsugi_stats.design import design_hash
-
-        if not Path(self.design).is_file():
-            raise FileNotFoundError(f"campaign setting design: no file at {self.design}")
-        actual = design_hash(self.design)
-        if actual != self.design_sha256:
-            raise ValueError(f"campaign setting design_sha256 is {self.design_sha256[:12]}… but {self.design} now "
-                             f"hashes to {actual[:12]}…; units run only under the design they were configured for")
-        return actual
 
     def dataset_dir(self, variant: str) -> Path:
         """Recorded LeRobot dataset of a recovery variant (under ``work_dir``)."""

@@ -1,0 +1,130 @@
+"""The downstream campaign's plan: its units, their run IDs and the files each one writes.
+
+A :class:`~kintsugi_stats.downstream.config.DownstreamConfig` decides every unit; nothing here runs one
+(the simulator executes them, ``kintsugi_sim.downstream.units``).  Stages, in order; a unit of one stage
+needs the finished units of the stages before it:
+
+``nominal``
+    one unit per nominal dataset → ``work_dir/<name>/`` (a LeRobot dataset);
+``record``
+    one unit per variant → the variant's dataset under ``work_dir`` and its acquisition table and demo
+    manifest under ``out_dir/recovery/``;
+``match``
+    one unit → ``out_dir/training_manifest.parquet``;
+``train``
+    one unit per run (matching, budget, variant, training seed) → ``out_dir/policies/<run_id>/``, whose
+    :data:`RUN_FILE` is written last;
+``eval``
+    one unit per (policy, eval kind) → ``out_dir/eval/<run_id>__<kind>.parquet``; V0's three policies
+    (:data:`~kintsugi_stats.downstream.config.V0_POLICIES`) get their evaluations here too.
+
+A unit is *done* when its outputs exist (:func:`unit_done`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from kintsugi_stats.downstream.config import V0_POLICIES, DownstreamConfig
+
+__all__ = ["STAGES", "RUN_FILE", "Unit", "run_id", "training_runs", "plan_units", "unit_outputs", "unit_done",
+           "shipped_done"]
+
+#: Stages of the campaign, in order.
+STAGES = ("nominal", "record", "match", "train", "eval")
+#: Written last by a train unit (its done marker): the run's variant, matching, budget, demos and frames.
+RUN_FILE = "run.json"
+
+
+@dataclass(frozen=True)
+class Unit:
+    """One unit of work: its stage, a unique ID, and the parameters its stage needs."""
+
+    stage: str
+    unit_id: str
+    params: dict = field(default_factory=dict)
+
+
+def run_id(variant: str, matching: str, budget: float, seed: int) -> str:
+    """Folder name of a trained run, e.g. ``V3_difficulty_b1_s42``."""
+    return f"{variant}_{matching}_b{budget:g}_s{int(seed)}"
+
+
+def training_runs(config: DownstreamConfig) -> list[dict]:
+    """Every training run of the campaign, in plan order.
+
+    Every variant and matching at the main budget; the other budgets for ``budget_variants`` under
+    difficulty matching only.
+
+    Returns
+    -------
+    list of dict
+        ``variant, matching, budget, training_seed, main`` (whether ``budget`` is the main budget) and
+        ``run_id`` of each run.
+    """
+    runs = []
+    for matching in config.matchings:
+        for budget in sorted(float(b) for b in config.budgets):
+            main = budget == float(config.main_budget)
+            if not main and matching != "difficulty":
+                continue
+            for variant in (config.variants if main else config.budget_variants):
+                for seed in config.training_seeds:
+                    runs.append(dict(variant=variant, matching=matching, budget=budget, training_seed=int(seed),
+                                     main=main, run_id=run_id(variant, matching, budget, seed)))
+    return runs
+
+
+def plan_units(config: DownstreamConfig) -> list[Unit]:
+    """Every unit of the campaign, in stage order (see the module docstring)."""
+    units = [Unit("nominal", f"nominal/{name}", {"name": name, "seed": int(seed)})
+             for name, seed in config.nominal_datasets.items()]
+    units += [Unit("record", f"record/{v}", {"variant": v}) for v in config.variants]
+    units.append(Unit("match", "match", {}))
+    runs = training_runs(config)
+    units += [Unit("train", f"train/{r['run_id']}", r) for r in runs]
+    for r in runs:
+        kinds = config.evals_main if r["main"] else config.evals_budget
+        for kind in kinds:
+            allowed = config.evals_main_matchings.get(kind) if r["main"] else None
+            if allowed is not None and r["matching"] not in allowed:
+                continue
+            units.append(Unit("eval", f"eval/{r['run_id']}__{kind}", {**r, "kind": kind, "policy": None}))
+    for seed, folder in sorted(V0_POLICIES.items()):
+        for kind in config.evals_v0:
+            rid = f"V0_none_b0_s{seed}"
+            units.append(Unit("eval", f"eval/{rid}__{kind}", dict(variant="V0", matching="none", budget=0.0,
+                                                                  training_seed=seed, main=True, run_id=rid,
+                                                                  kind=kind, policy=folder)))
+    return units
+
+
+def unit_outputs(unit: Unit, config: DownstreamConfig) -> list[Path]:
+    """The files ``unit`` writes; a record unit's first two are the shipped ones, the third is in ``work_dir``."""
+    out = config.out
+    if unit.stage == "nominal":
+        return [config.work / unit.params["name"] / "meta" / "info.json"]
+    if unit.stage == "record":
+        v = unit.params["variant"]
+        return [out / "recovery" / f"{v}_acquisition.parquet", out / "recovery" / f"{v}_demo_manifest.parquet",
+                config.dataset_dir(v) / "demo_manifest.parquet"]
+    if unit.stage == "match":
+        return [out / "training_manifest.parquet"]
+    if unit.stage == "train":
+        return [out / "policies" / unit.params["run_id"] / RUN_FILE]
+    return [out / "eval" / f"{unit.params['run_id']}__{unit.params['kind']}.parquet"]
+
+
+def unit_done(unit: Unit, config: DownstreamConfig) -> bool:
+    """Whether every output of ``unit`` exists."""
+    return all(p.exists() for p in unit_outputs(unit, config))
+
+
+def shipped_done(unit: Unit, config: DownstreamConfig) -> bool:
+    """Whether the unit's *shipped* outputs exist (a record unit whose dataset is gone on a new machine
+    still counts as shipped: only the training runs that still need its frames must re-record it)."""
+    paths = unit_outputs(unit, config)
+    if unit.stage == "record":
+        paths = paths[:2]
+    return all(p.exists() for p in paths)
