@@ -1,17 +1,13 @@
 """Restore-and-branch continuations: one trial = restore → warm-up → expert until the first terminal event.
 
-A continuation is a pure function of ``(snapshot, branch_seed, expert settings, horizon, warm-up)``:
-
-1. ``env.restore(slot, snapshot)`` (verified) puts the saved state into a free slot — any slot, since a
-   slot's physics parameters are part of its snapshot;
-2. ``env.warm_up([slot], warmup_steps)`` holds the previous action and compensates the episode clock and
-   command timer; a success during warm-up is recorded as ``warmup_success`` with zero policy steps;
-3. ``expert.reset([slot], [branch_seed])`` seeds the continuation randomness ν of that slot only;
-4. the expert acts for at most ``min(horizon, max_episode_steps - episode_step)`` policy steps (clock mode
-   ``"remaining_budget"``, the paper's) or exactly ``horizon`` policy steps whatever the episode clock
-   (clock mode ``"fixed"``: the slot's clock is rewound with ``env.rewind_clock``); only the first terminal
-   event of the slot counts (``success``, ``timeout``, ``cube_dropped`` ...). Running out of ``horizon``
-   before the native budget (or, in fixed mode, at all) is recorded as ``"horizon"``.
+A continuation is a pure function of ``(snapshot, branch_seed, expert settings, horizon, warm-up)``; the
+protocol itself (verified restore, warm-up with clock compensation, the ``"remaining_budget"`` or ``"fixed"``
+clock, the horizon cut, the first terminal event) is :class:`kintsugi_sim.task.continuation.Continuations`
+with the expert as the actor (:class:`~kintsugi_sim.task.continuation.ExpertActor`: its ``reset([slot],
+[branch_seed])`` seeds the continuation randomness ν of that slot only).  A success during warm-up is
+recorded as ``warmup_success`` with zero policy steps; running out of ``horizon`` before the native budget
+(or, in fixed mode, at all) as ``"horizon"``; a state without native budget left is refused.  A trial counts
+as a success when the task's success predicate holds at its terminal step.
 
 :class:`ContinuationRunner` keeps all slots of a batched env busy: when a trial ends, the next pending
 trial is restored into the freed slot.  If the env's ``step`` accepts ``slots=`` only the live trials are
@@ -22,23 +18,18 @@ is an independent ``MjData`` and the expert's noise generator is per slot.
 
 from __future__ import annotations
 
-import inspect
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
+from kintsugi_sim.task.continuation import (NO_BUDGET, ContinuationProtocol, ContinuationResult, Continuations,
+                                            ExpertActor)
 from kintsugi_sim.task.snapshot import Snapshot
 from kintsugi_stats.protocol import HORIZON, WARMUP_STEPS
-
-#: Termination code of a continuation that used up ``horizon`` before its native episode budget.
-HORIZON_CODE = "horizon"
-#: How the episode clock bounds a continuation (see :mod:`kintsugi_sim.campaign_config`).
-CLOCK_MODES = ("remaining_budget", "fixed")
 
 #: Columns produced by the runner for each trial (the campaign adds the identity columns).
 OUTCOME_COLUMNS = (
@@ -119,33 +110,18 @@ class ContinuationRunner:
 
     def __init__(self, env: Any, expert: Any, horizon: int = HORIZON, warmup_steps: int = WARMUP_STEPS,
                  snapshot_loader: Callable[[bytes], Any] | None = None, clock: str = "remaining_budget"):
-        if horizon < 1:
-            raise ValueError(f"horizon must be >= 1 policy step, got {horizon}")
-        if warmup_steps < 0:
-            raise ValueError(f"warmup_steps must be >= 0, got {warmup_steps}")
-        if clock not in CLOCK_MODES:
-            raise ValueError(f"clock must be one of {CLOCK_MODES}, got {clock!r}")
-        if clock == "fixed":
-            if not callable(getattr(env, "rewind_clock", None)):
-                raise ValueError(f"clock='fixed' needs env.rewind_clock(slot, steps_left); "
-                                 f"{type(env).__name__} has none")
-            if horizon > int(env.max_episode_steps):
-                raise ValueError(f"clock='fixed': horizon {horizon} exceeds the env's native budget "
-                                 f"{int(env.max_episode_steps)}")
+        protocol = ContinuationProtocol(horizon=int(horizon), warmup_steps=int(warmup_steps), clock=clock)
+        self.continuations = Continuations(env, ExpertActor(expert), protocol)
         self.clock = clock
         self.env = env
         self.expert = expert
-        self.horizon = int(horizon)
-        self.warmup_steps = int(warmup_steps)
+        self.horizon = protocol.horizon
+        self.warmup_steps = protocol.warmup_steps
         if snapshot_loader is None:
             snapshot_loader = Snapshot.from_bytes
         self._load = snapshot_loader
         self._cache: dict[str, Any] = {}
         self.stats = RunnerStats()
-        try:
-            self._slot_step = "slots" in inspect.signature(env.step).parameters
-        except (TypeError, ValueError):  # pragma: no cover - builtins without signatures
-            self._slot_step = False
 
     def _snapshot(self, state_id: str, payloads: dict[str, bytes]) -> Any:
         snap = self._cache.get(state_id)
@@ -169,92 +145,46 @@ class ContinuationRunner:
         list of TrialOutcome
             In the order of ``trials``.
         """
-        env, expert = self.env, self.expert
-        n_slots = int(env.num_envs)
+        env, continuations = self.env, self.continuations
         started = time.perf_counter()
+        counted = (continuations.stats.policy_steps, continuations.stats.slot_steps)
         pending = deque(enumerate(trials))
         results: list[TrialOutcome | None] = [None] * len(trials)
-        # slot -> [position, spec, limit, steps_done]
-        active: dict[int, list] = {}
-        padding: set[int] = set()
-        need_reset: set[int] = set(range(n_slots))  # slot state unknown until restored or reset
+        active: dict[int, tuple[int, TrialSpec]] = {}  # slot -> (position, spec)
+
+        def finish(pos: int, spec: TrialSpec, ended: ContinuationResult) -> None:
+            success = ended.solved or ended.termination == "success"
+            results[pos] = TrialOutcome(spec.state_id, spec.trial_index, spec.branch_seed, spec.ladder_stage,
+                                        ended.limit, success, ended.warmup_success,
+                                        float(ended.policy_steps) if success else float("nan"),
+                                        ended.policy_steps, "success" if success else ended.termination)
+            self.stats.trials += 1
 
         def fill(slot: int) -> None:
             while pending:
                 pos, spec = pending.popleft()
-                env.restore(slot, self._snapshot(spec.state_id, payloads), verify=True)
-                warm = bool(np.asarray(env.warm_up([slot], self.warmup_steps))[0])
-                self.stats.slot_steps += self.warmup_steps
-                if self.clock == "fixed":
-                    env.rewind_clock(slot, self.horizon)
-                limit = min(self.horizon, int(env.max_episode_steps) - int(env.episode_step[slot]))
-                if limit < 1 and not warm:
+                (ended,) = continuations.restore([slot], [self._snapshot(spec.state_id, payloads)],
+                                                 [spec.branch_seed])
+                if ended is None:
+                    active[slot] = (pos, spec)
+                    return
+                if ended.termination == NO_BUDGET:
                     raise ValueError(
                         f"state {spec.state_id} has no native budget left "
                         f"(episode_step={int(env.episode_step[slot])}); it is not eligible for branching"
                     )
-                if warm:
-                    results[pos] = TrialOutcome(spec.state_id, spec.trial_index, spec.branch_seed,
-                                                spec.ladder_stage, max(limit, 0), True, True, 0.0, 0,
-                                                "success")
-                    self.stats.trials += 1
-                    continue
-                expert.reset(np.array([slot]), np.array([spec.branch_seed], dtype=np.int64))
-                active[slot] = [pos, spec, limit, 0]
-                need_reset.discard(slot)
-                padding.discard(slot)
-                return
-            # Nothing left to run here: keep the slot alive as padding (unless steps can skip it).
-            if self._slot_step:
-                return
-            if slot in need_reset or slot not in padding:
-                env.reset(slots=[slot])
-                need_reset.discard(slot)
-                padding.add(slot)
+                finish(pos, spec, ended)
 
-        for slot in range(n_slots):
+        for slot in range(int(env.num_envs)):
             fill(slot)
-        obs = env.privileged_obs()
         while active:
-            actions = np.asarray(expert.act(obs), dtype=np.float64)
-            if self._slot_step:
-                live = np.fromiter(sorted(active), dtype=np.int64)
-                step = env.step(actions, slots=live)
-                self.stats.slot_steps += len(live)
-            else:
-                step = env.step(actions)
-                self.stats.slot_steps += n_slots
-            self.stats.policy_steps += len(active)
-            done_or_trunc = np.asarray(step.terminated) | np.asarray(step.truncated)
-            refill: list[int] = []
-            for slot in list(active):
-                record = active[slot]
-                record[3] += 1
-                pos, spec, limit, steps = record
-                if done_or_trunc[slot]:
-                    code = str(step.termination[slot])
-                    success = bool(step.success[slot]) or code == "success"
-                    if self.clock == "fixed" and code == "timeout":
-                        code = HORIZON_CODE  # the rewound clock ran out exactly at the fixed horizon
-                elif steps >= limit:
-                    code, success = HORIZON_CODE, False
-                else:
-                    continue
-                results[pos] = TrialOutcome(spec.state_id, spec.trial_index, spec.branch_seed,
-                                            spec.ladder_stage, limit, success, False,
-                                            float(steps) if success else float("nan"), steps,
-                                            "success" if success else code)
-                self.stats.trials += 1
-                del active[slot]
-                refill.append(slot)
-            for slot in padding:
-                if done_or_trunc[slot]:
-                    refill.append(slot)
-                    need_reset.add(slot)
-            for slot in refill:
-                padding.discard(slot)
-                fill(slot)
-            obs = env.privileged_obs() if refill else step.obs
+            ended_now = continuations.step()
+            for ended in ended_now:
+                finish(*active.pop(ended.slot), ended)
+            for ended in ended_now:
+                fill(ended.slot)
+        self.stats.policy_steps += continuations.stats.policy_steps - counted[0]
+        self.stats.slot_steps += continuations.stats.slot_steps - counted[1]
         self.stats.wall_time_s += time.perf_counter() - started
         missing = [i for i, r in enumerate(results) if r is None]
         if missing:  # pragma: no cover - would be a bug in the loop above

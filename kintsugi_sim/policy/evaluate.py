@@ -12,9 +12,16 @@ Start sets (:class:`StartSet`):
 * **nominal** — Protocol B clean track: start ``i`` is a nominal reset from ``reset_seeds(eval_seed, 0, n)[i]``;
   the attempt runs until a terminal event or the 250-step timeout; with ``disturbances`` (the disturbed
   track) the schedule of :mod:`kintsugi_sim.disturbances` pushes the cube and forces the gripper open;
-* **snapshots** — frozen states: restore, 5 warm-up steps (clock-compensated; a success during warm-up is
-  recorded with ``termination = "warmup_success"`` and 0 steps), then at most ``horizon`` (240) policy steps,
-  never past the snapshot's remaining native 250-step budget.
+* **snapshots** — frozen states, under the restoration protocol of
+  :class:`~kintsugi_sim.task.continuation.Continuations`: restore, 5 warm-up steps (clock-compensated; a
+  success during warm-up is recorded with ``termination = "warmup_success"`` and 0 steps), then at most
+  ``horizon`` (240) policy steps, never past the snapshot's remaining native 250-step budget (a state
+  without any budget left is refused).
+
+A batch of starts runs together in the env's slots until its last attempt ends; the policy is the actor of
+:class:`~kintsugi_sim.task.continuation.Continuations` (a nominal batch starts with
+:meth:`~kintsugi_sim.task.continuation.Continuations.reset`, a frozen-state batch with
+:meth:`~kintsugi_sim.task.continuation.Continuations.restore`).
 
 ``eval_seed`` of an attempt is a pure function of (eval seed, start_id, attempt_index), so any two policies
 evaluated on the same start set see identical starts and seeds; a stochastic policy may use it.
@@ -30,8 +37,9 @@ import pandas as pd
 
 from kintsugi_sim.demos.features import SCENE_KEY, STATE_KEY, TASK_INSTRUCTION, WRIST_KEY
 from kintsugi_sim.policy.inference import predict_chunks
+from kintsugi_sim.task.continuation import NO_BUDGET, ContinuationProtocol, Continuations
 from kintsugi_sim.task.failure_modes import FailureTracker
-from kintsugi_stats.protocol import HORIZON, WARMUP_STEPS
+from kintsugi_stats.protocol import HORIZON
 
 __all__ = ["StartSet", "EvalStats", "EvalResult", "nominal_starts", "snapshot_starts", "evaluate_policy",
            "repeated_outcomes"]
@@ -138,6 +146,47 @@ def _observation(env, slots: np.ndarray, torch) -> dict:
             "task": [TASK_INSTRUCTION] * len(slots)}
 
 
+class _PolicyActor:
+    """A visuomotor policy as the actor: queried once per executed chunk, per-slot queues emptied per attempt.
+
+    ``observe`` feeds the failure tracker of the running batch; the render / policy times and the query and
+    render counts go to ``stats``.
+    """
+
+    def __init__(self, policy, env, stats: EvalStats, torch) -> None:
+        self.policy, self.env, self.stats, self.torch = policy, env, stats, torch
+        self.n_exec = int(policy.config.n_action_steps)
+        self.queue: list[list] = [[] for _ in range(env.num_envs)]
+        self.tracker: FailureTracker | None = None
+
+    def begin(self, slots: np.ndarray, seeds) -> None:
+        for s in slots:
+            self.queue[int(s)] = []
+
+    def act(self, obs: np.ndarray, live: np.ndarray) -> np.ndarray:
+        torch, stats, queue = self.torch, self.stats, self.queue
+        need = np.array([s for s in live if not queue[s]], dtype=np.int64)
+        if need.size:
+            t0 = time.perf_counter()
+            observation = _observation(self.env, need, torch)
+            t1 = time.perf_counter()
+            with torch.inference_mode():
+                chunk = predict_chunks(self.policy, observation)[:, :self.n_exec].cpu().numpy().astype(np.float64)
+            stats.render_s += t1 - t0
+            stats.policy_s += time.perf_counter() - t1
+            stats.queries += 1
+            stats.renders += len(need)
+            for k, s in enumerate(need):
+                queue[s] = list(chunk[k])
+        actions = np.zeros((self.env.num_envs, 7))
+        for s in live:
+            actions[s] = queue[s].pop(0)
+        return actions
+
+    def observe(self, result, live: np.ndarray) -> None:
+        self.tracker.observe(self.env, live)
+
+
 def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int = 16, attempts: int = 1,
                     eval_seed: int = 0, protocol: str = "B", track: str = "clean", variant: str = "V0",
                     matching: str = "none", training_seed: int = 0, condition=None,
@@ -193,8 +242,9 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
         if starts.kind != "nominal":
             raise ValueError(f"disturbances apply to nominal starts (Protocol B), not to {starts.kind!r} starts")
         env = DisturbedEnv(env, disturbances)
-    n_exec = int(policy.config.n_action_steps)
     stats = EvalStats()
+    actor = _PolicyActor(policy, env, stats, torch)
+    continuations = Continuations(env, actor, ContinuationProtocol(horizon=horizon))
     rows = []
     batches = range(0, len(jobs), env.num_envs)
     if batch_indices is not None:
@@ -209,61 +259,31 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
         for first in batches:
             batch = jobs[first:first + env.num_envs]
             slots = np.arange(len(batch))
-            warm_solved = np.zeros(len(batch), dtype=bool)
-            limit = np.full(len(batch), 10 ** 9)
             if starts.kind == "nominal":
-                env.reset(seeds=[starts.reset_seeds[s] for s, _ in batch], slots=slots)
+                continuations.reset(slots, [starts.reset_seeds[s] for s, _ in batch])
+                ended = [None] * len(batch)
             else:
-                for slot, (s, _) in zip(slots, batch):
-                    env.restore(int(slot), Snapshot.from_bytes(starts.snapshots[s]))
-                warm_solved = env.warm_up(slots, WARMUP_STEPS)
-                limit[:] = horizon
-            queue = [[] for _ in batch]  # chunk queues, emptied per attempt
-            steps = np.zeros(len(batch), dtype=np.int64)
-            running = ~env.done[slots]
-            termination = np.where(warm_solved, "warmup_success", "none").astype(object)
-            tracker = FailureTracker.empty(len(batch))
-            tracker.observe(env, slots)
-            while running.any():
-                live = slots[running]
-                need = np.array([s for s in live if not queue[s]], dtype=np.int64)
-                if need.size:
-                    t0 = time.perf_counter()
-                    obs = _observation(env, need, torch)
-                    t1 = time.perf_counter()
-                    with torch.inference_mode():
-                        chunk = predict_chunks(policy, obs)[:, :n_exec].cpu().numpy().astype(np.float64)
-                    stats.render_s += t1 - t0
-                    stats.policy_s += time.perf_counter() - t1
-                    stats.queries += 1
-                    stats.renders += len(need)
-                    for k, s in enumerate(need):
-                        queue[s] = list(chunk[k])
-                actions = np.zeros((env.num_envs, 7))
-                for s in live:
-                    actions[s] = queue[s].pop(0)
-                t0 = time.perf_counter()
-                result = env.step(actions, slots=live)
-                stats.physics_s += time.perf_counter() - t0
-                steps[live] += 1
-                stats.policy_steps += len(live)
-                tracker.observe(env, live)
-                ended = live[(result.terminated | result.truncated)[live]]
-                termination[ended] = result.termination[ended]
-                running[ended] = False
-                over = live[running[live] & (steps[live] >= limit[live])]
-                termination[over] = "horizon"
-                running[over] = False
+                ended = continuations.restore(slots, [Snapshot.from_bytes(starts.snapshots[s]) for s, _ in batch])
+                for slot, result in zip(slots, ended):
+                    if result is not None and result.termination == NO_BUDGET:
+                        raise ValueError(f"start {starts.start_ids[batch[slot][0]]} has no native budget left "
+                                         f"(episode_step={int(env.episode_step[slot])}); it cannot be evaluated")
+            actor.tracker = FailureTracker.empty(len(batch))
+            actor.tracker.observe(env, slots)
+            for result in continuations.run():
+                ended[result.slot] = result
+            tracker = actor.tracker
             for slot, (s, attempt) in zip(slots, batch):
-                code = str(termination[slot])
+                result = ended[slot]
+                code = "warmup_success" if result.warmup_success else result.termination
                 success = code in ("success", "warmup_success")
                 rows.append(dict(protocol=protocol, track=track, variant=variant, matching=matching,
                                  training_seed=int(training_seed), start_id=starts.start_ids[s],
                                  attempt_index=int(attempt),
                                  eval_seed=_attempt_seed(eval_seed, starts.start_ids[s], attempt),
                                  condition_id=env.condition.condition_id,
-                                 success=success, steps=int(steps[slot]),
-                                 termination=code, warmup_success=bool(warm_solved[slot]),
+                                 success=success, steps=int(result.policy_steps),
+                                 termination=code, warmup_success=bool(result.warmup_success),
                                  final_goal_dist=float(tracker.final_goal_dist_m[slot]),
                                  **_final_positions(env, int(slot)),
                                  min_goal_dist=float(tracker.min_goal_dist_m[slot]),
@@ -271,6 +291,7 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
     finally:
         if own_env:
             env.close()
+    stats.policy_steps, stats.physics_s = continuations.stats.policy_steps, continuations.stats.step_s
     stats.total_s = time.perf_counter() - started
     outcomes = pd.DataFrame(rows)
     stats.repeated_starts, stats.mixed_outcome_starts = repeated_outcomes(outcomes)

@@ -15,10 +15,12 @@ For every start of one variant's ``recovery_starts`` table (:mod:`kintsugi_sim.r
    V0 demos); a failure is retried, up to ``attempts`` tries per start. Every attempt — successful or not —
    is one row of the acquisition table (simulator steps, wall time, kept).
 
-**No warm-up.** The frames of a demonstration start at the restored state itself: the first frame is the
-snapshot rendered before the expert's first action. The restoration protocol of evaluation and branching
-(5 hold steps with clock compensation before the policy acts) does not apply to recording; the episode
-clock runs on from the snapshot's ``episode_step``.
+**No warm-up.** An attempt is a continuation of :class:`~kintsugi_sim.task.continuation.Continuations`
+with ``warmup_steps = 0`` and the demonstration's hold steps, the executed expert (and the labeller) as the
+actor. The frames of a demonstration start at the restored state itself: the first frame is the snapshot
+rendered before the expert's first action. The 5 hold steps with clock compensation that evaluation and
+branching take before the policy acts do not apply to recording; the episode clock runs on from the
+snapshot's ``episode_step``.
 
 **Resumable.** Each start is one unit: its attempts and (if kept) its frames are written atomically to
 ``<work_dir>/units/<start_id>.npz`` when the start is finished. A killed run continues with the starts
@@ -47,6 +49,7 @@ from kintsugi_sim.demos.export import DemoDatasetWriter, DemoEpisode
 from kintsugi_sim.experts.scripted import ScriptedExpert
 from kintsugi_sim.recovery.select import validate_starts
 from kintsugi_sim.task.conditions import condition_by_id
+from kintsugi_sim.task.continuation import NO_BUDGET, ContinuationProtocol, Continuations
 from kintsugi_sim.task.snapshot import Snapshot
 from kintsugi_stats.atomic_io import atomic_replace, atomic_write_bytes
 from kintsugi_stats.protocol import HORIZON, RECORD_ATTEMPTS
@@ -65,9 +68,6 @@ ACQUISITION_COLUMNS = ("variant", "start_id", "source_episode_id", "parent_state
 DOMAIN_RECORDING = 22
 #: Termination code of a V1 start whose perturbation found no valid draw (no continuation was run).
 NO_VALID_PERTURBATION = "no_valid_perturbation"
-#: Termination code of a start whose snapshot leaves no native budget (no continuation was run).
-NO_BUDGET = "no_budget"
-HORIZON_CODE = "horizon"
 _UNIT_VERSION = 1
 
 
@@ -294,57 +294,49 @@ def _check_settings(work_dir: Path, settings: dict) -> None:
 # ---------------------------------------------------------------------------------------------- attempts
 
 
+class _FrameRecorder:
+    """The executed expert as the actor, recording before every step both views and the 8-D state, and
+    after it the noise-free labeller's action on the same observation (clipped) and the success flag."""
+
+    def __init__(self, env, expert, labeller) -> None:
+        self.env, self.expert, self.labeller = env, expert, labeller
+        self.frames: dict[str, list] = {}
+        self._pending: tuple = ()
+
+    def begin(self, slots: np.ndarray, seeds: np.ndarray) -> None:
+        self.expert.reset(slots, seeds)
+        self.labeller.reset(slots, seeds)
+        self.frames = {k: [] for k in ("scene", "wrist", "state", "action", "success")}
+
+    def act(self, obs: np.ndarray, live: np.ndarray) -> np.ndarray:
+        images = self.env.render(live)
+        state = self.env.vla_state()[0]
+        executed = np.asarray(self.expert.act(obs), dtype=np.float64)
+        label = np.clip(np.asarray(self.labeller.act(obs), dtype=np.float64), -1.0, 1.0)
+        self._pending = (images["scene"][0], images["wrist"][0], state, label[0])
+        return executed
+
+    def observe(self, result, live: np.ndarray) -> None:
+        for key, value in zip(("scene", "wrist", "state", "action"), self._pending):
+            self.frames[key].append(value)
+        self.frames["success"].append(bool(result.success[0]))
+
+
 def _run_attempt(env, expert, labeller, snapshot, seed: int, config: RecordConfig):
     """One continuation from ``snapshot`` in slot 0; returns (row fields, DemoEpisode or None)."""
     start = time.perf_counter()
-    env.restore(0, snapshot, verify=True)
-    slots = np.array([0])
-    expert.reset(slots, np.array([seed], dtype=np.int64))
-    labeller.reset(slots, np.array([seed], dtype=np.int64))
-    limit = min(int(config.horizon), int(env.max_episode_steps) - int(env.episode_step[0]))
-    fields = dict(success=False, termination=NO_BUDGET, policy_steps=0, sim_steps=0, n_frames=0, hold_frames=0)
-    if limit < 1:
-        fields["wall_time_s"] = time.perf_counter() - start
-        return fields, None
-    obs = env.privileged_obs()
-    frames: dict[str, list] = {k: [] for k in ("scene", "wrist", "state", "action", "success")}
-    termination, hold_left = "none", -1
-    while True:
-        images = env.render(slots)
-        state = env.vla_state()[0]
-        executed = np.asarray(expert.act(obs), dtype=np.float64)
-        label = np.clip(np.asarray(labeller.act(obs), dtype=np.float64), -1.0, 1.0)
-        result = env.step(executed, slots=slots)
-        obs = result.obs
-        fields["sim_steps"] += 1
-        frames["scene"].append(images["scene"][0])
-        frames["wrist"].append(images["wrist"][0])
-        frames["state"].append(state)
-        frames["action"].append(label[0])
-        frames["success"].append(bool(result.success[0]))
-        ended = bool(result.terminated[0] or result.truncated[0])
-        if hold_left >= 0:  # hold frames after the first success
-            hold_left -= 1
-            if ended and str(result.termination[0]) == "success" and hold_left > 0:
-                env.continue_after_success(slots)
-                continue
-            if ended or hold_left == 0:
-                break
-            continue
-        fields["policy_steps"] += 1
-        if ended:
-            termination = str(result.termination[0])
-            if termination == "success" and config.hold_steps > 0:
-                hold_left = int(config.hold_steps)
-                env.continue_after_success(slots)
-                continue
-            break
-        if fields["policy_steps"] >= limit:
-            termination = HORIZON_CODE
-            break
-    fields["termination"] = termination
-    fields["success"] = termination == "success"
+    recorder = _FrameRecorder(env, expert, labeller)
+    protocol = ContinuationProtocol(horizon=int(config.horizon), warmup_steps=0, hold_steps=int(config.hold_steps))
+    continuations = Continuations(env, recorder, protocol)
+    (result,) = continuations.restore([0], [snapshot], [seed])
+    if result is None:
+        (result,) = continuations.run()
+    fields = dict(success=result.success, termination=result.termination, policy_steps=result.policy_steps,
+                  sim_steps=result.policy_steps + result.hold_steps, n_frames=0, hold_frames=0)
     fields["wall_time_s"] = time.perf_counter() - start
+    if result.termination == NO_BUDGET:
+        return fields, None
+    frames = recorder.frames
     if not fields["success"]:
         fields["n_frames"] = len(frames["state"])
         return fields, None
