@@ -25,10 +25,10 @@ import pandas as pd
 from kintsugi_stats.curves import curve_table, summarize_curves
 from kintsugi_stats.display import count, figure, legend_below, note, show, table
 from kintsugi_stats.sequences import beta_binomial_cs, betting_cs
+from kintsugi_stats.protocol import TAU
 from kintsugi_stats.tables import read_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
-TAU = 0.2
 MAX_EXAMPLES = 4
 
 branch = read_table(DATA_DIR / "branch_outcomes.parquet", "branch_outcomes")
@@ -119,7 +119,7 @@ show(fig)
 # %%
 n_episodes = len(summary)
 table(pd.DataFrame({
-    "structure at τ = 0.2": ["stable (localized) frontier", "all checkpoints below τ", "no stable frontier",
+    f"structure at τ = {TAU:g}": ["stable (localized) frontier", "all checkpoints below τ", "no stable frontier",
                              "separated rise (non-monotone)", "with recovery islands"],
     "episodes": [count(summary["frontier_status"].eq(status).sum(), n_episodes)
                  for status in ("localized", "all_below", "none")]

@@ -40,10 +40,10 @@ from kintsugi_stats.display import figure, legend_below, note, show, table
 from kintsugi_stats.display.cells import median_range, number, wilson_share
 from kintsugi_stats.intervals import wilson_interval
 from kintsugi_stats.paper import HISTORICAL_FRONTIER_COUNTS, HISTORICAL_STRUCTURE
+from kintsugi_stats.protocol import TAU, TAUS
 from kintsugi_stats.tables import read_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
-TAUS = (0.1, 0.2, 0.5)
 CORPUS_TABLE = DATA_DIR / "branch_outcomes_corpus.parquet"
 CORPUS_EPISODES = DATA_DIR / "source_corpus" / "source_episodes.parquet"
 
@@ -93,11 +93,11 @@ note(f"{curves['source_episode_id'].nunique()} failed source episodes with branc
 N_PAPER = HISTORICAL_STRUCTURE["episodes"]
 PAPER = {("n_episodes", tau): N_PAPER for tau in TAUS}
 PAPER.update({("frontier_count", tau): count for tau, count in HISTORICAL_FRONTIER_COUNTS.items()})
-PAPER.update({(metric, 0.2): HISTORICAL_STRUCTURE[metric] for metric in (
+PAPER.update({(metric, TAU): HISTORICAL_STRUCTURE[metric] for metric in (
     "island_count", "frontier_position_median", "frontier_position_p5", "frontier_position_p95", "mean_crossings")})
-PAPER[("non_monotone_count", 0.2)] = round(HISTORICAL_STRUCTURE["non_monotone_pct"] * N_PAPER / 100)
-assert abs(100 * PAPER[("non_monotone_count", 0.2)] / N_PAPER - HISTORICAL_STRUCTURE["non_monotone_pct"]) < 0.05
-DERIVED = {("frontier_count", 0.1), ("frontier_count", 0.5), ("non_monotone_count", 0.2)}  # † cells
+PAPER[("non_monotone_count", TAU)] = round(HISTORICAL_STRUCTURE["non_monotone_pct"] * N_PAPER / 100)
+assert abs(100 * PAPER[("non_monotone_count", TAU)] / N_PAPER - HISTORICAL_STRUCTURE["non_monotone_pct"]) < 0.05
+DERIVED = {("frontier_count", 0.1), ("frontier_count", 0.5), ("non_monotone_count", TAU)}  # † cells
 SHARES = {"frontier_pct": "frontier_count", "non_monotone_pct": "non_monotone_count", "island_pct": "island_count"}
 METRICS = {
     "n_episodes": "failed episodes analysed",
@@ -167,7 +167,7 @@ columns["degraded expert (comparison)"] = (degraded_curves, episodes)
 group_rows = {}
 for name, (c, episode_table) in columns.items():
     summary = structure_summary(c, taus=TAUS, episode_lengths=episode_table).set_index("tau")
-    spread = checkpoint_spread(c, tau=0.2)
+    spread = checkpoint_spread(c, tau=TAU)
     column = {}
     for tau in TAUS:
         s_tau = summary.loc[tau]
@@ -185,7 +185,7 @@ for name, (c, episode_table) in columns.items():
     column[("checkpoints", "continuations (trials)")] = str(spread["trials"])
     column[("checkpoints", "checkpoints with 0 < p̂ < 1 (%)")] = (
         f"{spread['interior_pct']:.1f} ({spread['interior_count']})")
-    column[("checkpoints", "checkpoints with p̂ ≥ 0.2 (%)")] = (
+    column[("checkpoints", f"checkpoints with p̂ ≥ {TAU:g} (%)")] = (
         f"{spread['at_or_above_pct']:.1f} ({spread['at_or_above_count']})")
     column[("checkpoints", "checkpoint p̂, mean")] = f"{spread['mean_p_hat']:.3f}"
     column[("checkpoints", "variance of p̂ explained by checkpoint step (η², %)")] = (
@@ -220,7 +220,7 @@ fig, axes = figure(1, len(columns), height_in=3.4, sharey=True, squeeze=False)
 for ax, (name, (c, _)) in zip(axes[0], columns.items()):
     for _, curve in c.groupby("source_episode_id"):
         ax.plot(curve["checkpoint_step"], curve["p_hat"], color="tab:blue", lw=0.7, alpha=0.35)
-    ax.axhline(0.2, color="black", ls=":", lw=1)
+    ax.axhline(TAU, color="black", ls=":", lw=1)
     ax.set_title(f"{name}\n({c['source_episode_id'].nunique()} episodes)", fontsize=10)
     ax.set_xlabel("checkpoint step (control steps)")
 axes[0][0].set_ylabel("p̂")
@@ -254,19 +254,19 @@ ax.set_ylabel("failed episodes (%)")
 ax.set_ylim(0, 105)
 ax.set_title("Structure of failed-episode curves")
 
-per_curve = summarize_curves(curves, tau=0.2, episode_lengths=primary_episodes)
+per_curve = summarize_curves(curves, tau=TAU, episode_lengths=primary_episodes)
 positions = per_curve.loc[per_curve["frontier_status"] == "localized", "frontier_position"].astype(float)
 ax_pos.hist(positions, bins=np.linspace(0, 1, 21), color="tab:blue", alpha=0.5, label="ours")
 for q, style in (("frontier_position_p5", ":"), ("frontier_position_median", "-"), ("frontier_position_p95", ":")):
-    ax_pos.axvline(PAPER[(q, 0.2)], color="black", ls=style, lw=1.2)
-    if np.isfinite(ours.loc[0.2, q]):
-        ax_pos.axvline(ours.loc[0.2, q], color="tab:blue", ls=style, lw=1.8)
-ax_pos.plot([], [], color="tab:blue", lw=1.8, label=f"ours median {ours.loc[0.2, 'frontier_position_median']:.2f}, p5/p95 dotted")
+    ax_pos.axvline(PAPER[(q, TAU)], color="black", ls=style, lw=1.2)
+    if np.isfinite(ours.loc[TAU, q]):
+        ax_pos.axvline(ours.loc[TAU, q], color="tab:blue", ls=style, lw=1.8)
+ax_pos.plot([], [], color="tab:blue", lw=1.8, label=f"ours median {ours.loc[TAU, 'frontier_position_median']:.2f}, p5/p95 dotted")
 ax_pos.plot([], [], color="black", lw=1.2,
             label=f"paper (Isaac Lab) median {HISTORICAL_STRUCTURE['frontier_position_median']:.3f}, p5/p95 dotted")
 ax_pos.set_xlabel("frontier position (frontier step / episode length)")
 ax_pos.set_ylabel("episodes with a localized frontier")
-ax_pos.set_title("Frontier position at τ = 0.2")
+ax_pos.set_title(f"Frontier position at τ = {TAU:g}")
 legend_below(fig, ncol=3)
 show(fig)
 
@@ -302,8 +302,8 @@ for study, (path, reference, ids, episode_table) in CLOCK_STUDIES.items():
                      "(data/README.md, 'Clock sensitivity', has the command that makes it)."))
         continue
     clock_results[study] = clock_study(reference, read_table(path, "branch_outcomes"), ids,
-                                       episode_lengths=episode_table, tau=0.2, names=CLOCK_NAMES)
-    display(note(f"**{study}**: {len(clock_results[study].episode_ids)} failed episodes branched under both clocks, τ = 0.2."))
+                                       episode_lengths=episode_table, tau=TAU, names=CLOCK_NAMES)
+    display(note(f"**{study}**: {len(clock_results[study].episode_ids)} failed episodes branched under both clocks, τ = {TAU:g}."))
     clock_columns = {}
     for name, row in clock_results[study].summary.iterrows():
         n_row = int(row["n_episodes"])
@@ -323,7 +323,7 @@ for study, (path, reference, ids, episode_table) in CLOCK_STUDIES.items():
             "checkpoints with 0 < p̂ < 1 (%)": f"{row['interior_pct']:.1f}",
             "continuation success, trials pooled (%)": f"{row['trial_success_pct']:.1f} of {int(row['trials'])}",
         }
-    display(table(pd.DataFrame(clock_columns).rename_axis("at τ = 0.2"), missing=NO_FRONTIER))
+    display(table(pd.DataFrame(clock_columns).rename_axis(f"at τ = {TAU:g}"), missing=NO_FRONTIER))
 
 # %% [markdown]
 # What share of a curve is the clock: of the checkpoints whose p̂ is below τ = 0.2 under the paper's
@@ -333,7 +333,7 @@ for study, (path, reference, ids, episode_table) in CLOCK_STUDIES.items():
 
 # %%
 for study, result in clock_results.items():
-    shift = paired_threshold_shift(*result.curves.values(), tau=0.2)
+    shift = paired_threshold_shift(*result.curves.values(), tau=TAU)
     lifted, below = int(shift["lifted"].sum()), int(shift["below_reference"].sum())
     with_below = shift["below_reference"] > 0
     all_clock = int((with_below & (shift["lifted"] == shift["below_reference"])).sum())
@@ -342,7 +342,7 @@ for study, result in clock_results.items():
     if "failure_mode" in study_episodes.columns:  # the degraded source expert's drawn perturbation, when recorded
         modes = study_episodes.set_index("episode_id")["failure_mode"]
         kept = [f"{episode_id} ({modes[episode_id]})" for episode_id in kept]
-    display(note(f"**{study}**: of the {below} checkpoints below τ = 0.2 under the remaining-budget clock, {lifted} "
+    display(note(f"**{study}**: of the {below} checkpoints below τ = {TAU:g} under the remaining-budget clock, {lifted} "
           f"({100 * lifted / max(below, 1):.0f} %) reach τ with a fixed 240-step horizon; the reverse happens at "
           f"{int(shift['lowered'].sum())} checkpoints. In {all_clock} of {int(with_below.sum())} episodes "
           f"({wilson_share(all_clock, int(with_below.sum()))}, Wilson 95 %) every below-τ checkpoint is lifted: there the "
@@ -357,7 +357,7 @@ for study, result in clock_results.items():
             ax_curve.plot(curve["checkpoint_step"], curve["p_hat"], color=color, lw=0.8, alpha=0.6,
                           label=name if k == 0 else None)
         ax_hist.hist(c["p_hat"], bins=np.linspace(0, 1, 11), color=color, alpha=0.5, label=name)
-    ax_curve.axhline(0.2, color="black", ls=":", lw=1, label="τ = 0.2")
+    ax_curve.axhline(TAU, color="black", ls=":", lw=1, label=f"τ = {TAU:g}")
     ax_curve.set_xlabel("checkpoint step (control steps)")
     ax_curve.set_ylabel("p̂")
     ax_curve.set_title(f"{study}: per-episode curves under both clocks")
@@ -397,7 +397,7 @@ if media.items:
                 label="p̂ at each checkpoint (30 continuations)")
         ax.fill_between(shown_curve["checkpoint_step"], shown_curve["lower"], shown_curve["upper"], color="tab:blue",
                         alpha=0.15, label="Wilson 95 %")
-        ax.axhline(0.2, color="black", ls=":", lw=1, label="τ = 0.2")
+        ax.axhline(TAU, color="black", ls=":", lw=1, label=f"τ = {TAU:g}")
         for item, marker in zip(continuations, ("^", "v", "x")):
             step = item.record["checkpoint_step"]
             p = float(shown_curve.loc[shown_curve["checkpoint_step"] == step, "p_hat"].iloc[0])

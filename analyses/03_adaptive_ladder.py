@@ -29,10 +29,10 @@ from kintsugi_stats.display import figure, legend_below, note, percent_interval,
 from kintsugi_stats.intervals import wilson_interval
 from kintsugi_stats.ladder import DEFAULT_BATCH_KEY
 from kintsugi_stats.paper import HISTORICAL_CAMPAIGN
+from kintsugi_stats.protocol import LADDER_BUDGETS, TAU
 from kintsugi_stats.tables import read_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
-TAU = 0.2
 SEED = 20260101
 N_REPLICATES = 4000  # simulated states per true p and rule
 RULES = {  # label and colour of each stopping rule; the τ line gets a colour none of them uses
@@ -42,7 +42,7 @@ RULES = {  # label and colour of each stopping rule; the τ line gets a colour n
 }
 TAU_STYLE = {"color": "tab:red", "lw": 1.2, "ls": "-."}
 
-sim = adaptive_coverage_simulation(n_replicates=N_REPLICATES, budgets=(5, 15, 30), tau=TAU, seed=SEED)
+sim = adaptive_coverage_simulation(n_replicates=N_REPLICATES, budgets=LADDER_BUDGETS, tau=TAU, seed=SEED)
 sim["rule"] = sim["method"].map(lambda m: RULES[m][0])
 for metric in ("coverage_at_stop", "uniform_coverage"):
     # Monte-Carlo error of a simulated coverage: Wilson 95 % on (covered states, simulated states)

@@ -29,11 +29,11 @@ from kintsugi_stats.display import (
 )
 from kintsugi_stats.labels import PAPER_TEACHER_SEEDS, expert_label, paper_order, teacher_seed
 from kintsugi_stats.paper import TEACHER_AGREEMENT, TEACHER_AUDIT
+from kintsugi_stats.protocol import TAU
 from kintsugi_stats.tables import read_table
 from IPython.display import display
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
-TAU = 0.2
 SEED = 20260105
 N_RESAMPLES = 2_000
 
