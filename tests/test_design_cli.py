@@ -46,7 +46,19 @@ def design_copy(tmp_path):
     return target
 
 
-def test_recipe_decides_and_freezes_an_accepted_amendment(tmp_path, design_copy, monkeypatch):
+@pytest.fixture
+def design_before_freeze(tmp_path):
+    """The shipped design as it stood before the recipe stage's freeze: its two freeze fields open again."""
+    design = json.loads((REPO / "data" / "downstream" / "design.json").read_text(encoding="utf-8"))
+    design["recipe"]["adopted"] = None
+    design["start_sets"]["test"]["G"]["sha256"] = None
+    target = tmp_path / "design.json"
+    target.write_text(json.dumps(design, indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
+    return target
+
+
+def test_recipe_decides_and_freezes_an_accepted_amendment(tmp_path, design_before_freeze, monkeypatch):
+    design_copy = design_before_freeze
     monkeypatch.chdir(REPO)  # the design names the Protocol G set by its repository path
     registered = load_design(design_copy)
     labels = registered["labels"]["recipe"]
@@ -128,3 +140,17 @@ def test_configure_writes_the_stage_configs_once(tmp_path, design_copy, monkeypa
     if design["recipe"]["adopted"] is None:
         early = runner.invoke(app, ["design", "configure", "campaign", "--design", str(design_copy), "--base", "base.json"])
         assert early.exit_code != 0 and "must be frozen before the campaign" in early.output
+
+
+def test_the_shipped_recipe_decision_is_the_one_its_eval_tables_give(monkeypatch):
+    """Amendment 2 of the shipped design records what `kintsugi design recipe` computes from the shipped
+    recipe-stage tables (data/downstream/recipe/{baseline,ema}/eval)."""
+    monkeypatch.chdir(REPO)
+    adopted = load_design(REPO / "data" / "downstream" / "design.json")["recipe"]["adopted"]
+    shown = runner.invoke(app, ["design", "recipe"])
+    assert shown.exit_code == 0, shown.output
+    verdict = "adopt the candidate" if adopted["recipe"] == "candidate" else "keep the baseline"
+    assert verdict in shown.output
+    assert (f"seed SD {100 * adopted['sd_baseline']:.1f} pp (baseline) vs {100 * adopted['sd_candidate']:.1f} pp "
+            f"(candidate), ratio {adopted['sd_ratio']:.2f}; mean difference {100 * adopted['mean_difference']:+.1f} pp "
+            f"over {adopted['n_labels']} labels") in shown.output
