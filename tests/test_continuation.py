@@ -190,6 +190,7 @@ def test_hold_steps_keep_the_ending_and_count_apart(episode):
 
 @pytest.mark.parametrize("clock", ["remaining_budget", "fixed"])
 def test_warmup_success_ends_before_the_first_policy_step(clock):
+    pytest.importorskip("mujoco")
     from kintsugi_sim.experts.scripted import ScriptedExpert
     from kintsugi_sim.task.env import make_env
 
