@@ -32,12 +32,12 @@ from dataclasses import dataclass
 from typing import Any, Callable
 
 from kintsugi_sim.experts.scripted import ScriptedExpert
+from kintsugi_sim.task.continuation import CLOCK_MODES
 from kintsugi_stats.protocol import HORIZON, LADDER_BUDGETS, TAU, WARMUP_STEPS
 
-__all__ = ["CampaignConfig", "CLOCK_MODES", "EXPERT_KINDS", "RULES", "INTERVAL_METHODS", "PAPER_CAMPAIGN"]
+__all__ = ["CampaignConfig", "EXPERT_KINDS", "RULES", "INTERVAL_METHODS", "PAPER_CAMPAIGN"]
 
 RULES = ("batch", "per_slot", "anytime", "frontier")
-CLOCK_MODES = ("remaining_budget", "fixed")
 #: ``"scripted"``: the config builds the scripted expert with its noise settings; ``"external"``: the
 #: caller passes an expert factory to the engine (PPO teachers, …) and the noise fields are ignored.
 EXPERT_KINDS = ("scripted", "external")

@@ -34,6 +34,12 @@ def _keys(by: str | Sequence[str]) -> list[str]:
     return keys
 
 
+def _require_binary(outcomes: pd.DataFrame, outcome: str) -> None:
+    values = outcomes[outcome]
+    if not (pd.api.types.is_bool_dtype(values) or values.isin((0, 1)).all()):
+        raise ValueError(f"outcomes column {outcome!r} must hold only booleans or 0/1")
+
+
 def wilson_rates(counts: pd.DataFrame, successes: str = "successes", attempts: str = "attempts",
                  z: float = WILSON_Z) -> pd.DataFrame:
     """A table of counts with each row's success rate and Wilson interval added.
@@ -101,9 +107,7 @@ def success_rates(outcomes: pd.DataFrame, by: str | Sequence[str], outcome: str 
     """
     keys = _keys(by)
     require_columns(outcomes, [*keys, outcome], "outcomes")
-    values = outcomes[outcome]
-    if not (pd.api.types.is_bool_dtype(values) or values.isin((0, 1)).all()):
-        raise ValueError(f"outcomes column {outcome!r} must hold only booleans or 0/1")
+    _require_binary(outcomes, outcome)
     counts = outcomes.groupby(keys)[outcome].agg(successes="sum", attempts="size").reset_index()
     return wilson_rates(counts, z=z)
 
@@ -135,8 +139,6 @@ def mean_of_seed_rates(outcomes: pd.DataFrame, by: str | Sequence[str] = "varian
     """
     keys = _keys(by)
     require_columns(outcomes, [*keys, seed, outcome], "outcomes")
-    values = outcomes[outcome]
-    if not (pd.api.types.is_bool_dtype(values) or values.isin((0, 1)).all()):
-        raise ValueError(f"outcomes column {outcome!r} must hold only booleans or 0/1")
+    _require_binary(outcomes, outcome)
     per_seed = outcomes.groupby([*keys, seed])[outcome].mean()
     return per_seed.groupby(level=keys if len(keys) > 1 else keys[0]).mean()

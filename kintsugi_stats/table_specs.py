@@ -74,7 +74,7 @@ SOURCE_TAGS = ("frontier", "fallback_boundary", "episode_end")
 #: ``difficulty_bin`` of a recovery start whose checkpoint the campaign did not measure.
 UNMEASURED_BIN = "unmeasured"
 DIFFICULTY_BINS = tuple(name for name, _, _ in BINS)
-#: Stages of the downstream campaign (``kintsugi_stats.downstream.plan.STAGES``).
+#: Stages of the downstream campaign, in order (``kintsugi_stats.downstream.plan.STAGES`` is this tuple).
 CAMPAIGN_STAGES = ("nominal", "record", "match", "train", "eval")
 #: Leakage-audit key kinds (``kintsugi_sim.audit.leakage.KEY_KINDS``).
 LEAKAGE_KEY_KINDS = ("episode_id", "seed", "state_id", "snapshot_hash")

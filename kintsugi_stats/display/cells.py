@@ -282,10 +282,10 @@ def quantity(value) -> str | None:
     """
     if is_missing(value):
         return None
-    number = _finite(value, "value")
-    if not math.isfinite(number):
+    amount = _finite(value, "value")
+    if not math.isfinite(amount):
         return None
-    return f"{number:,.0f}" if number.is_integer() else f"{number:,.1f}"
+    return f"{amount:,.0f}" if amount.is_integer() else f"{amount:,.1f}"
 
 
 def median_range(median, low, high, n=None, decimals: int = 2, unit: str = "") -> str | None:

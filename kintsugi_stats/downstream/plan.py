@@ -27,12 +27,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from kintsugi_stats.downstream.config import V0_POLICIES, DownstreamConfig
+from kintsugi_stats.table_specs import CAMPAIGN_STAGES
 
 __all__ = ["STAGES", "RUN_FILE", "Unit", "run_id", "training_runs", "plan_units", "unit_outputs", "unit_done",
            "shipped_done"]
 
-#: Stages of the campaign, in order.
-STAGES = ("nominal", "record", "match", "train", "eval")
+#: Stages of the campaign, in order (the unit log's ``stage`` values, :mod:`kintsugi_stats.table_specs`).
+STAGES = CAMPAIGN_STAGES
 #: Written last by a train unit (its done marker): the run's variant, matching, budget, demos and frames.
 RUN_FILE = "run.json"
 
@@ -92,8 +93,8 @@ def plan_units(config: DownstreamConfig) -> list[Unit]:
                 continue
             units.append(Unit("eval", f"eval/{r['run_id']}__{kind}", {**r, "kind": kind, "policy": None}))
     for seed, folder in sorted(V0_POLICIES.items()):
+        rid = run_id("V0", "none", 0.0, seed)
         for kind in config.evals_v0:
-            rid = f"V0_none_b0_s{seed}"
             units.append(Unit("eval", f"eval/{rid}__{kind}", dict(variant="V0", matching="none", budget=0.0,
                                                                   training_seed=seed, main=True, run_id=rid,
                                                                   kind=kind, policy=folder)))
