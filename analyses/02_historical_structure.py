@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from IPython.display import display
 
 from kintsugi_stats.curves import (
     checkpoint_spread,
@@ -34,8 +35,6 @@ from kintsugi_stats.curves import (
     structure_summary,
     summarize_curves,
 )
-from IPython.display import display
-
 from kintsugi_stats.display import figure, legend_below, note, show, table
 from kintsugi_stats.display.cells import median_range, number, wilson_share
 from kintsugi_stats.intervals import wilson_interval

@@ -22,15 +22,24 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from IPython.display import display
 
 from kintsugi_stats import expert_recovery_totals, pairwise_teacher_agreement, state_bootstrap_ci
 from kintsugi_stats.display import (
-    count, figure, fit_xtick_labels, fixed, legend_below, note, percent, percent_interval, show, table,
+    count,
+    figure,
+    fit_xtick_labels,
+    fixed,
+    legend_below,
+    note,
+    percent,
+    percent_interval,
+    show,
+    table,
 )
 from kintsugi_stats.labels import PAPER_TEACHER_SEEDS, expert_label, paper_order, teacher_seed
 from kintsugi_stats.paper import TEACHER_AGREEMENT, TEACHER_AUDIT
 from kintsugi_stats.tables import read_table
-from IPython.display import display
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
 TAU = 0.2

@@ -138,7 +138,7 @@ for (axis, q, source), stream in zip(targets, streams):
     results[(axis, source)] = r
     censored = not np.isfinite(r.ratio)
     def shown(value):
-        return integer(round(value)) if axis == "cost_sim_steps" else fixed(value, 3)
+        return integer(round(value)) if axis == "cost_sim_steps" else fixed(value, 3)  # noqa: B023 - called below
 
     row.update({
         "B_uniform": shown(r.budget_uniform) if np.isfinite(r.budget_uniform) else r.status_uniform.replace("_", "-"),

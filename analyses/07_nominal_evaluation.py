@@ -14,13 +14,13 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from IPython.display import display
 
 from kintsugi_stats.display import count, figure, legend_right, note, percent_interval, show, table, wrap_ytick_labels
 from kintsugi_stats.intervals import wilson_interval
 from kintsugi_stats.labels import expert_label, paper_order
 from kintsugi_stats.paper import TEACHER_NOMINAL
 from kintsugi_stats.tables import read_table
-from IPython.display import display
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
 PAPER_K, PAPER_N = TEACHER_NOMINAL["successes"], TEACHER_NOMINAL["episodes"]

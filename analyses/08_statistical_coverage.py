@@ -114,7 +114,7 @@ heights = [sum(0.18 * (label.count("\n") + 1) + 0.12 for label in labels) + 0.45
            for title, labels in layout]
 fig, axes = figure(len(panels), 1, width_px=1050, height_in=sum(heights) + 0.7, sharex=True,
                    gridspec_kw={"height_ratios": heights})
-for ax, (check, rows), (title, labels) in zip(axes, panels, layout):
+for ax, (_check, rows), (title, labels) in zip(axes, panels, layout):
     y = np.arange(len(rows))[::-1]
     primary = (rows["role"] == "primary").to_numpy()
     for mask, color, name in ((primary, "tab:blue", "primary"), (~primary, "tab:gray", "secondary")):

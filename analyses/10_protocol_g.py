@@ -38,13 +38,27 @@ import pandas as pd
 from IPython.display import display
 
 from kintsugi_stats import state_bootstrap_ci
-from kintsugi_stats.display import (count, figure, fit_xtick_labels, legend_right, note, percent, percent_interval,
-                                    show, table)
+from kintsugi_stats.display import (
+    count,
+    figure,
+    fit_xtick_labels,
+    legend_right,
+    note,
+    percent,
+    percent_interval,
+    show,
+    table,
+)
 from kintsugi_stats.display.cells import value_range
 from kintsugi_stats.frozen_set import BINS, read_frozen_set
 from kintsugi_stats.intervals import wilson_interval
-from kintsugi_stats.paper import (PHYSICS_PROFILES, PROTOCOL_G_BINS, PROTOCOL_G_CONDITIONS, PROTOCOL_G_POOL,
-                                  PROTOCOL_G_TEACHER)
+from kintsugi_stats.paper import (
+    PHYSICS_PROFILES,
+    PROTOCOL_G_BINS,
+    PROTOCOL_G_CONDITIONS,
+    PROTOCOL_G_POOL,
+    PROTOCOL_G_TEACHER,
+)
 from kintsugi_stats.tables import read_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data")) / "protocol_g"

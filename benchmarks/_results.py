@@ -18,10 +18,11 @@ import math
 import os
 import platform
 import tempfile
-from datetime import datetime, timezone
+from collections.abc import Mapping
+from datetime import UTC, datetime
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
 """Default folder of the result files (``benchmarks/results``)."""
@@ -93,7 +94,7 @@ def write_results(
     folder.mkdir(parents=True, exist_ok=True)
     record = {
         "benchmark": name,
-        "recorded_at_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "recorded_at_utc": datetime.now(UTC).isoformat(timespec="seconds"),
         "figures": _plain(dict(figures)),
         "settings": _plain(dict(settings or {})),
         "machine": {

@@ -26,10 +26,10 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from _results import write_results  # noqa: E402  (benchmarks/ is on sys.path when the script runs)
-
 from kintsugi_stats.coverage import coverage_table  # noqa: E402
 from kintsugi_stats.tables import write_table  # noqa: E402
+
+from _results import write_results  # noqa: E402  (benchmarks/ is on sys.path when the script runs)
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "coverage.parquet"
 

@@ -55,6 +55,7 @@ def main() -> None:
     from kintsugi_sim.policy.data import load_training_datasets
     from kintsugi_sim.policy.train import build_policy
     from kintsugi_sim.task.env import make_env
+
     from _results import write_results
 
     env = make_env(8, seed=0, render_size=args.image_size)

@@ -12,8 +12,10 @@ from kintsugi_sim.experts.scripted import ScriptedExpert
 from kintsugi_sim.task.conditions import protocol_g_conditions
 from kintsugi_sim.task.env import make_env
 
+DEFAULT_OUT = Path(__file__).with_name("scene_views.png")
 
-def main(out: Path = Path(__file__).with_name("scene_views.png")) -> None:
+
+def main(out: Path = DEFAULT_OUT) -> None:
     panels = []
     for label, cond, stops in (("nominal", None, (0, 60, 110)), ("Protocol G (clutter, scale 1.23)",
                                                                  protocol_g_conditions()[0], (70,))):
@@ -29,8 +31,10 @@ def main(out: Path = Path(__file__).with_name("scene_views.png")) -> None:
         env.close()
     fig, axes = plt.subplots(2, len(panels), figsize=(3.2 * len(panels), 6.6))
     for col, (title, scene, wrist) in enumerate(panels):
-        axes[0, col].imshow(scene); axes[0, col].set_title(f"scene: {title}", fontsize=8)
-        axes[1, col].imshow(wrist); axes[1, col].set_title("wrist camera", fontsize=8)
+        axes[0, col].imshow(scene)
+        axes[0, col].set_title(f"scene: {title}", fontsize=8)
+        axes[1, col].imshow(wrist)
+        axes[1, col].set_title("wrist camera", fontsize=8)
     for ax in np.ravel(axes):
         ax.axis("off")
     fig.tight_layout()

@@ -312,7 +312,7 @@ class BranchWorkerFactory:
     snapshot_loader: Callable[[bytes], Any] | None = None
     clock: str = "remaining_budget"
 
-    def __call__(self) -> "BranchWorker":
+    def __call__(self) -> BranchWorker:
         return BranchWorker(self)
 
 

@@ -226,7 +226,7 @@ def measure_recoverability(
     campaign_seed = config.campaign_seed
     states = _validate_states(states)
     planner = _default_planner()
-    expert_id = str(getattr(expert_factory(1), "expert_id"))
+    expert_id = str(expert_factory(1).expert_id)
 
     identity = {
         "budgets": list(budgets), "tau": tau, "horizon": config.horizon, "rule": rule,

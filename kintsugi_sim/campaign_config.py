@@ -28,8 +28,9 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from kintsugi_sim.experts.scripted import ScriptedExpert
 from kintsugi_stats.protocol import HORIZON, LADDER_BUDGETS, TAU, WARMUP_STEPS

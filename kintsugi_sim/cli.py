@@ -10,11 +10,19 @@ from __future__ import annotations
 
 import typer
 
-from kintsugi_sim.commands import demos, policy, report, sim, stats, teacher
-from kintsugi_sim.commands import protocol_g
-from kintsugi_sim.commands import recovery
-from kintsugi_sim.commands import audit
-from kintsugi_sim.commands import design, downstream
+from kintsugi_sim.commands import (
+    audit,
+    demos,
+    design,
+    downstream,
+    policy,
+    protocol_g,
+    recovery,
+    report,
+    sim,
+    stats,
+    teacher,
+)
 from kintsugi_sim.commands._cli_errors import OneLineErrorGroup
 
 app = typer.Typer(

@@ -104,10 +104,10 @@ class Executor(ABC):
             for index, result in self.imap_unordered(factory, batch):
                 yield batch[index], result
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - an optional hook: executors without workers keep the no-op
         """Release workers (no-op by default)."""
 
-    def __enter__(self) -> "Executor":
+    def __enter__(self) -> Executor:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -14,11 +14,10 @@ policy is seeded with ``perturbation_seed(campaign_seed, reset_seed)``; both go 
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
-
-import re
 
 import numpy as np
 import pandas as pd

@@ -22,7 +22,7 @@ from kintsugi_sim.task.config import DEFAULT_TASK
 from kintsugi_sim.task.env import make_env
 from kintsugi_sim.task.observations import PRIVILEGED_DIM
 
-__all__ = ["EpisodeStats", "LiftGymEnv", "RslRlVecEnv"]
+__all__ = ["EpisodeStats", "LiftGymEnv", "RslRlVecEnv"]  # noqa: F822 - RslRlVecEnv comes from __getattr__ below
 
 
 class LiftGymEnv(gym.Env):

@@ -10,6 +10,8 @@ try:
 except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
     __version__ = "0.0.0+unknown"
 
+__all__: list[str] = []  # each section below adds the names it re-exports
+
 # --- core (intervals … tables) ---
 from kintsugi_stats.curves import (  # noqa: E402
     CurveSummary,
@@ -56,6 +58,16 @@ from kintsugi_stats.tables import (  # noqa: E402
     validate_table,
     write_table,
 )
+__all__ += [
+    "CurveSummary", "analyze_curve", "curve_table", "structure_summary", "summarize_curves", "WILSON_Z", "Interval",
+    "proportion_interval", "threshold_status", "wilson_interval", "frontier_decisions", "plan_next_stage",
+    "LadderReplay", "compare_with_full_ladder", "replay_ladder", "DeviationResult", "ProgressCorridor",
+    "SelectionWindow", "default_corridor", "deviation_time", "deviation_times", "island_aware_starts",
+    "nominal_corridor", "recovery_depth", "selection_window", "targeted_starts", "uniform_starts",
+    "ConfidenceSequence", "EmptyIntersectionWarning", "beta_binomial_cs", "betting_cs", "running_beta_binomial_cs",
+    "adaptive_coverage_simulation", "coverage_table", "TABLE_NAMES", "TableValidationError", "read_table",
+    "validate_table", "write_table",
+]
 # --- end core (intervals … tables) ---
 
 # --- analysis (matching … efficiency) ---
@@ -93,6 +105,14 @@ from kintsugi_stats.efficiency import (  # noqa: E402
     efficiency_ratio,
 )
 from kintsugi_stats.matching import MatchResult, match_difficulty, match_frame_budget  # noqa: E402
+__all__ += [
+    "PAPER_TEACHER_AGREEMENT", "AgreementResult", "expert_recovery_totals", "pairwise_teacher_agreement",
+    "per_state_expert_rates", "teacher_agreement", "BootstrapResult", "UnequalTrialsWarning",
+    "hierarchical_bootstrap", "state_bootstrap_ci", "DegenerateVarianceWarning", "NonInferiorityResult",
+    "PairedDifference", "PrecisionFloor", "SeedRates", "non_inferiority", "paired_difference", "per_seed_rates",
+    "precision_floor", "rao_blackwell", "BudgetCensoredWarning", "BudgetNotReachedWarning", "EfficiencyRatio",
+    "budget_to_reach", "efficiency_ratio", "MatchResult", "match_difficulty", "match_frame_budget",
+]
 # --- end analysis (matching … efficiency) ---
 
 # --- recoverability over the horizon ---
@@ -105,6 +125,10 @@ from kintsugi_stats.horizon import (  # noqa: E402
     recoverability_over_horizon,
     structure_over_horizon,
 )
+__all__ += [
+    "CumulativeIncidence", "aalen_johansen", "curves_at_horizon", "curves_at_remaining_budget",
+    "horizon_decomposition", "recoverability_over_horizon", "structure_over_horizon",
+]
 # --- end recoverability over the horizon ---
 
 # --- protocol G frozen set ---
@@ -115,8 +139,10 @@ from kintsugi_stats.frozen_set import (  # noqa: E402
     select_frozen_set,
     write_frozen_set,
 )
+__all__ += ["FrozenSelection", "FrozenSetIntegrityError", "read_frozen_set", "select_frozen_set", "write_frozen_set"]
 # --- end protocol G frozen set ---
 
 # --- design (variance components, power, stopping rule, pre-registration) ---
 from kintsugi_stats import design  # noqa: E402
+__all__ += ["design"]
 # --- end design ---

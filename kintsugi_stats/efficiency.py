@@ -72,7 +72,6 @@ from kintsugi_stats.validation import (
     check_budget_axis,
     check_choice,
     check_confidence,
-    check_resamples,
     require_columns,
     resolve_rng,
 )

@@ -7,7 +7,7 @@ Expert ids are long and exact on purpose (``"ppo-v1(s42-bf85bd3ac983,noise=0.1)"
 from __future__ import annotations
 
 import re
-from typing import Iterable
+from collections.abc import Iterable
 
 import pandas as pd
 

@@ -22,8 +22,13 @@ import pandas as pd
 
 from kintsugi_stats.curves import analyze_curve
 from kintsugi_stats.intervals import proportion_interval, threshold_status
-from kintsugi_stats.ladder import (DEFAULT_CURVE_KEY, DEFAULT_LOOKAHEAD, frontier_decisions, frontier_from_decisions,
-                                   plan_next_stage)
+from kintsugi_stats.ladder import (
+    DEFAULT_CURVE_KEY,
+    DEFAULT_LOOKAHEAD,
+    frontier_decisions,
+    frontier_from_decisions,
+    plan_next_stage,
+)
 from kintsugi_stats.protocol import LADDER_BUDGETS, TAU
 
 __all__ = ["LadderReplay", "TrialAgreement", "replay_ladder", "ladder_run_from_outcomes", "compare_trials",

@@ -52,7 +52,6 @@ assumed design raises (:func:`ladder_paths`), since it was not produced by that 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 

@@ -58,9 +58,9 @@ def fixture_reports(tmp_path_factory: pytest.TempPathFactory):
     ``root / "data"`` holds the tables (:func:`fixtures_report.write_fixture_data`), ``root / "reports"``
     the pages. Tests must not modify either.
     """
-    from fixtures_report import write_fixture_data
-
     from kintsugi_stats.reporting import build_reports
+
+    from fixtures_report import write_fixture_data
 
     root = tmp_path_factory.mktemp("fixture_reports")
     write_fixture_data(root / "data")

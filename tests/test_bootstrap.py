@@ -10,8 +10,6 @@ import pytest
 from scipy import stats
 
 from kintsugi_stats import hierarchical_bootstrap, state_bootstrap_ci
-
-
 from kintsugi_stats.paper import PROTOCOL_G_BINS, PROTOCOL_G_TEACHER
 
 

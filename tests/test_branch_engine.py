@@ -121,7 +121,7 @@ def test_batch_rule_refines_whole_batches_and_per_slot_only_unresolved(states, b
     totals_batch = batch_campaign.outcomes.groupby("state_id").size()
     totals_slot = per_slot.groupby("state_id").size()
     # Same seeds: the first 5 trials of every state are identical between the rules ...
-    first = lambda t: t[t["trial_index"] < 5].reset_index(drop=True)
+    first = lambda t: t[t["trial_index"] < 5].reset_index(drop=True)  # noqa: E731
     pd.testing.assert_frame_equal(first(batch_campaign.outcomes).drop(columns="campaign_id"),
                                   first(per_slot).drop(columns="campaign_id"))
     # ... and the batch rule never runs fewer trials on a state than the per-slot rule.
@@ -256,9 +256,9 @@ def test_two_processes_give_the_identical_table(states, batch_campaign):
 @pytest.mark.slow
 def test_ray_local_gives_the_identical_table(states, batch_campaign):
     ray = pytest.importorskip("ray")
-    import test_branch_fakes
-
     from kintsugi_sim.executors import RayExecutor
+
+    import test_branch_fakes
 
     ray.cloudpickle.register_pickle_by_value(test_branch_fakes)  # workers need not import tests/
     try:

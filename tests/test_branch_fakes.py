@@ -39,7 +39,7 @@ class FakeSnapshot:
                            self.condition_id, self.reset_seed]).encode()
 
     @classmethod
-    def from_bytes(cls, payload: bytes) -> "FakeSnapshot":
+    def from_bytes(cls, payload: bytes) -> FakeSnapshot:
         x, drift, step, slot, cond, seed = json.loads(payload)
         return cls(float.fromhex(x), float.fromhex(drift), int(step), int(slot), cond, int(seed))
 

@@ -16,9 +16,9 @@ from kintsugi_stats.coverage import (
     _verdict,
     efficiency_ratio_coverage,
     ladder_estimand_coverage,
-    precision_floor_error_rates,
     mc_standard_error,
     paired_label_error_rates,
+    precision_floor_error_rates,
     resampling_unit_coverage,
     wilson_ladder_coverage,
 )
@@ -128,7 +128,7 @@ def _true_rq_by_quadrature(budgets, median_u, median_t, q, total_sd):
     from scipy.special import expit, logit
 
     def curve(medians):
-        return [integrate.quad(lambda z: expit(logit(m) + total_sd * z) * stats.norm.pdf(z), -12, 12)[0]
+        return [integrate.quad(lambda z: expit(logit(m) + total_sd * z) * stats.norm.pdf(z), -12, 12)[0]  # noqa: B023
                 for m in medians]
 
     def reach(values):

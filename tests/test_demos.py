@@ -14,8 +14,15 @@ pytest.importorskip("mujoco")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 from kintsugi_sim.demos.export import DemoDatasetWriter, DemoEpisode, load_dataset  # noqa: E402
-from kintsugi_sim.demos.features import (ACTION_KEY, FPS, SCENE_KEY, STATE_KEY, TASK_INSTRUCTION,  # noqa: E402
-                                         WRIST_KEY, dataset_features)
+from kintsugi_sim.demos.features import (  # noqa: E402
+    ACTION_KEY,
+    FPS,
+    SCENE_KEY,
+    STATE_KEY,
+    TASK_INSTRUCTION,
+    WRIST_KEY,
+    dataset_features,
+)
 from kintsugi_sim.demos.qa import CHECKS, run_qa  # noqa: E402
 from kintsugi_sim.demos.record import record_demos  # noqa: E402
 from kintsugi_sim.demos.strip import strip_hold_frames  # noqa: E402
@@ -88,7 +95,7 @@ def _write(root, episodes, features=None, extra=None, timestamps=None):
 
     feats = dict(features or dataset_features(SIZE))
     ds = LeRobotDataset.create("test/defect", fps=FPS, features=feats, root=root, use_videos=False)
-    for e, ep in enumerate(episodes):
+    for ep in episodes:
         n = len(ep)
         for t in range(n):
             frame = {SCENE_KEY: ep.scene[t], WRIST_KEY: ep.wrist[t], STATE_KEY: ep.state[t].astype(np.float32),

@@ -10,8 +10,15 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from kintsugi_stats.design import (design_hash, label_differences, load_design, primary_analysis, recipe_stage,
-                                   secondary_family, start_set_digest)
+from kintsugi_stats.design import (
+    design_hash,
+    label_differences,
+    load_design,
+    primary_analysis,
+    recipe_stage,
+    secondary_family,
+    start_set_digest,
+)
 
 DESIGN_FILE = Path(__file__).resolve().parents[1] / "data" / "downstream" / "design.json"
 

@@ -33,7 +33,6 @@ from kintsugi_stats.display import (
 )
 from kintsugi_stats.reporting.rendering import _index_question, short_question
 
-
 # --- cells -------------------------------------------------------------------------------------------
 
 

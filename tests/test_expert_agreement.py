@@ -121,7 +121,7 @@ def test_episode_bootstrap_is_wider_than_the_state_bootstrap_when_episodes_clust
     wide = state_agreement(curves_a, curves_b, unit="episode", n_resamples=1000, rng=1).table.set_index("metric")
     narrow = state_agreement(curves_a, curves_b, unit="state", n_resamples=1000, rng=1).table.set_index("metric")
     for metric in ("spearman", "kappa", "mad"):
-        width = lambda t: t.at[metric, "upper"] - t.at[metric, "lower"]  # noqa: E731
+        width = lambda t: t.at[metric, "upper"] - t.at[metric, "lower"]  # noqa: E731, B023
         assert width(wide) > 2 * width(narrow), metric
 
 

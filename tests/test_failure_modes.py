@@ -10,8 +10,14 @@ mujoco = pytest.importorskip("mujoco", reason="simulator tests need the 'sim' ex
 from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
 from kintsugi_sim.task.conditions import NOMINAL, condition_by_id  # noqa: E402
 from kintsugi_sim.task.env import make_env  # noqa: E402
-from kintsugi_sim.task.failure_modes import (FAILURE_MODES, LIFT_M, NEAR_GOAL_M, FailureTracker,  # noqa: E402
-                                             classify_failure, finger_contacts)
+from kintsugi_sim.task.failure_modes import (  # noqa: E402
+    FAILURE_MODES,
+    LIFT_M,
+    NEAR_GOAL_M,
+    FailureTracker,
+    classify_failure,
+    finger_contacts,
+)
 
 SCALES = [pytest.param(NOMINAL, id="scale-1.00"),
           pytest.param(condition_by_id("G-20261706-heavy_object"), id="scale-1.23-heavy")]

@@ -7,8 +7,13 @@ from statsmodels.stats.proportion import proportion_confint
 
 from kintsugi_stats import plan_next_stage
 from kintsugi_stats.ladder import frontier_decisions, frontier_from_decisions
-from kintsugi_stats.ladder_replay import (compare_trials, compare_with_full_ladder, full_ladder_frontiers,
-                                         ladder_run_from_outcomes, replay_ladder)
+from kintsugi_stats.ladder_replay import (
+    compare_trials,
+    compare_with_full_ladder,
+    full_ladder_frontiers,
+    ladder_run_from_outcomes,
+    replay_ladder,
+)
 
 
 def curve_counts(pairs, reset_id=0, slot=0):

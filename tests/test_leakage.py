@@ -17,8 +17,15 @@ import pytest
 from typer.testing import CliRunner
 
 from kintsugi_sim.audit.leakage import (
-    KEY_KINDS, audit_leakage, demo_manifest_keys, episodes_keys, load_eval_set, load_training_manifest,
-    nominal_keys, overlap_lines, snapshots_keys,
+    KEY_KINDS,
+    audit_leakage,
+    demo_manifest_keys,
+    episodes_keys,
+    load_eval_set,
+    load_training_manifest,
+    nominal_keys,
+    overlap_lines,
+    snapshots_keys,
 )
 from kintsugi_sim.cli import app
 from kintsugi_sim.seeds import reset_seeds

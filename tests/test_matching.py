@@ -60,7 +60,7 @@ def test_difficulty_selection_is_hash_order_and_row_order_free():
     table = manifest()
     result = match_difficulty(table, BINS, salt="run-1")
     ranks = blake_rank(table, "run-1")
-    for (variant, difficulty), group in table.groupby(["variant", "difficulty_bin"]):
+    for (variant, difficulty), group in table.groupby(["variant", "difficulty_bin"]):  # noqa: B007 - read by @variant
         quota = result.parameters["per_bin_quota"][difficulty]
         expected = set(group.loc[ranks[group.index].sort_values().index[:quota], "demo_id"])
         got = set(result.manifest.query("variant == @variant and difficulty_bin == @difficulty").demo_id)

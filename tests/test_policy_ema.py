@@ -7,7 +7,6 @@ from __future__ import annotations
 import functools
 import os
 
-import numpy as np
 import pytest
 
 from kintsugi_stats.cache_dirs import is_cache_dir

@@ -11,8 +11,7 @@ import pytest
 
 pytest.importorskip("av")
 
-from kintsugi_sim.policy.video import (BANNER_PX, compose_frame, probe_video, write_mp4,  # noqa: E402
-                                       write_rollout_video)
+from kintsugi_sim.policy.video import BANNER_PX, compose_frame, probe_video, write_mp4, write_rollout_video  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SCENE_RGB, WRIST_RGB = (200, 40, 40), (40, 40, 200)

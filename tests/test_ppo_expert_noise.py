@@ -22,8 +22,14 @@ pytest.importorskip("rsl_rl")
 pytest.importorskip("mujoco")
 
 from kintsugi_sim.experts.noise import NOISE_BLOCK, AR1Noise  # noqa: E402
-from kintsugi_sim.experts.ppo import (ActorSpec, PPOExpert, binarize_gripper, build_actor,  # noqa: E402
-                                      ppo_expert_factory, save_checkpoint)
+from kintsugi_sim.experts.ppo import (  # noqa: E402
+    ActorSpec,
+    PPOExpert,
+    binarize_gripper,
+    build_actor,
+    ppo_expert_factory,
+    save_checkpoint,
+)
 from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
 from kintsugi_sim.task.env import make_env  # noqa: E402
 

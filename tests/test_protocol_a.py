@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import pandas as pd
 import pytest
-from test_recovery import _tables
 from typer.testing import CliRunner
 
 from kintsugi_sim.recovery.protocol_a import FROZEN_COLUMNS, protocol_a_candidates, select_protocol_a
 from kintsugi_stats.frozen_set import FrozenSetIntegrityError, read_frozen_set
+
+from test_recovery import _tables
 
 POLICY = {"e-frontier": "v0_s42", "e-fallback": "teacher", "e-end": "v0_s1234", "e-success": "v0_s42"}
 

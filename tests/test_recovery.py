@@ -14,8 +14,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kintsugi_sim.recovery.select import (EPISODE_COLUMNS, STARTS_COLUMNS, SelectionConfig,
-                                          select_recovery_starts, validate_starts)
+from kintsugi_sim.recovery.select import (
+    EPISODE_COLUMNS,
+    STARTS_COLUMNS,
+    SelectionConfig,
+    select_recovery_starts,
+    validate_starts,
+)
 from kintsugi_stats.selection import deviation_time
 from kintsugi_stats.tables import TableValidationError
 
@@ -311,8 +316,8 @@ def test_kept_demos_pass_qa_and_match_the_manifest(recorded, source):
     dataset = load_dataset(root)
     assert dataset.num_frames == int(manifest["n_frames"].sum())
     # The demo starts at the restored state (no warm-up): its first 8-D state is the snapshot's.
-    from kintsugi_sim.task.env import make_env
     from kintsugi_sim.recovery.record import load_start_snapshots
+    from kintsugi_sim.task.env import make_env
 
     snap = load_start_snapshots(source.snapshots, [kept["state_id"]])[kept["state_id"]]
     env = make_env(1, seed=0, render_size=SIZE)

@@ -19,8 +19,14 @@ import pytest
 from typer.testing import CliRunner
 
 from kintsugi_sim.cli import app
-from kintsugi_stats.display.media import (MANIFEST_NAME, MANIFEST_SCHEMA, MediaBudgetError, MediaPage, encoded_size,
-                                          read_media_manifest)
+from kintsugi_stats.display.media import (
+    MANIFEST_NAME,
+    MANIFEST_SCHEMA,
+    MediaBudgetError,
+    MediaPage,
+    encoded_size,
+    read_media_manifest,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "data"
@@ -56,7 +62,7 @@ def _toy(tmp_path: Path, payloads: dict[str, bytes], pages: dict[str, str] | Non
 
 
 def test_encoded_size_is_the_base64_length():
-    for n in range(0, 40):
+    for n in range(40):
         assert encoded_size(n) == len(base64.b64encode(bytes(n)))  # the standard library's encoder
 
 

@@ -58,7 +58,8 @@ def test_success_is_detected_by_step_when_cube_is_placed_at_goal():
     data.qpos[idx.cube_qpos:idx.cube_qpos + 3] = goal  # cube teleported into the goal, mid-air
     data.qvel[:] = 0
     env._refresh(0)
-    hold = np.zeros((2, 7)); hold[:, 6] = 1
+    hold = np.zeros((2, 7))
+    hold[:, 6] = 1
     result = env.step(hold)
     assert result.success.tolist() == [True, False]
     assert result.terminated.tolist() == [True, False] and result.termination[0] == "success"
@@ -74,7 +75,8 @@ def test_continue_after_success_only_for_successful_slots():
     data.qpos[idx.cube_qpos:idx.cube_qpos + 3] = data.mocap_pos[idx.goal_mocap]
     data.qvel[:] = 0
     env._refresh(0)
-    hold = np.zeros((2, 7)); hold[:, 6] = 1
+    hold = np.zeros((2, 7))
+    hold[:, 6] = 1
     env.step(hold)
     with pytest.raises(RuntimeError, match=r"slots \[1\] did not end in success"):
         env.continue_after_success([1])
@@ -88,7 +90,8 @@ def test_continue_after_success_only_for_successful_slots():
 
 def test_timeout_after_250_steps():
     env = make_env(1, seed=2)
-    hold = np.zeros((1, 7)); hold[:, 6] = 1
+    hold = np.zeros((1, 7))
+    hold[:, 6] = 1
     for _ in range(249):
         result = env.step(hold)
         assert not (result.terminated[0] or result.truncated[0])
@@ -102,7 +105,8 @@ def test_bad_actions_raise_naming_the_problem(env):
     env.reset(seeds=[1, 2, 3])
     with pytest.raises(ValueError, match="shape"):
         env.step(np.zeros((2, 7)))
-    bad = np.zeros((3, 7)); bad[1, 2] = np.nan
+    bad = np.zeros((3, 7))
+    bad[1, 2] = np.nan
     with pytest.raises(ValueError, match=r"slots \[1\].*NaN"):
         env.step(bad)
     with pytest.raises(IndexError, match="out of range"):
@@ -112,7 +116,9 @@ def test_bad_actions_raise_naming_the_problem(env):
 def test_delta_action_moves_tcp_in_commanded_direction():
     env = make_env(1, seed=0)
     start = env.privileged_obs()[0, OBS.ee_pos].copy()
-    act = np.zeros((1, 7)); act[0, 1] = 1.0; act[0, 6] = 1.0
+    act = np.zeros((1, 7))
+    act[0, 1] = 1.0
+    act[0, 6] = 1.0
     for _ in range(10):
         obs = env.step(act).obs
     moved = obs[0, OBS.ee_pos] - start
@@ -121,7 +127,8 @@ def test_delta_action_moves_tcp_in_commanded_direction():
 
 def test_warm_up_does_not_consume_the_clocks():
     env = make_env(2, seed=0)
-    hold = np.zeros((2, 7)); hold[:, 6] = 1
+    hold = np.zeros((2, 7))
+    hold[:, 6] = 1
     for _ in range(30):
         env.step(hold)
     snap = env.snapshot(0)

@@ -42,7 +42,8 @@ def test_expert_recovers_from_arbitrary_perturbed_mid_episode_states():
     snaps = []
     for slot in range(n):
         for _ in range(20 + 5 * slot):
-            act = np.zeros((n, 7)); act[slot] = rng.uniform(-1, 1, 7)
+            act = np.zeros((n, 7))
+            act[slot] = rng.uniform(-1, 1, 7)
             env.step(act, slots=[slot])
         snaps.append(env.snapshot(slot))
     # Also a state where the cube is already held: run the expert until grasped, snapshot, then go on.
@@ -62,7 +63,8 @@ def test_expert_recovers_from_arbitrary_perturbed_mid_episode_states():
     env2.restore(0, grasped_snapshot)
     obs = env2.privileged_obs()
     for _ in range(250 - grasped_snapshot.episode_step):
-        result = env2.step(e1.act(obs)); obs = result.obs
+        result = env2.step(e1.act(obs))
+        obs = result.obs
         if result.terminated[0] or result.truncated[0]:
             break
     assert env2.termination[0] == "success"
@@ -72,7 +74,8 @@ def test_continuation_noise_is_seeded_per_slot():
     env = make_env(1, seed=0)
     obs = env.privileged_obs()
     a, b = ScriptedExpert(1, noise_std=0.2), ScriptedExpert(1, noise_std=0.2)
-    a.reset([0], [5]); b.reset([0], [5])
+    a.reset([0], [5])
+    b.reset([0], [5])
     np.testing.assert_array_equal(a.act(obs), b.act(obs))
     b.reset([0], [6])
     assert not np.array_equal(a.act(obs), b.act(obs))

@@ -20,7 +20,9 @@ def test_scene_and_wrist_views_are_synchronized_images():
     assert before["scene"].shape == (2, 64, 64, 3) and before["wrist"].shape == (2, 64, 64, 3)
     assert before["scene"].dtype == np.uint8 and before["scene"].std() > 10  # not a blank frame
     assert not np.array_equal(before["scene"][0], before["scene"][1])  # different cube poses
-    act = np.zeros((2, 7)); act[:, 0] = 1.0; act[:, 6] = 1.0
+    act = np.zeros((2, 7))
+    act[:, 0] = 1.0
+    act[:, 6] = 1.0
     for _ in range(10):
         env.step(act)
     after = env.render([0])

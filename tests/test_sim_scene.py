@@ -11,8 +11,14 @@ import mujoco  # noqa: E402
 
 from kintsugi_sim.task import conditions as C  # noqa: E402
 from kintsugi_sim.task.env import make_env  # noqa: E402
-from kintsugi_sim.task.scene import (ARM_JOINTS, HOME_ARM_QPOS, TCP_SITE, build_model, franka_asset_dir,  # noqa: E402
-                                     solve_home_configuration)
+from kintsugi_sim.task.scene import (  # noqa: E402
+    ARM_JOINTS,
+    HOME_ARM_QPOS,
+    TCP_SITE,
+    build_model,
+    franka_asset_dir,
+    solve_home_configuration,
+)
 
 
 def test_franka_comes_from_installed_package():

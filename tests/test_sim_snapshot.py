@@ -1,6 +1,7 @@
 """Exact snapshot/restore: replay bit-exactness (incl. mid-grasp and cross-slot), verification, bytes."""
 
 import dataclasses
+import zipfile
 
 import numpy as np
 import pytest
@@ -72,7 +73,8 @@ def test_state_id_is_content_hash_independent_of_slot():
 
 def test_bytes_round_trip_and_restore_from_bytes():
     env = make_env(2, seed=0)
-    hold = np.zeros((2, 7)); hold[:, 6] = 1
+    hold = np.zeros((2, 7))
+    hold[:, 6] = 1
     for _ in range(7):
         env.step(hold)
     snap = env.snapshot(0)
@@ -92,13 +94,14 @@ def test_corrupted_snapshot_is_rejected_with_a_clear_error():
     with pytest.raises(SnapshotMismatchError, match="state_id"):
         env.restore(0, tampered)
     blob = bytearray(snap.to_bytes())
-    with pytest.raises(Exception):
+    with pytest.raises(zipfile.BadZipFile):  # the .npz lost its zip directory
         Snapshot.from_bytes(bytes(blob[:-40]))
     # Re-hashed but inconsistent with its own recorded observation: the 2e-5 tolerance check fires.
     rehashed = dataclasses.replace(snap, physics_state=state, state_id="")
     with pytest.raises(SnapshotMismatchError, match=r"observation\.arm_q: max abs diff 0\.001"):
         env.restore(0, rehashed)
-    within_tol = state.copy(); within_tol[5] = snap.physics_state[5] + 1e-6
+    within_tol = state.copy()
+    within_tol[5] = snap.physics_state[5] + 1e-6
     env.restore(0, dataclasses.replace(snap, physics_state=within_tol, state_id=""))  # 1e-6 < 2e-5: accepted
 
 
@@ -107,7 +110,8 @@ def test_snapshot_from_another_condition_or_goal_change_is_rejected():
     with pytest.raises(SnapshotMismatchError, match="condition_id"):
         clutter.restore(0, nominal.snapshot(0))
     snap = nominal.snapshot(0)
-    obs = snap.check_obs.copy(); obs[36] = np.nextafter(obs[36], 1.0)  # goal y off by one ulp
+    obs = snap.check_obs.copy()
+    obs[36] = np.nextafter(obs[36], 1.0)  # goal y off by one ulp
     with pytest.raises(SnapshotMismatchError, match="goal_pos"):
         nominal.restore(0, dataclasses.replace(snap, check_obs=obs, state_id=""))
 

@@ -96,7 +96,8 @@ def test_env_runs_the_task_config_of_its_class():
         max_episode_steps = 4
 
     env = ShortEnv(2, seed=1)
-    hold = np.zeros((2, 7)); hold[:, 6] = 1.0
+    hold = np.zeros((2, 7))
+    hold[:, 6] = 1.0
     for _ in range(4):
         result = env.step(hold, env.active_slots())
     assert result.truncated.all() and env.termination.tolist() == ["timeout", "timeout"]

@@ -82,10 +82,10 @@ def test_validate_starts_is_the_spec_and_refuses_an_empty_table():
 
 
 def test_recovery_select_refuses_a_bad_episode_table_and_writes_neither_file(tmp_path, monkeypatch):
-    from test_recovery import _tables
-
     from kintsugi_sim.recovery import select
     from kintsugi_stats.tables import write_table
+
+    from test_recovery import _tables
 
     episodes, traces, snapshots, outcomes = _tables()
     corpus = tmp_path / "corpus"
@@ -115,9 +115,9 @@ def test_recovery_select_refuses_a_bad_episode_table_and_writes_neither_file(tmp
 # ----------------------------------------------------------------------------------------- Protocol A
 
 def test_recovery_protocol_a_refuses_a_bad_frozen_set_and_writes_nothing(tmp_path, monkeypatch):
-    from test_protocol_a import _held_out_tables
-
     from kintsugi_sim.recovery import protocol_a
+
+    from test_protocol_a import _held_out_tables
 
     episodes, traces, snapshots, outcomes = _held_out_tables()
     corpus = tmp_path / "corpus"

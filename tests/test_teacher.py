@@ -10,12 +10,10 @@ pytest.importorskip("rsl_rl")
 pytest.importorskip("mujoco", reason="simulator tests need the 'sim' extra: pip install -e '.[sim]'")
 
 from kintsugi_sim.experts.base import Expert  # noqa: E402
-from kintsugi_sim.experts.ppo import (ActorSpec, PPOExpert, build_actor, load_checkpoint,  # noqa: E402
-                                      save_checkpoint)
+from kintsugi_sim.experts.ppo import ActorSpec, PPOExpert, build_actor, load_checkpoint, save_checkpoint  # noqa: E402
 from kintsugi_sim.task.config import OBS  # noqa: E402
 from kintsugi_sim.task.env import make_env  # noqa: E402
-from kintsugi_sim.teachers.config import (ImitationConfig, PPOConfig, TeacherConfig,  # noqa: E402
-                                          config_by_name, smoke_config)
+from kintsugi_sim.teachers.config import ImitationConfig, PPOConfig, TeacherConfig, config_by_name, smoke_config  # noqa: E402
 from kintsugi_sim.teachers.vecenv import default_success_bonus, make_teacher_vec_env  # noqa: E402
 
 SMALL_SPEC = ActorSpec(hidden_dims=(32, 16))

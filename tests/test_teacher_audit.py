@@ -14,8 +14,12 @@ pytest.importorskip("mujoco", reason="simulator tests need the 'sim' extra: pip 
 from kintsugi_sim.campaign import STATE_COLUMNS  # noqa: E402
 from kintsugi_sim.experts.ppo import ActorSpec, build_actor, save_checkpoint  # noqa: E402
 from kintsugi_sim.task.snapshot import Snapshot  # noqa: E402
-from kintsugi_sim.teachers.audit import (audit_experts, collect_off_nominal_states,  # noqa: E402
-                                         run_teacher_audit, scripted_expert_factory)
+from kintsugi_sim.teachers.audit import (  # noqa: E402
+    audit_experts,
+    collect_off_nominal_states,
+    run_teacher_audit,
+    scripted_expert_factory,
+)
 
 
 @pytest.fixture(scope="module")

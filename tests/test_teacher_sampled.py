@@ -10,8 +10,7 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("rsl_rl")
 
-from kintsugi_sim.experts.ppo import (ActorSpec, PPOExpert, build_actor, policy_std,  # noqa: E402
-                                      ppo_expert_factory, save_checkpoint)
+from kintsugi_sim.experts.ppo import ActorSpec, PPOExpert, build_actor, policy_std, ppo_expert_factory, save_checkpoint  # noqa: E402
 from kintsugi_sim.task.env import make_env  # noqa: E402
 
 SMALL_SPEC = ActorSpec(hidden_dims=(32, 16), init_std=0.05)

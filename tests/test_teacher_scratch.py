@@ -12,8 +12,14 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("rsl_rl")
 
 from kintsugi_sim.experts.ppo import PPOExpert, load_checkpoint  # noqa: E402
-from kintsugi_sim.teachers.scratch import (CURVE_COLUMNS, CURVE_FILE, STATE_FILE, scratch_config,  # noqa: E402
-                                           scratch_smoke_config, train_from_scratch)
+from kintsugi_sim.teachers.scratch import (  # noqa: E402
+    CURVE_COLUMNS,
+    CURVE_FILE,
+    STATE_FILE,
+    scratch_config,
+    scratch_smoke_config,
+    train_from_scratch,
+)
 
 
 def _quiet(_line: str) -> None:

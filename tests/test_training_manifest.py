@@ -7,10 +7,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kintsugi_stats.tables import TableValidationError, validate_table
 from kintsugi_stats.protocol import TRAINING_SEEDS
+from kintsugi_stats.tables import TableValidationError, validate_table
 from kintsugi_stats.training_manifest import (
-    TrainingSettings, build_training_manifests, combine_demo_manifests, run_summary,
+    TrainingSettings,
+    build_training_manifests,
+    combine_demo_manifests,
+    run_summary,
 )
 
 

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
-from typing import Optional
 
 from kintsugi_sim.commands._cli_errors import check_output, fail, one_line_errors
 
@@ -35,7 +34,7 @@ def check_source_folder(out_dir: Path, force: bool, option: str = "--out-dir") -
         check_output(out_dir / name, option, force)
 
 
-def checked_image_size(checkpoint: Path, image_size: Optional[int]) -> int:
+def checked_image_size(checkpoint: Path, image_size: int | None) -> int:
     """The checkpoint's own input size in pixels (its ``config.json``).
 
     A ``--image-size`` different from it is refused, naming both sizes; ``None`` takes the checkpoint's.

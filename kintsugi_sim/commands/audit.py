@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -41,14 +40,14 @@ def leakage(
     eval_sets: list[str] = typer.Option(
         [], "--eval", help="Evaluation start set: nominal:EVAL_SEED:COUNT (nominal resets, e.g. nominal:2026:64), "
         "a snapshots parquet, or a frozen set with its .sha256.json; repeat for several."),
-    protocol_g_dir: Optional[Path] = typer.Option(
+    protocol_g_dir: Path | None = typer.Option(
         None, "--protocol-g-dir", help="Protocol G folder: its frozen_set.parquet is audited too when present."),
-    campaign: Optional[Path] = typer.Option(
+    campaign: Path | None = typer.Option(
         None, "--campaign", help="Downstream campaign JSON (e.g. data/downstream/campaign.json): audit the training "
         "inputs it uses (recovery starts and, once matched, its training manifest and sources) against the "
         "evaluation sets it uses (Protocol A frozen set and snapshots, Protocol B nominal starts, Protocol G), "
         "in addition to any --train / --eval."),
-    out: Optional[Path] = typer.Option(
+    out: Path | None = typer.Option(
         None, "--out", help="Write the per (manifest, eval set, key kind) summary here as parquet (written before "
         "the exit code is decided, so a failing audit leaves its record too)."),
     force: bool = FORCE,

@@ -6,8 +6,14 @@ from pathlib import Path
 
 import typer
 
-from kintsugi_sim.commands._cli_errors import (check_output, fail, one_line_errors, require_dir, require_extra,
-                                               require_file)
+from kintsugi_sim.commands._cli_errors import (
+    check_output,
+    fail,
+    one_line_errors,
+    require_dir,
+    require_extra,
+    require_file,
+)
 
 app = typer.Typer(no_args_is_help=True)
 

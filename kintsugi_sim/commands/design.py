@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 from enum import Enum
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -140,7 +139,7 @@ def recipe(
 def look(
     design: Path = _DESIGN,
     campaign: Path = typer.Option(Path("data/downstream/sequential"), help="The sequential campaign's folder."),
-    out: Optional[Path] = typer.Option(None, help="Also write the look as JSON to this file."),
+    out: Path | None = typer.Option(None, help="Also write the look as JSON to this file."),
     force: bool = typer.Option(False, help="Replace an existing --out."),
     data: Path = _DATA,
 ) -> None:
@@ -148,8 +147,14 @@ def look(
     require_file(design, "--design")
     if out is not None:
         check_output(out, "--out", force)
-    from kintsugi_stats.design import (design_hash, load_design, primary_analysis, resolve_design_path,
-                                       secondary_family, start_set_digest)
+    from kintsugi_stats.design import (
+        design_hash,
+        load_design,
+        primary_analysis,
+        resolve_design_path,
+        secondary_family,
+        start_set_digest,
+    )
     from kintsugi_stats.frozen_set import read_frozen_set
 
     with one_line_errors(f"reading {design}"):

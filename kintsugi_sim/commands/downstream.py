@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List, Optional
 
 import typer
 
@@ -17,7 +16,7 @@ _WORK = typer.Option(None, help="Folder of the large regenerable parts (datasets
                                 "default: the config's work_dir.")
 
 
-def _load(config: Path, work_dir: Optional[Path]):
+def _load(config: Path, work_dir: Path | None):
     require_file(config, "--config")
     from kintsugi_sim.downstream.config import load_config
 
@@ -28,13 +27,13 @@ def _load(config: Path, work_dir: Optional[Path]):
 @app.command()
 def run(
     config: Path = _CONFIG,
-    work_dir: Optional[Path] = _WORK,
-    stage: List[str] = typer.Option(None, help="Stage(s) to run: nominal, record, match, train, eval (repeat); "
+    work_dir: Path | None = _WORK,
+    stage: list[str] = typer.Option(None, help="Stage(s) to run: nominal, record, match, train, eval (repeat); "
                                                "default all, in that order."),
-    only: List[str] = typer.Option(None, help="Unit-ID pattern(s), e.g. 'train/V3_*' (fnmatch; repeat)."),
+    only: list[str] = typer.Option(None, help="Unit-ID pattern(s), e.g. 'train/V3_*' (fnmatch; repeat)."),
     executor: ExecutorKind = typer.Option(ExecutorKind.local, help="Where units run (local = process pool)."),
-    workers: Optional[int] = typer.Option(None, min=1, help="Worker processes (default: the CPUs)."),
-    address: Optional[str] = typer.Option(None, help="Ray cluster address (--executor ray)."),
+    workers: int | None = typer.Option(None, min=1, help="Worker processes (default: the CPUs)."),
+    address: str | None = typer.Option(None, help="Ray cluster address (--executor ray)."),
 ) -> None:
     """Run every pending unit; rerun to continue after a stop (finished units are kept and skipped)."""
     import os
@@ -55,7 +54,7 @@ def run(
 
 
 @app.command()
-def status(config: Path = _CONFIG, work_dir: Optional[Path] = _WORK,
+def status(config: Path = _CONFIG, work_dir: Path | None = _WORK,
            pending: bool = typer.Option(False, help="Also list the pending units that are ready to run.")) -> None:
     """Planned / done units and logged wall time per stage."""
     settings = _load(config, work_dir)

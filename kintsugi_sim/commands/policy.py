@@ -6,12 +6,20 @@ import json
 import time
 from enum import Enum
 from pathlib import Path
-from typing import List, Optional
 
 import typer
 
-from kintsugi_sim.commands._cli_errors import (FORCE, check_output, fail, one_line_errors, parse_workers,
-                                               require_dir, require_extra, require_file, require_writable)
+from kintsugi_sim.commands._cli_errors import (
+    FORCE,
+    check_output,
+    fail,
+    one_line_errors,
+    parse_workers,
+    require_dir,
+    require_extra,
+    require_file,
+    require_writable,
+)
 from kintsugi_sim.commands._source_options import KeepSnapshots, check_source_folder, checked_image_size
 
 app = typer.Typer(no_args_is_help=True)
@@ -43,7 +51,7 @@ class Matching(str, Enum):
     frame_budget = "frame_budget"
 
 
-def _overrides(text: Optional[str]) -> dict:
+def _overrides(text: str | None) -> dict:
     if not text:
         return {}
     try:
@@ -57,7 +65,7 @@ def _overrides(text: Optional[str]) -> dict:
 
 @app.command()
 def train(
-    dataset: List[Path] = typer.Option(..., help="LeRobot demonstration dataset folder (repeat to join several)."),
+    dataset: list[Path] = typer.Option(..., help="LeRobot demonstration dataset folder (repeat to join several)."),
     out: Path = typer.Option(..., help="Output folder (checkpoint/, loss_log.csv, pretrained_model/, manifest); "
                                        "an existing one is resumed."),
     seed: int = typer.Option(42, help="Training seed."),
@@ -65,10 +73,10 @@ def train(
     batch_size: int = typer.Option(64, help="Batch size."),
     policy: str = typer.Option("kintsugi_cnn", help="kintsugi_cnn (CPU-sized) | act (lerobot ACT) | smolvla "
                                                     "(lerobot SmolVLA from --pretrained)."),
-    config: Optional[str] = typer.Option(None, help='Model config overrides as JSON, e.g. \'{"scene_size": 96}\'.'),
+    config: str | None = typer.Option(None, help='Model config overrides as JSON, e.g. \'{"scene_size": 96}\'.'),
     checkpoint_every: int = typer.Option(250, help="Steps between resumable checkpoints."),
     threads: int = typer.Option(2, help="torch threads."),
-    pretrained: Optional[Path] = typer.Option(None, help="--policy smolvla: a local copy of lerobot/smolvla_base "
+    pretrained: Path | None = typer.Option(None, help="--policy smolvla: a local copy of lerobot/smolvla_base "
                                                          "or a Hugging Face cache holding it (never downloaded)."),
 ) -> None:
     """Behaviour cloning; rerun the same command to resume from the last checkpoint."""
@@ -107,7 +115,7 @@ def evaluate(
     checkpoint: Path = typer.Option(..., help="Policy folder (pretrained_model/ or a training --out folder)."),
     out: Path = typer.Option(..., help="eval_outcomes parquet to write."),
     episodes: int = typer.Option(64, help="Nominal starts (Protocol B clean), ignored with --snapshots."),
-    snapshots: Optional[Path] = typer.Option(None, help="Frozen states instead of nominal starts: a snapshots parquet "
+    snapshots: Path | None = typer.Option(None, help="Frozen states instead of nominal starts: a snapshots parquet "
                                              "or a frozen set with snapshot_bytes (Protocol G); each state is "
                                              "restored in its own condition_id's scene."),
     attempts: int = typer.Option(1, help="Attempts per start (> 1 needs --repeat-attempts)."),
@@ -116,18 +124,18 @@ def evaluate(
                     "extra attempts only measure how often they differ (printed)."),
     eval_seed: int = typer.Option(0, help="Evaluation seed (starts and attempt seeds derive from it)."),
     envs: int = typer.Option(16, help="Slots evaluated together."),
-    image_size: Optional[int] = typer.Option(
+    image_size: int | None = typer.Option(
         None, help="Render size in pixels; default and only accepted value: the size the checkpoint was trained "
                    "on (its config.json input_features)."),
     variant: str = typer.Option("V0", help="variant column."),
-    training_seed: Optional[int] = typer.Option(None, help="training_seed column (default: from the manifest)."),
+    training_seed: int | None = typer.Option(None, help="training_seed column (default: from the manifest)."),
     matching: Matching = typer.Option(Matching.none, help="matching column."),
     protocol: Protocol = typer.Option(Protocol.B, help="protocol column."),
     track: Track = typer.Option(Track.clean, help="track column; disturbed applies Protocol B's disturbance "
                                                   "schedule (kintsugi_sim.disturbances; nominal starts only); "
                                                   "recovery needs --snapshots."),
     disturbance_seed: int = typer.Option(0, help="Seed of the disturbed track's push directions."),
-    n_action_steps: Optional[int] = typer.Option(None, help="Actions executed per query (default: the policy's)."),
+    n_action_steps: int | None = typer.Option(None, help="Actions executed per query (default: the policy's)."),
     workers: str = typer.Option("1", help="Worker processes (or 'auto'); the table is the same for any count."),
     videos: int = typer.Option(0, min=0, help="Save the first K episodes as MP4 (both views; step and outcome "
                                               "overlay) in OUT_videos/ beside --out."),
@@ -167,9 +175,8 @@ def evaluate(
         from kintsugi_sim.policy.smolvla import SMOLVLA_MODULES
 
         require_extra("smolvla", *SMOLVLA_MODULES, command="kintsugi policy eval (a SmolVLA checkpoint)")
-    import torch
-
     import pandas as pd
+    import torch
 
     from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
     from kintsugi_sim.policy.load import load_any_policy
@@ -229,7 +236,6 @@ def evaluate(
             result = evaluate_group(None, nominal_starts(episodes, eval_seed))
         else:
             from kintsugi_sim.policy.frozen_eval import evaluate_by_condition
-
             from kintsugi_stats.frozen_set import HASH_SUFFIX, read_frozen_set
 
             if snapshots.with_name(snapshots.name + HASH_SUFFIX).exists():  # a frozen set: hash-checked, own order
@@ -272,7 +278,7 @@ def _write_videos(recorded: list, outcomes, out: Path) -> dict:
 
 
 def _write_eval_info(outcomes, out: Path, checkpoint: Path, eval_seed: int, eval_s: float, video_paths: dict,
-                     disturbance_seed: Optional[int]) -> Path:
+                     disturbance_seed: int | None) -> Path:
     """``OUT_eval_info.json`` beside the table (:mod:`kintsugi_sim.policy.eval_info`); replaced with it."""
     from kintsugi_sim.policy.eval_info import eval_info, eval_info_path, write_eval_info
 
@@ -285,8 +291,8 @@ def _write_eval_info(outcomes, out: Path, checkpoint: Path, eval_seed: int, eval
 def eval_info_command(
     table: Path = typer.Option(..., help="An eval_outcomes parquet of one policy (one variant and training seed)."),
     out: Path = typer.Option(..., help="eval_info.json to write (lerobot-eval's shape)."),
-    checkpoint: Optional[Path] = typer.Option(None, help="The evaluated policy folder (its hash goes into provenance)."),
-    eval_seed: Optional[int] = typer.Option(None, help="The evaluation's --eval-seed; checked against the table's "
+    checkpoint: Path | None = typer.Option(None, help="The evaluated policy folder (its hash goes into provenance)."),
+    eval_seed: int | None = typer.Option(None, help="The evaluation's --eval-seed; checked against the table's "
                                                        "starts and attempt seeds."),
     force: bool = FORCE,
 ) -> None:
@@ -307,7 +313,7 @@ def eval_info_command(
                f"[{agg['pc_success_ci']['low']:.1f}, {agg['pc_success_ci']['high']:.1f}]; wrote {out}")
 
 
-def _smolvla_overrides(pretrained: Optional[Path], overrides: dict, dataset: Path) -> dict:
+def _smolvla_overrides(pretrained: Path | None, overrides: dict, dataset: Path) -> dict:
     """Check ``--pretrained`` (files, then the ``smolvla`` extra) before anything large is imported."""
     if pretrained is None:
         fail("--policy smolvla needs --pretrained DIR (a local copy of lerobot/smolvla_base, or a Hugging Face "
@@ -347,7 +353,7 @@ def rollouts(
                                       "under the current one by default, never data/)."),
     disturbed: bool = typer.Option(False, help="Run under Protocol B's disturbance schedule (kintsugi_sim.disturbances)."),
     disturbance_seed: int = typer.Option(0, min=0, help="Seed of the disturbed track's push directions."),
-    tag: Optional[str] = typer.Option(None, help="Head of the episode IDs (default: from the policy ID)."),
+    tag: str | None = typer.Option(None, help="Head of the episode IDs (default: from the policy ID)."),
     force: bool = FORCE,
 ) -> None:
     """Source rollouts of a visuomotor policy: episodes, traces and snapshots exactly as sim rollouts."""

@@ -18,11 +18,17 @@ from pathlib import Path
 
 import typer
 
-from kintsugi_stats.protocol import PROTOCOL_G_ATTEMPTS, STATES_PER_BIN
-
-from kintsugi_sim.commands._cli_errors import (FORCE, check_output, fail, one_line_errors, parse_workers,
-                                               require_extra, require_file)
+from kintsugi_sim.commands._cli_errors import (
+    FORCE,
+    check_output,
+    fail,
+    one_line_errors,
+    parse_workers,
+    require_extra,
+    require_file,
+)
 from kintsugi_sim.commands.sim import ExecutorKind
+from kintsugi_stats.protocol import PROTOCOL_G_ATTEMPTS, STATES_PER_BIN
 
 app = typer.Typer(no_args_is_help=True)
 

@@ -6,10 +6,16 @@ from pathlib import Path
 
 import typer
 
+from kintsugi_sim.commands._cli_errors import (
+    FORCE,
+    check_output,
+    fail,
+    one_line_errors,
+    require_dir,
+    require_extra,
+    require_file,
+)
 from kintsugi_stats.protocol import HORIZON, STATES_PER_BIN, TAU
-
-from kintsugi_sim.commands._cli_errors import (FORCE, check_output, fail, one_line_errors, require_dir, require_extra,
-                                               require_file)
 
 app = typer.Typer(no_args_is_help=True)
 

@@ -3,12 +3,19 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import List, Optional
 
 import typer
 
-from kintsugi_sim.commands._cli_errors import (FORCE, check_output, echo_error, fail, one_line_errors, require_dir,
-                                              require_extra, require_writable)
+from kintsugi_sim.commands._cli_errors import (
+    FORCE,
+    check_output,
+    echo_error,
+    fail,
+    one_line_errors,
+    require_dir,
+    require_extra,
+    require_writable,
+)
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -19,13 +26,13 @@ def build(
     out: Path = typer.Option(..., "--out", help="Folder the HTML pages are written to (no default: the shipped "
                                                 "pages live in reports/, name it to rebuild them); pages of an "
                                                 "earlier build there are replaced, other files are kept."),
-    analyses: Optional[Path] = typer.Option(
+    analyses: Path | None = typer.Option(
         None, "--analyses", help="Folder of jupytext notebooks [default: ./analyses, else the repository's]."
     ),
-    only: Optional[List[str]] = typer.Option(
+    only: list[str] | None = typer.Option(
         None, "--only", help="Build only notebooks whose name starts with this prefix (repeatable)."
     ),
-    jobs: Optional[int] = typer.Option(None, "--jobs", min=1, help="Notebooks run at once [default: min(4, CPUs)]."),
+    jobs: int | None = typer.Option(None, "--jobs", min=1, help="Notebooks run at once [default: min(4, CPUs)]."),
     timeout: float = typer.Option(600.0, "--timeout", min=1.0, help="Per-cell time limit in seconds."),
     show_code: bool = typer.Option(False, "--show-code", help="Include the notebooks' code cells on the pages."),
 ) -> None:
@@ -61,7 +68,7 @@ def media(
     out: Path = typer.Option(..., "--out", help="Folder the clips, frame sheets and manifest.json are written to "
                                                 "(no default: the shipped media live in data/media/, name it and "
                                                 "pass --force to regenerate them)."),
-    only: Optional[List[str]] = typer.Option(
+    only: list[str] | None = typer.Option(
         None, "--only", help="Render only this clip or image ID (repeatable; an image comes with its clip); other "
                              "entries of an existing OUT/manifest.json are kept."),
     reselect: bool = typer.Option(

@@ -8,13 +8,21 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
-from typing import Optional
 
 import typer
 
-from kintsugi_sim.commands._cli_errors import (FORCE, check_output, fail, one_line_errors, parse_int_list,
-                                               parse_workers, require_dir, require_extra, require_file)
-from kintsugi_sim.commands._source_options import KeepSnapshots, check_source_folder, checked_image_size
+from kintsugi_sim.commands._cli_errors import (
+    FORCE,
+    check_output,
+    fail,
+    one_line_errors,
+    parse_int_list,
+    parse_workers,
+    require_dir,
+    require_extra,
+    require_file,
+)
+from kintsugi_sim.commands._source_options import KeepSnapshots, check_source_folder
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -113,13 +121,13 @@ def rollouts(
     out_dir: Path = typer.Option(Path("source_rollouts"),
                                  help="Folder for source_episodes / source_traces / snapshots (a new folder "
                                       "under the current one by default, never data/)."),
-    policy_checkpoint: Optional[Path] = typer.Option(
+    policy_checkpoint: Path | None = typer.Option(
         None, help="Visuomotor policy folder (kintsugi policy train --out): roll it out instead of the degraded expert."),
-    teacher: Optional[Path] = typer.Option(
+    teacher: Path | None = typer.Option(
         None, help="PPO teacher checkpoint: roll the teacher out (noise-free mean actions) instead of the degraded expert."),
     disturbed: bool = typer.Option(False, help="Run under Protocol B's disturbance schedule (kintsugi_sim.disturbances)."),
     disturbance_seed: int = typer.Option(0, min=0, help="Seed of the disturbed track's push directions."),
-    tag: Optional[str] = typer.Option(None, help="Head of the episode IDs (default: from the policy ID)."),
+    tag: str | None = typer.Option(None, help="Head of the episode IDs (default: from the policy ID)."),
     force: bool = FORCE,
 ) -> None:
     """Run a source policy (degraded expert by default); write episodes, traces and snapshots of its failures."""
@@ -219,15 +227,15 @@ def corpus(
 def branch(
     data: Path = typer.Option(Path("data"), help="Folder with source_episodes.parquet and snapshots.parquet."),
     out: Path = typer.Option(Path("data/branch_outcomes.parquet"), help="Branch outcome table to write."),
-    campaign_out: Optional[Path] = typer.Option(
+    campaign_out: Path | None = typer.Option(
         None, help="Per-stage campaign record (branch_campaigns table); default: beside --out, named from it "
                    "(branch_outcomes_X.parquet gives branch_campaigns_X.parquet, other.parquet gives "
                    "other_campaigns.parquet)."),
-    store: Optional[Path] = typer.Option(None, help="Resumable trial store [default: <out>.store/]."),
+    store: Path | None = typer.Option(None, help="Resumable trial store [default: <out>.store/]."),
     keep_store: bool = typer.Option(False, help="Keep the trial store after the tables are written."),
     executor: ExecutorKind = typer.Option(ExecutorKind.local, help="Where work units run (local = process pool)."),
     workers: str = typer.Option("auto", help="Worker processes: a positive integer, or 'auto' (the machine's CPUs)."),
-    ray_address: Optional[str] = typer.Option(None, help="Existing Ray cluster address (with --executor ray)."),
+    ray_address: str | None = typer.Option(None, help="Existing Ray cluster address (with --executor ray)."),
     physics_threads: int = typer.Option(
         0, min=0, help="Threads per worker env on MuJoCo's batch executor (bit-identical tables); 0 = the loop "
                        "engine. One machine: --executor serial --physics-threads <cores>."),
@@ -244,14 +252,14 @@ def branch(
     noise_correlation: float = typer.Option(
         0.8, help="AR(1) coefficient ρ of the continuation noise per control step, in [0, 1) (0 = i.i.d.)."),
     envs: int = typer.Option(8, min=1, help="Slots per worker environment."),
-    teacher: Optional[Path] = typer.Option(
+    teacher: Path | None = typer.Option(
         None, help="Branch with this PPO teacher checkpoint instead of the scripted expert (see --teacher-noise)."),
     teacher_noise: TeacherNoise = typer.Option(
         TeacherNoise.policy,
         help="With --teacher: policy = sample the teacher's own Gaussian per trial seed (--noise-std/"
              "--noise-correlation unused); ar1 = the teacher's mean action plus the scripted expert's AR(1) "
              "noise of --noise-std / --noise-correlation, seeded per trial (docs/horizon_experts.md)."),
-    only_episodes: Optional[str] = typer.Option(
+    only_episodes: str | None = typer.Option(
         None, "--episodes", help="Comma-separated source_episode_id values to branch [default: every failed episode]."),
     historical_only: bool = typer.Option(
         False, help="Branch only the episodes flagged historical (the source corpus of kintsugi sim corpus)."),

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
 
 import typer
 
@@ -16,7 +15,7 @@ app = typer.Typer(no_args_is_help=True)
 def structure(
     table: Path = typer.Argument(..., help="Branch outcomes parquet (docs/method.md §3)."),
     tau: list[float] = typer.Option([0.1, 0.2, 0.5], "--tau", help="Threshold(s) τ in (0, 1); repeat for several."),
-    episodes: Optional[Path] = typer.Option(
+    episodes: Path | None = typer.Option(
         None, "--episodes", help="Episodes parquet: its length_steps normalizes the frontier position, "
         "and only failed episodes are summarized."
     ),

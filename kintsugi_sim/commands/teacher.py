@@ -8,14 +8,19 @@ from __future__ import annotations
 
 from enum import Enum
 from pathlib import Path
-from typing import List, Optional
 
 import typer
 
+from kintsugi_sim.commands._cli_errors import (
+    FORCE,
+    check_output,
+    fail,
+    one_line_errors,
+    require_extra,
+    require_file,
+    require_writable,
+)
 from kintsugi_stats.protocol import AUDIT_ATTEMPTS, TAU
-
-from kintsugi_sim.commands._cli_errors import (FORCE, check_output, fail, one_line_errors, require_extra, require_file,
-                                               require_writable)
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -42,7 +47,7 @@ def _require_rl(command: str) -> None:
     require_extra("rl", *_RL_MODULES, command=command)
 
 
-def _default_checkpoints(given: List[Path] | None) -> list[Path]:
+def _default_checkpoints(given: list[Path] | None) -> list[Path]:
     if given:
         for path in given:
             require_file(path, "--checkpoint")
@@ -58,7 +63,7 @@ def _echo(line: str) -> None:
 def train(
     seed: int = typer.Option(..., min=0, help="Training seed (the shipped teachers use 42, 1234, 2026)."),
     out: Path = typer.Option(_DEFAULT_DIR, help="Directory for teacher_s<seed>.pt and its history CSV."),
-    iterations: Optional[int] = typer.Option(None, min=1, help="PPO iterations (default: the config's)."),
+    iterations: int | None = typer.Option(None, min=1, help="PPO iterations (default: the config's)."),
     config: TrainConfig = typer.Option(TrainConfig.default, help="Training config."),
     force: bool = FORCE,
 ) -> None:
@@ -83,7 +88,7 @@ def train(
 
 @app.command("eval")
 def evaluate(
-    checkpoint: List[Path] = typer.Option(
+    checkpoint: list[Path] = typer.Option(
         None, help="Teacher checkpoint(s); default data/teachers/teacher_s{42,1234,2026}.pt that exist."),
     batches: int = typer.Option(7, min=1, help="Reset batches (paper: 7)."),
     envs: int = typer.Option(32, min=1, help="Environments per batch (paper: 32)."),
@@ -121,12 +126,12 @@ def evaluate(
 
 @app.command()
 def audit(
-    checkpoint: List[Path] = typer.Option(
+    checkpoint: list[Path] = typer.Option(
         None, help="Teacher checkpoints (label = file stem); default data/teachers/teacher_s{42,1234,2026}.pt."),
-    states: Optional[Path] = typer.Option(None, help="Ready states parquet (campaign STATE_COLUMNS)."),
-    snapshots: Optional[Path] = typer.Option(None, help="Source snapshots table (e.g. data/snapshots.parquet); "
+    states: Path | None = typer.Option(None, help="Ready states parquet (campaign STATE_COLUMNS)."),
+    snapshots: Path | None = typer.Option(None, help="Source snapshots table (e.g. data/snapshots.parquet); "
                                                         "with --episodes, states are drawn from it."),
-    episodes: Optional[Path] = typer.Option(None, help="Source episodes table (data/source_episodes.parquet)."),
+    episodes: Path | None = typer.Option(None, help="Source episodes table (data/source_episodes.parquet)."),
     n_states: int = typer.Option(256, min=1, help="Off-nominal states to draw or collect (paper: 256)."),
     attempts: int = typer.Option(AUDIT_ATTEMPTS, min=1, help="Attempts per state and expert (paper: 5)."),
     tau: float = typer.Option(TAU, help="Threshold of the binary agreement, in (0, 1)."),
@@ -159,8 +164,12 @@ def audit(
     import pandas as pd
 
     from kintsugi_sim.executors import make_executor
-    from kintsugi_sim.teachers.audit import (audit_experts, collect_off_nominal_states, run_teacher_audit,
-                                             states_from_source_tables)
+    from kintsugi_sim.teachers.audit import (
+        audit_experts,
+        collect_off_nominal_states,
+        run_teacher_audit,
+        states_from_source_tables,
+    )
     from kintsugi_stats.tables import read_table, write_table
 
     with one_line_errors():
@@ -190,16 +199,16 @@ def audit(
 @app.command("train-scratch")
 def train_scratch(
     seed: int = typer.Option(7, help="Training seed of the from-scratch teacher."),
-    out: Optional[Path] = typer.Option(
+    out: Path | None = typer.Option(
         None, help="Run folder (state, learning curve, teacher checkpoint); an existing run continues (the run is "
                    "resumable).  Default: scratch_s<seed> in the current folder, a new one, never data/."),
-    iterations: Optional[int] = typer.Option(None, min=1,
+    iterations: int | None = typer.Option(None, min=1,
                                              help="Total PPO iterations to reach (default: the config's)."),
     config: ScratchConfig = typer.Option(ScratchConfig.scratch,
                                          help="scratch (Isaac Lab lift PPO recipe) or scratch-smoke."),
     save_every: int = typer.Option(10, min=1, help="Iterations between saves of state and curve."),
     eval_every: int = typer.Option(50, min=0, help="Iterations between validation evaluations (0: none)."),
-    max_wall_minutes: Optional[float] = typer.Option(None, min=0.001,
+    max_wall_minutes: float | None = typer.Option(None, min=0.001,
                                                      help="Training wall-time budget of the whole run, minutes "
                                                           "summed over resumptions (shipped scratch teacher: 180)."),
 ) -> None:

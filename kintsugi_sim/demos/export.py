@@ -15,8 +15,17 @@ from pathlib import Path
 
 import numpy as np
 
-from kintsugi_sim.demos.features import (ACTION_KEY, DONE_KEY, FPS, SCENE_KEY, STATE_KEY, SUCCESS_KEY,
-                                         TASK_INSTRUCTION, WRIST_KEY, dataset_features)
+from kintsugi_sim.demos.features import (
+    ACTION_KEY,
+    DONE_KEY,
+    FPS,
+    SCENE_KEY,
+    STATE_KEY,
+    SUCCESS_KEY,
+    TASK_INSTRUCTION,
+    WRIST_KEY,
+    dataset_features,
+)
 
 __all__ = ["DemoEpisode", "DemoDatasetWriter", "load_dataset", "DEFAULT_REPO_ID"]
 

@@ -22,8 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from kintsugi_sim.demos.features import (ACTION_KEY, ALLOWED_KEYS, DONE_KEY, SCENE_KEY, STATE_KEY, SUCCESS_KEY,
-                                         WRIST_KEY)
+from kintsugi_sim.demos.features import ACTION_KEY, ALLOWED_KEYS, DONE_KEY, SCENE_KEY, STATE_KEY, SUCCESS_KEY, WRIST_KEY
 
 __all__ = ["CheckResult", "QAReport", "run_qa", "CHECKS"]
 

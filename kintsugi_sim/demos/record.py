@@ -126,7 +126,7 @@ def record_demos(
             if len(manifest) >= num_demos:
                 break
             batch = _record_batch(env, expert, labeller, seed, reset_id, hold_steps)
-            for slot, (ep, row) in enumerate(batch):
+            for ep, row in batch:
                 row.update(policy_id=policy_id, dataset_episode_index=-1)
                 if row["success"] and len(manifest) < num_demos:
                     index = writer.add_episode(ep)

@@ -21,12 +21,12 @@ import fnmatch
 import platform
 import time
 from collections.abc import Callable, Sequence
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import pandas as pd
 
 from kintsugi_sim.downstream.config import DownstreamConfig
-from kintsugi_sim.downstream.units import (STAGES, DownstreamWorker, Unit, plan_units, shipped_done, unit_done)
+from kintsugi_sim.downstream.units import STAGES, DownstreamWorker, Unit, plan_units, shipped_done, unit_done
 from kintsugi_stats.cache_dirs import mark_cache_dir
 
 __all__ = ["UNIT_LOG", "LOG_COLUMNS", "pending_units", "run_campaign", "campaign_status"]
@@ -151,7 +151,7 @@ def run_campaign(config: DownstreamConfig, *, stages: Sequence[str] | None = Non
     with make_executor(executor, workers, address=address) as pool:
         echo(f"[downstream] {pool.describe()}: each unit starts once its inputs exist")
         for done, (unit, row) in enumerate(pool.imap_ready(factory, ready), start=1):
-            row = {**row, "finished_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            row = {**row, "finished_utc": datetime.now(UTC).isoformat(timespec="seconds"),
                    "host": host, "executor": pool.describe(), "config": config.digest()}
             _append_log(config, row)
             written.append(row)

@@ -221,7 +221,7 @@ class DownstreamConfig:
     def nominal_dirs(self) -> list[Path]:
         return [self.work / name for name in self.nominal_datasets]
 
-    def leakage_audit_inputs(self) -> "LeakageAuditInputs":
+    def leakage_audit_inputs(self) -> LeakageAuditInputs:
         """What ``kintsugi audit leakage --campaign`` checks: every training input against every eval set.
 
         Training inputs: the recovery starts and, once the match unit has run, the training manifest and its

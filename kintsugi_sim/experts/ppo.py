@@ -84,7 +84,7 @@ class ActorSpec:
         }
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> "ActorSpec":
+    def from_dict(cls, values: dict[str, Any]) -> ActorSpec:
         """Inverse of :func:`dataclasses.asdict` (lists become tuples); unknown keys raise ``ValueError``."""
         unknown = set(values) - set(cls.__dataclass_fields__)
         if unknown:
@@ -307,7 +307,7 @@ class PPOExpert:
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, num_envs: int, noise_std: float = 0.0, seed: int = 0,
-                        sample_policy: bool = False, noise_correlation: float = 0.0) -> "PPOExpert":
+                        sample_policy: bool = False, noise_correlation: float = 0.0) -> PPOExpert:
         """Load a teacher checkpoint; ``teacher_id`` is ``"s<training seed>-<first 12 hex of the file hash>"``."""
         loaded = load_checkpoint(path)
         train_seed = loaded.record.get("seed", "na")

@@ -84,7 +84,7 @@ class EvalStats:
     repeated_starts: int = 0
     mixed_outcome_starts: int = 0
 
-    def add(self, other: "EvalStats") -> None:
+    def add(self, other: EvalStats) -> None:
         for name in self.__dataclass_fields__:
             setattr(self, name, getattr(self, name) + getattr(other, name))
 

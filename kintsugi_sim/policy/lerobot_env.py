@@ -25,8 +25,16 @@ import numpy as np
 from lerobot.configs.types import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
 
-from kintsugi_sim.demos.features import (ACTION_DIM, ACTION_KEY, FPS, SCENE_KEY, STATE_DIM, STATE_KEY,
-                                         TASK_INSTRUCTION, WRIST_KEY)
+from kintsugi_sim.demos.features import (
+    ACTION_DIM,
+    ACTION_KEY,
+    FPS,
+    SCENE_KEY,
+    STATE_DIM,
+    STATE_KEY,
+    TASK_INSTRUCTION,
+    WRIST_KEY,
+)
 from kintsugi_stats.protocol import EPISODE_STEPS
 
 __all__ = ["ENV_TYPE", "GYM_ID", "KintsugiLiftEnvConfig", "LiftPixelsEnv"]

@@ -56,7 +56,7 @@ class VisuomotorSourcePolicy:
         self._queues = [[] for _ in range(num_envs)]
         return self.env
 
-    def factory(self, num_envs: int) -> "VisuomotorSourcePolicy":
+    def factory(self, num_envs: int) -> VisuomotorSourcePolicy:
         """The ``policy_factory`` of ``run_source_rollouts`` (returns this bound adapter)."""
         if self.env is None or self.env.num_envs != num_envs:
             raise RuntimeError("call env_factory(num_envs) first (pass it as run_source_rollouts' env_factory)")

@@ -44,8 +44,13 @@ import pandas as pd
 from kintsugi_stats.curves import analyze_curve, curve_table
 from kintsugi_stats.frozen_set import difficulty_bin
 from kintsugi_stats.protocol import TAU
-from kintsugi_stats.selection import (deviation_time, island_aware_starts, selection_window, targeted_starts,
-                                      uniform_starts)
+from kintsugi_stats.selection import (
+    deviation_time,
+    island_aware_starts,
+    selection_window,
+    targeted_starts,
+    uniform_starts,
+)
 from kintsugi_stats.tables import TableValidationError, read_table, required_columns, validate_table
 
 __all__ = ["VARIANTS", "STARTS_COLUMNS", "EPISODE_COLUMNS", "SelectionConfig", "RecoverySelection",

@@ -26,8 +26,8 @@ from __future__ import annotations
 
 import copy
 import hashlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import mujoco
 import numpy as np
@@ -38,8 +38,16 @@ from kintsugi_sim.task.config import DEFAULT_TASK, OBS, TaskConfig
 from kintsugi_sim.task.failure_modes import finger_contacts
 from kintsugi_sim.task.observations import PRIVILEGED_DIM, fill_privileged, vla_state_from_privileged
 from kintsugi_sim.task.rewards import reward_terms_from_obs
-from kintsugi_sim.task.scene import (CONTROL_PERIOD_S, FINGER_OPEN_M, HOME_ARM_QPOS, SCENE_CAMERA, SUBSTEPS,
-                                     WRIST_CAMERA, SceneIndex, build_model)
+from kintsugi_sim.task.scene import (
+    CONTROL_PERIOD_S,
+    FINGER_OPEN_M,
+    HOME_ARM_QPOS,
+    SCENE_CAMERA,
+    SUBSTEPS,
+    WRIST_CAMERA,
+    SceneIndex,
+    build_model,
+)
 from kintsugi_sim.task.snapshot import Snapshot, SnapshotMismatchError, compare_restored
 from kintsugi_sim.task.terminations import TERMINATION_CODES, is_success, termination_terms
 from kintsugi_stats.protocol import WARMUP_STEPS

@@ -84,7 +84,7 @@ class FailureTracker:
     min_goal_dist_m: np.ndarray
 
     @classmethod
-    def empty(cls, num_slots: int) -> "FailureTracker":
+    def empty(cls, num_slots: int) -> FailureTracker:
         """A tracker with nothing observed yet for ``num_slots`` slots."""
         n = int(num_slots)
         return cls(np.zeros(n, bool), np.zeros(n, bool), np.full(n, -np.inf), np.full(n, np.nan),

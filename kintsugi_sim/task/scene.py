@@ -270,7 +270,7 @@ class SceneIndex:
     goal_mocap: int
 
     @classmethod
-    def from_model(cls, model: mujoco.MjModel) -> "SceneIndex":
+    def from_model(cls, model: mujoco.MjModel) -> SceneIndex:
         """Resolve every name once; raises ``KeyError`` naming a missing element."""
         def jid(name: str) -> int:
             return model.joint(name).id

@@ -124,7 +124,7 @@ class Snapshot:
         return buf.getvalue()
 
     @classmethod
-    def from_bytes(cls, blob: bytes) -> "Snapshot":
+    def from_bytes(cls, blob: bytes) -> Snapshot:
         """Inverse of :meth:`to_bytes`; verifies the content hash."""
         with np.load(io.BytesIO(blob), allow_pickle=False) as npz:
             missing = set(_ARRAY_FIELDS + _SCALAR_FIELDS + _STRING_FIELDS) - set(npz.files)

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from dataclasses import dataclass
+
+import numpy as np
 
 from kintsugi_sim.task.config import DEFAULT_TASK, OBS, TaskConfig
 from kintsugi_sim.task.scene import TABLE_CENTER_XY, TABLE_HALF_EXTENT_XY

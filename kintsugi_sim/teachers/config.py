@@ -163,7 +163,7 @@ class TeacherConfig:
         """Plain nested dict (recorded in the checkpoint)."""
         return asdict(self)
 
-    def with_ppo_iterations(self, iterations: int) -> "TeacherConfig":
+    def with_ppo_iterations(self, iterations: int) -> TeacherConfig:
         """Copy with ``ppo.iterations`` replaced (the ``--iterations`` CLI option)."""
         return replace(self, ppo=replace(self.ppo, iterations=int(iterations)))
 

@@ -15,8 +15,8 @@ All randomness derives from the training seed: reset seeds and noise seeds by
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import pandas as pd

@@ -9,9 +9,9 @@ iteration, learning rate, action std, steps/s) through the ``log`` callable, and
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pandas as pd

@@ -161,7 +161,7 @@ def validate_design(design: Mapping, check_boundaries: bool = True) -> dict:
                   "estimand.states", "estimand.seeds"):
         _require(design, field, str, lambda s: bool(s.strip()), "must not be empty")
     a = _require(design, "primary.a", str)
-    b = _require(design, "primary.b", str, lambda s: s != a, "must differ from primary.a")
+    _require(design, "primary.b", str, lambda s: s != a, "must differ from primary.a")
     _require(design, "primary.analysis", str, lambda s: s == "paired_t", "must be 'paired_t'")
     _require(design, "primary.alternative", str, lambda s: s == "two-sided", "must be 'two-sided'")
     for field in ("primary.protocol", "primary.column", "primary.matching"):
@@ -229,7 +229,7 @@ def validate_design(design: Mapping, check_boundaries: bool = True) -> dict:
                                         f"got {value!r}")
     for role in ("test", "validation"):
         sets = _require(design, f"start_sets.{role}", Mapping, lambda m: len(m) > 0, "must name a start set")
-        for protocol, entry in sets.items():
+        for protocol in sets:
             _require(design, f"start_sets.{role}.{protocol}.eval_seed", int)
     for protocol, entry in design["start_sets"]["validation"].items():
         test = design["start_sets"]["test"].get(protocol)

@@ -207,7 +207,7 @@ def _spending_boundaries(t: np.ndarray, alpha: float) -> tuple[np.ndarray, np.nd
         if increment <= 1e-15:
             c = 40.0
         else:
-            c = optimize.brentq(lambda c: recursion.exit_probability(c, tk) - increment, 0.01, 40.0, xtol=1e-10)
+            c = optimize.brentq(lambda c: recursion.exit_probability(c, tk) - increment, 0.01, 40.0, xtol=1e-10)  # noqa: B023
         cumulative += recursion.exit_probability(c, tk)
         recursion.advance(c, tk)
         z.append(c)

@@ -14,7 +14,7 @@ from __future__ import annotations
 import io
 import textwrap
 import warnings
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 DPI = 100
 """Pixels per inch of the PNG a page shows (1 inch of figure = 100 px on the page)."""

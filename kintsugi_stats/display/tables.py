@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import html
 import numbers
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Literal, Mapping, Sequence
+from typing import Literal
 
 from kintsugi_stats.display.cells import DASH, fixed, is_missing
 
@@ -346,7 +347,7 @@ def table(
 
     parts = []
     for g, group in enumerate(groups):
-        for p, rows in enumerate(row_pages):
+        for rows in row_pages:
             caption = []
             if len(groups) > 1:
                 caption.append(f"part {g + 1} of {len(groups)} (the table is split by columns to fit the page)")

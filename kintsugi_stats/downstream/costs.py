@@ -114,7 +114,7 @@ def acquisition_cost(
         n_kept = int(kept.sum())
         steps = float(rows["sim_steps"].sum())
         measurement = (measured["sim_steps"] if variant in measured_variants else 0.0)
-        per = (lambda value: value / n_kept if n_kept else np.nan)
+        per = (lambda value: value / n_kept if n_kept else np.nan)  # noqa: E731, B023 - used in this iteration only
         out.append({
             "variant": variant, "starts": int(rows["start_id"].nunique()), "attempts": int(len(rows)),
             "kept_demos": n_kept, "failed_attempts": int(failed.sum()), "sim_steps_attempts": steps,

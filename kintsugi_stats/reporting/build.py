@@ -12,16 +12,16 @@ import os
 import shutil
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal, Sequence
+from typing import Literal
 
 from kintsugi_stats.reporting.execution import ExecutedNotebook, NotebookExecutionError, execute_notebooks
 from kintsugi_stats.reporting.notebooks import NotebookSpec, default_analyses_dir, discover_notebooks
 from kintsugi_stats.reporting.provenance import DataFile, hash_data_files, package_version
 from kintsugi_stats.reporting.rendering import (
     GENERATOR_CONTENT,
-    GENERATOR_MARK,
     INDEX_PAGE,
     PageContext,
     render_index_page,

@@ -20,10 +20,10 @@ import re
 import sys
 import tempfile
 import time
+from collections.abc import Awaitable, Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Awaitable, Callable, Iterator, Sequence
 
 from kintsugi_stats.reporting.notebooks import DATA_DIR_ENV, NotebookSpec, read_notebook
 

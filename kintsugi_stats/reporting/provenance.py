@@ -6,7 +6,8 @@ import hashlib
 import os
 import platform
 from dataclasses import dataclass
-from importlib.metadata import PackageNotFoundError, version as _dist_version
+from importlib.metadata import PackageNotFoundError
+from importlib.metadata import version as _dist_version
 from pathlib import Path
 
 from kintsugi_stats.cache_dirs import is_cache_dir

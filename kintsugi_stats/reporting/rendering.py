@@ -9,10 +9,10 @@ anywhere.  Templates live in ``templates/``: ``kintsugi_page`` is an nbconvert t
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Sequence
 
 from markupsafe import Markup
 

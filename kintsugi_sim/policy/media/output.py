@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from kintsugi_sim.policy.media.images import SHEET_FRAMES, frame_sheet, frontier_strip
 from kintsugi_sim.policy.media.manifest import manifest_entry, merged_entries, write_manifest

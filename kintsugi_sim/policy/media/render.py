@@ -12,8 +12,9 @@ Needs MuJoCo and torch (imported where used).
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -127,7 +128,7 @@ def _render_source_checkpoints(spec: ClipSpec, data: Path) -> Rendered:
                    render_size=spec.image_size)
     scene, wrist, clock, frames = [], [], [], []
     try:
-        for step, blob in zip(snapshots["checkpoint_step"], snapshots["bytes"]):
+        for blob in snapshots["bytes"]:
             snapshot = Snapshot.from_bytes(bytes(blob))  # recomputes the content hash: the state is the shipped one
             env.restore(0, snapshot, verify=True)
             views = env.render([0])
