@@ -26,7 +26,6 @@
 # %%
 REQUIRES = ["downstream/units.parquet"]
 
-import json
 import os
 import warnings
 from pathlib import Path
@@ -38,7 +37,7 @@ from IPython.display import display
 from kintsugi_stats import design as dz
 from kintsugi_stats import downstream as ds
 from kintsugi_stats.display import count, figure, integer, legend_below, note, percent, show, table
-from kintsugi_stats.display.cells import percent_or_interval, pp_interval
+from kintsugi_stats.display.cells import percent_or_interval, pp_interval, quantity
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
 DOWNSTREAM = DATA_DIR / "downstream"
@@ -53,7 +52,7 @@ def collect(caught):
 
 units_log = ds.read_unit_log(DOWNSTREAM / "units.parquet")
 campaign_path = DOWNSTREAM / "campaign.json"
-campaign = json.loads(campaign_path.read_text()) if campaign_path.exists() else None
+campaign = ds.load_config(campaign_path) if campaign_path.exists() else None
 with warnings.catch_warnings(record=True) as caught:
     warnings.simplefilter("always")
     evals = ds.load_downstream_evals(DATA_DIR)
@@ -72,7 +71,7 @@ progress = ds.unit_progress(planned, units_log, present)
 display(note(f"{len(evals[['run_id', 'kind']].drop_duplicates())} eval tables "
              f"({evals['source_file'].nunique()} files), "
              f"{int(progress['done'].sum())} of {len(progress)} planned units done; campaign settings: "
-             f"{'`downstream/campaign.json`' if campaign else 'defaults (no campaign.json)'}."))
+             f"{'`downstream/campaign.json`' if campaign is not None else 'defaults (no campaign.json)'}."))
 for message in notes:
     display(note(f"Note: {message}"))
 
@@ -286,13 +285,7 @@ COST_LABELS = {
 if cost.empty:
     display(note("No acquisition table yet (record stage not run)."))
 else:
-    def number(value) -> str | None:
-        value = float(value)
-        if not np.isfinite(value):
-            return None
-        return f"{value:,.0f}" if value.is_integer() else f"{value:,.1f}"
-
-    cost_view = cost.set_index("variant").T.map(number)
+    cost_view = cost.set_index("variant").T.map(quantity)
     cost_view.index = [COST_LABELS.get(name, name.replace("_", " ")) for name in cost_view.index]
     display(table(cost_view.rename_axis(index="per variant", columns=None),
                   missing="no kept demonstration: a per-demonstration cost is undefined"))
