@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from tqdm import tqdm
 
 from kintsugi_sim.experts.base import Expert
 from kintsugi_sim.task.conditions import Condition
@@ -72,8 +73,6 @@ def run_nominal_evaluation(batches: int = 7, num_envs: int = 32, seed: int = 202
     noise_correlation : float
         AR(1) coefficient of that noise (0 = i.i.d.; ignored when ``expert`` is given).
     """
-    from tqdm import tqdm
-
     from kintsugi_sim.experts.scripted import ScriptedExpert
     from kintsugi_sim.task.env import make_env
 

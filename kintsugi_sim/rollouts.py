@@ -17,6 +17,7 @@ from __future__ import annotations
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -221,8 +222,6 @@ def _with_deviation_times(episodes: pd.DataFrame, traces: pd.DataFrame) -> pd.Da
 
 def write_source_rollouts(rollouts: SourceRollouts, out_dir) -> dict[str, Any]:
     """Write the three tables (validated) as ``source_episodes``, ``source_traces`` and ``snapshots``."""
-    from pathlib import Path
-
     from kintsugi_stats.tables import write_table
 
     out_dir = Path(out_dir)

@@ -17,6 +17,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from kintsugi_sim.experts.ppo import binarize_gripper
 from kintsugi_sim.task.conditions import Condition
 from kintsugi_sim.task.config import DEFAULT_TASK
 from kintsugi_sim.task.env import make_env
@@ -97,8 +98,6 @@ def _rsl_rl_vec_env_class():
     import torch
     from rsl_rl.env import VecEnv
     from tensordict import TensorDict
-
-    from kintsugi_sim.experts.ppo import binarize_gripper
 
     class RslRlVecEnv(VecEnv):
         """The batched lift env as an rsl-rl-lib ``VecEnv`` (CPU tensors, float32, autoreset).

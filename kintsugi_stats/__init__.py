@@ -72,7 +72,6 @@ __all__ += [
 
 # --- analysis (matching … efficiency) ---
 from kintsugi_stats.agreement import (  # noqa: E402
-    PAPER_TEACHER_AGREEMENT,
     AgreementResult,
     expert_recovery_totals,
     pairwise_teacher_agreement,
@@ -106,7 +105,7 @@ from kintsugi_stats.efficiency import (  # noqa: E402
 )
 from kintsugi_stats.matching import MatchResult, match_difficulty, match_frame_budget  # noqa: E402
 __all__ += [
-    "PAPER_TEACHER_AGREEMENT", "AgreementResult", "expert_recovery_totals", "pairwise_teacher_agreement",
+    "AgreementResult", "expert_recovery_totals", "pairwise_teacher_agreement",
     "per_state_expert_rates", "teacher_agreement", "BootstrapResult", "UnequalTrialsWarning",
     "hierarchical_bootstrap", "state_bootstrap_ci", "DegenerateVarianceWarning", "NonInferiorityResult",
     "PairedDifference", "PrecisionFloor", "SeedRates", "non_inferiority", "paired_difference", "per_seed_rates",

@@ -16,7 +16,6 @@ import pandas as pd
 from scipy.stats import rankdata
 
 from kintsugi_stats.bootstrap import percentile_bounds
-from kintsugi_stats.paper import TEACHER_AGREEMENT as PAPER_TEACHER_AGREEMENT
 from kintsugi_stats.protocol import TAU
 from kintsugi_stats.validation import (
     DEFAULT_RESAMPLES,
@@ -35,13 +34,8 @@ __all__ = [
     "per_state_expert_rates",
     "expert_recovery_totals",
     "pairwise_teacher_agreement",
-    "PAPER_TEACHER_AGREEMENT",
     "DegenerateAgreementWarning",
 ]
-
-# PAPER_TEACHER_AGREEMENT (paper Sec. V-C) now lives in kintsugi_stats.paper as TEACHER_AGREEMENT; the
-# name is re-exported here for older imports.
-
 
 class DegenerateAgreementWarning(UserWarning):
     """A metric is undefined or fixed by construction because one expert's split or ranking is constant."""

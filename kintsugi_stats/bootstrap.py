@@ -33,7 +33,7 @@ Resample the highest independent unit: attempts of a state share the state, chec
 episode share the episode, so e.g. ``cluster="source_episode_id", state="state_id"`` keeps whole episodes
 together and still averages per state.
 
-Shared input checks live in :mod:`kintsugi_stats.validation` (re-exported here for older imports).
+Shared input checks live in :mod:`kintsugi_stats.validation`.
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ from scipy.special import ndtr, ndtri
 
 from kintsugi_stats.protocol import TAU
 from kintsugi_stats.rao_blackwell import LadderDesign, infer_ladder_budgets, ladder_paths
-from kintsugi_stats.validation import (  # noqa: F401  (re-exported: older imports use this module)
+from kintsugi_stats.validation import (
     DEFAULT_RESAMPLES,
     STATE_COLUMNS,
     RngLike,

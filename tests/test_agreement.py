@@ -9,7 +9,6 @@ from scipy import stats
 from statsmodels.stats.inter_rater import cohens_kappa
 
 from kintsugi_stats import (
-    PAPER_TEACHER_AGREEMENT,
     expert_recovery_totals,
     pairwise_teacher_agreement,
     per_state_expert_rates,
@@ -142,11 +141,10 @@ def test_pairwise_agreement_builds_all_pairs_on_shared_states():
         pairwise_teacher_agreement(table[table["expert_id"] == "42"], rng=0)
 
 
-def test_paper_reference_values_live_in_paper_module_and_are_re_exported():
+def test_paper_reference_values_live_in_paper_module():
     from kintsugi_stats import paper
 
-    # One source of truth (kintsugi_stats.paper, paper Sec. V-C); the old name is the same object.
-    assert PAPER_TEACHER_AGREEMENT is paper.TEACHER_AGREEMENT
+    # One source of truth: kintsugi_stats.paper (paper Sec. V-C, Table III).
     assert paper.TEACHER_AGREEMENT["spearman"].tolist() == [0.693, 0.210, 0.103]
 
 

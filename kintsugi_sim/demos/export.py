@@ -8,6 +8,7 @@ dataset folder either is complete or does not exist (an interrupted recording le
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from dataclasses import dataclass
@@ -131,8 +132,6 @@ def load_dataset(root: str | Path, delta_timestamps: dict | None = None, repo_id
     FileNotFoundError
         If ``root`` or its ``meta/info.json`` is missing.
     """
-    import json
-
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from kintsugi_sim.demos.export import load_dataset
 from kintsugi_sim.demos.features import ACTION_KEY, ALLOWED_KEYS, DONE_KEY, SCENE_KEY, STATE_KEY, SUCCESS_KEY, WRIST_KEY
 
 __all__ = ["CheckResult", "QAReport", "run_qa", "CHECKS"]
@@ -78,7 +79,6 @@ def run_qa(dataset_root: str | Path, manifest_path: str | Path | None = None) ->
     FileNotFoundError, ValueError
         If the folder is not a readable LeRobot dataset or the manifest is not a valid ``demo_manifest``.
     """
-    from kintsugi_sim.demos.export import load_dataset
     from kintsugi_stats.tables import read_table
 
     root = Path(dataset_root)

@@ -26,6 +26,8 @@ from datetime import UTC, datetime
 import pandas as pd
 
 from kintsugi_sim.downstream.units import DownstreamWorker
+from kintsugi_sim.executors import make_executor
+from kintsugi_stats.atomic_io import atomic_replace
 from kintsugi_stats.cache_dirs import mark_cache_dir
 from kintsugi_stats.downstream.config import DownstreamConfig
 from kintsugi_stats.downstream.plan import RUN_FILE, STAGES, Unit, plan_units, shipped_done, unit_done
@@ -93,8 +95,6 @@ def _append_log(config: DownstreamConfig, row: dict) -> None:
     running disjoint ``--only`` selections side by side never lose each other's rows. The lock file is
     hidden (``.units.parquet.lock``): it is not data, and the report provenance skips hidden files.
     """
-    from kintsugi_stats.atomic_io import atomic_replace
-
     path = config.out / UNIT_LOG
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path.with_name(f".{path.name}.lock"), "w") as lock:
@@ -126,8 +126,6 @@ def run_campaign(config: DownstreamConfig, *, stages: Sequence[str] | None = Non
     echo : callable
         Receives one progress line per finished unit.
     """
-    from kintsugi_sim.executors import make_executor
-
     _selected([], stages, None)  # names an unknown stage before anything runs
     # the work dir's datasets are regenerable scratch, not shipped: the tag keeps them out of the report
     # provenance (and out of backups)

@@ -24,6 +24,7 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
+from kintsugi_stats.design import design_hash, load_design
 from kintsugi_stats.downstream.config import DownstreamConfig
 
 __all__ = ["RECIPE_NAMES", "recipe_configs", "campaign_config", "block_patterns", "write_config"]
@@ -33,8 +34,6 @@ RECIPE_NAMES = ("baseline", "ema")
 
 
 def _design(design_path: str | Path) -> tuple[dict, str]:
-    from kintsugi_stats.design import design_hash, load_design
-
     return load_design(design_path), design_hash(design_path)
 
 

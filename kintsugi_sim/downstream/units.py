@@ -35,17 +35,25 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from kintsugi_sim.disturbances import DisturbanceSchedule
+from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
+from kintsugi_sim.policy.frozen_eval import evaluate_frozen_states
+from kintsugi_sim.policy.load import load_any_policy
+from kintsugi_sim.recovery.record import RecordConfig, record_recovery_demos, recording_experts
+from kintsugi_sim.recovery.select import validate_starts
+from kintsugi_stats.atomic_io import atomic_replace
 from kintsugi_stats.design import design_hash
 from kintsugi_stats.downstream.config import DownstreamConfig
 from kintsugi_stats.downstream.evals import EVAL_KINDS
 from kintsugi_stats.downstream.plan import RUN_FILE, Unit, training_runs, unit_done, unit_outputs
+from kintsugi_stats.frozen_set import read_frozen_set
+from kintsugi_stats.tables import validate_table
+from kintsugi_stats.training_manifest import TrainingSettings, build_training_manifests
 
 __all__ = ["check_design", "run_unit", "DownstreamWorker"]
 
 
 def _atomic_parquet(table: pd.DataFrame, path: Path) -> None:
-    from kintsugi_stats.atomic_io import atomic_replace
-
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_replace(path) as tmp:
         table.to_parquet(tmp, index=False)
@@ -63,9 +71,6 @@ def _nominal(unit: Unit, config: DownstreamConfig) -> dict:
 
 
 def _record(unit: Unit, config: DownstreamConfig) -> dict:
-    from kintsugi_sim.recovery.record import RecordConfig, record_recovery_demos, recording_experts
-    from kintsugi_sim.recovery.select import validate_starts
-
     variant = unit.params["variant"]
     dataset = config.dataset_dir(variant)
     units_dir = config.work / f"{variant}.units"
@@ -143,8 +148,6 @@ def _derived_manifest(config: DownstreamConfig) -> dict:
     seed, so any one seed's rows are the run's selection; they are checked equal across the parent's seeds
     before they are cross-joined with this campaign's seeds.
     """
-    from kintsugi_stats.tables import validate_table
-
     parent = pd.read_parquet(config.parent_manifest)
     runs = list(dict.fromkeys((r["matching"], r["budget"], r["variant"]) for r in training_runs(config)))
     pieces = []
@@ -176,9 +179,6 @@ def _derived_manifest(config: DownstreamConfig) -> dict:
 
 
 def _match(unit: Unit, config: DownstreamConfig) -> dict:
-    from kintsugi_stats.tables import validate_table
-    from kintsugi_stats.training_manifest import TrainingSettings, build_training_manifests
-
     if config.parent_manifest is not None:
         return _derived_manifest(config)
     demos = {v: pd.read_parquet(config.out / "recovery" / f"{v}_demo_manifest.parquet") for v in config.variants}
@@ -236,7 +236,6 @@ def _train(unit: Unit, config: DownstreamConfig) -> dict:
               "train_wall_time_s": float(result.manifest["wall_time_s"]), "campaign_config": config.digest()}
     if config.design_sha256 is not None:
         record["design_hash"] = config.design_sha256
-    from kintsugi_stats.atomic_io import atomic_replace
 
     with atomic_replace(out_dir / RUN_FILE) as tmp:
         tmp.write_text(json.dumps(record, indent=2) + "\n")
@@ -248,10 +247,7 @@ def _train(unit: Unit, config: DownstreamConfig) -> dict:
 def _eval(unit: Unit, config: DownstreamConfig) -> dict:
     import torch
 
-    from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
-    from kintsugi_sim.policy.load import load_any_policy
     from kintsugi_sim.task.scene import CONTROL_PERIOD_S
-    from kintsugi_stats.tables import validate_table
 
     p = unit.params
     folder = Path(p["policy"]) if p["policy"] else config.out / "policies" / p["run_id"]
@@ -264,15 +260,10 @@ def _eval(unit: Unit, config: DownstreamConfig) -> dict:
     if protocol == "B":
         disturbances = None
         if track == "disturbed":
-            from kintsugi_sim.disturbances import DisturbanceSchedule
-
             disturbances = DisturbanceSchedule(seed=config.disturbance_seed)
         table = evaluate_policy(policy, nominal_starts(config.nominal_episodes, config.eval_seed_b),
                                 eval_seed=config.eval_seed_b, disturbances=disturbances, **common).outcomes
     else:
-        from kintsugi_sim.policy.frozen_eval import evaluate_frozen_states
-        from kintsugi_stats.frozen_set import read_frozen_set
-
         if protocol == "A":  # nominal-scene states; their bytes are in the snapshots table beside the set
             frozen, record = read_frozen_set(config.protocol_a)
             states = (pd.read_parquet(config.protocol_a_snapshots).set_index("state_id")

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from kintsugi_sim.demos.export import load_dataset
 from kintsugi_sim.demos.features import ACTION_KEY, SCENE_KEY, STATE_KEY, WRIST_KEY
 
 __all__ = ["TrainingData", "load_training_data", "load_training_datasets", "dataset_hash", "episode_selection"]
@@ -114,8 +115,6 @@ def load_training_data(root: str | Path, chunk_size: int, scene_size: int | None
     (sequence of ``episode_index``, optional) keeps only those episodes; an index the dataset does not hold
     raises ``ValueError`` naming it.
     """
-    from kintsugi_sim.demos.export import load_dataset
-
     dataset = load_dataset(root)
     missing = [k for k in (SCENE_KEY, WRIST_KEY, STATE_KEY, ACTION_KEY) if k not in dataset.meta.features]
     if missing:

@@ -28,6 +28,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from kintsugi_sim.policy.load import policy_type
+
 __all__ = ["EVAL_INFO_SUFFIX", "VIDEOS_SUFFIX", "eval_info", "eval_info_path", "policy_hash", "side_path",
            "simulator_versions", "start_set_record", "write_eval_info"]
 
@@ -227,8 +229,6 @@ def eval_info(outcomes: pd.DataFrame, *, policy_dir: str | Path | None = None, e
     labels = {c: sorted(str(v) for v in outcomes[c].unique()) for c in ("protocol", "track", "variant", "matching")}
     policy = {"training_seed": int(outcomes["training_seed"].iloc[0]), **labels}
     if policy_dir is not None:
-        from kintsugi_sim.policy.load import policy_type
-
         policy.update(path=str(policy_dir), type=policy_type(policy_dir), sha256=policy_hash(policy_dir))
     source = None
     if source_table is not None:

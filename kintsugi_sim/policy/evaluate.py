@@ -29,6 +29,7 @@ evaluated on the same start set see identical starts and seeds; a stochastic pol
 
 from __future__ import annotations
 
+import hashlib
 import time
 from dataclasses import dataclass, field
 
@@ -36,9 +37,12 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_sim.demos.features import SCENE_KEY, STATE_KEY, TASK_INSTRUCTION, WRIST_KEY
+from kintsugi_sim.disturbances import DisturbedEnv
 from kintsugi_sim.policy.inference import predict_chunks
+from kintsugi_sim.seeds import reset_seeds
 from kintsugi_sim.task.continuation import NO_BUDGET, ContinuationProtocol, Continuations
 from kintsugi_sim.task.failure_modes import FailureTracker
+from kintsugi_sim.task.snapshot import Snapshot
 from kintsugi_stats.protocol import HORIZON
 
 __all__ = ["StartSet", "EvalStats", "EvalResult", "nominal_starts", "snapshot_starts", "evaluate_policy",
@@ -60,8 +64,6 @@ class StartSet:
 
 def nominal_starts(count: int, eval_seed: int) -> StartSet:
     """``count`` nominal resets drawn from ``eval_seed`` (start_id ``nominal-<reset seed>``)."""
-    from kintsugi_sim.seeds import reset_seeds
-
     if count < 1:
         raise ValueError(f"nominal start count must be >= 1, got {count}")
     seeds = reset_seeds(eval_seed, 0, count)
@@ -131,8 +133,6 @@ def _final_positions(env, slot: int) -> dict:
 
 
 def _attempt_seed(eval_seed: int, start_id: str, attempt: int) -> int:
-    import hashlib
-
     key = hashlib.sha256(f"{start_id}".encode()).digest()
     words = [int.from_bytes(key[i:i + 4], "little") for i in range(0, 8, 4)]
     return int(np.random.SeedSequence(int(eval_seed), spawn_key=(*words, int(attempt))).generate_state(1)[0])
@@ -222,7 +222,6 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
     import torch
 
     from kintsugi_sim.task.env import make_env
-    from kintsugi_sim.task.snapshot import Snapshot
 
     if attempts < 1 or num_envs < 1:
         raise ValueError(f"need attempts >= 1 and num_envs >= 1, got {attempts}, {num_envs}")
@@ -237,8 +236,6 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
     elif env.num_envs != min(num_envs, len(jobs)):
         raise ValueError(f"env has {env.num_envs} slots, expected min(num_envs, jobs) = {min(num_envs, len(jobs))}")
     if disturbances is not None:
-        from kintsugi_sim.disturbances import DisturbedEnv
-
         if starts.kind != "nominal":
             raise ValueError(f"disturbances apply to nominal starts (Protocol B), not to {starts.kind!r} starts")
         env = DisturbedEnv(env, disturbances)

@@ -17,6 +17,7 @@ from collections.abc import Callable, Sequence
 import pandas as pd
 
 from kintsugi_sim.policy.evaluate import EvalResult, EvalStats, evaluate_policy, snapshot_starts
+from kintsugi_sim.task.conditions import condition_by_id
 
 __all__ = ["evaluate_by_condition", "evaluate_frozen_states", "frozen_state_groups"]
 
@@ -74,8 +75,6 @@ def evaluate_by_condition(evaluate_group: Callable[..., EvalResult], states: pd.
     EvalResult
         Rows of every condition, stacked in condition order; timings summed.
     """
-    from kintsugi_sim.task.conditions import condition_by_id
-
     frames, stats = [], EvalStats()
     for condition_id, group in frozen_state_groups(states, condition_order):
         result = evaluate_group(condition_by_id(condition_id), snapshot_starts(group))

@@ -5,6 +5,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from kintsugi_sim.policy.checkpoint import load_policy
+from kintsugi_sim.policy.smolvla import load_smolvla_policy
+
 __all__ = ["load_any_policy", "policy_type"]
 
 
@@ -28,9 +31,6 @@ def load_any_policy(folder: str | Path):
     """A saved policy in eval mode on CPU: SmolVLA through :mod:`kintsugi_sim.policy.smolvla`, the others
     through :func:`kintsugi_sim.policy.checkpoint.load_policy` (which checks type and feature layout)."""
     if policy_type(folder) == "smolvla":
-        from kintsugi_sim.policy.smolvla import load_smolvla_policy
-
         return load_smolvla_policy(_folder(folder))
-    from kintsugi_sim.policy.checkpoint import load_policy
 
     return load_policy(folder)

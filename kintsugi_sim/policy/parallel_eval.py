@@ -28,7 +28,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from kintsugi_sim.policy.evaluate import EvalResult, EvalStats, StartSet, repeated_outcomes
+from kintsugi_sim.executors import LocalPoolExecutor
+from kintsugi_sim.policy.evaluate import EvalResult, EvalStats, StartSet, evaluate_policy, repeated_outcomes
+from kintsugi_sim.policy.load import load_any_policy
 
 __all__ = ["evaluate_checkpoint_parallel", "batch_count"]
 
@@ -61,8 +63,6 @@ class _EvalWorker:
         os.environ.setdefault("HF_HUB_OFFLINE", "1")
         import torch
 
-        from kintsugi_sim.policy.load import load_any_policy
-
         torch.set_num_threads(int(spec.threads))
         self.policy = load_any_policy(spec.checkpoint)
         if spec.n_action_steps is not None:
@@ -71,7 +71,6 @@ class _EvalWorker:
         self.env = None
 
     def __call__(self, batch: int) -> tuple[pd.DataFrame, EvalStats]:
-        from kintsugi_sim.policy.evaluate import evaluate_policy
         from kintsugi_sim.task.env import make_env
 
         kwargs = self.spec.eval_kwargs
@@ -120,8 +119,6 @@ def evaluate_checkpoint_parallel(checkpoint: str | Path, starts: StartSet, *, wo
     ValueError
         If ``workers``, ``attempts`` or ``num_envs`` is below 1.
     """
-    from kintsugi_sim.executors import LocalPoolExecutor
-
     if workers < 1 or attempts < 1 or num_envs < 1:
         raise ValueError(f"need workers, attempts and num_envs >= 1, got {workers}, {attempts}, {num_envs}")
     started = time.perf_counter()

@@ -18,6 +18,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from lerobot.configs.policies import PreTrainedConfig
 from lerobot.processor import (
     AddBatchDimensionProcessorStep,
     DeviceProcessorStep,
@@ -87,8 +88,6 @@ def write_processor_files(folder: str | Path, *, overwrite: bool = False) -> lis
     list of Path
         The files written.
     """
-    from lerobot.configs.policies import PreTrainedConfig
-
     folder = Path(folder)
     if (folder / "pretrained_model" / "config.json").is_file():
         folder = folder / "pretrained_model"

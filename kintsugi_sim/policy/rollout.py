@@ -11,10 +11,17 @@ is ignored.  Use::
 
 from __future__ import annotations
 
+import hashlib
+import json
+from pathlib import Path
+
 import numpy as np
 
+from kintsugi_sim.disturbances import DisturbedEnv
+from kintsugi_sim.policy.checkpoint import load_policy
 from kintsugi_sim.policy.evaluate import _observation
 from kintsugi_sim.policy.inference import predict_chunks
+from kintsugi_sim.rollouts import run_source_rollouts
 
 __all__ = ["VisuomotorSourcePolicy", "policy_source_rollouts"]
 
@@ -33,8 +40,6 @@ class VisuomotorSourcePolicy:
     """
 
     def __init__(self, policy, image_size: int, policy_id: str | None = None) -> None:
-        import hashlib
-
         import torch
 
         self.policy = policy.eval()
@@ -94,14 +99,9 @@ def policy_source_rollouts(checkpoint, batches: int, envs: int, *, seed: int = 0
     Protocol B's disturbance schedule; ``source_tag`` heads the episode IDs (default from the policy ID).
     Returns :class:`kintsugi_sim.rollouts.SourceRollouts`.
     """
-    import json
-    from pathlib import Path
-
     import torch
 
-    from kintsugi_sim.policy.checkpoint import load_policy
     from kintsugi_sim.policy.train import MANIFEST_NAME
-    from kintsugi_sim.rollouts import run_source_rollouts
 
     torch.set_num_threads(1)
     checkpoint = Path(checkpoint)
@@ -122,7 +122,6 @@ def policy_source_rollouts(checkpoint, batches: int, envs: int, *, seed: int = 0
         env = source.env_factory(n, seed=seed)
         if disturbances is None:
             return env
-        from kintsugi_sim.disturbances import DisturbedEnv
 
         return DisturbedEnv(env, disturbances)
 

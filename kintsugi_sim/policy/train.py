@@ -25,8 +25,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
+from kintsugi_sim.policy.checkpoint import dataset_image_size, record_image_size
 from kintsugi_sim.policy.data import TrainingData, dataset_hash, episode_selection, load_training_datasets
+from kintsugi_sim.policy.smolvla import build_smolvla_policy
 from kintsugi_stats.cache_dirs import mark_cache_dir
 
 __all__ = ["TrainingSettings", "TrainingResult", "train_policy", "build_policy", "MANIFEST_NAME"]
@@ -104,8 +107,6 @@ def build_policy(kind: str, data: TrainingData | None, overrides: dict | None = 
 
         return build_act_policy(data, overrides)
     if kind == "smolvla":
-        from kintsugi_sim.policy.smolvla import build_smolvla_policy
-
         return build_smolvla_policy(data, overrides)
     raise ValueError(f"policy kind must be 'kintsugi_cnn', 'act' or 'smolvla', got {kind!r}")
 
@@ -126,7 +127,6 @@ def _weight_average(policy, decay: float | None):
     """The EMA of ``policy``'s weights and buffers, or ``None`` without a decay."""
     if decay is None:
         return None
-    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
     return AveragedModel(policy, multi_avg_fn=get_ema_multi_avg_fn(float(decay)), use_buffers=True)
 
@@ -195,7 +195,6 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
     torch.manual_seed(settings.seed)
     policy = build_policy(kind, data, overrides)
     if all((root / "meta" / "info.json").is_file() for root in roots):  # the saved config.json names it
-        from kintsugi_sim.policy.checkpoint import dataset_image_size, record_image_size
 
         record_image_size(policy.config, dataset_image_size(roots))
     policy.train()

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kintsugi_sim.policy.evaluate import evaluate_policy
 from kintsugi_stats.protocol import WARMUP_STEPS
 
 __all__ = ["BANNER_PX", "RecordedEpisode", "RecordingEnv", "VideoInfo", "compose_frame", "probe_video",
@@ -247,7 +248,6 @@ def record_episodes(policy, starts, *, count: int, image_size: int, num_envs: in
     list of RecordedEpisode
         ``min(count, len(starts) * attempts)`` episodes in job order.
     """
-    from kintsugi_sim.policy.evaluate import evaluate_policy
     from kintsugi_sim.task.env import make_env
 
     jobs = len(starts) * int(attempts)

@@ -32,6 +32,7 @@ from kintsugi_sim.protocol_g.pool import PROFILE_INDEX
 from kintsugi_sim.protocol_g.schedule import CALIBRATION_SEED, EVALUATION_SEED, nominal_reset_seeds
 from kintsugi_sim.seeds import perturbation_seed
 from kintsugi_sim.task.conditions import Condition
+from kintsugi_sim.task.env import make_env
 from kintsugi_sim.task.scene import CONTROL_PERIOD_S
 from kintsugi_stats.protocol import PROTOCOL_G_ATTEMPTS, PROTOCOL_G_CALIBRATION_TRIALS
 from kintsugi_stats.validation import reject_diverged
@@ -207,8 +208,6 @@ def nominal_start_rows(conditions: Sequence[Condition], teacher_factory: Callabl
     of each episode is seeded with ``perturbation_seed(root_seed, reset_seed)``.
     """
     if env_factory is None:
-        from kintsugi_sim.task.env import make_env
-
         def env_factory(n: int, cond: Condition) -> Any:
             return make_env(n, seed=0, condition=cond)
 

@@ -28,6 +28,7 @@ from kintsugi_sim.protocol_g.perturb import perturb_cube
 from kintsugi_sim.protocol_g.schedule import POOL_SEED, condition_seed, perturbation_rng
 from kintsugi_sim.seeds import perturbation_seed, reset_seeds
 from kintsugi_sim.task.conditions import HEAVY_OBJECT, HIGH_FRICTION, Condition
+from kintsugi_sim.task.env import make_env
 from kintsugi_stats.tables import required_columns
 
 PROFILE_INDEX = {HIGH_FRICTION.name: 0, HEAVY_OBJECT.name: 1}
@@ -93,8 +94,6 @@ def collect_candidates(condition: Condition, teacher_factory: Callable[[int], An
         raise ValueError(f"condition {condition.condition_id!r}: profile {condition.profile.name!r} is not a "
                          f"Protocol G profile {sorted(PROFILE_INDEX)}")
     if env_factory is None:
-        from kintsugi_sim.task.env import make_env
-
         def env_factory(n: int, cond: Condition) -> Any:
             return make_env(n, seed=0, condition=cond)
 

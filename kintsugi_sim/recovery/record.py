@@ -33,6 +33,7 @@ demonstrations are exported, in start order, with :class:`~kintsugi_sim.demos.ex
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import io
 import json
@@ -148,8 +149,6 @@ def recording_experts(expert: str, noise_std: float, teacher: str | Path = "data
     expert_id : str
         What :class:`RecordConfig` records (a resumed recording must match it).
     """
-    import functools
-
     if expert == "scripted":
         return (functools.partial(ScriptedExpert, noise_std=noise_std),
                 functools.partial(ScriptedExpert, noise_std=0.0), f"scripted(noise={noise_std:g})")

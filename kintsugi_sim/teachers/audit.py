@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from tqdm import tqdm
 
 from kintsugi_sim.campaign import STATE_COLUMNS, branch_states, measure_recoverability
 from kintsugi_sim.campaign_config import CampaignConfig
@@ -82,8 +83,6 @@ def collect_off_nominal_states(n_states: int = PAPER_AUDIT_STATES, seed: int = 0
     pandas.DataFrame
         Columns :data:`kintsugi_sim.campaign.STATE_COLUMNS` plus ``eligible`` (all True), sorted by state_id.
     """
-    from tqdm import tqdm
-
     from kintsugi_sim.task.env import make_env
 
     if n_states < 1 or checkpoint_every < 1 or max_per_episode < 1:

@@ -23,6 +23,7 @@ import pandas as pd
 
 from kintsugi_sim.experts.ppo import PPOExpert
 from kintsugi_sim.experts.scripted import ScriptedExpert
+from kintsugi_sim.task.env import make_env
 from kintsugi_sim.teachers.config import ImitationConfig
 
 _STREAM_RESET, _STREAM_DRIVER, _STREAM_STUDENT, _STREAM_MIX, _STREAM_SHUFFLE = range(5)
@@ -70,8 +71,6 @@ def collect_round(actor, config: ImitationConfig, beta: float, seed: int, round_
         Success fraction of the collected episodes (as driven, i.e. with the β mixture).
     episodes : int
     """
-    from kintsugi_sim.task.env import make_env
-
     if actor is None and beta < 1.0:
         raise ValueError(f"collect_round: a student actor is required when beta < 1 (got beta={beta})")
     n = config.num_envs

@@ -36,6 +36,9 @@ import pandas as pd
 
 from kintsugi_sim.experts.ppo import ActorSpec, save_checkpoint
 from kintsugi_sim.teachers.config import ImitationConfig, PPOConfig, TeacherConfig
+from kintsugi_sim.teachers.evaluate import evaluate_actor
+from kintsugi_sim.teachers.train import _versions, rsl_rl_train_cfg
+from kintsugi_sim.teachers.vecenv import default_success_bonus, make_teacher_vec_env
 
 __all__ = ["ScratchResult", "scratch_config", "scratch_smoke_config", "train_from_scratch",
            "STATE_FILE", "CURVE_FILE", "CURVE_COLUMNS"]
@@ -187,10 +190,6 @@ def train_from_scratch(seed: int, run_dir: str | Path, config: TeacherConfig | N
     """
     import torch
     from rsl_rl.runners import OnPolicyRunner
-
-    from kintsugi_sim.teachers.evaluate import evaluate_actor
-    from kintsugi_sim.teachers.train import _versions, rsl_rl_train_cfg
-    from kintsugi_sim.teachers.vecenv import default_success_bonus, make_teacher_vec_env
 
     config = config or scratch_config()
     if isinstance(seed, bool) or int(seed) < 0:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,8 @@ from tqdm.auto import tqdm
 
 from kintsugi_sim.experts.ppo import ActorSpec, build_actor, save_checkpoint
 from kintsugi_sim.teachers.config import TeacherConfig
+from kintsugi_sim.teachers.evaluate import evaluate_actor
+from kintsugi_sim.teachers.imitation import imitate
 from kintsugi_sim.teachers.vecenv import default_success_bonus, make_teacher_vec_env
 
 _STREAM_PPO_ENV, _STREAM_TORCH = 11, 12
@@ -75,8 +78,6 @@ def rsl_rl_train_cfg(config: TeacherConfig) -> dict:
 
 
 def _validate(actor, config: TeacherConfig, label: str, log) -> tuple[int, int]:
-    from kintsugi_sim.teachers.evaluate import evaluate_actor
-
     started = time.perf_counter()
     result = evaluate_actor(actor, batches=config.validation_batches, num_envs=config.validation_envs,
                             seed=config.validation_seed, noise_std=config.eval_noise_std, teacher_id=label)
@@ -168,8 +169,6 @@ def train_teacher(seed: int, out_dir: str | Path, config: TeacherConfig,
     """
     import torch
 
-    from kintsugi_sim.teachers.imitation import imitate
-
     if isinstance(seed, bool) or int(seed) < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     seed = int(seed)
@@ -219,6 +218,4 @@ def train_teacher(seed: int, out_dir: str | Path, config: TeacherConfig,
 
 
 def _versions() -> dict[str, str]:
-    from importlib.metadata import version
-
     return {pkg: version(pkg) for pkg in ("torch", "rsl-rl-lib", "mujoco", "numpy")}

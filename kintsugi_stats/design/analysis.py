@@ -31,6 +31,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from kintsugi_stats.comparisons import non_inferiority, paired_difference
 from kintsugi_stats.design.registration import PrimaryStatus, RecipeDecision, primary_status, recipe_decision
 from kintsugi_stats.design.sequential import SequentialDecision, group_sequential_boundaries, sequential_decision
 from kintsugi_stats.validation import require_columns
@@ -284,8 +285,6 @@ def secondary_family(evals: pd.DataFrame, design: Mapping, labels: Sequence[int]
         ``upper`` NaN and the p-value one-sided).
     """
     from statsmodels.stats.multitest import multipletests
-
-    from kintsugi_stats.comparisons import non_inferiority, paired_difference
 
     require_columns(evals, ["column", "variant", "training_seed", *_PAIR_KEY, "success"], "eval rows")
     secondary = design["secondary"]

@@ -22,6 +22,8 @@ import pandas as pd
 from kintsugi_stats.design.analysis import PrimaryAnalysis, RecipeStage, primary_analysis, recipe_stage
 from kintsugi_stats.design.paths import resolve_design_path
 from kintsugi_stats.design.registration import design_hash, load_design, start_set_digest
+from kintsugi_stats.downstream.evals import load_eval_folder
+from kintsugi_stats.frozen_set import read_frozen_set
 
 __all__ = ["RECIPE_FOLDERS", "DesignProgress", "design_progress"]
 
@@ -57,8 +59,6 @@ class DesignProgress:
 
 
 def _folder_evals(folder: Path) -> pd.DataFrame:
-    from kintsugi_stats.downstream.evals import load_eval_folder
-
     return load_eval_folder(folder / "eval")
 
 
@@ -110,8 +110,6 @@ def design_progress(data_dir: str | Path) -> DesignProgress:
     campaign = _folder_evals(root / "sequential")
     primary = None
     if not campaign.empty:
-        from kintsugi_stats.frozen_set import read_frozen_set
-
         test_set = f"start_sets.test.{design['primary']['protocol']}.frozen_set"
         frozen, _ = read_frozen_set(resolve_design_path(design, test_set, data_dir))
         primary = primary_analysis(campaign, design, sha, start_set_digest(frozen["state_id"]))

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from scipy import stats
 
 from kintsugi_stats.design.components import COMPONENTS, VarianceComponents
 from kintsugi_stats.design.power import paired_power
@@ -129,7 +130,6 @@ def design_tradeoff(components: VarianceComponents, costs: UnitCosts, budget_cor
     budget_s = float(budget_core_hours) * 3600.0
     if not budget_s > 0:
         raise ValueError(f"budget_core_hours must be positive, got {budget_core_hours!r}")
-    from scipy import stats
 
     v = {name: components.variance(name) for name in COMPONENTS}
     per_attempt = costs.eval_s_per_attempt[eval_kind]

@@ -11,6 +11,10 @@ from __future__ import annotations
 import math
 import numbers
 
+import pandas as pd
+
+from kintsugi_stats.intervals import wilson_interval
+
 DASH = "—"
 """What a missing value shows (the table's footnote says why it is missing)."""
 
@@ -32,12 +36,7 @@ def is_missing(value) -> bool:
         return value.strip() == ""
     if isinstance(value, numbers.Real) and not isinstance(value, bool):
         return math.isnan(float(value))
-    try:  # pandas' NA and NaT; imported lazily so that cells stay usable without pandas loaded
-        import pandas as pd
-
-        return value is pd.NA or value is pd.NaT
-    except ImportError:  # pragma: no cover - pandas is a core dependency
-        return False
+    return value is pd.NA or value is pd.NaT
 
 
 def _finite(value, name: str) -> float:
@@ -166,8 +165,6 @@ def wilson_percent(successes, n, decimals: int = 1) -> str:
     """
     if is_missing(successes) or is_missing(n) or int(n) == 0:
         return DASH
-    from kintsugi_stats.intervals import wilson_interval
-
     k, total = int(successes), int(n)
     if not 0 <= k <= total:
         raise ValueError(f"successes must lie in [0, n], got {k} of {total}")

@@ -12,9 +12,12 @@ the data, text cut off at the figure's edge) and displays it as a PNG, raising
 from __future__ import annotations
 
 import io
+import math
 import textwrap
 import warnings
 from collections.abc import Iterable, Sequence
+
+import numpy as np
 
 DPI = 100
 """Pixels per inch of the PNG a page shows (1 inch of figure = 100 px on the page)."""
@@ -128,8 +131,6 @@ def _overlaps(boxes, axis: int, gap_px: float = 1.0) -> bool:
 def _labels_collide(labels, axis: int, renderer, gap_px: float = 0.0) -> bool:
     """Whether neighbouring tick labels collide.  Labels rotated by θ (all alike) are parallel strips:
     they collide when the tick spacing times sin θ is less than the height of one line of text."""
-    import math
-
     angle = labels[0].get_rotation() % 180 if labels else 0.0
     if axis == 1 or angle == 0 or len(labels) < 2:
         return _overlaps([t.get_window_extent(renderer) for t in labels], axis=axis, gap_px=gap_px)
@@ -235,7 +236,6 @@ def legend_right(ax, **kwargs):
 
 def _data_boxes(ax, renderer):
     """Display-space boxes of the plotted data of ``ax``: points of lines, scatter points, bars."""
-    import numpy as np
     from matplotlib.collections import PathCollection
     from matplotlib.container import BarContainer
     from matplotlib.transforms import Bbox

@@ -22,6 +22,10 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
+import pandas as pd
+from pandas.api.types import is_bool_dtype, is_numeric_dtype
+
 from kintsugi_stats.display.cells import DASH, fixed, is_missing
 
 WIDTH_BUDGET_CHARS = 140
@@ -120,8 +124,6 @@ class ReportTable:
 
     def to_frame(self):
         """The formatted cells of every part, stacked (strings), as a DataFrame with a default index."""
-        import pandas as pd
-
         return pd.concat([pd.DataFrame(list(p.rows), columns=list(p.header)) for p in self.parts],
                          ignore_index=True)
 
@@ -153,8 +155,6 @@ def _label(value) -> str:
 
 
 def _is_numeric_column(series) -> bool:
-    from pandas.api.types import is_bool_dtype, is_numeric_dtype
-
     if is_bool_dtype(series.dtype):
         return False
     if is_numeric_dtype(series.dtype):
@@ -164,8 +164,6 @@ def _is_numeric_column(series) -> bool:
 
 
 def _format_value(value, decimals: int) -> str:
-    import numpy as np
-
     if isinstance(value, (bool, np.bool_)):
         return "yes" if value else "no"
     if isinstance(value, numbers.Integral):
@@ -261,8 +259,6 @@ def table(
         column and the rows); ``page_rows`` < 1; a column named in ``decimals`` / ``formats`` /
         ``missing`` is not in the table; an unknown ``wide``.
     """
-    import pandas as pd
-
     if wide not in ("auto", "transpose", "split", "keep"):
         raise ValueError(f"wide must be 'auto', 'transpose', 'split' or 'keep', got {wide!r}")
     if page_rows is not None and page_rows < 1:

@@ -17,6 +17,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+import pandas as pd
+from tqdm.auto import tqdm
+
 from kintsugi_stats.reporting.execution import (
     ExecutedNotebook,
     NotebookExecutionError,
@@ -83,8 +86,6 @@ class ReportBuild:
 
     def to_frame(self):
         """Tidy table, one row per notebook: name, title, status, missing, seconds, page."""
-        import pandas as pd
-
         return pd.DataFrame(
             [
                 {
@@ -127,8 +128,6 @@ class _Progress:
     """One line per finished page (name, status, seconds) and, on a terminal, a tqdm bar with ETA."""
 
     def __init__(self, total: int, enabled: bool):
-        from tqdm.auto import tqdm
-
         self._tqdm = tqdm
         # disable=None: the bar only on a terminal; CI logs get the plain lines alone
         self.bar = tqdm(total=total, desc="report build", unit="page", disable=None if enabled else True,

@@ -8,6 +8,7 @@ anywhere.  Templates live in ``templates/``: ``kintsugi_page`` is an nbconvert t
 
 from __future__ import annotations
 
+import copy
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -15,6 +16,8 @@ from functools import lru_cache
 from pathlib import Path
 
 from markupsafe import Markup
+from nbconvert import HTMLExporter
+from nbconvert.filters.markdown_mistune import markdown2html_mistune
 
 from kintsugi_stats.reporting.mathml import MathMLPreprocessor, markdown_math_to_mathml
 from kintsugi_stats.reporting.notebooks import NotebookSpec
@@ -104,8 +107,6 @@ def short_question(paragraph: str, max_chars: int = QUESTION_MAX_CHARS) -> str:
 
 def _markdown_inline(markdown: str) -> Markup:
     """Markdown of one paragraph (emphasis, code spans, ``$`` math as MathML) as inline HTML."""
-    from nbconvert.filters.markdown_mistune import markdown2html_mistune
-
     rendered = markdown2html_mistune(markdown_math_to_mathml(markdown)).strip()
     if rendered.startswith("<p>") and rendered.endswith("</p>") and rendered.count("<p>") == 1:
         rendered = rendered[3:-4]
@@ -173,10 +174,6 @@ def render_notebook_page(nb, spec: NotebookSpec, context: PageContext, show_code
     kintsugi_stats.reporting.mathml.MathRenderError
         A markdown formula cannot be converted to MathML.
     """
-    import copy
-
-    from nbconvert import HTMLExporter
-
     exporter = HTMLExporter(template_name=NOTEBOOK_TEMPLATE, extra_template_basedirs=[str(TEMPLATES_DIR)])
     exporter.exclude_input = not show_code
     exporter.exclude_input_prompt = True

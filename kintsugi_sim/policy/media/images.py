@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from kintsugi_sim.policy.media.spec import Rendered
+from kintsugi_stats.curves import summarize_curves
 from kintsugi_stats.protocol import TAU
 
 __all__ = ["SHEET_COLUMNS", "SHEET_FRAMES", "STRIP_AFTER", "STRIP_BEFORE", "frame_sheet", "frontier_strip"]
@@ -74,8 +75,6 @@ def frame_sheet(rendered: Rendered, title: str, frames: int = SHEET_FRAMES, colu
 
 def frontier_strip(rendered: Rendered, title: str, tau: float = TAU):
     """(PIL image, tiles): the source episode's checkpoints around its terminal frontier, each with its p̂."""
-    from kintsugi_stats.curves import summarize_curves
-
     curve = rendered.record.get("curve")
     if curve is None or curve.empty:
         raise ValueError(f"clip {rendered.spec.clip_id}: a frontier strip needs the episode's branch outcomes")

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
+from kintsugi_sim.policy.eval_info import policy_hash
 from kintsugi_sim.policy.media.spec import ClipSpec, Rendered
 from kintsugi_stats.display.media import MANIFEST_SCHEMA, MEDIA_DIR
 
@@ -60,8 +63,6 @@ def manifest_entry(spec: ClipSpec, rendered: Rendered, data: Path, path: Path, m
              "bytes": path.stat().st_size, "sha256": _sha256(path), "command": _command(spec),
              **{k: v for k, v in rendered.record.items() if k != "curve"}}
     if spec.policy:
-        from kintsugi_sim.policy.eval_info import policy_hash
-
         entry["policy_sha256"] = policy_hash(data / spec.policy)
     if media == "image":
         entry["derived_from"] = spec.clip_id
@@ -71,15 +72,11 @@ def manifest_entry(spec: ClipSpec, rendered: Rendered, data: Path, path: Path, m
 
 def write_manifest(entries: list[dict], path: str | Path, extra: dict | None = None) -> Path:
     """``manifest.json``: ``schema``, the software that rendered, and one entry per item (written atomically)."""
-    from importlib.metadata import PackageNotFoundError, version
-
     def _version(dist: str):
         try:
             return version(dist)
         except PackageNotFoundError:
             return None
-
-    import os
 
     manifest = {"schema": MANIFEST_SCHEMA, "writer": "kintsugi_sim.policy.media",
                 "rendered_with": {"mujoco": _version("mujoco"), "av": _version("av"), "torch": _version("torch"),

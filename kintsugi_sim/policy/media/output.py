@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -10,6 +11,7 @@ from kintsugi_sim.policy.media.images import SHEET_FRAMES, frame_sheet, frontier
 from kintsugi_sim.policy.media.manifest import manifest_entry, merged_entries, write_manifest
 from kintsugi_sim.policy.media.render import render_clip
 from kintsugi_sim.policy.media.spec import ClipSpec, Rendered
+from kintsugi_sim.policy.video import probe_video, write_mp4
 from kintsugi_stats.display.media import MANIFEST_NAME
 
 __all__ = ["media_outputs", "render_media", "write_clip"]
@@ -54,8 +56,6 @@ def write_clip(rendered: Rendered, data: Path, out: Path) -> list[dict]:
     list of dict
         The manifest entries of the files written, the clip first.
     """
-    from kintsugi_sim.policy.video import probe_video, write_mp4
-
     spec = rendered.spec
     path = write_mp4(out / spec.file, rendered.frames, fps=spec.fps)
     info = probe_video(path)
@@ -92,8 +92,6 @@ def render_media(specs, data_dir: str | Path, out_dir: str | Path, *, only=None,
     Path
         The manifest written.
     """
-    import time
-
     data, out = Path(data_dir), Path(out_dir)
     chosen = _chosen(specs, only)
     out.mkdir(parents=True, exist_ok=True)

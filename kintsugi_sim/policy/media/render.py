@@ -11,6 +11,7 @@ Needs MuJoCo and torch (imported where used).
 
 from __future__ import annotations
 
+import functools
 import re
 from collections.abc import Callable
 from pathlib import Path
@@ -19,9 +20,20 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from kintsugi_sim.campaign import replay_trial
+from kintsugi_sim.disturbances import DisturbanceSchedule
+from kintsugi_sim.experts.scripted import ScriptedExpert
+from kintsugi_sim.policy.checkpoint import checkpoint_image_size
+from kintsugi_sim.policy.evaluate import StartSet, evaluate_policy, snapshot_starts
+from kintsugi_sim.policy.load import load_any_policy
 from kintsugi_sim.policy.media.checks import MediaMismatchError, check_row, one_row
 from kintsugi_sim.policy.media.spec import ClipSpec, Rendered
+from kintsugi_sim.policy.video import RecordingEnv, compose_frame
+from kintsugi_sim.task.conditions import condition_by_id
+from kintsugi_sim.task.snapshot import Snapshot
+from kintsugi_stats.curves import curve_table
 from kintsugi_stats.protocol import HORIZON, TAU, WARMUP_STEPS
+from kintsugi_stats.tables import read_table
 
 __all__ = ["render_clip"]
 
@@ -35,9 +47,6 @@ def _snapshot_bytes(data: Path, table: str, state_id: str) -> bytes:
 def _policy(data: Path, folder: str):
     import torch
 
-    from kintsugi_sim.policy.checkpoint import checkpoint_image_size
-    from kintsugi_sim.policy.load import load_any_policy
-
     torch.set_num_threads(1)
     return load_any_policy(data / folder), checkpoint_image_size(data / folder)
 
@@ -47,11 +56,7 @@ def _outcome_text(success: bool, code: str) -> str:
 
 
 def _render_policy_eval(spec: ClipSpec, data: Path) -> Rendered:
-    from kintsugi_sim.policy.evaluate import StartSet, evaluate_policy, snapshot_starts
-    from kintsugi_sim.policy.video import RecordingEnv, compose_frame
-    from kintsugi_sim.task.conditions import condition_by_id
     from kintsugi_sim.task.env import make_env
-    from kintsugi_stats.tables import read_table
 
     shipped = one_row(read_table(data / spec.table, "eval_outcomes"), spec.table, start_id=spec.start_id,
                       attempt_index=0)
@@ -68,8 +73,6 @@ def _render_policy_eval(spec: ClipSpec, data: Path) -> Rendered:
     condition = None if condition_id == "nominal" else condition_by_id(condition_id)
     disturbances = None
     if shipped["track"] == "disturbed":
-        from kintsugi_sim.disturbances import DisturbanceSchedule
-
         disturbances = DisturbanceSchedule(seed=int(spec.disturbance_seed or 0))
     env = RecordingEnv(make_env(1, seed=spec.eval_seed, condition=condition, render_size=size), 1)
     try:
@@ -102,19 +105,12 @@ def _render_policy_eval(spec: ClipSpec, data: Path) -> Rendered:
 
 
 def _curve(data: Path, branch: str, episode_id: str) -> pd.DataFrame:
-    from kintsugi_stats.curves import curve_table
-    from kintsugi_stats.tables import read_table
-
     curve = curve_table(read_table(data / branch, "branch_outcomes"))
     return curve[curve["source_episode_id"] == episode_id].sort_values("checkpoint_index").reset_index(drop=True)
 
 
 def _render_source_checkpoints(spec: ClipSpec, data: Path) -> Rendered:
-    from kintsugi_sim.policy.video import compose_frame
-    from kintsugi_sim.task.conditions import condition_by_id
     from kintsugi_sim.task.env import make_env
-    from kintsugi_sim.task.snapshot import Snapshot
-    from kintsugi_stats.tables import read_table
 
     episode = one_row(read_table(data / spec.table, "episodes"), spec.table, episode_id=spec.start_id)
     snapshots = read_table(data / spec.states, "snapshots")
@@ -160,10 +156,6 @@ def _render_source_checkpoints(spec: ClipSpec, data: Path) -> Rendered:
 
 
 def _expert_factory(expert_id: str) -> Callable[[int], Any]:
-    import functools
-
-    from kintsugi_sim.experts.scripted import ScriptedExpert
-
     match = re.fullmatch(r"scripted-v1\(noise=([0-9.eE+-]+),drop=0,offset=0(?:,rho=([0-9.eE+-]+))?\)", expert_id)
     if match is None:
         raise ValueError(f"expert_id {expert_id!r}: only the scripted branch expert (no drop, no offset) is rendered")
@@ -175,11 +167,7 @@ def _expert_factory(expert_id: str) -> Callable[[int], Any]:
 
 
 def _render_continuation(spec: ClipSpec, data: Path) -> Rendered:
-    from kintsugi_sim.campaign import replay_trial
-    from kintsugi_sim.policy.video import RecordingEnv, compose_frame
-    from kintsugi_sim.task.conditions import condition_by_id
     from kintsugi_sim.task.env import make_env
-    from kintsugi_stats.tables import read_table
 
     shipped = one_row(read_table(data / spec.table, "branch_outcomes"), spec.table, state_id=spec.start_id,
                       trial_index=spec.trial_index)

@@ -12,7 +12,10 @@ from pathlib import Path
 import numpy as np
 
 from kintsugi_sim.policy.media.spec import ClipSpec, ImageSpec
+from kintsugi_stats.curves import curve_table, summarize_curves
+from kintsugi_stats.frozen_set import BINS, read_frozen_set
 from kintsugi_stats.protocol import TAU
+from kintsugi_stats.tables import read_table
 
 __all__ = ["A_RUNS", "select_clips"]
 
@@ -25,9 +28,6 @@ def _page02(data: Path) -> list[ClipSpec]:
     whose last checkpoint before the frontier has 0 < p̂ < 1.  Continuations: from that checkpoint its
     first successful and its first failed trial (by trial index); from the frontier checkpoint its first trial.
     """
-    from kintsugi_stats.curves import curve_table, summarize_curves
-    from kintsugi_stats.tables import read_table
-
     table, branch, states = "source_corpus/source_episodes.parquet", "branch_outcomes_corpus.parquet", \
         "source_corpus/snapshots.parquet"
     episodes = read_table(data / table, "episodes")
@@ -78,8 +78,6 @@ def _page02(data: Path) -> list[ClipSpec]:
 def _page09(data: Path) -> list[ClipSpec]:
     """V0 s42 on the Protocol B clean nominal starts: the first success and the first attempt of each
     failure mode, in the evaluation's row order (modes by falling count)."""
-    from kintsugi_stats.tables import read_table
-
     table = "vla/v0_s42_eval_clean_nominal.parquet"
     rows = read_table(data / table, "eval_outcomes")
     failed = rows[~rows["success"].astype(bool)]
@@ -102,9 +100,6 @@ def _page10(data: Path) -> list[ClipSpec]:
     """V0 s42 on Protocol G: one frozen state per condition, whatever its outcome: condition ``k`` of the
     frozen set's condition order shows its first state (the evaluation's row order) of difficulty bin
     ``k mod 3`` (hard, medium, easy, hard, …), so every bin appears."""
-    from kintsugi_stats.frozen_set import BINS, read_frozen_set
-    from kintsugi_stats.tables import read_table
-
     table = "downstream/eval/V0_none_b0_s42__G_recovery.parquet"
     rows = read_table(data / table, "eval_outcomes")
     frozen, record = read_frozen_set(data / "protocol_g" / "frozen_set.parquet")
@@ -132,9 +127,6 @@ A_RUNS = {"V0": ("V0_none_b0_s42", "vla/v0_s42"), "V1": ("V1_difficulty_b1_s42",
 def _page11(data: Path) -> list[ClipSpec]:
     """V0–V4 (seed 42, difficulty matching, budget 1) from one Protocol A state: the first frozen state (in
     the frozen set's order) whose first attempt ends differently under V2 and under V3."""
-    from kintsugi_stats.frozen_set import read_frozen_set
-    from kintsugi_stats.tables import read_table
-
     frozen, _ = read_frozen_set(data / "recovery" / "protocol_a_frozen.parquet")
     tables = {v: f"downstream/eval/{run}__A_recovery.parquet" for v, (run, _) in A_RUNS.items()}
     first = {v: read_table(data / t, "eval_outcomes").query("attempt_index == 0").set_index("start_id")["success"]
