@@ -24,8 +24,8 @@ import pandas as pd
 
 from kintsugi_stats.curves import curve_table, summarize_curves
 from kintsugi_stats.display import count, figure, legend_below, note, show, table
-from kintsugi_stats.sequences import beta_binomial_cs, betting_cs
 from kintsugi_stats.protocol import TAU
+from kintsugi_stats.sequences import beta_binomial_cs, betting_cs
 from kintsugi_stats.tables import read_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))

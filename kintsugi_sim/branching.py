@@ -26,8 +26,13 @@ from typing import Any
 
 import pandas as pd
 
-from kintsugi_sim.task.continuation import (NO_BUDGET, ContinuationProtocol, ContinuationResult, Continuations,
-                                            ExpertActor)
+from kintsugi_sim.task.continuation import (
+    NO_BUDGET,
+    ContinuationProtocol,
+    ContinuationResult,
+    Continuations,
+    ExpertActor,
+)
 from kintsugi_sim.task.snapshot import Snapshot
 from kintsugi_stats.protocol import HORIZON, WARMUP_STEPS
 
@@ -242,7 +247,7 @@ class BranchWorkerFactory:
     snapshot_loader: Callable[[bytes], Any] | None = None
     clock: str = "remaining_budget"
 
-    def __call__(self) -> "BranchWorker":
+    def __call__(self) -> BranchWorker:
         return BranchWorker(self)
 
 

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from tqdm.auto import tqdm
 
 from kintsugi_sim.branching import (
     BranchUnit,
@@ -226,7 +227,7 @@ def measure_recoverability(
     campaign_seed = config.campaign_seed
     states = _validate_states(states)
     planner = _default_planner()
-    expert_id = str(getattr(expert_factory(1), "expert_id"))
+    expert_id = str(expert_factory(1).expert_id)
 
     identity = {
         "budgets": list(budgets), "tau": tau, "horizon": config.horizon, "rule": rule,
@@ -417,7 +418,6 @@ def _accumulate(total: RunnerStats, part: RunnerStats) -> None:
 def _progress_bar(total: int, desc: str, enabled: bool):
     if not enabled:
         return None
-    from tqdm.auto import tqdm
 
     return tqdm(total=total, desc=desc, unit="trial", dynamic_ncols=True)
 

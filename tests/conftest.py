@@ -56,9 +56,9 @@ def pytest_report_header(config: pytest.Config) -> str:
 
 
 def _build_fixture_reports(root: Path):
-    from fixtures_report import write_fixture_data
-
     from kintsugi_stats.reporting import build_reports
+
+    from fixtures_report import write_fixture_data
 
     write_fixture_data(root / "data")
     return build_reports(root / "data", root / "reports", ANALYSES, jobs=2)

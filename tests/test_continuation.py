@@ -18,8 +18,7 @@ import numpy as np
 import pytest
 
 from kintsugi_sim.branching import ContinuationRunner, TrialSpec
-from kintsugi_sim.task.continuation import (HORIZON_CODE, NO_BUDGET, ContinuationProtocol, Continuations,
-                                            ExpertActor)
+from kintsugi_sim.task.continuation import HORIZON_CODE, NO_BUDGET, ContinuationProtocol, Continuations, ExpertActor
 
 from test_branch_fakes import FakeExpert, FakeLiftEnv, FakeSnapshot
 

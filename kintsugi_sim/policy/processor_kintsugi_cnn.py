@@ -18,8 +18,14 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from lerobot.processor import (AddBatchDimensionProcessorStep, DeviceProcessorStep, PolicyAction,
-                               PolicyProcessorPipeline, RenameObservationsProcessorStep)
+from lerobot.configs.policies import PreTrainedConfig
+from lerobot.processor import (
+    AddBatchDimensionProcessorStep,
+    DeviceProcessorStep,
+    PolicyAction,
+    PolicyProcessorPipeline,
+    RenameObservationsProcessorStep,
+)
 from lerobot.processor.converters import policy_action_to_transition, transition_to_policy_action
 from lerobot.utils.constants import POLICY_POSTPROCESSOR_DEFAULT_NAME, POLICY_PREPROCESSOR_DEFAULT_NAME
 
@@ -82,8 +88,6 @@ def write_processor_files(folder: str | Path, *, overwrite: bool = False) -> lis
     list of Path
         The files written.
     """
-    from lerobot.configs.policies import PreTrainedConfig
-
     folder = Path(folder)
     if (folder / "pretrained_model" / "config.json").is_file():
         folder = folder / "pretrained_model"
