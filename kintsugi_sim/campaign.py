@@ -25,7 +25,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from tqdm.auto import tqdm
 
 from kintsugi_sim.branching import (
     BranchUnit,
@@ -418,6 +417,7 @@ def _accumulate(total: RunnerStats, part: RunnerStats) -> None:
 def _progress_bar(total: int, desc: str, enabled: bool):
     if not enabled:
         return None
+    from tqdm.auto import tqdm  # tqdm.auto picks its front end when imported (see tests/test_module_imports.py)
 
     return tqdm(total=total, desc=desc, unit="trial", dynamic_ncols=True)
 

@@ -28,7 +28,6 @@ import warnings
 import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike
-from tqdm.auto import tqdm
 
 from kintsugi_stats.bootstrap import state_bootstrap_ci
 from kintsugi_stats.comparisons import non_inferiority, paired_difference, precision_floor
@@ -876,6 +875,8 @@ def coverage_table(
     pandas.DataFrame
         Columns :data:`COVERAGE_COLUMNS`.
     """
+    from tqdm.auto import tqdm  # tqdm.auto picks its front end when imported (see tests/test_module_imports.py)
+
     def count(n: int) -> int:
         return max(2, int(round(n * scale)))
 

@@ -12,6 +12,7 @@ none of the extras installed.
 from __future__ import annotations
 
 import ast
+import subprocess
 import sys
 from functools import cache
 from pathlib import Path
@@ -24,6 +25,10 @@ PACKAGES = ("kintsugi_stats", "kintsugi_sim")
 CORE = {"numpy", "scipy", "pandas", "pyarrow", "statsmodels", "pandera", "typer", "tqdm", "matplotlib", "jupytext",
         "nbclient", "nbconvert", "nbformat", "ipykernel", "jinja2", "latex2mathml", "IPython", "jupyter_client",
         "markupsafe", "click", "rich"}
+#: Modules with import-time side effects, imported where used: ``tqdm.auto`` picks its front end when imported
+#: and, inside a notebook kernel without ipywidgets, prints a warning into the page of every notebook that imports
+#: the module (the statistics package is imported by every page).
+DEFERRED_MODULES = {"tqdm.auto"}
 #: Core dependencies that take a large share of a second or more to import: a module may defer them.
 LAZY_CORE = {"statsmodels", "matplotlib", "nbconvert", "nbclient", "jupytext", "nbformat", "ipykernel",
              "jupyter_client", "IPython", "latex2mathml", "jinja2", "pandera"}
@@ -142,6 +147,8 @@ def test_core_dependencies_are_imported_at_module_level():
                 continue
             for inner in node.body:  # unconditional imports; one under if/try defers on purpose
                 if isinstance(inner, (ast.Import, ast.ImportFrom)) and not getattr(inner, "level", 0):
+                    if any(t in DEFERRED_MODULES for t in _targets(module, inner)):
+                        continue
                     packages = {t.split(".")[0] for t in _targets(module, inner)}
                     if packages <= (CORE - LAZY_CORE) | set(sys.stdlib_module_names):
                         unjustified.append(f"{FILES[module].relative_to(ROOT)}:{inner.lineno}: {ast.unparse(inner)}")
@@ -156,3 +163,10 @@ def test_no_module_getattr_shims_in_the_statistics_package(package):
     shims = [m for m in FILES if m.startswith(package) and m not in allowed
              and any(isinstance(n, ast.FunctionDef) and n.name == "__getattr__" for n in _tree(m).body)]
     assert not shims
+
+
+def test_importing_the_statistics_package_leaves_the_deferred_modules_unloaded():
+    # every report page imports kintsugi_stats; a deferred module loaded here would print into the pages
+    code = f"import sys, kintsugi_stats; print(sorted(m for m in sys.modules if m in {sorted(DEFERRED_MODULES)!r}))"
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert loaded == "[]"

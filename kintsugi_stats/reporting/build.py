@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Literal
 
 import pandas as pd
-from tqdm.auto import tqdm
 
 from kintsugi_stats.reporting.execution import (
     ExecutedNotebook,
@@ -128,6 +127,8 @@ class _Progress:
     """One line per finished page (name, status, seconds) and, on a terminal, a tqdm bar with ETA."""
 
     def __init__(self, total: int, enabled: bool):
+        from tqdm.auto import tqdm  # tqdm.auto picks its front end when imported (see tests/test_module_imports.py)
+
         self._tqdm = tqdm
         # disable=None: the bar only on a terminal; CI logs get the plain lines alone
         self.bar = tqdm(total=total, desc="report build", unit="page", disable=None if enabled else True,
