@@ -24,6 +24,7 @@ from kintsugi_sim.commands import (
     teacher,
 )
 from kintsugi_sim.commands._cli_errors import OneLineErrorGroup
+from kintsugi_stats.layout import DATA_DIR
 
 app = typer.Typer(
     name="kintsugi",
@@ -36,7 +37,7 @@ app = typer.Typer(
     rich_markup_mode=None,
     pretty_exceptions_enable=False,
 )
-app.add_typer(report.app, name="report", help="Build the HTML reports from the tables in data/.")
+app.add_typer(report.app, name="report", help=f"Build the HTML reports from the tables in {DATA_DIR}/.")
 app.add_typer(stats.app, name="stats", help="Statistics on branch outcome and evaluation tables.")
 app.add_typer(sim.app, name="sim", help="The MuJoCo Franka task: nominal runs, rollouts, branching.")
 app.add_typer(teacher.app, name="teacher", help="PPO privileged teachers (rsl-rl-lib).")

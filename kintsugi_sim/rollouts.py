@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_sim.seeds import perturbation_seed, reset_seeds
+from kintsugi_stats.layout import SourceTables
 
 _TAG_PATTERN = re.compile(r"[a-z0-9][a-z0-9-]*")
 
@@ -225,9 +226,9 @@ def write_source_rollouts(rollouts: SourceRollouts, out_dir) -> dict[str, Any]:
 
     from kintsugi_stats.tables import write_table
 
-    out_dir = Path(out_dir)
+    tables = SourceTables(Path(out_dir))
     return {
-        "episodes": write_table(rollouts.episodes, out_dir / "source_episodes.parquet", "episodes"),
-        "traces": write_table(rollouts.traces, out_dir / "source_traces.parquet", "traces"),
-        "snapshots": write_table(rollouts.snapshots, out_dir / "snapshots.parquet", "snapshots"),
+        "episodes": write_table(rollouts.episodes, tables.episodes, "episodes"),
+        "traces": write_table(rollouts.traces, tables.traces, "traces"),
+        "snapshots": write_table(rollouts.snapshots, tables.snapshots, "snapshots"),
     }

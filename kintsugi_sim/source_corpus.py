@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from kintsugi_stats.layout import SourceTables
+
 __all__ = ["SourceCorpus", "assemble_source_corpus", "write_source_corpus"]
 
 
@@ -94,11 +96,11 @@ def assemble_source_corpus(parts: Sequence[tuple[str, str | Path]], failures: Ma
         raise ValueError(f"historical must lie in [0, {total}] (the corpus size), got {historical}")
     episodes, traces, snapshots = [], [], []
     for group, folder in parts:
-        folder = Path(folder)
-        ep = read_table(folder / "source_episodes.parquet", "episodes").assign(source_group=group)
+        tables = SourceTables(Path(folder))
+        ep = read_table(tables.episodes, "episodes").assign(source_group=group)
         episodes.append(ep)
-        traces.append(read_table(folder / "source_traces.parquet", "traces"))
-        snapshots.append(read_table(folder / "snapshots.parquet", "snapshots"))
+        traces.append(read_table(tables.traces, "traces"))
+        snapshots.append(read_table(tables.snapshots, "snapshots"))
     episodes = pd.concat(episodes, ignore_index=True)
     repeated = episodes["episode_id"][episodes["episode_id"].duplicated()]
     if len(repeated):
@@ -128,9 +130,9 @@ def write_source_corpus(corpus: SourceCorpus, out_dir: str | Path) -> dict[str, 
     """Write the corpus as ``source_episodes`` / ``source_traces`` / ``snapshots`` (what ``sim branch`` reads)."""
     from kintsugi_stats.tables import write_table
 
-    out_dir = Path(out_dir)
+    tables = SourceTables(Path(out_dir))
     return {
-        "episodes": write_table(corpus.episodes, out_dir / "source_episodes.parquet", "episodes"),
-        "traces": write_table(corpus.traces, out_dir / "source_traces.parquet", "traces"),
-        "snapshots": write_table(corpus.snapshots, out_dir / "snapshots.parquet", "snapshots"),
+        "episodes": write_table(corpus.episodes, tables.episodes, "episodes"),
+        "traces": write_table(corpus.traces, tables.traces, "traces"),
+        "snapshots": write_table(corpus.snapshots, tables.snapshots, "snapshots"),
     }

@@ -140,6 +140,41 @@ def test_load_empty_folder_and_contradicting_file(tmp_path):
         load_downstream_evals(tmp_path)
 
 
+def test_evals_are_keyed_by_their_columns_and_each_file_holds_one_key(tmp_path):
+    """The loader reads the key from the rows: a file mixing two keys, a key its name does not spell, a
+    table without a budget, and a V0 Protocol B table whose rows are not V0's are refused, naming file and
+    column."""
+    path = write_eval(tmp_path, "V3", "difficulty", 1, 42, "A_recovery", 3)
+    evals = load_downstream_evals(tmp_path)
+    assert set(evals["run_id"]) == {"V3_difficulty_b1_s42"} and set(evals["kind"]) == {"A_recovery"}
+    mixed = pd.concat([eval_rows("V3", "difficulty", 1, 42, "A_recovery", 3),
+                       eval_rows("V3", "difficulty", 1, 1234, "A_recovery", 3)], ignore_index=True)
+    mixed.to_parquet(path, index=False)
+    with pytest.raises(ValueError, match=f"{path.name}: column 'training_seed' holds \\['1234', '42'\\]; an eval "
+                                         "table holds the rows of one policy"):
+        load_downstream_evals(tmp_path)
+    eval_rows("V3", "difficulty", 1.5, 42, "A_recovery", 3).to_parquet(path, index=False)
+    with pytest.raises(ValueError, match="column 'budget' holds \\[1.5\\]; the file name says 1"):
+        load_downstream_evals(tmp_path)
+    eval_rows("V3", "difficulty", 1, 42, "B_clean", 3).to_parquet(path, index=False)
+    with pytest.raises(ValueError, match="column 'protocol' holds \\['B'\\]; the file name says 'A'"):
+        load_downstream_evals(tmp_path)
+    eval_rows("V3", "difficulty", 1, 42, "A_recovery", 3, with_budget=False).to_parquet(path, index=False)
+    with pytest.raises(ValueError, match="no column 'budget'"):
+        load_downstream_evals(tmp_path)
+    path.unlink()
+    vla = tmp_path / "vla"
+    vla.mkdir()
+    v0 = vla / "v0_s42_eval_disturbed_nominal.parquet"
+    eval_rows("V0", "none", 0, 42, "B_clean", 3, with_budget=False).to_parquet(v0, index=False)
+    with pytest.raises(ValueError, match=f"{v0.name}: column 'track' holds \\['clean'\\]; the file name says "
+                                         "'disturbed'"):
+        load_downstream_evals(tmp_path)
+    eval_rows("V0", "none", 0, 42, "B_disturbed", 3, with_budget=False).to_parquet(v0, index=False)
+    rows = load_downstream_evals(tmp_path)
+    assert len(rows) == 8 and set(rows["column"]) == {"B_disturbed"} and (rows["budget"] == 0.0).all()
+
+
 def test_table_iv_cell_against_hand_values_and_scipy_t(data):
     table = table_iv(load_downstream_evals(data)).set_index(["column", "variant"])
     cell = table.loc[("A_difficulty", "V3")]

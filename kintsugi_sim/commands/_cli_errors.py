@@ -36,6 +36,8 @@ import typer
 from typer._click import exceptions as click_exceptions  # Typer >= 0.20 vendors its own Click
 from typer.core import TyperGroup
 
+from kintsugi_stats.layout import PARQUET
+
 __all__ = [
     "CliInputError", "EXIT_BAD_INPUT", "FORCE", "OneLineErrorGroup", "check_output", "echo_error", "fail",
     "one_line_errors", "parse_int_list", "parse_workers", "require_dir", "require_extra", "require_file",
@@ -186,7 +188,7 @@ def require_file(path: Path, what: str) -> Path:
     path = Path(path)
     if not path.exists():
         fail(f"{what}: {path} does not exist")
-    if path.is_dir() and path.suffix != ".parquet":
+    if path.is_dir() and path.suffix != PARQUET:
         fail(f"{what}: {path} is a folder, expected a file")
     return path
 

@@ -11,11 +11,12 @@ from enum import Enum
 from pathlib import Path
 
 from kintsugi_sim.commands._cli_errors import check_output, fail, one_line_errors
+from kintsugi_stats.layout import SourceTables
 
 __all__ = ["KeepSnapshots", "SOURCE_TABLE_FILES", "check_source_folder", "checked_image_size"]
 
 #: The files ``sim rollouts`` / ``policy rollouts`` / ``sim corpus`` write into their ``--out-dir``.
-SOURCE_TABLE_FILES = ("source_episodes.parquet", "source_traces.parquet", "snapshots.parquet")
+SOURCE_TABLE_FILES = tuple(path.name for path in SourceTables(Path()).all())
 
 
 class KeepSnapshots(str, Enum):

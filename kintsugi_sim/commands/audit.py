@@ -7,9 +7,11 @@ from pathlib import Path
 import typer
 
 from kintsugi_sim.commands._cli_errors import FORCE, check_output, fail, one_line_errors, require_file
+from kintsugi_stats.layout import DataLayout, ProtocolGLayout
 
 app = typer.Typer(no_args_is_help=True)
 
+_SHIPPED = DataLayout()
 #: Exit code when the audit finds an overlap (bad input is 2, like every command).
 EXIT_LEAKAGE = 1
 
@@ -41,9 +43,9 @@ def leakage(
         [], "--eval", help="Evaluation start set: nominal:EVAL_SEED:COUNT (nominal resets, e.g. nominal:2026:64), "
         "a snapshots parquet, or a frozen set with its .sha256.json; repeat for several."),
     protocol_g_dir: Path | None = typer.Option(
-        None, "--protocol-g-dir", help="Protocol G folder: its frozen_set.parquet is audited too when present."),
+        None, "--protocol-g-dir", help="Protocol G folder: its frozen set is audited too when present."),
     campaign: Path | None = typer.Option(
-        None, "--campaign", help="Downstream campaign JSON (e.g. data/downstream/campaign.json): audit the training "
+        None, "--campaign", help=f"Downstream campaign JSON (e.g. {_SHIPPED.downstream.config}): audit the training "
         "inputs it uses (recovery starts and, once matched, its training manifest and sources) against the "
         "evaluation sets it uses (Protocol A frozen set and snapshots, Protocol B nominal starts, Protocol G), "
         "in addition to any --train / --eval."),
@@ -81,7 +83,7 @@ def leakage(
     if protocol_g_dir is not None:
         if not protocol_g_dir.is_dir():
             fail(f"--protocol-g-dir: folder {protocol_g_dir} does not exist")
-        frozen = protocol_g_dir / "frozen_set.parquet"
+        frozen = ProtocolGLayout(protocol_g_dir).frozen_set
         if frozen.is_file():
             specs = _without_repeats(specs + [str(frozen)])
         else:

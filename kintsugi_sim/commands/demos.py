@@ -14,8 +14,13 @@ from kintsugi_sim.commands._cli_errors import (
     require_extra,
     require_file,
 )
+from kintsugi_stats.layout import DataLayout, DatasetLayout
 
 app = typer.Typer(no_args_is_help=True)
+_SHIPPED = DataLayout()
+_DEMOS_OUT, _TEACHER = _SHIPPED.v0_demos.root, _SHIPPED.teacher(42)
+#: The demo manifest's file name inside a dataset folder.
+_MANIFEST = DatasetLayout(Path()).demo_manifest.name
 
 #: ``--force`` (``--overwrite`` is its older spelling): replace an existing dataset folder.
 _FORCE = typer.Option(False, "--force", "--overwrite", help="Replace an existing dataset folder (refused without it).")
@@ -23,10 +28,10 @@ _FORCE = typer.Option(False, "--force", "--overwrite", help="Replace an existing
 
 @app.command()
 def record(
-    out: Path = typer.Option(Path("data/vla/demos_v0"), help="Dataset folder to create (LeRobotDataset v3)."),
+    out: Path = typer.Option(_DEMOS_OUT, help="Dataset folder to create (LeRobotDataset v3)."),
     demos: int = typer.Option(200, help="Successful demonstrations to keep."),
     expert: str = typer.Option("ppo", help="ppo (PPO teacher, default) | scripted."),
-    teacher: Path = typer.Option(Path("data/teachers/teacher_s42.pt"), help="PPO teacher checkpoint."),
+    teacher: Path = typer.Option(_TEACHER, help="PPO teacher checkpoint."),
     noise_std: float = typer.Option(0.2, help="Executed continuation noise (action units); labels are noise-free."),
     envs: int = typer.Option(16, help="Slots per batch."),
     seed: int = typer.Option(0, help="Recording seed (reset and noise seeds derive from it)."),
@@ -69,8 +74,8 @@ def record(
     with one_line_errors("kintsugi demos record"):
         result = record_demos(executed, labels, demos, out, num_envs=envs, seed=seed, image_size=image_size,
                               variant=variant, hold_steps=hold_steps, overwrite=overwrite, progress=True)
-        write_table(result.episodes, out / "episodes.parquet", "episodes")
-        write_table(result.manifest, out / "demo_manifest.parquet", "demo_manifest")
+        write_table(result.episodes, DatasetLayout(out).episodes, "episodes")
+        write_table(result.manifest, DatasetLayout(out).demo_manifest, "demo_manifest")
     ep = result.episodes
     typer.echo(f"{len(result.manifest)} demos kept of {len(ep)} episodes ({int(ep['success'].sum())} successes; "
                f"terminations {ep['termination'].value_counts().to_dict()}); "
@@ -79,13 +84,13 @@ def record(
 
 @app.command()
 def qa(
-    dataset: Path = typer.Argument(..., help="Dataset folder (with demo_manifest.parquet beside meta/)."),
-    manifest: Path = typer.Option(None, help="Demo manifest (default: DATASET/demo_manifest.parquet)."),
+    dataset: Path = typer.Argument(..., help=f"Dataset folder (with {_MANIFEST} beside meta/)."),
+    manifest: Path = typer.Option(None, help=f"Demo manifest (default: DATASET/{_MANIFEST})."),
 ) -> None:
     """Check a demonstration dataset; print one row per check; exit 1 naming episode and frame on failure."""
     require_extra("vla", "lerobot", command="kintsugi demos qa")
     require_dir(dataset, "DATASET")
-    manifest = manifest or dataset / "demo_manifest.parquet"
+    manifest = manifest or DatasetLayout(dataset).demo_manifest
     require_file(manifest, "--manifest")
     from kintsugi_sim.demos.qa import run_qa
 
@@ -125,7 +130,7 @@ def _dataset_summary(dataset: Path, manifest: Path) -> list[str]:
     import pandas as pd
 
     try:
-        info = json.loads((dataset / "meta" / "info.json").read_text())
+        info = json.loads(DatasetLayout(dataset).info.read_text())
     except (OSError, ValueError):
         info = {}
     features = info.get("features") or {}
@@ -189,7 +194,7 @@ def strip_hold(
     """Copy a dataset without its hold frames (the hold-frame ablation on otherwise identical demos)."""
     require_extra("vla", "lerobot", command="kintsugi demos strip-hold")
     require_dir(dataset, "DATASET")
-    require_file(dataset / "demo_manifest.parquet", "DATASET/demo_manifest.parquet")
+    require_file(DatasetLayout(dataset).demo_manifest, f"DATASET/{_MANIFEST}")
     check_output(out, "--out", overwrite)
     import os
 

@@ -12,22 +12,26 @@ from pathlib import Path
 import typer
 
 from kintsugi_sim.commands._cli_errors import check_output, fail, one_line_errors, require_dir, require_file
+from kintsugi_stats.layout import CampaignLayout, DataLayout
 
 app = typer.Typer(no_args_is_help=True)
 
-_DESIGN = typer.Option(Path("data/downstream/design.json"), help="The pre-registered design file.")
-_DATA = typer.Option(Path("data"), "--data", help="The data folder the design's data/... paths name.")
+_SHIPPED = DataLayout()
+_DESIGN = typer.Option(_SHIPPED.design, help="The pre-registered design file.")
+_BASELINE, _CANDIDATE = _SHIPPED.downstream.recipe("baseline").out, _SHIPPED.downstream.recipe("ema").out
+_DATA = typer.Option(_SHIPPED.root, "--data", help=f"The data folder the design's {_SHIPPED.root}/... paths name.")
 
 
 def _campaign_evals(folder: Path, design_sha256: str | None, option: str):
     """Eval rows of one campaign folder, each required to carry ``design_sha256``."""
     from kintsugi_stats.downstream.evals import load_eval_folder
 
-    require_dir(folder / "eval", option)
-    with one_line_errors(f"reading {folder / 'eval'}"):
-        evals = load_eval_folder(folder / "eval")
+    eval_dir = CampaignLayout(folder).evals
+    require_dir(eval_dir, option)
+    with one_line_errors(f"reading {eval_dir}"):
+        evals = load_eval_folder(eval_dir)
     if evals.empty:
-        fail(f"{option}: {folder / 'eval'} holds no eval table yet")
+        fail(f"{option}: {eval_dir} holds no eval table yet")
     if design_sha256 is not None:
         hashes = sorted(map(str, evals["design_hash"].dropna().unique())) if "design_hash" in evals else []
         if hashes != [design_sha256]:
@@ -37,7 +41,7 @@ def _campaign_evals(folder: Path, design_sha256: str | None, option: str):
 
 
 def _campaign_hash(folder: Path, option: str) -> str | None:
-    config = folder / "campaign.json"
+    config = CampaignLayout(folder).config
     require_file(config, option)
     return json.loads(config.read_text()).get("design_sha256")
 
@@ -51,7 +55,7 @@ class Stage(str, Enum):
 def configure(
     stage: Stage = typer.Argument(..., help="recipe: the two recipe campaigns; campaign: the sequential campaign."),
     design: Path = _DESIGN,
-    base: Path = typer.Option(Path("data/downstream/campaign.json"), help="The shipped campaign the stages share "
+    base: Path = typer.Option(_SHIPPED.downstream.config, help="The shipped campaign the stages share "
                                                                          "datasets and settings with."),
     force: bool = typer.Option(False, help="Replace existing stage configs."),
 ) -> None:
@@ -64,7 +68,7 @@ def configure(
     with one_line_errors("kintsugi design configure"):
         shipped = load_config(base)
         configs = recipe_configs(design, shipped) if stage is Stage.recipe else {"sequential": campaign_config(design, shipped)}
-    paths = {name: Path(config.out_dir) / "campaign.json" for name, config in configs.items()}
+    paths = {name: config.layout.config for name, config in configs.items()}
     for path in paths.values():
         check_output(path, "--design", force, what="stage config")
     for name, config in configs.items():
@@ -77,8 +81,8 @@ def configure(
 @app.command()
 def recipe(
     design: Path = _DESIGN,
-    baseline: Path = typer.Option(Path("data/downstream/recipe/baseline"), help="The baseline recipe's campaign folder."),
-    candidate: Path = typer.Option(Path("data/downstream/recipe/ema"), help="The candidate recipe's campaign folder."),
+    baseline: Path = typer.Option(_BASELINE, help="The baseline recipe's campaign folder."),
+    candidate: Path = typer.Option(_CANDIDATE, help="The candidate recipe's campaign folder."),
     freeze: bool = typer.Option(False, help="Write the decision (recipe.adopted) and the Protocol G test set's "
                                             "hash into the design file: the amendment the campaign runs under."),
     data: Path = _DATA,
@@ -138,7 +142,7 @@ def recipe(
 @app.command()
 def look(
     design: Path = _DESIGN,
-    campaign: Path = typer.Option(Path("data/downstream/sequential"), help="The sequential campaign's folder."),
+    campaign: Path = typer.Option(_SHIPPED.downstream.sequential.out, help="The sequential campaign's folder."),
     out: Path | None = typer.Option(None, help="Also write the look as JSON to this file."),
     force: bool = typer.Option(False, help="Replace an existing --out."),
     data: Path = _DATA,

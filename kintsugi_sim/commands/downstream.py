@@ -8,10 +8,11 @@ import typer
 
 from kintsugi_sim.commands._cli_errors import one_line_errors, require_extra, require_file
 from kintsugi_sim.commands.sim import ExecutorKind
+from kintsugi_stats.layout import DataLayout
 
 app = typer.Typer(no_args_is_help=True)
 
-_CONFIG = typer.Option(Path("data/downstream/campaign.json"), help="Campaign settings (JSON).")
+_CONFIG = typer.Option(DataLayout().downstream.config, help="Campaign settings (JSON).")
 _WORK = typer.Option(None, help="Folder of the large regenerable parts (datasets, recording units); "
                                 "default: the config's work_dir.")
 
@@ -50,7 +51,7 @@ def run(
     with one_line_errors("kintsugi downstream run"):
         log = run_campaign(settings, stages=stage or None, only=only or None, executor=executor.value, workers=workers,
                            address=address, echo=typer.echo)
-    typer.echo(f"{int((log['status'] == 'done').sum())} unit(s) finished; wrote {settings.out / 'units.parquet'}")
+    typer.echo(f"{int((log['status'] == 'done').sum())} unit(s) finished; wrote {settings.layout.unit_log}")
 
 
 @app.command()

@@ -21,6 +21,7 @@ from kintsugi_sim.commands._cli_errors import (
     require_writable,
 )
 from kintsugi_sim.commands._source_options import KeepSnapshots, check_source_folder, checked_image_size
+from kintsugi_stats.layout import DATA_DIR, DatasetLayout
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -85,7 +86,7 @@ def train(
     require_extra("vla", "lerobot", "torch", command="kintsugi policy train")
     for root in dataset:
         require_dir(root, "--dataset")
-        require_file(root / "meta" / "info.json", "--dataset")
+        require_file(DatasetLayout(root).info, "--dataset")
     if policy not in ("kintsugi_cnn", "act", "smolvla"):
         fail(f"--policy must be 'kintsugi_cnn', 'act' or 'smolvla', got {policy!r}")
     if steps < 1 or batch_size < 1:
@@ -324,8 +325,8 @@ def _smolvla_overrides(pretrained: Path | None, overrides: dict, dataset: Path) 
         folder, base = resolve_pretrained(pretrained)
         find_vlm(str(base.get("vlm_model_name", "")), near=folder)
     require_extra("smolvla", *SMOLVLA_MODULES, command="kintsugi policy train --policy smolvla")
-    with one_line_errors(f"kintsugi policy train: {dataset / 'meta' / 'info.json'}"):
-        info = json.loads((dataset / "meta" / "info.json").read_text())
+    with one_line_errors(f"kintsugi policy train: {DatasetLayout(dataset).info}"):
+        info = json.loads(DatasetLayout(dataset).info.read_text())
         size = int(info["features"]["observation.images.scene"]["shape"][0])
     return {"image_size": size, **overrides, "pretrained": str(folder.resolve())}
 
@@ -350,7 +351,7 @@ def rollouts(
     keep: KeepSnapshots = typer.Option(KeepSnapshots.failed, help="Snapshots to keep."),
     out_dir: Path = typer.Option(Path("policy_rollouts"),
                                  help="Folder for source_episodes / source_traces / snapshots (a new folder "
-                                      "under the current one by default, never data/)."),
+                                      f"under the current one by default, never {DATA_DIR}/)."),
     disturbed: bool = typer.Option(False, help="Run under Protocol B's disturbance schedule (kintsugi_sim.disturbances)."),
     disturbance_seed: int = typer.Option(0, min=0, help="Seed of the disturbed track's push directions."),
     tag: str | None = typer.Option(None, help="Head of the episode IDs (default: from the policy ID)."),

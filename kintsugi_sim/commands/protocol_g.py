@@ -28,12 +28,13 @@ from kintsugi_sim.commands._cli_errors import (
     require_file,
 )
 from kintsugi_sim.commands.sim import ExecutorKind
+from kintsugi_stats.layout import DataLayout, ProtocolGLayout
 from kintsugi_stats.protocol import PROTOCOL_G_ATTEMPTS, STATES_PER_BIN
 
 app = typer.Typer(no_args_is_help=True)
 
-_DIR = Path("data/protocol_g")
-_TEACHER = Path("data/teachers/teacher_s42.pt")
+_DIR = DataLayout().protocol_g.folder
+_TEACHER = DataLayout().teacher(42)
 _NOISE = 0.1
 
 
@@ -55,10 +56,11 @@ def _single_threaded() -> None:
 
 
 def _check_outputs(directory: Path, names: tuple[str, ...], force: bool) -> None:
+    """Refuse ``--dir`` when it is a file or holds the outputs ``names`` (:class:`ProtocolGLayout` properties)."""
     if directory.exists() and not directory.is_dir():
         fail(f"--dir: {directory} is a file, expected the Protocol G folder")
     for name in names:
-        check_output(directory / name, "--dir", force)
+        check_output(getattr(ProtocolGLayout(directory), name), "--dir", force)
 
 
 def _executor(kind: ExecutorKind, workers: str):
@@ -69,17 +71,17 @@ def _executor(kind: ExecutorKind, workers: str):
 
 @app.command()
 def conditions(directory: Path = typer.Option(_DIR, "--dir", help="Protocol G folder."), force: bool = FORCE) -> None:
-    """Write conditions.parquet: the 8 conditions, their profile ranges, distractor family and layout."""
+    """Write the conditions table: the 8 conditions, their profile ranges, distractor family and layout."""
     require_extra("sim", "mujoco", command="protocol-g conditions")
-    _check_outputs(directory, ("conditions.parquet",), force)
+    _check_outputs(directory, ("conditions",), force)
     from kintsugi_sim.protocol_g.tables import conditions_table
     from kintsugi_stats.tables import write_table
 
     with one_line_errors():
         table = conditions_table()
-        write_table(table, directory / "conditions.parquet", "protocol_g_conditions")
+        path = write_table(table, ProtocolGLayout(directory).conditions, "protocol_g_conditions")
     typer.echo(table.drop(columns=["distractors"]).to_string(index=False))
-    typer.echo(f"wrote {directory / 'conditions.parquet'}")
+    typer.echo(f"wrote {path}")
 
 
 @app.command()
@@ -96,9 +98,8 @@ def pool(
 ) -> None:
     """Collect the candidate pool with the teacher in every condition; writes pool tables (about a minute; rerun from scratch)."""
     require_extra("rl", "mujoco", "torch", "rsl_rl", command="protocol-g pool")
-    from kintsugi_sim.protocol_g.tables import POOL_EPISODES_FILE, POOL_FILE, POOL_SNAPSHOTS_FILE
 
-    _check_outputs(directory, (POOL_FILE, POOL_SNAPSHOTS_FILE, POOL_EPISODES_FILE), force)
+    _check_outputs(directory, ("pool", "pool_snapshots", "pool_episodes"), force)
     _single_threaded()
     from tqdm.auto import tqdm
 
@@ -135,9 +136,7 @@ def calibrate(
 ) -> None:
     """15 teacher continuations from every candidate; resumable (rerun the same command after a stop)."""
     require_extra("rl", "mujoco", "torch", "rsl_rl", command="protocol-g calibrate")
-    from kintsugi_sim.protocol_g.tables import CALIBRATION_FILE
-
-    _check_outputs(directory, (CALIBRATION_FILE,), force)
+    _check_outputs(directory, ("calibration",), force)
     _single_threaded()
     import time
 
@@ -145,7 +144,7 @@ def calibrate(
     from kintsugi_sim.protocol_g.tables import read_pool_states, work_dir
     from kintsugi_stats.tables import write_table
 
-    out = directory / "calibration_outcomes.parquet"
+    out = ProtocolGLayout(directory).calibration
     with one_line_errors():
         states = read_pool_states(directory)
         factory = _teacher_factory(teacher, noise_std)
@@ -170,16 +169,16 @@ def freeze(
     directory: Path = typer.Option(_DIR, "--dir", help="Protocol G folder (pool + calibration)."),
     per_bin: int = typer.Option(STATES_PER_BIN, help="Frozen states per difficulty bin (paper: 30)."),
     allow_short_bins: bool = typer.Option(False, help="Let a bin with fewer candidates give all it has (pilots)."),
-    force: bool = typer.Option(False, "--force", help="Replace an existing pool_bins.parquet (the frozen set "
+    force: bool = typer.Option(False, "--force", help="Replace an existing pool bins table (the frozen set "
                                                       "itself is never replaced)."),
 ) -> None:
     """Select the balanced frozen set from the calibration counts and write it once (refuses to overwrite)."""
-    from kintsugi_sim.protocol_g.tables import FROZEN_FILE, POOL_BINS_FILE, freeze_from_tables
+    from kintsugi_sim.protocol_g.tables import freeze_from_tables
 
-    if (directory / FROZEN_FILE).exists():
-        fail(f"--dir: the frozen set {directory / FROZEN_FILE} already exists; it is written once and never "
-             f"reselected")
-    _check_outputs(directory, (POOL_BINS_FILE,), force)
+    if ProtocolGLayout(directory).frozen_set.exists():
+        fail(f"--dir: the frozen set {ProtocolGLayout(directory).frozen_set} already exists; it is written once and "
+             f"never reselected")
+    _check_outputs(directory, ("pool_bins",), force)
 
     with one_line_errors():
         try:
@@ -209,9 +208,7 @@ def evaluate(
 ) -> None:
     """Teacher evaluation on the frozen set (separate seed schedule) plus nominal starts; eval_outcomes rows."""
     require_extra("rl", "mujoco", "torch", "rsl_rl", command="protocol-g evaluate")
-    from kintsugi_sim.protocol_g.tables import TEACHER_EVAL_FILE
-
-    _check_outputs(directory, (TEACHER_EVAL_FILE,), force)
+    _check_outputs(directory, ("teacher_eval",), force)
     _single_threaded()
     from kintsugi_sim.protocol_g.tables import evaluate_teacher_tables
 

@@ -15,20 +15,24 @@ from kintsugi_sim.commands._cli_errors import (
     require_extra,
     require_file,
 )
+from kintsugi_stats.layout import PARQUET, DataLayout, DatasetLayout, FrozenSetFiles, SourceTables, side_file
 from kintsugi_stats.protocol import HORIZON, STATES_PER_BIN, TAU
 
 app = typer.Typer(no_args_is_help=True)
+_SHIPPED = DataLayout()
+_TEACHER = _SHIPPED.teacher(42)
+_CORPUS_OUTCOMES, _HELDOUT_OUTCOMES = _SHIPPED.branch_outcomes("corpus"), _SHIPPED.branch_outcomes("heldout")
 
 
 @app.command()
 def select(
-    campaign: Path = typer.Option(Path("data/branch_outcomes_corpus.parquet"),
+    campaign: Path = typer.Option(_CORPUS_OUTCOMES,
                                   help="Branch outcomes table of the measured source campaign."),
-    corpus: Path = typer.Option(Path("data/source_corpus"),
+    corpus: Path = typer.Option(_SHIPPED.source_corpus.folder,
                                 help="Source corpus folder (source_episodes, source_traces, snapshots)."),
-    out: Path = typer.Option(Path("data/recovery/recovery_starts.parquet"),
+    out: Path = typer.Option(_SHIPPED.recovery_starts,
                              help="recovery_starts table to write; the per-episode windows go beside it "
-                                  "(<out stem>_episodes.parquet)."),
+                                  f"(<out stem>_episodes{PARQUET})."),
     tau: float = typer.Option(TAU, help="Threshold τ of the curves."),
     depths: str = typer.Option("0.15,0.5,0.85", help="Targeted depths of V3 / V4, comma-separated."),
     uniform: int = typer.Option(3, help="V2 starts per episode."),
@@ -42,7 +46,7 @@ def select(
     """Select V1–V4 recovery starts from the campaign's curves, deviation times and windows."""
     require_file(campaign, "--campaign")
     require_dir(corpus, "--corpus")
-    episodes_out = out.with_name(f"{out.stem}_episodes.parquet")
+    episodes_out = side_file(out, "episodes")
     check_output(out, "--out", force)
     check_output(episodes_out, "--out", force, what="per-episode windows")
     try:
@@ -81,9 +85,8 @@ def record(
     starts: Path = typer.Option(..., help="recovery_starts table (kintsugi recovery select)."),
     variant: str = typer.Option(..., help="Variant to record (V1, V2, V3 or V4)."),
     out: Path = typer.Option(..., help="Dataset folder to create (LeRobotDataset v3)."),
-    snapshots: Path = typer.Option(Path("data/source_corpus/snapshots.parquet"),
-                                   help="Snapshots table with the starts' bytes."),
-    teacher: Path = typer.Option(Path("data/teachers/teacher_s42.pt"), help="PPO teacher checkpoint."),
+    snapshots: Path = typer.Option(_SHIPPED.source_corpus.snapshots, help="Snapshots table with the starts' bytes."),
+    teacher: Path = typer.Option(_TEACHER, help="PPO teacher checkpoint."),
     expert: str = typer.Option("ppo", help="ppo (PPO teacher, default) | scripted."),
     noise_std: float = typer.Option(0.2, help="Executed continuation noise (action units); labels are noise-free."),
     attempts: int = typer.Option(3, help="Tries per start until one succeeds."),
@@ -134,20 +137,21 @@ def record(
     if result.dataset_root is None:
         fail(f"{summary}: no demonstration to export; the acquisition table is in "
              f"{work_dir or out.with_name(out.name + '.units')}")
+    dataset = DatasetLayout(Path(result.dataset_root))
     typer.echo(f"{summary}; {int(result.manifest['n_frames'].sum())} frames; wrote {result.dataset_root} "
-               f"(demo_manifest.parquet, acquisition.parquet)")
+               f"({dataset.demo_manifest.name}, {dataset.acquisition.name})")
 
 
 @app.command("protocol-a")
 def protocol_a(
-    campaign: Path = typer.Option(Path("data/branch_outcomes_heldout.parquet"),
+    campaign: Path = typer.Option(_HELDOUT_OUTCOMES,
                                   help="Branch outcomes of the campaign on the held-out (non-historical) failures."),
-    corpus: Path = typer.Option(Path("data/source_corpus"),
+    corpus: Path = typer.Option(_SHIPPED.source_corpus.folder,
                                 help="Source corpus folder (source_episodes, source_traces, snapshots)."),
-    out: Path = typer.Option(Path("data/recovery/protocol_a_frozen.parquet"),
+    out: Path = typer.Option(_SHIPPED.protocol_a.path,
                              help="Frozen set to write once (read-only, with a .sha256.json record); the snapshots "
-                                  "of its states go to <out stem>_snapshots.parquet, the candidate pool to "
-                                  "<out stem>_pool.parquet."),
+                                  f"of its states go to <out stem>_snapshots{PARQUET}, the candidate pool to "
+                                  f"<out stem>_pool{PARQUET}."),
     per_bin: int = typer.Option(STATES_PER_BIN, min=1, help="States per difficulty bin (hard, medium, easy)."),
     tau: float = typer.Option(TAU, help="Threshold τ of the windows."),
     exclude: Path = typer.Option(None, help="A frozen set whose states are removed from the candidates first: a "
@@ -160,8 +164,8 @@ def protocol_a(
     require_dir(corpus, "--corpus")
     if out.exists():
         fail(f"--out: the frozen set {out} already exists; a frozen set is written once and never reselected")
-    for side, what in ((out.with_name(f"{out.stem}_snapshots.parquet"), "frozen-set snapshots"),
-                       (out.with_name(f"{out.stem}_pool.parquet"), "candidate pool")):
+    files = FrozenSetFiles(out)
+    for side, what in ((files.snapshots, "frozen-set snapshots"), (files.pool, "candidate pool")):
         check_output(side, "--out", False, what=what)
     check_output(out, "--out", False)
     from kintsugi_sim.recovery.protocol_a import protocol_a_candidates, select_protocol_a
@@ -169,8 +173,7 @@ def protocol_a(
     from kintsugi_stats.frozen_set import calibration_digest, write_frozen_set
     from kintsugi_stats.tables import read_table, validate_table, write_table
 
-    snapshots_out = out.with_name(f"{out.stem}_snapshots.parquet")
-    pool_out = out.with_name(f"{out.stem}_pool.parquet")
+    snapshots_out, pool_out = files.snapshots, files.pool
     if out.exists():
         fail(f"--out: the frozen set {out} already exists; a frozen set is written once and never reselected")
     with one_line_errors(f"reading {campaign}"):
@@ -192,8 +195,9 @@ def protocol_a(
     import pandas as pd
 
     wanted = frozen["state_id"].tolist()
-    with one_line_errors(f"reading {corpus / 'snapshots.parquet'}"):
-        states = pd.read_parquet(corpus / "snapshots.parquet", filters=[("state_id", "in", wanted)])
+    corpus_snapshots = SourceTables(corpus).snapshots
+    with one_line_errors(f"reading {corpus_snapshots}"):
+        states = pd.read_parquet(corpus_snapshots, filters=[("state_id", "in", wanted)])
         states = states.set_index("state_id").loc[wanted].reset_index()  # frozen-set order
         validate_table(states, "snapshots")
     with one_line_errors("kintsugi recovery protocol-a"):

@@ -16,13 +16,17 @@ from kintsugi_sim.commands._cli_errors import (
     require_extra,
     require_writable,
 )
+from kintsugi_stats.layout import DataLayout
 
 app = typer.Typer(no_args_is_help=True)
+_SHIPPED = DataLayout()
+_MANIFEST = _SHIPPED.media_manifest.name
+_DATA_MANIFEST = Path("DATA") / _SHIPPED.media_manifest.relative_to(_SHIPPED.root)
 
 
 @app.command("build")
 def build(
-    data: Path = typer.Option(Path("data"), "--data", help="Folder with the input tables (parquet)."),
+    data: Path = typer.Option(_SHIPPED.root, "--data", help="Folder with the input tables (parquet)."),
     out: Path = typer.Option(..., "--out", help="Folder the HTML pages are written to (no default: the shipped "
                                                 "pages live in reports/, name it to rebuild them); pages of an "
                                                 "earlier build there are replaced, other files are kept."),
@@ -64,17 +68,17 @@ def build(
 
 @app.command("media")
 def media(
-    data: Path = typer.Option(Path("data"), "--data", help="Data folder with the shipped policies and tables."),
-    out: Path = typer.Option(..., "--out", help="Folder the clips, frame sheets and manifest.json are written to "
-                                                "(no default: the shipped media live in data/media/, name it and "
+    data: Path = typer.Option(_SHIPPED.root, "--data", help="Data folder with the shipped policies and tables."),
+    out: Path = typer.Option(..., "--out", help=f"Folder the clips, frame sheets and {_MANIFEST} are written to "
+                                                f"(no default: the shipped media live in {_SHIPPED.media}/, name it and "
                                                 "pass --force to regenerate them)."),
     only: list[str] | None = typer.Option(
         None, "--only", help="Render only this clip or image ID (repeatable; an image comes with its clip); other "
-                             "entries of an existing OUT/manifest.json are kept."),
+                             f"entries of an existing OUT/{_MANIFEST} are kept."),
     reselect: bool = typer.Option(
         False, "--reselect", help="Choose the rollouts afresh by the selection rules "
                                   "(kintsugi_sim.policy.media.selection) instead of reading them from "
-                                  "DATA/media/manifest.json."),
+                                  f"{_DATA_MANIFEST}."),
     force: bool = FORCE,
 ) -> None:
     """Render the report pages' rollout clips (MP4) and frame sheets (PNG) again, each checked against the

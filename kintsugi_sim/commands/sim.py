@@ -23,21 +23,26 @@ from kintsugi_sim.commands._cli_errors import (
     require_file,
 )
 from kintsugi_sim.commands._source_options import KeepSnapshots, check_source_folder
+from kintsugi_stats.layout import PARQUET, DataLayout, SourceTables, branch_campaigns_beside
 
 app = typer.Typer(no_args_is_help=True)
 
 _SIM_MODULES = ("mujoco", "gymnasium")
 
-def campaign_record_path(out: Path) -> Path:
-    """Where ``sim branch`` writes its per-stage campaign record, derived from its ``--out``.
+_SHIPPED = DataLayout()
 
-    ``branch_outcomes<rest>.parquet`` → ``branch_campaigns<rest>.parquet`` beside it (the shipped pairs, e.g.
-    ``branch_outcomes_corpus`` / ``branch_campaigns_corpus``); any other name → ``<stem>_campaigns.parquet``.
-    """
-    head = "branch_outcomes"
-    if out.name.startswith(head):
-        return out.with_name("branch_campaigns" + out.name[len(head):])
-    return out.with_name(f"{out.stem}_campaigns.parquet")
+
+def campaign_record_path(out: Path) -> Path:
+    """Where ``sim branch`` writes its per-stage campaign record, derived from its ``--out``
+    (:func:`kintsugi_stats.layout.branch_campaigns_beside`)."""
+    return branch_campaigns_beside(out)
+
+
+_BRANCH_OUT = _SHIPPED.branch_outcomes()
+_CAMPAIGN_OUT_HELP = (
+    "Per-stage campaign record (branch_campaigns table); default: beside --out, named from it "
+    f"({_SHIPPED.branch_outcomes('X').name} gives {_SHIPPED.branch_campaigns('X').name}, "
+    f"other{PARQUET} gives {campaign_record_path(Path(f'other{PARQUET}'))}).")
 
 
 class ExecutorKind(str, Enum):
@@ -85,7 +90,7 @@ def nominal(
     seed: int = typer.Option(2026, min=0, help="Evaluation seed (reset and expert seeds derive from it)."),
     noise_std: float = typer.Option(0.1, help="Scripted expert continuation noise (action units, >= 0)."),
     noise_correlation: float = typer.Option(0.0, help="AR(1) coefficient ρ of that noise, in [0, 1) (0 = i.i.d.)."),
-    out: Path = typer.Option(Path("data/nominal_episodes.parquet"), help="Episodes table to write."),
+    out: Path = typer.Option(_SHIPPED.nominal_episodes, help="Episodes table to write."),
     force: bool = FORCE,
 ) -> None:
     """Canonical nominal evaluation of the scripted expert; writes the episodes table and prints k/n."""
@@ -120,7 +125,7 @@ def rollouts(
     keep: KeepSnapshots = typer.Option(KeepSnapshots.failed, help="Snapshots to keep."),
     out_dir: Path = typer.Option(Path("source_rollouts"),
                                  help="Folder for source_episodes / source_traces / snapshots (a new folder "
-                                      "under the current one by default, never data/)."),
+                                      f"under the current one by default, never {_SHIPPED.root}/)."),
     policy_checkpoint: Path | None = typer.Option(
         None, help="Visuomotor policy folder (kintsugi policy train --out): roll it out instead of the degraded expert."),
     teacher: Path | None = typer.Option(
@@ -191,7 +196,7 @@ def corpus(
     failures: list[str] = typer.Option(..., help="GROUP=N failed episodes to keep per group (repeat), e.g. v0=167."),
     historical: int = typer.Option(127, min=0, help="Historical subset size (split over groups like the mix)."),
     seed: int = typer.Option(0, min=0, help="Seed of the selection order."),
-    out_dir: Path = typer.Option(Path("data/source_corpus"), help="Folder for the corpus tables."),
+    out_dir: Path = typer.Option(_SHIPPED.source_corpus.folder, help="Folder for the corpus tables."),
     force: bool = FORCE,
 ) -> None:
     """Assemble the source corpus (paper: 167 learned-policy + 33 teacher failures, 127 historical)."""
@@ -225,12 +230,10 @@ def corpus(
 
 @app.command()
 def branch(
-    data: Path = typer.Option(Path("data"), help="Folder with source_episodes.parquet and snapshots.parquet."),
-    out: Path = typer.Option(Path("data/branch_outcomes.parquet"), help="Branch outcome table to write."),
-    campaign_out: Path | None = typer.Option(
-        None, help="Per-stage campaign record (branch_campaigns table); default: beside --out, named from it "
-                   "(branch_outcomes_X.parquet gives branch_campaigns_X.parquet, other.parquet gives "
-                   "other_campaigns.parquet)."),
+    data: Path = typer.Option(_SHIPPED.root, help=f"Folder with {_SHIPPED.historical_sources.episodes.name} and "
+                                                  f"{_SHIPPED.historical_sources.snapshots.name}."),
+    out: Path = typer.Option(_BRANCH_OUT, help="Branch outcome table to write."),
+    campaign_out: Path | None = typer.Option(None, help=_CAMPAIGN_OUT_HELP),
     store: Path | None = typer.Option(None, help="Resumable trial store [default: <out>.store/]."),
     keep_store: bool = typer.Option(False, help="Keep the trial store after the tables are written."),
     executor: ExecutorKind = typer.Option(ExecutorKind.local, help="Where work units run (local = process pool)."),
@@ -294,8 +297,8 @@ def branch(
             expert_factory = functools.partial(ppo_expert_factory, checkpoint=str(teacher), noise_std=noise_std,
                                                noise_correlation=noise_correlation)
     require_dir(data, "--data")
-    snapshots_path = require_file(data / "snapshots.parquet", "snapshots table")
-    episodes_path = require_file(data / "source_episodes.parquet", "source episodes table")
+    snapshots_path = require_file(SourceTables(data).snapshots, "snapshots table")
+    episodes_path = require_file(SourceTables(data).episodes, "source episodes table")
     require_extra("sim", *_SIM_MODULES, command="kintsugi sim branch")
     if executor is ExecutorKind.ray:
         require_extra("ray", "ray", command="kintsugi sim branch --executor ray")

@@ -20,12 +20,15 @@ from kintsugi_sim.commands._cli_errors import (
     require_file,
     require_writable,
 )
+from kintsugi_stats.layout import DataLayout, ScratchRun, TeacherFiles
 from kintsugi_stats.protocol import AUDIT_ATTEMPTS, TAU
 
 app = typer.Typer(no_args_is_help=True)
 
-_DEFAULT_DIR = Path("data/teachers")
+_SHIPPED = DataLayout()
+_DEFAULT_DIR = _SHIPPED.teachers
 _DEFAULT_SEEDS = (42, 1234, 2026)
+_DEFAULT_NAMES = ", ".join(TeacherFiles(_DEFAULT_DIR).checkpoint(seed).name for seed in _DEFAULT_SEEDS)
 _RL_MODULES = ("mujoco", "torch", "rsl_rl")
 
 
@@ -52,7 +55,7 @@ def _default_checkpoints(given: list[Path] | None) -> list[Path]:
         for path in given:
             require_file(path, "--checkpoint")
         return list(given)
-    return [p for s in _DEFAULT_SEEDS if (p := _DEFAULT_DIR / f"teacher_s{s}.pt").is_file()]
+    return [p for s in _DEFAULT_SEEDS if (p := TeacherFiles(_DEFAULT_DIR).checkpoint(s)).is_file()]
 
 
 def _echo(line: str) -> None:
@@ -71,8 +74,8 @@ def train(
     if out.exists() and not out.is_dir():
         fail(f"--out: {out} is a file, expected a folder")
     _require_rl("kintsugi teacher train")
-    check_output(out / f"teacher_s{seed}.pt", "--out", force)
-    check_output(out / f"teacher_s{seed}_history.csv", "--out", force)
+    check_output(TeacherFiles(out).checkpoint(seed), "--out", force)
+    check_output(TeacherFiles(out).history(seed), "--out", force)
     from kintsugi_sim.teachers.config import config_by_name
     from kintsugi_sim.teachers.train import train_teacher
 
@@ -89,18 +92,18 @@ def train(
 @app.command("eval")
 def evaluate(
     checkpoint: list[Path] = typer.Option(
-        None, help="Teacher checkpoint(s); default data/teachers/teacher_s{42,1234,2026}.pt that exist."),
+        None, help=f"Teacher checkpoint(s); default those of {_DEFAULT_NAMES} in {_DEFAULT_DIR} that exist."),
     batches: int = typer.Option(7, min=1, help="Reset batches (paper: 7)."),
     envs: int = typer.Option(32, min=1, help="Environments per batch (paper: 32)."),
     seed: int = typer.Option(2026, min=0, help="Evaluation seed (the canonical one is 2026)."),
     noise_std: float = typer.Option(0.1, min=0.0, help="Teacher continuation noise (action units, >= 0)."),
-    out: Path = typer.Option(Path("data/teacher_nominal_episodes.parquet"), help="Episodes table to write."),
+    out: Path = typer.Option(_SHIPPED.teacher_nominal_episodes, help="Episodes table to write."),
     force: bool = FORCE,
 ) -> None:
     """Canonical nominal evaluation of teachers; writes one episodes table (all teachers) and prints k/n."""
     paths = _default_checkpoints(checkpoint)
     if not paths:
-        fail(f"no --checkpoint given and none of teacher_s{{42,1234,2026}}.pt found in {_DEFAULT_DIR}")
+        fail(f"no --checkpoint given and none of {_DEFAULT_NAMES} found in {_DEFAULT_DIR}")
     _require_rl("kintsugi teacher eval")
     check_output(out, "--out", force)
     import pandas as pd
@@ -127,11 +130,11 @@ def evaluate(
 @app.command()
 def audit(
     checkpoint: list[Path] = typer.Option(
-        None, help="Teacher checkpoints (label = file stem); default data/teachers/teacher_s{42,1234,2026}.pt."),
+        None, help=f"Teacher checkpoints (label = file stem); default {_DEFAULT_NAMES} in {_DEFAULT_DIR}."),
     states: Path | None = typer.Option(None, help="Ready states parquet (campaign STATE_COLUMNS)."),
-    snapshots: Path | None = typer.Option(None, help="Source snapshots table (e.g. data/snapshots.parquet); "
+    snapshots: Path | None = typer.Option(None, help=f"Source snapshots table (e.g. {_SHIPPED.historical_sources.snapshots}); "
                                                         "with --episodes, states are drawn from it."),
-    episodes: Path | None = typer.Option(None, help="Source episodes table (data/source_episodes.parquet)."),
+    episodes: Path | None = typer.Option(None, help=f"Source episodes table ({_SHIPPED.historical_sources.episodes})."),
     n_states: int = typer.Option(256, min=1, help="Off-nominal states to draw or collect (paper: 256)."),
     attempts: int = typer.Option(AUDIT_ATTEMPTS, min=1, help="Attempts per state and expert (paper: 5)."),
     tau: float = typer.Option(TAU, help="Threshold of the binary agreement, in (0, 1)."),
@@ -139,8 +142,8 @@ def audit(
     noise_std: float = typer.Option(0.1, min=0.0, help="Continuation noise of every expert (action units, >= 0)."),
     scripted: bool = typer.Option(True, help="Include the scripted expert."),
     workers: int = typer.Option(1, min=1, help="Worker processes (1 = in-process)."),
-    out: Path = typer.Option(Path("data/teacher_audit.parquet"), help="Branch outcome table."),
-    agreement_out: Path = typer.Option(Path("data/teacher_agreement.parquet"), help="Pairwise agreement table."),
+    out: Path = typer.Option(_SHIPPED.teacher_audit, help="Branch outcome table."),
+    agreement_out: Path = typer.Option(_SHIPPED.teacher_agreement, help="Pairwise agreement table."),
     force: bool = FORCE,
 ) -> None:
     """Teacher-dependence audit: every expert attempts the same off-nominal states; agreement per pair.
@@ -201,7 +204,7 @@ def train_scratch(
     seed: int = typer.Option(7, help="Training seed of the from-scratch teacher."),
     out: Path | None = typer.Option(
         None, help="Run folder (state, learning curve, teacher checkpoint); an existing run continues (the run is "
-                   "resumable).  Default: scratch_s<seed> in the current folder, a new one, never data/."),
+                   f"resumable).  Default: scratch_s<seed> in the current folder, a new one, never {_SHIPPED.root}/."),
     iterations: int | None = typer.Option(None, min=1,
                                              help="Total PPO iterations to reach (default: the config's)."),
     config: ScratchConfig = typer.Option(ScratchConfig.scratch,
@@ -213,7 +216,7 @@ def train_scratch(
                                                           "summed over resumptions (shipped scratch teacher: 180)."),
 ) -> None:
     """Train a PPO teacher from random weights (no imitation warm start); resumable: rerun to continue."""
-    out = out if out is not None else Path(f"scratch_s{seed}")
+    out = out if out is not None else TeacherFiles(Path()).scratch_run(seed).folder
     if out.exists() and not out.is_dir():
         fail(f"--out: {out} is a file, expected a run folder")
     _require_rl("kintsugi teacher train-scratch")
@@ -229,4 +232,4 @@ def train_scratch(
     validation = (f"last validation {int(last['eval_successes'].iloc[0])}/{int(last['eval_episodes'].iloc[0])} "
                   f"at iteration {int(last['iteration'].iloc[0]) + 1}" if len(last) else "no validation yet")
     typer.echo(f"scratch teacher seed {seed}: iterations {result.start_iteration} -> {result.end_iteration}, "
-               f"{validation}; wrote {result.checkpoint} and {out / 'learning_curve.csv'}")
+               f"{validation}; wrote {result.checkpoint} and {ScratchRun(out, seed).curve}")

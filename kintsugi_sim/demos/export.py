@@ -26,6 +26,7 @@ from kintsugi_sim.demos.features import (
     WRIST_KEY,
     dataset_features,
 )
+from kintsugi_stats.layout import DatasetLayout
 
 __all__ = ["DemoEpisode", "DemoDatasetWriter", "load_dataset", "DEFAULT_REPO_ID"]
 
@@ -137,9 +138,9 @@ def load_dataset(root: str | Path, delta_timestamps: dict | None = None, repo_id
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     root = Path(root)
-    info = root / "meta" / "info.json"
+    info = DatasetLayout(root).info
     if not info.is_file():
-        raise FileNotFoundError(f"{root}: not a LeRobot dataset (no meta/info.json)")
+        raise FileNotFoundError(f"{root}: not a LeRobot dataset (no {info.relative_to(root)})")
     try:
         json.loads(info.read_text())
     except json.JSONDecodeError as err:

@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_sim.demos.features import ACTION_KEY, ALLOWED_KEYS, DONE_KEY, SCENE_KEY, STATE_KEY, SUCCESS_KEY, WRIST_KEY
+from kintsugi_stats.layout import DatasetLayout
 
 __all__ = ["CheckResult", "QAReport", "run_qa", "CHECKS"]
 
@@ -83,7 +84,7 @@ def run_qa(dataset_root: str | Path, manifest_path: str | Path | None = None) ->
 
     root = Path(dataset_root)
     dataset = load_dataset(root)
-    manifest = read_table(manifest_path or root / "demo_manifest.parquet", "demo_manifest")
+    manifest = read_table(manifest_path or DatasetLayout(root).demo_manifest, "demo_manifest")
     features = dict(dataset.meta.features)
     results = [_check_keys(features)]
     columns = [k for k in (ACTION_KEY, STATE_KEY, SUCCESS_KEY, DONE_KEY, "timestamp", "frame_index",

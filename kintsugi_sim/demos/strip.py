@@ -13,6 +13,7 @@ import numpy as np
 
 from kintsugi_sim.demos.export import DemoDatasetWriter, DemoEpisode, load_dataset
 from kintsugi_sim.demos.features import ACTION_KEY, SCENE_KEY, STATE_KEY, SUCCESS_KEY, WRIST_KEY
+from kintsugi_stats.layout import DatasetLayout
 
 __all__ = ["strip_hold_frames"]
 
@@ -43,7 +44,7 @@ def strip_hold_frames(src_root: str | Path, dst_root: str | Path, overwrite: boo
     from kintsugi_stats.tables import read_table, write_table
 
     src_root, dst_root = Path(src_root), Path(dst_root)
-    manifest = read_table(src_root / "demo_manifest.parquet", "demo_manifest")
+    manifest = read_table(DatasetLayout(src_root).demo_manifest, "demo_manifest")
     dataset = load_dataset(src_root)
     table = dataset.hf_dataset.with_format("numpy")
     episode_index = np.asarray(table["episode_index"])
@@ -66,7 +67,7 @@ def strip_hold_frames(src_root: str | Path, dst_root: str | Path, overwrite: boo
     manifest["n_frames"] = manifest["dataset_episode_index"].map(lengths).astype(manifest["n_frames"].dtype)
     manifest["sim_steps"] = manifest["n_frames"]
     manifest["hold_frames"] = 0
-    write_table(manifest, root / "demo_manifest.parquet", "demo_manifest")
+    write_table(manifest, DatasetLayout(root).demo_manifest, "demo_manifest")
     return root
 
 

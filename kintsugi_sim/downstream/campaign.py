@@ -28,11 +28,10 @@ import pandas as pd
 from kintsugi_sim.downstream.units import DownstreamWorker
 from kintsugi_stats.cache_dirs import mark_cache_dir
 from kintsugi_stats.downstream.config import DownstreamConfig
-from kintsugi_stats.downstream.plan import RUN_FILE, STAGES, Unit, plan_units, shipped_done, unit_done
+from kintsugi_stats.downstream.plan import STAGES, Unit, plan_units, shipped_done, unit_done, unit_inputs
 
-__all__ = ["UNIT_LOG", "LOG_COLUMNS", "pending_units", "run_campaign", "campaign_status"]
+__all__ = ["LOG_COLUMNS", "pending_units", "run_campaign", "campaign_status"]
 
-UNIT_LOG = "units.parquet"
 LOG_COLUMNS = ("unit_id", "stage", "status", "wall_time_s", "finished_utc", "host", "executor", "config", "detail")
 
 
@@ -48,16 +47,9 @@ def _selected(units: Sequence[Unit], stages: Sequence[str] | None, only: Sequenc
 
 
 def _ready(unit: Unit, config: DownstreamConfig) -> bool:
-    """Whether the inputs of ``unit`` from earlier stages exist (a blocked unit waits for a later call)."""
-    if unit.stage == "match":
-        return all((config.out / "recovery" / f"{v}_demo_manifest.parquet").exists() for v in config.variants)
-    if unit.stage == "train":
-        datasets = [folder / "meta" / "info.json" for folder in config.nominal_dirs()]
-        datasets.append(config.dataset_dir(unit.params["variant"]) / "demo_manifest.parquet")
-        return (config.out / "training_manifest.parquet").exists() and all(p.exists() for p in datasets)
-    if unit.stage == "eval" and unit.params["policy"] is None:
-        return (config.out / "policies" / unit.params["run_id"] / RUN_FILE).exists()
-    return True
+    """Whether every input ``unit`` declares (:func:`~kintsugi_stats.downstream.plan.unit_inputs`) exists; a
+    blocked unit waits for a later call."""
+    return all(path.exists() for path in unit_inputs(unit, config))
 
 
 def pending_units(config: DownstreamConfig, stages: Sequence[str] | None = None,
@@ -82,7 +74,7 @@ def pending_units(config: DownstreamConfig, stages: Sequence[str] | None = None,
 
 
 def _read_log(config: DownstreamConfig) -> pd.DataFrame:
-    path = config.out / UNIT_LOG
+    path = config.layout.unit_log
     return pd.read_parquet(path) if path.exists() else pd.DataFrame(columns=list(LOG_COLUMNS))
 
 
@@ -95,9 +87,9 @@ def _append_log(config: DownstreamConfig, row: dict) -> None:
     """
     from kintsugi_stats.atomic_io import atomic_replace
 
-    path = config.out / UNIT_LOG
+    path = config.layout.unit_log
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path.with_name(f".{path.name}.lock"), "w") as lock:
+    with open(config.layout.unit_log_lock, "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         log = _read_log(config)
         log = pd.concat([log, pd.DataFrame([row], columns=list(LOG_COLUMNS))], ignore_index=True)

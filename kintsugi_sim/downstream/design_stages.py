@@ -25,6 +25,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from kintsugi_stats.downstream.config import DownstreamConfig
+from kintsugi_stats.layout import FrozenSetFiles
 
 __all__ = ["RECIPE_NAMES", "recipe_configs", "campaign_config", "block_patterns", "write_config"]
 
@@ -43,7 +44,7 @@ def _common(base: DownstreamConfig, design: dict, design_path: str | Path, sha: 
     return replace(base, matchings=(primary["matching"],), budgets=(float(primary["budget"]),),
                    main_budget=float(primary["budget"]), budget_variants=(), evals_budget=(),
                    evals_main_matchings={}, design=str(design_path), design_sha256=sha,
-                   parent_manifest=str(base.out / "training_manifest.parquet"), **changes)
+                   parent_manifest=str(base.layout.training_manifest), **changes)
 
 
 def _recipe_settings(recipe: dict, base: DownstreamConfig, name: str) -> dict:
@@ -81,15 +82,15 @@ def recipe_configs(design_path: str | Path, base: DownstreamConfig) -> dict[str,
     if recipe["candidate"] is None:
         raise ValueError("design: recipe.candidate is null; name the candidate before the recipe stage")
     validation = design["start_sets"]["validation"][recipe["protocol"]]
-    frozen = Path(validation["frozen_set"])
+    frozen = FrozenSetFiles(Path(validation["frozen_set"]))
     configs = {}
     for name, key in zip(RECIPE_NAMES, ("baseline", "candidate")):
         configs[name] = _common(
             base, design, design_path, sha, variants=(recipe["variant"],),
             training_seeds=tuple(design["labels"]["recipe"]), evals_main=("A_recovery",), evals_v0=(),
-            protocol_a=str(frozen), protocol_a_snapshots=str(frozen.with_name(f"{frozen.stem}_snapshots.parquet")),
+            protocol_a=str(frozen.path), protocol_a_snapshots=str(frozen.snapshots),
             attempts_a=int(design["evaluation"]["attempts"]["A"]), eval_seed_a=int(validation["eval_seed"]),
-            out_dir=str(base.out / "recipe" / name), **_recipe_settings(recipe[key], base, key))
+            out_dir=str(base.layout.recipe(name).out), **_recipe_settings(recipe[key], base, key))
     return configs
 
 
@@ -127,7 +128,7 @@ def campaign_config(design_path: str | Path, base: DownstreamConfig) -> Downstre
         protocol_a=test["A"]["frozen_set"], attempts_a=int(attempts["A"]), eval_seed_a=int(test["A"]["eval_seed"]),
         eval_seed_b=int(test["B"]["eval_seed"]), nominal_episodes=int(test["B"]["episodes"]),
         protocol_g=test["G"]["frozen_set"], attempts_g=int(attempts["G"]), eval_seed_g=int(test["G"]["eval_seed"]),
-        out_dir=str(base.out / "sequential"), **_recipe_settings(adopted["settings"], base, "adopted.settings"))
+        out_dir=str(base.layout.sequential.out), **_recipe_settings(adopted["settings"], base, "adopted.settings"))
 
 
 def block_patterns(design_path: str | Path, block: int) -> list[str]:

@@ -38,7 +38,8 @@ import pandas as pd
 from kintsugi_stats.design import design_hash
 from kintsugi_stats.downstream.config import DownstreamConfig
 from kintsugi_stats.downstream.evals import EVAL_KINDS
-from kintsugi_stats.downstream.plan import RUN_FILE, Unit, training_runs, unit_done, unit_outputs
+from kintsugi_stats.downstream.plan import Unit, training_runs, unit_done, unit_outputs
+from kintsugi_stats.layout import CampaignLayout, DatasetLayout
 
 __all__ = ["check_design", "run_unit", "DownstreamWorker"]
 
@@ -52,7 +53,7 @@ def _atomic_parquet(table: pd.DataFrame, path: Path) -> None:
 
 
 def _nominal(unit: Unit, config: DownstreamConfig) -> dict:
-    folder = config.work / unit.params["name"]
+    folder = config.layout.dataset(unit.params["name"]).root
     if folder.exists():  # a half-written dataset is never left behind by the exporter; an old one is replaced
         shutil.rmtree(folder)
     command = [sys.executable, "-m", "kintsugi_sim.cli", "demos", "record", "--out", str(folder),
@@ -67,36 +68,37 @@ def _record(unit: Unit, config: DownstreamConfig) -> dict:
     from kintsugi_sim.recovery.select import validate_starts
 
     variant = unit.params["variant"]
-    dataset = config.dataset_dir(variant)
-    units_dir = config.work / f"{variant}.units"
-    if (dataset / "demo_manifest.parquet").exists():
-        acquisition = pd.read_parquet(dataset / "acquisition.parquet")
-        manifest = pd.read_parquet(dataset / "demo_manifest.parquet")
-        recording = json.loads((units_dir / "recording.json").read_text()) if (units_dir / "recording.json").exists() else {}
+    layout = config.layout
+    dataset = layout.dataset(variant)
+    if dataset.demo_manifest.exists():
+        acquisition = pd.read_parquet(dataset.acquisition)
+        manifest = pd.read_parquet(dataset.demo_manifest)
+        record_file = dataset.units.recording
+        recording = json.loads(record_file.read_text()) if record_file.exists() else {}
     else:
         executed, labels, expert_id = recording_experts(config.expert, config.noise_std)
         record_config = RecordConfig(attempts=config.record_attempts, seed=config.record_seed,
                                      image_size=config.image_size, hold_steps=config.hold_steps,
                                      horizon=config.horizon, expert=expert_id)
         starts = validate_starts(pd.read_parquet(config.starts))
-        result = record_recovery_demos(starts, config.snapshots, dataset, executed, labels, variant=variant,
-                                       config=record_config, work_dir=units_dir, progress=False)
+        result = record_recovery_demos(starts, config.snapshots, dataset.root, executed, labels, variant=variant,
+                                       config=record_config, work_dir=dataset.units.folder, progress=False)
         if result.dataset_root is None:
             raise RuntimeError(f"record {variant}: no start gave a demonstration")
         acquisition, manifest = result.acquisition, result.manifest
         recording = {}
-    shipped = config.out / "recovery" / f"{variant}_demo_manifest.parquet"
+    shipped = layout.demo_manifest(variant)
     if config.parent_manifest is not None:
         # the derived training manifest selects frames by the parent campaign's demo manifest
-        parent_demos = Path(config.parent_manifest).parent / "recovery" / f"{variant}_demo_manifest.parquet"
+        parent_demos = _parent_layout(config).demo_manifest(variant)
         if parent_demos.exists():
-            _check_reproduced(pd.read_parquet(parent_demos), manifest, variant)
+            _check_reproduced(pd.read_parquet(parent_demos), manifest, variant, parent_demos)
     if shipped.exists():
         # a re-recording on a new machine: the shipped tables stay as they are (they keep the first
         # recording's wall times; this one's total is in the unit log's detail)
-        _check_reproduced(pd.read_parquet(shipped), manifest, variant)
+        _check_reproduced(pd.read_parquet(shipped), manifest, variant, shipped)
     else:
-        _atomic_parquet(acquisition, config.out / "recovery" / f"{variant}_acquisition.parquet")
+        _atomic_parquet(acquisition, layout.acquisition(variant))
         _atomic_parquet(manifest, shipped)
     return {"demos": int(len(manifest)), "attempts": int(len(acquisition)),
             "record_wall_time_s": float(acquisition["wall_time_s"].sum()), "recording": recording.get("expert", "")}
@@ -106,7 +108,13 @@ def _record(unit: Unit, config: DownstreamConfig) -> dict:
 REPRODUCED_COLUMNS = ("demo_id", "start_id", "attempt", "seed", "dataset_episode_index", "n_frames", "sim_steps")
 
 
-def _check_reproduced(shipped: pd.DataFrame, recorded: pd.DataFrame, variant: str) -> None:
+def _parent_layout(config: DownstreamConfig) -> CampaignLayout:
+    """The layout of the campaign whose training manifest ``parent_manifest`` is (its folder is the parent's
+    ``out_dir``)."""
+    return CampaignLayout(Path(config.parent_manifest).parent, config.work)
+
+
+def _check_reproduced(shipped: pd.DataFrame, recorded: pd.DataFrame, variant: str, shipped_path: Path) -> None:
     """Raise when a re-recorded demo manifest differs from the shipped one (the runs select frames by it)."""
     columns = list(REPRODUCED_COLUMNS)
     a = shipped[columns].sort_values("demo_id").reset_index(drop=True)
@@ -118,14 +126,14 @@ def _check_reproduced(shipped: pd.DataFrame, recorded: pd.DataFrame, variant: st
             both = merged[merged["_merge"] == "both"]
             differs += both.loc[both[f"{column}_shipped"] != both[f"{column}_recorded"], "demo_id"].tolist()
         raise RuntimeError(f"record {variant}: the re-recorded demo manifest differs from the shipped "
-                           f"{variant}_demo_manifest.parquet ({len(shipped)} vs {len(recorded)} demos; first differing "
+                           f"{shipped_path} ({len(shipped)} vs {len(recorded)} demos; first differing "
                            f"demo_id(s) {sorted(set(differs))[:5]}); the shipped training manifest selects frames by "
                            f"it, so the tables are kept and this dataset must not be used")
 
 
 def _check_dataset_rows(rows: pd.DataFrame, dataset: Path, run: str) -> None:
     """Raise when the run's manifest rows name dataset episodes that hold other demos than the manifest says."""
-    recorded = pd.read_parquet(dataset / "demo_manifest.parquet")
+    recorded = pd.read_parquet(DatasetLayout(dataset).demo_manifest)
     merged = rows[["demo_id", "dataset_episode_index", "n_frames"]].merge(
         recorded[["demo_id", "dataset_episode_index", "n_frames"]], on="demo_id", how="left",
         suffixes=("", "_dataset"))
@@ -166,11 +174,11 @@ def _derived_manifest(config: DownstreamConfig) -> dict:
         pieces.append(first.merge(seeds, how="cross")[list(rows.columns)])
     table = pd.concat(pieces, ignore_index=True)
     validate_table(table, "training_manifest")
-    parent_sources = Path(config.parent_manifest).with_name("training_sources.parquet")
+    parent_sources = _parent_layout(config).training_sources
     sources = pd.read_parquet(parent_sources if parent_sources.is_file() else config.source_episodes)
     sources = sources[sources["episode_id"].isin(set(table["source_episode_id"]))].reset_index(drop=True)
-    _atomic_parquet(sources, config.out / "training_sources.parquet")
-    _atomic_parquet(table, config.out / "training_manifest.parquet")
+    _atomic_parquet(sources, config.layout.training_sources)
+    _atomic_parquet(table, config.layout.training_manifest)
     return {"rows": int(len(table)), "runs": int(table.groupby(["matching", "budget", "variant", "training_seed"]).ngroups),
             "parent_manifest": str(config.parent_manifest)}
 
@@ -181,10 +189,10 @@ def _match(unit: Unit, config: DownstreamConfig) -> dict:
 
     if config.parent_manifest is not None:
         return _derived_manifest(config)
-    demos = {v: pd.read_parquet(config.out / "recovery" / f"{v}_demo_manifest.parquet") for v in config.variants}
+    demos = {v: pd.read_parquet(config.layout.demo_manifest(v)) for v in config.variants}
     nominal_frames = 0
-    for folder in config.nominal_dirs():
-        info = json.loads((folder / "meta" / "info.json").read_text())
+    for name in config.nominal_datasets:
+        info = json.loads(config.layout.dataset(name).info.read_text())
         nominal_frames += int(info["total_frames"])
     settings = TrainingSettings(steps=config.steps, batch_size=config.batch_size, seeds=config.training_seeds,
                                 nominal_frames=nominal_frames)
@@ -199,8 +207,8 @@ def _match(unit: Unit, config: DownstreamConfig) -> dict:
     # the source episodes the training demos start from, with their reset seeds, for the leakage audit
     episodes = pd.read_parquet(config.source_episodes)
     sources = episodes[episodes["episode_id"].isin(set(table["source_episode_id"]))].reset_index(drop=True)
-    _atomic_parquet(sources, config.out / "training_sources.parquet")
-    _atomic_parquet(table, config.out / "training_manifest.parquet")
+    _atomic_parquet(sources, config.layout.training_sources)
+    _atomic_parquet(table, config.layout.training_manifest)
     return {"rows": int(len(table)), "runs": int(table.groupby(["matching", "budget", "variant", "training_seed"]).ngroups),
             "nominal_frames": nominal_frames}
 
@@ -209,24 +217,25 @@ def _train(unit: Unit, config: DownstreamConfig) -> dict:
     from kintsugi_sim.policy.train import TrainingSettings, train_policy
 
     p = unit.params
-    manifest = pd.read_parquet(config.out / "training_manifest.parquet")
+    layout = config.layout
+    manifest = pd.read_parquet(layout.training_manifest)
     rows = manifest[(manifest["matching"] == p["matching"]) & (manifest["budget"] == p["budget"])
                     & (manifest["variant"] == p["variant"]) & (manifest["training_seed"] == p["training_seed"])]
     if rows.empty:
         raise ValueError(f"training_manifest has no rows for run {p['run_id']}")
-    dataset = config.dataset_dir(p["variant"])
-    if not (dataset / "meta" / "info.json").exists():
+    dataset = layout.dataset(p["variant"]).root
+    if not layout.dataset(p["variant"]).info.exists():
         raise FileNotFoundError(f"run {p['run_id']}: the {p['variant']} recovery dataset {dataset} is missing; "
                                 f"run the record stage first (kintsugi downstream run --stage record)")
     roots = [*config.nominal_dirs(), dataset]
     for root in roots[:-1]:
-        if not (root / "meta" / "info.json").exists():
+        if not DatasetLayout(root).info.exists():
             raise FileNotFoundError(f"run {p['run_id']}: the nominal dataset {root} is missing; run the nominal "
                                     f"stage first (kintsugi downstream run --stage nominal)")
     _check_dataset_rows(rows, dataset, p["run_id"])
     settings = TrainingSettings(steps=config.steps, batch_size=config.batch_size, seed=int(p["training_seed"]),
                                 threads=config.threads, ema_decay=config.ema_decay)
-    out_dir = config.out / "policies" / p["run_id"]
+    out_dir = layout.policy(p["run_id"])
     result = train_policy(roots, out_dir, settings, overrides=dict(config.model),
                           episodes={str(dataset): rows["dataset_episode_index"].astype(int).tolist()})
     record = {"run_id": p["run_id"], "variant": p["variant"], "matching": p["matching"], "budget": p["budget"],
@@ -238,7 +247,7 @@ def _train(unit: Unit, config: DownstreamConfig) -> dict:
         record["design_hash"] = config.design_sha256
     from kintsugi_stats.atomic_io import atomic_replace
 
-    with atomic_replace(out_dir / RUN_FILE) as tmp:
+    with atomic_replace(layout.run_record(p["run_id"])) as tmp:
         tmp.write_text(json.dumps(record, indent=2) + "\n")
     # the optimizer state is only needed to resume; the shipped run keeps the final policy and its logs
     shutil.rmtree(out_dir / "checkpoint", ignore_errors=True)
@@ -254,7 +263,7 @@ def _eval(unit: Unit, config: DownstreamConfig) -> dict:
     from kintsugi_stats.tables import validate_table
 
     p = unit.params
-    folder = Path(p["policy"]) if p["policy"] else config.out / "policies" / p["run_id"]
+    folder = Path(p["policy"]) if p["policy"] else config.layout.policy(p["run_id"])
     torch.set_num_threads(1)
     policy = load_any_policy(folder)
     protocol, track = EVAL_KINDS[p["kind"]]

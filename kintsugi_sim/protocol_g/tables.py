@@ -32,13 +32,15 @@ from kintsugi_sim.task.conditions import condition_by_id, protocol_g_conditions
 from kintsugi_stats.bootstrap import state_bootstrap_ci
 from kintsugi_stats.cache_dirs import mark_cache_dir
 from kintsugi_stats.frozen_set import calibration_digest, read_frozen_set, select_frozen_set, write_frozen_set
+from kintsugi_stats.layout import ProtocolGLayout
 from kintsugi_stats.protocol import PROTOCOL_G_ATTEMPTS, STATES_PER_BIN
 from kintsugi_stats.tables import read_table, validate_table, write_table
 
-POOL_FILE, POOL_EPISODES_FILE = "pool.parquet", "pool_episodes.parquet"
-POOL_SNAPSHOTS_FILE = "pool_snapshots.parquet"
-CALIBRATION_FILE, POOL_BINS_FILE = "calibration_outcomes.parquet", "pool_bins.parquet"
-FROZEN_FILE, TEACHER_EVAL_FILE = "frozen_set.parquet", "teacher_eval.parquet"
+_NAMES = ProtocolGLayout(Path())  # the file names of any Protocol G folder
+POOL_FILE, POOL_EPISODES_FILE = _NAMES.pool.name, _NAMES.pool_episodes.name
+POOL_SNAPSHOTS_FILE = _NAMES.pool_snapshots.name
+CALIBRATION_FILE, POOL_BINS_FILE = _NAMES.calibration.name, _NAMES.pool_bins.name
+FROZEN_FILE, TEACHER_EVAL_FILE = _NAMES.frozen_set.name, _NAMES.teacher_eval.name
 
 
 def work_dir(directory: str | Path) -> Path:
@@ -47,7 +49,7 @@ def work_dir(directory: str | Path) -> Path:
     The resumable trial stores in it are regenerable (seeded) and not shipped, so the tag
     (:mod:`kintsugi_stats.cache_dirs`) keeps them out of the report provenance.
     """
-    work = Path(directory) / "work"
+    work = ProtocolGLayout(Path(directory)).work
     mark_cache_dir(work, "Protocol G's resumable trial stores (kintsugi protocol-g calibrate / evaluate)")
     return work
 

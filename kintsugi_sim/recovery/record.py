@@ -52,6 +52,7 @@ from kintsugi_sim.task.conditions import condition_by_id
 from kintsugi_sim.task.continuation import NO_BUDGET, ContinuationProtocol, Continuations
 from kintsugi_sim.task.snapshot import Snapshot
 from kintsugi_stats.atomic_io import atomic_replace, atomic_write_bytes
+from kintsugi_stats.layout import DataLayout, DatasetLayout, RecordingUnits
 from kintsugi_stats.protocol import HORIZON, RECORD_ATTEMPTS
 from kintsugi_stats.tables import write_table
 
@@ -128,7 +129,11 @@ class RecoveryRecording:
     dataset_root: Path | None
 
 
-def recording_experts(expert: str, noise_std: float, teacher: str | Path = "data/teachers/teacher_s42.pt"
+#: The teacher the shipped recordings used (PPO s42).
+SHIPPED_TEACHER = str(DataLayout().teacher(42))
+
+
+def recording_experts(expert: str, noise_std: float, teacher: str | Path = SHIPPED_TEACHER
                       ) -> tuple[Callable[[int], Any], Callable[[int], Any], str]:
     """The executed expert, the noise-free labeller and the expert id of a recording.
 
@@ -245,7 +250,7 @@ def validate_acquisition(acquisition: pd.DataFrame) -> pd.DataFrame:
 
 def _unit_path(work_dir: Path, start_id: str) -> Path:
     safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in start_id)
-    return work_dir / "units" / f"{safe}.npz"
+    return RecordingUnits(work_dir).unit(safe)
 
 
 def _write_unit(path: Path, rows: list[dict], episode) -> None:
@@ -279,7 +284,7 @@ def _settings(config: RecordConfig, starts: pd.DataFrame, variant: str) -> dict:
 
 
 def _check_settings(work_dir: Path, settings: dict) -> None:
-    path = work_dir / "recording.json"
+    path = RecordingUnits(work_dir).recording
     if path.exists():
         previous = json.loads(path.read_text())
         if previous != settings:
@@ -441,7 +446,7 @@ def record_recovery_demos(
     out_root = Path(out_root)
     if out_root.exists() and not overwrite:
         raise FileExistsError(f"dataset folder {out_root} already exists (pass overwrite to replace it)")
-    work_dir = Path(work_dir) if work_dir is not None else out_root.with_name(out_root.name + ".units")
+    work_dir = Path(work_dir) if work_dir is not None else DatasetLayout(out_root).units.folder
     _check_settings(work_dir, _settings(config, chosen, variant))
 
     todo = [k for k, sid in enumerate(chosen["start_id"]) if not _unit_path(work_dir, sid).exists()]
@@ -504,14 +509,14 @@ def _export(chosen: pd.DataFrame, work_dir: Path, out_root: Path, config: Record
                         "source_tag", "difficulty_bin", "n_frames", "sim_steps", "seed", "split",
                         "dataset_episode_index", "hold_frames", "start_id", "parent_state_id", "difficulty", "attempt"]
     manifest = pd.DataFrame(manifest, columns=manifest_columns)
-    acquisition_path = work_dir / "acquisition.parquet"
+    acquisition_path = RecordingUnits(work_dir).acquisition
     with atomic_replace(acquisition_path) as tmp:
         acquisition.to_parquet(tmp, index=False)
     if writer is None:
         return RecoveryRecording(acquisition=acquisition, manifest=manifest, dataset_root=None)
     root = writer.finalize()
-    write_table(manifest, root / "demo_manifest.parquet", "demo_manifest")
-    with atomic_replace(root / "acquisition.parquet") as tmp:
+    write_table(manifest, DatasetLayout(root).demo_manifest, "demo_manifest")
+    with atomic_replace(DatasetLayout(root).acquisition) as tmp:
         acquisition.to_parquet(tmp, index=False)
     return RecoveryRecording(acquisition=acquisition, manifest=manifest, dataset_root=root)
 

@@ -43,6 +43,7 @@ import pandas as pd
 
 from kintsugi_stats.curves import analyze_curve, curve_table
 from kintsugi_stats.frozen_set import difficulty_bin
+from kintsugi_stats.layout import SourceTables
 from kintsugi_stats.protocol import TAU
 from kintsugi_stats.selection import (
     deviation_time,
@@ -191,9 +192,10 @@ def load_source_corpus(corpus_dir: str | Path) -> tuple[pd.DataFrame, pd.DataFra
     root = Path(corpus_dir)
     if not root.is_dir():
         raise FileNotFoundError(f"source corpus folder {root} does not exist")
-    episodes = read_table(root / "source_episodes.parquet", "episodes")
-    traces = read_table(root / "source_traces.parquet", "traces")
-    path = root / "snapshots.parquet"
+    tables = SourceTables(root)
+    episodes = read_table(tables.episodes, "episodes")
+    traces = read_table(tables.traces, "traces")
+    path = tables.snapshots
     if not path.exists():
         raise FileNotFoundError(f"table 'snapshots': no file at {path}")
     try:

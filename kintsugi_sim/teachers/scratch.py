@@ -36,12 +36,13 @@ import pandas as pd
 
 from kintsugi_sim.experts.ppo import ActorSpec, save_checkpoint
 from kintsugi_sim.teachers.config import ImitationConfig, PPOConfig, TeacherConfig
+from kintsugi_stats.layout import ScratchRun
 
 __all__ = ["ScratchResult", "scratch_config", "scratch_smoke_config", "train_from_scratch",
            "STATE_FILE", "CURVE_FILE", "CURVE_COLUMNS"]
 
-STATE_FILE = "scratch_state.pt"
-CURVE_FILE = "learning_curve.csv"
+STATE_FILE = ScratchRun(Path(), 0).state.name
+CURVE_FILE = ScratchRun(Path(), 0).curve.name
 #: Columns of the learning curve; ``eval_success`` is NaN except on evaluation iterations.
 CURVE_COLUMNS = ("iteration", "env_steps", "episodes", "mean_return", "mean_length", "success_rate",
                  "learning_rate", "action_std", "steps_per_s", "wall_time_s", "eval_successes", "eval_episodes",
@@ -207,8 +208,8 @@ def train_from_scratch(seed: int, run_dir: str | Path, config: TeacherConfig | N
         raise ValueError(f"max_wall_time_s must be > 0 seconds, got {max_wall_time_s!r}")
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    state_path, curve_path = run_dir / STATE_FILE, run_dir / CURVE_FILE
-    checkpoint_path = run_dir / f"teacher_scratch_s{seed}.pt"
+    files = ScratchRun(run_dir, seed)
+    state_path, curve_path, checkpoint_path = files.state, files.curve, files.checkpoint
     started = time.perf_counter()
     ppo = config.ppo
     previous_threads = torch.get_num_threads()

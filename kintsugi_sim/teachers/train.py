@@ -20,6 +20,7 @@ from tqdm.auto import tqdm
 from kintsugi_sim.experts.ppo import ActorSpec, build_actor, save_checkpoint
 from kintsugi_sim.teachers.config import TeacherConfig
 from kintsugi_sim.teachers.vecenv import default_success_bonus, make_teacher_vec_env
+from kintsugi_stats.layout import TeacherFiles
 
 _STREAM_PPO_ENV, _STREAM_TORCH = 11, 12
 
@@ -203,14 +204,14 @@ def train_teacher(seed: int, out_dir: str | Path, config: TeacherConfig,
         history = pd.concat(histories, ignore_index=True)
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
-        history_path = out_dir / f"teacher_s{seed}_history.csv"
+        history_path = TeacherFiles(out_dir).history(seed)
         history.to_csv(history_path, index=False)
         record = {
             "seed": seed, "config": config.to_dict(), "selected": selected,
             "validation": {k: list(v) for k, v in validation.items()}, "train_wall_time_s": wall,
             "versions": _versions(),
         }
-        path = save_checkpoint(out_dir / f"teacher_s{seed}.pt", actor, record, config.actor, critic=critic,
+        path = save_checkpoint(TeacherFiles(out_dir).checkpoint(seed), actor, record, config.actor, critic=critic,
                                iteration=int(config.ppo.iterations))
         log(f"[done] seed {seed}: wrote {path} ({path.stat().st_size / 1024:.0f} KiB) in {wall:.1f} s")
     finally:

@@ -22,6 +22,7 @@ import pandas as pd
 from kintsugi_stats.design.analysis import PrimaryAnalysis, RecipeStage, primary_analysis, recipe_stage
 from kintsugi_stats.design.paths import resolve_design_path
 from kintsugi_stats.design.registration import design_hash, load_design, start_set_digest
+from kintsugi_stats.layout import CampaignLayout, DataLayout
 
 __all__ = ["RECIPE_FOLDERS", "DesignProgress", "design_progress"]
 
@@ -56,10 +57,10 @@ class DesignProgress:
     answer: str
 
 
-def _folder_evals(folder: Path) -> pd.DataFrame:
+def _folder_evals(campaign: CampaignLayout) -> pd.DataFrame:
     from kintsugi_stats.downstream.evals import load_eval_folder
 
-    return load_eval_folder(folder / "eval")
+    return load_eval_folder(campaign.evals)
 
 
 def _is_open(design: dict, dotted: str) -> bool:
@@ -89,14 +90,14 @@ def design_progress(data_dir: str | Path) -> DesignProgress:
         the design names it.
     """
     data_dir = Path(data_dir)
-    root = data_dir / "downstream"
-    path = root / "design.json"
+    root = DataLayout(data_dir).downstream
+    path = DataLayout(data_dir).design
     if not path.is_file():
         raise FileNotFoundError(f"no design file at {path}")
     design, sha = load_design(path), design_hash(path)
     open_fields = [f for f in design["freezable"] if _is_open(design, f)]
     labels = list(design["labels"]["recipe"])
-    evals = {name: _folder_evals(root / "recipe" / name) for name in RECIPE_FOLDERS}
+    evals = {name: _folder_evals(root.recipe(name)) for name in RECIPE_FOLDERS}
     rows = []
     for name, table in evals.items():
         rates = table.groupby("training_seed")["success"].mean() if not table.empty else pd.Series(dtype=float)
@@ -107,7 +108,7 @@ def design_progress(data_dir: str | Path) -> DesignProgress:
     recipe = None
     if recipe_units["evaluated"].all():
         recipe = recipe_stage(evals["baseline"], evals["ema"], design)
-    campaign = _folder_evals(root / "sequential")
+    campaign = _folder_evals(root.sequential)
     primary = None
     if not campaign.empty:
         from kintsugi_stats.frozen_set import read_frozen_set

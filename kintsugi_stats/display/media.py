@@ -26,13 +26,15 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from kintsugi_stats.layout import DataLayout
+
 __all__ = ["MANIFEST_NAME", "MANIFEST_SCHEMA", "MEDIA_DIR", "MEDIA_KINDS", "MediaBudgetError", "MediaItem",
            "MediaPage", "encoded_size", "read_media_manifest"]
 
-MEDIA_DIR = "media"
+MEDIA_DIR = DataLayout(Path()).media.name
 """Folder of the data folder that holds the shipped clips, frame sheets and the manifest."""
 
-MANIFEST_NAME = "manifest.json"
+MANIFEST_NAME = DataLayout(Path()).media_manifest.name
 """File name of the manifest inside :data:`MEDIA_DIR`."""
 
 MANIFEST_SCHEMA = "kintsugi-media/1"
@@ -101,7 +103,7 @@ def read_media_manifest(data_dir: str | Path) -> list[MediaItem] | None:
         Malformed JSON, another schema, an entry without a required field, an unknown ``media`` kind, a file
         name with a folder part or the wrong suffix, or a duplicate ID (the entry and field named).
     """
-    path = Path(data_dir) / MEDIA_DIR / MANIFEST_NAME
+    path = DataLayout(Path(data_dir)).media_manifest
     if not path.is_file():
         return None
     try:

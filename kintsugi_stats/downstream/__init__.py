@@ -11,7 +11,8 @@ One module per topic (each docstring names the tables it reads):
 * :mod:`~kintsugi_stats.downstream.config` — :class:`DownstreamConfig` (every campaign setting, its
   digest) and :func:`load_config`;
 * :mod:`~kintsugi_stats.downstream.plan` — :data:`STAGES`, :class:`Unit`, :func:`plan_units`,
-  :func:`run_id` and the files each unit writes (:func:`unit_outputs`);
+  :func:`run_id`, the files each unit writes (:func:`unit_outputs`) and the earlier units' files it reads
+  (:func:`unit_inputs`), all named by :mod:`kintsugi_stats.layout`;
 * :mod:`~kintsugi_stats.downstream.evals` — the Table IV columns, variants and eval kinds, and
   :func:`load_downstream_evals` (the eval tables, labelled with their Table IV column);
 * :mod:`~kintsugi_stats.downstream.comparisons` — :func:`table_iv`, :func:`per_bin_rates`,
@@ -45,7 +46,7 @@ from kintsugi_stats.downstream.evals import (
     load_downstream_evals,
     parse_eval_name,
 )
-from kintsugi_stats.downstream.plan import STAGES, Unit, plan_units, run_id, unit_outputs
+from kintsugi_stats.downstream.plan import STAGES, Unit, plan_units, run_id, unit_inputs, unit_outputs
 from kintsugi_stats.downstream.progress import (
     campaign_projection,
     campaign_times,
@@ -66,6 +67,7 @@ __all__ = [
     "Unit",
     "plan_units",
     "run_id",
+    "unit_inputs",
     "unit_outputs",
     "COMPARISONS",
     "NON_INFERIORITY_MARGIN",

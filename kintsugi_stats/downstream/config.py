@@ -17,12 +17,15 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 from kintsugi_stats.downstream.evals import EVAL_KINDS
+from kintsugi_stats.layout import CampaignLayout, DataLayout
 from kintsugi_stats.protocol import HORIZON, PROTOCOL_A_ATTEMPTS, PROTOCOL_G_ATTEMPTS, RECORD_ATTEMPTS, TRAINING_SEEDS
 
 __all__ = ["DownstreamConfig", "LeakageAuditInputs", "load_config", "V0_POLICIES", "V0_MODEL", "OPTIONAL_SETTINGS"]
 
-#: The nominal-only V0 policies, evaluated beside the recovery variants.
-V0_POLICIES = {42: "data/vla/v0_s42", 1234: "data/vla/v0_s1234", 2026: "data/vla/v0_s2026"}
+#: The shipped data folder, relative to the repository root: the defaults below name its tables.
+_DATA = DataLayout()
+#: The nominal-only V0 policies (training seed → folder), evaluated beside the recovery variants.
+V0_POLICIES = {seed: str(_DATA.v0_policy(seed)) for seed in (42, 1234, 2026)}
 #: The V0 model settings (data/vla/v0_campaign.sh): 64 px views, the scene crop around the workspace.
 V0_MODEL = {"scene_size": 64, "wrist_size": 64, "scene_crop": [0.0833333, 0.1666667, 0.6666667, 0.6666667]}
 
@@ -98,9 +101,9 @@ class DownstreamConfig:
     main_budget: float = 1.0
     budget_variants: tuple = ("V2", "V3")
     training_seeds: tuple = TRAINING_SEEDS
-    starts: str = "data/recovery/recovery_starts.parquet"
-    snapshots: str = "data/source_corpus/snapshots.parquet"
-    source_episodes: str = "data/source_corpus/source_episodes.parquet"
+    starts: str = str(_DATA.recovery_starts)
+    snapshots: str = str(_DATA.source_corpus.snapshots)
+    source_episodes: str = str(_DATA.source_corpus.episodes)
     nominal_datasets: dict = field(default_factory=lambda: {"demos_v0": 0, "demos_v0_part2": 1})
     nominal_demos: int = 100
     nominal_envs: int = 16
@@ -120,9 +123,9 @@ class DownstreamConfig:
     evals_v0: tuple = ("A_recovery", "G_recovery")
     evals_main_matchings: dict = field(default_factory=lambda: {
         "B_clean": ("difficulty",), "B_disturbed": ("difficulty",), "G_recovery": ("difficulty",)})
-    protocol_a: str = "data/recovery/protocol_a_frozen.parquet"
-    protocol_a_snapshots: str = "data/recovery/protocol_a_frozen_snapshots.parquet"
-    protocol_g: str = "data/protocol_g/frozen_set.parquet"
+    protocol_a: str = str(_DATA.protocol_a.path)
+    protocol_a_snapshots: str = str(_DATA.protocol_a.snapshots)
+    protocol_g: str = str(_DATA.protocol_g.frozen_set)
     attempts_a: int = PROTOCOL_A_ATTEMPTS
     attempts_g: int = PROTOCOL_G_ATTEMPTS
     eval_seed_a: int = 2027
@@ -131,8 +134,8 @@ class DownstreamConfig:
     disturbance_seed: int = 0
     nominal_episodes: int = 64
     eval_envs: int = 16
-    out_dir: str = "data/downstream"
-    work_dir: str = "data/downstream/work"
+    out_dir: str = str(_DATA.downstream.out)
+    work_dir: str = str(_DATA.downstream.work)
     ema_decay: float | None = None
     design: str | None = None
     design_sha256: str | None = None
@@ -175,6 +178,11 @@ class DownstreamConfig:
     def work(self) -> Path:
         return Path(self.work_dir)
 
+    @property
+    def layout(self) -> CampaignLayout:
+        """Named paths of this campaign's folders (``out_dir`` and ``work_dir``)."""
+        return CampaignLayout(self.out, self.work)
+
     def to_dict(self) -> dict:
         return json.loads(json.dumps(asdict(self)))
 
@@ -191,10 +199,11 @@ class DownstreamConfig:
 
     def dataset_dir(self, variant: str) -> Path:
         """Recorded LeRobot dataset of a recovery variant (under ``work_dir``)."""
-        return self.work / variant
+        return self.layout.dataset(variant).root
 
     def nominal_dirs(self) -> list[Path]:
-        return [self.work / name for name in self.nominal_datasets]
+        """The nominal datasets' folders (under ``work_dir``), in :attr:`nominal_datasets` order."""
+        return [self.layout.dataset(name).root for name in self.nominal_datasets]
 
     def leakage_audit_inputs(self) -> LeakageAuditInputs:
         """What ``kintsugi audit leakage --campaign`` checks: every training input against every eval set.
@@ -213,7 +222,7 @@ class DownstreamConfig:
             if not Path(getattr(self, name)).is_file():
                 raise FileNotFoundError(f"campaign setting {name}: no file at {getattr(self, name)}")
         train = [Path(self.starts)]
-        matched = [self.out / "training_manifest.parquet", self.out / "training_sources.parquet"]
+        matched = [self.layout.training_manifest, self.layout.training_sources]
         if all(path.is_file() for path in matched):
             train += matched
         evals = [f"nominal:{self.eval_seed_b}:{self.nominal_episodes}", self.protocol_a, self.protocol_a_snapshots]

@@ -13,12 +13,14 @@ needs the finished units of the stages before it:
     one unit → ``out_dir/training_manifest.parquet``;
 ``train``
     one unit per run (matching, budget, variant, training seed) → ``out_dir/policies/<run_id>/``, whose
-    :data:`RUN_FILE` is written last;
+    ``run.json`` is written last;
 ``eval``
     one unit per (policy, eval kind) → ``out_dir/eval/<run_id>__<kind>.parquet``; V0's three policies
     (:data:`~kintsugi_stats.downstream.config.V0_POLICIES`) get their evaluations here too.
 
-A unit is *done* when its outputs exist (:func:`unit_done`).
+A unit is *done* when its outputs exist (:func:`unit_done`) and *ready* when its inputs, the outputs of
+earlier units it reads (:func:`unit_inputs`), exist.  Every path is named by the campaign's
+:class:`~kintsugi_stats.layout.CampaignLayout`.
 """
 
 from __future__ import annotations
@@ -27,15 +29,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from kintsugi_stats.downstream.config import V0_POLICIES, DownstreamConfig
+from kintsugi_stats.layout import run_id
 from kintsugi_stats.table_specs import CAMPAIGN_STAGES
 
-__all__ = ["STAGES", "RUN_FILE", "Unit", "run_id", "training_runs", "plan_units", "unit_outputs", "unit_done",
+__all__ = ["STAGES", "Unit", "run_id", "training_runs", "plan_units", "unit_inputs", "unit_outputs", "unit_done",
            "shipped_done"]
 
 #: Stages of the campaign, in order (the unit log's ``stage`` values, :mod:`kintsugi_stats.table_specs`).
 STAGES = CAMPAIGN_STAGES
-#: Written last by a train unit (its done marker): the run's variant, matching, budget, demos and frames.
-RUN_FILE = "run.json"
 
 
 @dataclass(frozen=True)
@@ -45,11 +46,6 @@ class Unit:
     stage: str
     unit_id: str
     params: dict = field(default_factory=dict)
-
-
-def run_id(variant: str, matching: str, budget: float, seed: int) -> str:
-    """Folder name of a trained run, e.g. ``V3_difficulty_b1_s42``."""
-    return f"{variant}_{matching}_b{budget:g}_s{int(seed)}"
 
 
 def training_runs(config: DownstreamConfig) -> list[dict]:
@@ -103,18 +99,41 @@ def plan_units(config: DownstreamConfig) -> list[Unit]:
 
 def unit_outputs(unit: Unit, config: DownstreamConfig) -> list[Path]:
     """The files ``unit`` writes; a record unit's first two are the shipped ones, the third is in ``work_dir``."""
-    out = config.out
+    layout = config.layout
     if unit.stage == "nominal":
-        return [config.work / unit.params["name"] / "meta" / "info.json"]
+        return [layout.dataset(unit.params["name"]).info]
     if unit.stage == "record":
         v = unit.params["variant"]
-        return [out / "recovery" / f"{v}_acquisition.parquet", out / "recovery" / f"{v}_demo_manifest.parquet",
-                config.dataset_dir(v) / "demo_manifest.parquet"]
+        return [layout.acquisition(v), layout.demo_manifest(v), layout.dataset(v).demo_manifest]
     if unit.stage == "match":
-        return [out / "training_manifest.parquet"]
+        return [layout.training_manifest]
     if unit.stage == "train":
-        return [out / "policies" / unit.params["run_id"] / RUN_FILE]
-    return [out / "eval" / f"{unit.params['run_id']}__{unit.params['kind']}.parquet"]
+        return [layout.run_record(unit.params["run_id"])]
+    return [layout.eval_table(unit.params["run_id"], unit.params["kind"])]
+
+
+def unit_inputs(unit: Unit, config: DownstreamConfig) -> list[Path]:
+    """The outputs of earlier units that ``unit`` reads: it is ready to run once they all exist.
+
+    Inputs from outside the campaign (the recovery starts, the frozen sets, a V0 policy) are not listed:
+    they are checked when the unit runs, and a missing one fails it with its path named.
+
+    Returns
+    -------
+    list of pathlib.Path
+        ``match``: every variant's shipped demo manifest; ``train``: the training manifest, every nominal
+        dataset's ``meta/info.json`` and the run's recovery dataset's demo manifest; ``eval`` of a trained
+        run: its ``run.json``; nothing for the other units.
+    """
+    layout = config.layout
+    if unit.stage == "match":
+        return [layout.demo_manifest(v) for v in config.variants]
+    if unit.stage == "train":
+        return [layout.training_manifest, *(layout.dataset(name).info for name in config.nominal_datasets),
+                layout.dataset(unit.params["variant"]).demo_manifest]
+    if unit.stage == "eval" and unit.params["policy"] is None:
+        return [layout.run_record(unit.params["run_id"])]
+    return []
 
 
 def unit_done(unit: Unit, config: DownstreamConfig) -> bool:

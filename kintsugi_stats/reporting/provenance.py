@@ -11,6 +11,7 @@ from importlib.metadata import version as _dist_version
 from pathlib import Path
 
 from kintsugi_stats.cache_dirs import is_cache_dir
+from kintsugi_stats.layout import PARQUET
 
 LIBRARIES_SHOWN = ("numpy", "scipy", "pandas", "pyarrow", "statsmodels", "matplotlib", "nbclient")
 """Distributions whose versions the index page lists."""
@@ -79,7 +80,7 @@ def hash_data_files(data_dir: str | os.PathLike) -> list[DataFile]:
             for chunk in iter(lambda: fh.read(1 << 20), b""):
                 digest.update(chunk)
         rows, unreadable = None, False
-        if path.suffix == ".parquet":
+        if path.suffix == PARQUET:
             import pyarrow as pa
             import pyarrow.parquet as pq
 

@@ -7,7 +7,8 @@ import json
 from pathlib import Path
 
 from kintsugi_sim.policy.media.spec import ClipSpec, Rendered
-from kintsugi_stats.display.media import MANIFEST_SCHEMA, MEDIA_DIR
+from kintsugi_stats.display.media import MANIFEST_SCHEMA
+from kintsugi_stats.layout import DATA_DIR, DataLayout
 
 __all__ = ["manifest_entry", "merged_entries", "specs_from_manifest", "write_manifest"]
 
@@ -17,7 +18,8 @@ def _sha256(path: Path) -> str:
 
 
 def _command(spec: ClipSpec) -> str:
-    return f"MUJOCO_GL=egl kintsugi report media --data data --out data/{MEDIA_DIR} --only {spec.clip_id} --force"
+    return (f"MUJOCO_GL=egl kintsugi report media --data {DATA_DIR} --out {DataLayout().media} --only {spec.clip_id} "
+            "--force")
 
 
 def manifest_entry(spec: ClipSpec, rendered: Rendered, data: Path, path: Path, media: str, item_id: str,

@@ -12,9 +12,13 @@ from pathlib import Path
 import numpy as np
 
 from kintsugi_sim.policy.media.spec import ClipSpec, ImageSpec
+from kintsugi_stats.layout import DataLayout, run_id
 from kintsugi_stats.protocol import TAU
 
 __all__ = ["A_RUNS", "select_clips"]
+
+#: Paths relative to the data folder: a spec records them so (``kintsugi_sim.policy.media.spec``).
+_REL = DataLayout(Path())
 
 
 def _page02(data: Path) -> list[ClipSpec]:
@@ -28,8 +32,8 @@ def _page02(data: Path) -> list[ClipSpec]:
     from kintsugi_stats.curves import curve_table, summarize_curves
     from kintsugi_stats.tables import read_table
 
-    table, branch, states = "source_corpus/source_episodes.parquet", "branch_outcomes_corpus.parquet", \
-        "source_corpus/snapshots.parquet"
+    table, branch, states = (str(_REL.source_corpus.episodes), str(_REL.branch_outcomes("corpus")),
+                             str(_REL.source_corpus.snapshots))
     episodes = read_table(data / table, "episodes")
     outcomes = read_table(data / branch, "branch_outcomes")
     curves = curve_table(outcomes)
@@ -52,7 +56,7 @@ def _page02(data: Path) -> list[ClipSpec]:
     first_success = int(trials.loc[trials["success"].astype(bool), "trial_index"].iloc[0])
     first_failure = int(trials.loc[~trials["success"].astype(bool), "trial_index"].iloc[0])
     first_at = int(outcomes.loc[outcomes["state_id"] == at["state_id"], "trial_index"].min())
-    common = dict(page="02", table=branch, states=states, campaigns="branch_campaigns_corpus.parquet",
+    common = dict(page="02", table=branch, states=states, campaigns=str(_REL.branch_campaigns("corpus")),
                   kind="continuation")
     p_before = f"p̂ = {before['p_hat']:.2f}, {int(before['successes'])}/{int(before['trials'])}"
     return [
@@ -80,7 +84,7 @@ def _page09(data: Path) -> list[ClipSpec]:
     failure mode, in the evaluation's row order (modes by falling count)."""
     from kintsugi_stats.tables import read_table
 
-    table = "vla/v0_s42_eval_clean_nominal.parquet"
+    table = str(_REL.v0_eval(42, "clean"))
     rows = read_table(data / table, "eval_outcomes")
     failed = rows[~rows["success"].astype(bool)]
     counts = failed["failure_mode"].value_counts()
@@ -88,14 +92,14 @@ def _page09(data: Path) -> list[ClipSpec]:
     picks = [("success", rows[rows["success"].astype(bool)].iloc[0])]
     picks += [(mode, failed[failed["failure_mode"] == mode].iloc[0]) for mode in modes]
     return [ClipSpec(clip_id=f"p09-v0-s42-clean-{mode.replace('_', '-')}", page="09", kind="policy_eval", table=table,
-                     start_id=str(row["start_id"]), policy="vla/v0_s42", eval_seed=2026,
+                     start_id=str(row["start_id"]), policy=str(_REL.v0_policy(42)), eval_seed=2026,
                      title=f"V0 s42, Protocol B clean, start {row['start_id']}"
                            + ("" if mode == "success" else f" ({counts[mode]} of {len(rows)} attempts end {mode})"))
             for mode, row in picks]
 
 
 def _campaign(data: Path) -> dict:
-    return json.loads((data / "downstream" / "campaign.json").read_text())
+    return json.loads(DataLayout(data).downstream.config.read_text())
 
 
 def _page10(data: Path) -> list[ClipSpec]:
@@ -105,9 +109,9 @@ def _page10(data: Path) -> list[ClipSpec]:
     from kintsugi_stats.frozen_set import BINS, read_frozen_set
     from kintsugi_stats.tables import read_table
 
-    table = "downstream/eval/V0_none_b0_s42__G_recovery.parquet"
+    table = str(_REL.downstream.eval_table(run_id("V0", "none", 0.0, 42), "G_recovery"))
     rows = read_table(data / table, "eval_outcomes")
-    frozen, record = read_frozen_set(data / "protocol_g" / "frozen_set.parquet")
+    frozen, record = read_frozen_set(DataLayout(data).protocol_g.frozen_set)
     bin_of = frozen.set_index("state_id")["bin"]
     specs = []
     for k, condition_id in enumerate(record["condition_order"]):
@@ -117,15 +121,14 @@ def _page10(data: Path) -> list[ClipSpec]:
         profile = condition_id.rsplit("-", 1)[-1].replace("_", " ")
         specs.append(ClipSpec(
             clip_id=f"p10-v0-s42-{condition_id}", page="10", kind="policy_eval", table=table,
-            start_id=str(row["start_id"]), policy="vla/v0_s42", states="protocol_g/frozen_set.parquet",
+            start_id=str(row["start_id"]), policy=str(_REL.v0_policy(42)), states=str(_REL.protocol_g.frozen_set),
             eval_seed=int(_campaign(data)["eval_seed_g"]),
             title=f"{condition_id} ({profile}, {state['distractor_family']} distractors), {state['bin']} state"))
     return specs
 
 
-A_RUNS = {"V0": ("V0_none_b0_s42", "vla/v0_s42"), "V1": ("V1_difficulty_b1_s42", None),
-          "V2": ("V2_difficulty_b1_s42", None), "V3": ("V3_difficulty_b1_s42", None),
-          "V4": ("V4_difficulty_b1_s42", None)}
+A_RUNS = {"V0": (run_id("V0", "none", 0.0, 42), str(_REL.v0_policy(42))),
+          **{v: (run_id(v, "difficulty", 1.0, 42), None) for v in ("V1", "V2", "V3", "V4")}}
 """Variant → (downstream run ID, policy folder; None: ``downstream/policies/<run>``) shown on page 11."""
 
 
@@ -135,8 +138,8 @@ def _page11(data: Path) -> list[ClipSpec]:
     from kintsugi_stats.frozen_set import read_frozen_set
     from kintsugi_stats.tables import read_table
 
-    frozen, _ = read_frozen_set(data / "recovery" / "protocol_a_frozen.parquet")
-    tables = {v: f"downstream/eval/{run}__A_recovery.parquet" for v, (run, _) in A_RUNS.items()}
+    frozen, _ = read_frozen_set(DataLayout(data).protocol_a.path)
+    tables = {v: str(_REL.downstream.eval_table(run, "A_recovery")) for v, (run, _) in A_RUNS.items()}
     first = {v: read_table(data / t, "eval_outcomes").query("attempt_index == 0").set_index("start_id")["success"]
              for v, t in tables.items()}
     differ = [s for s in frozen.sort_values("selection_index")["state_id"] if first["V2"][s] != first["V3"][s]]
@@ -148,8 +151,8 @@ def _page11(data: Path) -> list[ClipSpec]:
         label = "V0 (nominal demos only)" if variant == "V0" else f"{variant} (difficulty matching, budget 1)"
         specs.append(ClipSpec(
             clip_id=f"p11-{variant}-s42-A", page="11", kind="policy_eval", table=tables[variant],
-            start_id=str(differ[0]), policy=folder or f"downstream/policies/{run}",
-            states="recovery/protocol_a_frozen_snapshots.parquet", eval_seed=int(_campaign(data)["eval_seed_a"]),
+            start_id=str(differ[0]), policy=folder or str(_REL.downstream.policy(run)),
+            states=str(_REL.protocol_a.snapshots), eval_seed=int(_campaign(data)["eval_seed_a"]),
             compare_failure_mode=False,  # the A tables carry the earlier distance rule's labels
             title=f"{label} s42 from Protocol A state {differ[0][:12]}… ({state['bin']} bin, "
                   f"step {int(state['checkpoint_step'])} of {state['source_episode_id']})",
