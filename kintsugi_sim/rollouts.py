@@ -24,6 +24,9 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_sim.seeds import perturbation_seed, reset_seeds
+from kintsugi_stats.layout import SourceTables
+from kintsugi_stats.selection import deviation_times
+from kintsugi_stats.tables import write_table
 
 _TAG_PATTERN = re.compile(r"[a-z0-9][a-z0-9-]*")
 
@@ -210,8 +213,6 @@ def _trace_frame(env, slots: np.ndarray, ids: list[str]) -> pd.DataFrame:
 
 
 def _with_deviation_times(episodes: pd.DataFrame, traces: pd.DataFrame) -> pd.DataFrame:
-    from kintsugi_stats.selection import deviation_times
-
     dev = deviation_times(traces)[["episode_id", "t_dev"]]
     out = episodes.merge(dev, on="episode_id", how="left", validate="one_to_one")
     out["t_dev"] = out["t_dev"].astype(float)
@@ -222,11 +223,9 @@ def _with_deviation_times(episodes: pd.DataFrame, traces: pd.DataFrame) -> pd.Da
 
 def write_source_rollouts(rollouts: SourceRollouts, out_dir) -> dict[str, Any]:
     """Write the three tables (validated) as ``source_episodes``, ``source_traces`` and ``snapshots``."""
-    from kintsugi_stats.tables import write_table
-
-    out_dir = Path(out_dir)
+    tables = SourceTables(Path(out_dir))
     return {
-        "episodes": write_table(rollouts.episodes, out_dir / "source_episodes.parquet", "episodes"),
-        "traces": write_table(rollouts.traces, out_dir / "source_traces.parquet", "traces"),
-        "snapshots": write_table(rollouts.snapshots, out_dir / "snapshots.parquet", "snapshots"),
+        "episodes": write_table(rollouts.episodes, tables.episodes, "episodes"),
+        "traces": write_table(rollouts.traces, tables.traces, "traces"),
+        "snapshots": write_table(rollouts.snapshots, tables.snapshots, "snapshots"),
     }

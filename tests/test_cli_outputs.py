@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 
 from kintsugi_sim.cli import app
 from kintsugi_sim.commands import _cli_errors
-from kintsugi_sim.commands.sim import campaign_record_path
+from kintsugi_stats.layout import branch_campaigns_beside
 
 REPO = Path(__file__).resolve().parents[1]
 runner = CliRunner()
@@ -134,9 +134,9 @@ def test_rollouts_default_is_a_new_folder_and_a_second_run_there_is_refused(tmp_
 
 
 def test_branch_campaign_record_derives_from_out(tmp_path, shipped_copy, simulator_present):
-    assert campaign_record_path(Path("d/branch_outcomes_corpus.parquet")) == Path("d/branch_campaigns_corpus.parquet")
-    assert campaign_record_path(Path("d/branch_outcomes.parquet")) == Path("d/branch_campaigns.parquet")
-    assert campaign_record_path(Path("d/mine.parquet")) == Path("d/mine_campaigns.parquet")
+    assert branch_campaigns_beside(Path("d/branch_outcomes_corpus.parquet")) == Path("d/branch_campaigns_corpus.parquet")
+    assert branch_campaigns_beside(Path("d/branch_outcomes.parquet")) == Path("d/branch_campaigns.parquet")
+    assert branch_campaigns_beside(Path("d/mine.parquet")) == Path("d/mine_campaigns.parquet")
     first = tmp_path / "first"
     first.mkdir()
     record = first / "branch_campaigns_x.parquet"

@@ -24,6 +24,8 @@ import pandas as pd
 
 from kintsugi_sim.demos.export import load_dataset
 from kintsugi_sim.demos.features import ACTION_KEY, ALLOWED_KEYS, DONE_KEY, SCENE_KEY, STATE_KEY, SUCCESS_KEY, WRIST_KEY
+from kintsugi_stats.layout import DatasetLayout
+from kintsugi_stats.tables import read_table
 
 __all__ = ["CheckResult", "QAReport", "run_qa", "CHECKS"]
 
@@ -79,11 +81,9 @@ def run_qa(dataset_root: str | Path, manifest_path: str | Path | None = None) ->
     FileNotFoundError, ValueError
         If the folder is not a readable LeRobot dataset or the manifest is not a valid ``demo_manifest``.
     """
-    from kintsugi_stats.tables import read_table
-
     root = Path(dataset_root)
     dataset = load_dataset(root)
-    manifest = read_table(manifest_path or root / "demo_manifest.parquet", "demo_manifest")
+    manifest = read_table(manifest_path or DatasetLayout(root).demo_manifest, "demo_manifest")
     features = dict(dataset.meta.features)
     results = [_check_keys(features)]
     columns = [k for k in (ACTION_KEY, STATE_KEY, SUCCESS_KEY, DONE_KEY, "timestamp", "frame_index",
