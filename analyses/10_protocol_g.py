@@ -38,6 +38,7 @@ import pandas as pd
 from IPython.display import display
 
 from kintsugi_stats import state_bootstrap_ci
+from kintsugi_stats.condition_ids import protocol_g_condition_id
 from kintsugi_stats.display import (
     count,
     figure,
@@ -151,7 +152,7 @@ table(pool_counts.astype(int).rename_axis(index=["rows by", "rows"], columns=Non
 
 # %%
 paper_rows = PROTOCOL_G_CONDITIONS.assign(
-    condition_id=lambda d: [f"G-{s}-{p}" for s, p in zip(d["clutter_seed"], d["profile"])]).set_index("condition_id")
+    condition_id=lambda d: [protocol_g_condition_id(s, p) for s, p in zip(d["clutter_seed"], d["profile"])]).set_index("condition_id")
 rows = []
 for cid in order:
     rec = recovery[recovery["condition_id"] == cid]

@@ -15,6 +15,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from kintsugi_sim.experts.base import Expert
+from kintsugi_sim.experts.scripted import ScriptedExpert
 from kintsugi_sim.task.conditions import Condition
 
 EPISODE_COLUMNS = ("episode_id", "policy_id", "reset_id", "slot", "seed", "condition_id", "success",
@@ -73,7 +74,6 @@ def run_nominal_evaluation(batches: int = 7, num_envs: int = 32, seed: int = 202
     noise_correlation : float
         AR(1) coefficient of that noise (0 = i.i.d.; ignored when ``expert`` is given).
     """
-    from kintsugi_sim.experts.scripted import ScriptedExpert
     from kintsugi_sim.task.env import make_env
 
     if batches < 1 or num_envs < 1:

@@ -3,8 +3,8 @@
 A trial or attempt whose physics blew up ends with ``termination ==`` :data:`DIVERGED_TERMINATION`; the
 estimators refuse such rows (:func:`kintsugi_stats.validation.reject_diverged`).  These counts describe
 a table instead, e.g. to set the superseded Protocol G tables (whose heavy-object contacts diverged)
-beside the current ones.  A Protocol G condition is named ``G-<clutter seed>-<profile>``, so its physics
-profile is the part after the last ``-``.
+beside the current ones.  A Protocol G condition's physics profile is read from its id
+(:func:`kintsugi_stats.condition_ids.condition_profiles`).
 """
 
 from __future__ import annotations
@@ -14,38 +14,14 @@ from collections.abc import Sequence
 import numpy as np
 import pandas as pd
 
+from kintsugi_stats.condition_ids import condition_profiles
 from kintsugi_stats.paper import PHYSICS_PROFILES
 from kintsugi_stats.validation import DIVERGED_TERMINATION, require_columns
 
-__all__ = ["PROFILES", "condition_profile", "divergence_by_profile", "divergence_counts"]
+__all__ = ["PROFILES", "divergence_by_profile", "divergence_counts"]
 
 #: The physics profiles of the Protocol G conditions, in the paper's order (Table I).
 PROFILES = tuple(PHYSICS_PROFILES["profile"])
-
-
-def condition_profile(condition_ids: pd.Series) -> pd.Series:
-    """The physics profile of each Protocol G condition id: ``"G-20261706-heavy_object"`` → ``"heavy_object"``.
-
-    Parameters
-    ----------
-    condition_ids : Series of str
-
-    Returns
-    -------
-    Series of str
-        Same index as ``condition_ids``.
-
-    Raises
-    ------
-    ValueError
-        An id without the ``G-<seed>-<profile>`` form (named).
-    """
-    ids = condition_ids.astype(str)
-    parts = ids.str.split("-")
-    bad = parts.str.len() < 3
-    if bad.any():
-        raise ValueError(f"condition_id {ids[bad].iloc[0]!r} is not of the form 'G-<clutter seed>-<profile>'")
-    return ids.str.rsplit("-", n=1).str[1]
 
 
 def divergence_counts(table: pd.DataFrame, by: str | Sequence[str] | None = None) -> pd.DataFrame:
@@ -109,8 +85,8 @@ def divergence_by_profile(calibration: pd.DataFrame, evaluation: pd.DataFrame,
     require_columns(calibration, ["condition_id", "termination"], "calibration")
     require_columns(evaluation, ["track", "condition_id", "termination", "success"], "evaluation")
     recovery = evaluation[evaluation["track"] == "recovery"]
-    cal_profile = condition_profile(calibration["condition_id"])
-    rec_profile = condition_profile(recovery["condition_id"])
+    cal_profile = condition_profiles(calibration["condition_id"])
+    rec_profile = condition_profiles(recovery["condition_id"])
     rows = []
     for profile in profiles:
         cal = divergence_counts(calibration[cal_profile == profile]).iloc[0]

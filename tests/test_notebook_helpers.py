@@ -18,7 +18,7 @@ from kintsugi_stats.display.coverage import panel_labels
 from kintsugi_stats.display.horizon import episode_class_tables, starts_in_episodes
 from kintsugi_stats.display.rates import RATE_LABEL, count_cells, count_column, rate_table
 from kintsugi_stats.display.records import FIELD_COLUMNS, record_fields, record_table
-from kintsugi_stats.divergence import PROFILES, condition_profile, divergence_by_profile, divergence_counts
+from kintsugi_stats.divergence import PROFILES, divergence_by_profile, divergence_counts
 from kintsugi_stats.horizon import decomposition_by_group
 from kintsugi_stats.intervals import WILSON_Z
 from kintsugi_stats.success_rates import RATE_COLUMNS, mean_of_seed_rates, success_rates, wilson_rates
@@ -110,13 +110,6 @@ def test_mean_of_seed_rates_weighs_every_seed_the_same():
 
 
 # ---------------------------------------------------------------------------------------- divergence
-
-
-def test_condition_profile():
-    ids = pd.Series(["G-20261706-high_friction", "G-20261709-heavy_object"], index=[4, 9])
-    assert condition_profile(ids).to_dict() == {4: "high_friction", 9: "heavy_object"}
-    with pytest.raises(ValueError, match="'heavy_object' is not of the form"):
-        condition_profile(pd.Series(["heavy_object"]))
 
 
 def test_divergence_counts_whole_table_and_per_group():

@@ -8,9 +8,10 @@ import pandas as pd
 import pytest
 
 from kintsugi_stats import frozen_set as fs
+from kintsugi_stats.condition_ids import protocol_g_condition_id
 from kintsugi_stats.paper import PROTOCOL_G_CONDITIONS
 
-CONDITIONS = [f"G-{seed}-{p}" for seed in range(20261706, 20261710) for p in ("high_friction", "heavy_object")]
+CONDITIONS = [protocol_g_condition_id(seed, p) for seed in range(20261706, 20261710) for p in ("high_friction", "heavy_object")]
 #: Calibration successes out of 15 that land in each bin (3/15 = 0.2 is the lowest hard value, 12/15 = 0.8
 #: the lowest easy value; 2/15 = 0.133 is below 0.2).
 BIN_SUCCESSES = {"below": 2, "hard": 3, "medium": 8, "easy": 12}

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kintsugi_stats.condition_ids import protocol_g_condition_id
+
 #: Nominal target: a cube of edge 0.048 m (Isaac Lab's DexCube at scale 0.8) and mass 0.1 kg.
 NOMINAL_CUBE_HALF_SIZE_M = 0.024
 NOMINAL_CUBE_MASS_KG = 0.1
@@ -204,7 +206,7 @@ def protocol_g_conditions() -> list[Condition]:
     Order: clutter seed major, then high friction before heavy object (the paper's Table III order, which
     is also the round-robin order of the frozen-set selection).
     """
-    return [Condition(f"G-{seed}-{profile.name}", clutter_seed=seed,
+    return [Condition(protocol_g_condition_id(seed, profile.name), clutter_seed=seed,
                       num_distractors=PROTOCOL_G_NUM_DISTRACTORS, target_scale=PROTOCOL_G_TARGET_SCALE,
                       profile=profile, distractor_family=distractor_family_for_seed(seed))
             for seed in PROTOCOL_G_CLUTTER_SEEDS for profile in (HIGH_FRICTION, HEAVY_OBJECT)]

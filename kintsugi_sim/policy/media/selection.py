@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from kintsugi_sim.policy.media.spec import ClipSpec, ImageSpec
+from kintsugi_stats.condition_ids import parse_protocol_g_condition_id
 from kintsugi_stats.curves import curve_table, summarize_curves
 from kintsugi_stats.frozen_set import BINS, read_frozen_set
 from kintsugi_stats.layout import DataLayout, run_id
@@ -113,7 +114,7 @@ def _page10(data: Path) -> list[ClipSpec]:
         wanted = BINS[k % len(BINS)][0]
         row = rows[(rows["condition_id"] == condition_id) & (rows["start_id"].map(bin_of) == wanted)].iloc[0]
         state = frozen.set_index("state_id").loc[row["start_id"]]
-        profile = condition_id.rsplit("-", 1)[-1].replace("_", " ")
+        profile = parse_protocol_g_condition_id(condition_id).profile.replace("_", " ")
         specs.append(ClipSpec(
             clip_id=f"p10-v0-s42-{condition_id}", page="10", kind="policy_eval", table=table,
             start_id=str(row["start_id"]), policy=str(_REL.v0_policy(42)), states=str(_REL.protocol_g.frozen_set),
