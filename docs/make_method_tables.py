@@ -1,19 +1,25 @@
-"""Write the table reference of ``docs/method.md`` §3 from the schemas in :mod:`kintsugi_stats.tables`.
+"""Write the generated blocks of ``docs/method.md``: the table reference (§3) from the schemas in
+:mod:`kintsugi_stats.tables`, and the campaign defaults (§8) from :class:`kintsugi_stats.downstream.DownstreamConfig`.
 
-Run: ``python docs/make_method_tables.py`` (rewrites the block between the ``tables:begin`` and
-``tables:end`` markers in place); ``--check`` exits 1 when the block is out of date.
+Run: ``python docs/make_method_tables.py`` (rewrites the blocks between the ``tables:begin`` /
+``tables:end`` and ``defaults:begin`` / ``defaults:end`` markers in place); ``--check`` exits 1 when a
+block is out of date.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from dataclasses import fields
 from pathlib import Path
 
+from kintsugi_stats.downstream.config import FILE_KEYS, GROUPS, DownstreamConfig
 from kintsugi_stats.tables import SPECS, TableSpec
 
 METHOD = Path(__file__).resolve().parent / "method.md"
 BEGIN, END = "<!-- tables:begin -->", "<!-- tables:end -->"
+DEFAULTS_BEGIN, DEFAULTS_END = "<!-- defaults:begin -->", "<!-- defaults:end -->"
 
 
 def _column(name: str, spec) -> str:
@@ -50,17 +56,42 @@ def table_markdown(spec: TableSpec) -> str:
 
 
 def reference_block() -> str:
-    """The generated block, markers included."""
+    """The generated table reference, markers included."""
     return "\n".join([BEGIN, *(table_markdown(spec) for spec in SPECS.values()), END])
 
 
+def defaults_block() -> str:
+    """The generated campaign-defaults table, markers included: one row per setting of a campaign file."""
+    config = DownstreamConfig()
+    file_key = {target: key for key, target in FILE_KEYS.items()}
+    rows = ["| campaign file key | attribute | default | meaning |", "|---|---|---|---|"]
+    values = config.to_dict()
+    for item in fields(DownstreamConfig):
+        if item.name in GROUPS:
+            settings = [(item.name, setting) for setting in fields(GROUPS[item.name])]
+        else:
+            settings = [(None, item)]
+        for group, setting in settings:
+            key = file_key[(group, setting.name)] if group else setting.name
+            attribute = f"{group}.{setting.name}" if group else setting.name
+            default = json.dumps(values[key], ensure_ascii=False)
+            meaning = setting.metadata["help"].replace("|", r"\|")
+            rows.append(f"| `{key}` | `{attribute}` | `{default}` | {meaning} |")
+    return "\n".join([DEFAULTS_BEGIN, *rows, DEFAULTS_END])
+
+
+def _replace_block(text: str, begin: str, end: str, block: str) -> str:
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise ValueError(f"{METHOD} must hold one {begin} ... {end} block")
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    return head + block + tail
+
+
 def updated_text(text: str) -> str:
-    """``text`` (the method document) with its table block replaced by :func:`reference_block`."""
-    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
-        raise ValueError(f"{METHOD} must hold one {BEGIN} ... {END} block")
-    head, rest = text.split(BEGIN, 1)
-    _, tail = rest.split(END, 1)
-    return head + reference_block() + tail
+    """``text`` (the method document) with its generated blocks replaced by the current ones."""
+    text = _replace_block(text, BEGIN, END, reference_block())
+    return _replace_block(text, DEFAULTS_BEGIN, DEFAULTS_END, defaults_block())
 
 
 def main() -> int:
@@ -71,11 +102,11 @@ def main() -> int:
     new = updated_text(text)
     if args.check:
         if new != text:
-            print(f"{METHOD}: table reference is out of date; run python docs/make_method_tables.py")
+            print(f"{METHOD}: a generated block is out of date; run python docs/make_method_tables.py")
             return 1
         return 0
     METHOD.write_text(new, encoding="utf-8")
-    print(f"wrote the table reference of {METHOD} ({len(SPECS)} tables)")
+    print(f"wrote the table reference ({len(SPECS)} tables) and the campaign defaults of {METHOD}")
     return 0
 
 

@@ -78,7 +78,7 @@ def inputs(tmp_path_factory):
 
 def _config(inputs, name: str) -> DownstreamConfig:
     root, settings = inputs
-    return DownstreamConfig(**settings, out_dir=str(root / name / "out"), work_dir=str(root / name / "work"))
+    return DownstreamConfig.from_dict(dict(**settings, out_dir=str(root / name / "out"), work_dir=str(root / name / "work")))
 
 
 @pytest.fixture(scope="module")
@@ -171,7 +171,7 @@ def test_leakage_audit_catches_the_planted_overlap(inputs, whole):
     root, _ = inputs
     config, _ = whole
     train = load_training_manifest(config.out / "training_manifest.parquet")
-    clean = audit_leakage([train], [nominal_keys(config.eval_seed_b, 1)])
+    clean = audit_leakage([train], [nominal_keys(config.eval.seed_b, 1)])
     assert clean.overlaps.empty
     sources = load_training_manifest(config.out / "training_sources.parquet")
     assert len(pd.read_parquet(config.out / "training_sources.parquet")) == 1  # the one source episode
@@ -190,12 +190,12 @@ def test_config_file_round_trip_and_errors(inputs, tmp_path):
     assert load_config(path) == config
     moved = load_config(path, work_dir="/elsewhere")
     assert moved.work_dir == "/elsewhere" and moved.digest() == config.digest()  # the work dir changes no row
-    assert DownstreamConfig(**{**config.to_dict(), "steps": 5}).digest() != config.digest()
+    assert DownstreamConfig.from_dict(dict(**{**config.to_dict(), "steps": 5})).digest() != config.digest()
     path.write_text(json.dumps({**config.to_dict(), "stepz": 3}))
     with pytest.raises(ValueError, match="stepz"):
         load_config(path)
     with pytest.raises(ValueError, match="main_budget"):
-        DownstreamConfig(budgets=(0.5,), main_budget=1.0)
+        DownstreamConfig.from_dict(dict(budgets=(0.5,), main_budget=1.0))
     with pytest.raises(ValueError, match="unknown stage"):
         run_campaign(config, stages=["training"], executor="serial", echo=_quiet)
 
@@ -263,7 +263,7 @@ def _append_rows(args) -> None:
     from kintsugi_sim.downstream.campaign import _append_log
 
     settings, name, count = args
-    config = DownstreamConfig(**settings)
+    config = DownstreamConfig.from_dict(dict(**settings))
     for k in range(count):
         _append_log(config, {"unit_id": f"{name}/{k}", "stage": "eval", "status": "done", "wall_time_s": 0.0,
                              "finished_utc": "", "host": "", "executor": "", "config": "", "detail": "{}"})
@@ -278,7 +278,7 @@ def test_two_drivers_appending_to_the_unit_log_lose_no_row(inputs, tmp_path):
     settings = {**_config(inputs, "log").to_dict(), "out_dir": str(tmp_path / "out")}
     with multiprocessing.get_context("spawn").Pool(2) as pool:
         pool.map(_append_rows, [(settings, "a", 25), (settings, "b", 25)])
-    log = _read_log(DownstreamConfig(**settings))
+    log = _read_log(DownstreamConfig.from_dict(dict(**settings)))
     assert len(log) == 50 and log["unit_id"].is_unique
     # the lock file is hidden, so the report provenance of a data folder does not list it
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [".units.parquet.lock", "units.parquet"]

@@ -34,15 +34,15 @@ def test_the_shipped_campaigns_keep_the_digest_their_units_recorded(campaign):
 def test_the_digest_leaves_out_only_the_work_dir_and_unset_optional_settings():
     assert {".", "recipe/baseline", "recipe/ema"} <= set(SHIPPED_CAMPAIGNS)  # the digest test above saw them all
     base = DownstreamConfig()
-    assert DownstreamConfig(work_dir="/elsewhere").digest() == base.digest()
-    assert DownstreamConfig(ema_decay=0.999).digest() != base.digest()
-    assert DownstreamConfig(steps=base.steps + 1).digest() != base.digest()
+    assert DownstreamConfig.from_dict(dict(work_dir="/elsewhere")).digest() == base.digest()
+    assert DownstreamConfig.from_dict(dict(ema_decay=0.999)).digest() != base.digest()
+    assert DownstreamConfig.from_dict(dict(steps=base.train.steps + 1)).digest() != base.digest()
 
 
 def test_a_unit_refuses_to_run_when_the_design_changed(tmp_path):
     design = tmp_path / "design.json"
     shutil.copy(DOWNSTREAM / "design.json", design)
-    config = DownstreamConfig(design=str(design), design_sha256=design_hash(design), out_dir=str(tmp_path / "out"))
+    config = DownstreamConfig.from_dict(dict(design=str(design), design_sha256=design_hash(design), out_dir=str(tmp_path / "out")))
     assert check_design(config) == design_hash(design)
     edited = json.loads(design.read_text())
     edited["primary"]["alpha"] = 0.1
@@ -50,14 +50,14 @@ def test_a_unit_refuses_to_run_when_the_design_changed(tmp_path):
     with pytest.raises(ValueError, match="units run only under the design they were configured for"):
         check_design(config)
     with pytest.raises(ValueError, match="design and design_sha256 go together"):
-        DownstreamConfig(design=str(design))
+        DownstreamConfig.from_dict(dict(design=str(design)))
 
 
 def test_a_derived_manifest_relabels_the_parents_selection(tmp_path):
     parent = pd.read_parquet(DOWNSTREAM / "training_manifest.parquet")
-    config = DownstreamConfig(variants=("V2", "V3"), matchings=("difficulty",), budgets=(1.0,), budget_variants=(),
+    config = DownstreamConfig.from_dict(dict(variants=("V2", "V3"), matchings=("difficulty",), budgets=(1.0,), budget_variants=(),
                               training_seeds=(7001, 7002), out_dir=str(tmp_path / "out"),
-                              parent_manifest=str(DOWNSTREAM / "training_manifest.parquet"))
+                              parent_manifest=str(DOWNSTREAM / "training_manifest.parquet")))
     detail = _derived_manifest(config)
     table = pd.read_parquet(tmp_path / "out" / "training_manifest.parquet")
     assert detail["runs"] == 4
@@ -79,8 +79,8 @@ def test_a_parent_whose_seeds_select_differently_is_refused(tmp_path):
     broken = tmp_path / "parent" / "training_manifest.parquet"
     broken.parent.mkdir()
     parent.drop(index=drop).to_parquet(broken, index=False)
-    config = DownstreamConfig(variants=("V3",), matchings=("difficulty",), budgets=(1.0,), budget_variants=(),
-                              training_seeds=(7001,), out_dir=str(tmp_path / "out"), parent_manifest=str(broken))
+    config = DownstreamConfig.from_dict(dict(variants=("V3",), matchings=("difficulty",), budgets=(1.0,), budget_variants=(),
+                              training_seeds=(7001,), out_dir=str(tmp_path / "out"), parent_manifest=str(broken)))
     with pytest.raises(ValueError, match="selects different demos for training seeds"):
         _derived_manifest(config)
 
@@ -89,12 +89,12 @@ def test_a_parent_whose_seeds_select_differently_is_refused(tmp_path):
 def test_the_recipe_stage_configs_follow_the_design(recipe, ema):
     config = load_config(DOWNSTREAM / "recipe" / recipe / "campaign.json")
     design = load_design(DOWNSTREAM / "design.json")
-    assert config.ema_decay == ema
+    assert config.train.ema_decay == ema
     assert list(config.training_seeds) == design["labels"]["recipe"]
     assert config.variants == (design["recipe"]["variant"],)
     validation = design["start_sets"]["validation"]["A"]
-    assert config.protocol_a == validation["frozen_set"] and config.eval_seed_a == validation["eval_seed"]
-    assert config.attempts_a == design["evaluation"]["attempts"]["A"]
+    assert config.eval.protocol_a == validation["frozen_set"] and config.eval.seed_a == validation["eval_seed"]
+    assert config.eval.attempts_a == design["evaluation"]["attempts"]["A"]
     units = plan_units(config)
     assert {u.stage for u in units} == {"nominal", "record", "match", "train", "eval"}
     assert [u.unit_id for u in units if u.stage == "eval"] == [
@@ -128,8 +128,8 @@ def test_stage_configs_are_derived_from_the_design(tmp_path, monkeypatch):
     frozen.write_text(json.dumps(design))
     config = campaign_config(frozen, base)
     assert config.variants == ("V2", "V3") and config.training_seeds == tuple(design["labels"]["campaign"])
-    assert (config.attempts_a, config.attempts_g, config.eval_seed_b) == (1, 1, 7203)
-    assert config.evals_v0 == ("B_clean",) and config.design_sha256 == design_hash(frozen)
+    assert (config.eval.attempts_a, config.eval.attempts_g, config.eval.seed_b) == (1, 1, 7203)
+    assert config.eval.v0 == ("B_clean",) and config.design_sha256 == design_hash(frozen)
     units = [u.unit_id for u in plan_units(config)]
     block = [u for u in units if any(fnmatch.fnmatchcase(u, p) for p in block_patterns(frozen, 2))]
     labels = design["labels"]["campaign"][6:12]
@@ -148,9 +148,9 @@ def test_a_derived_campaigns_recording_must_reproduce_the_parents_demos(tmp_path
     acquisition = pd.read_parquet(DOWNSTREAM / "recovery" / "V3_acquisition.parquet")
     if tamper:  # one demo recorded with another frame count on this machine
         manifest.loc[0, "n_frames"] += 1
-    config = DownstreamConfig(variants=("V3",), matchings=("difficulty",), budgets=(1.0,), budget_variants=(),
+    config = DownstreamConfig.from_dict(dict(variants=("V3",), matchings=("difficulty",), budgets=(1.0,), budget_variants=(),
                               training_seeds=(7001,), out_dir=str(tmp_path / "out"), work_dir=str(tmp_path / "work"),
-                              parent_manifest=str(DOWNSTREAM / "training_manifest.parquet"))
+                              parent_manifest=str(DOWNSTREAM / "training_manifest.parquet")))
     dataset = config.dataset_dir("V3")  # a recorded dataset's two tables stand in for the recording
     dataset.mkdir(parents=True)
     manifest.to_parquet(dataset / "demo_manifest.parquet", index=False)

@@ -484,9 +484,9 @@ def test_planned_units_counts_and_progress():
 
 def test_planned_units_of_a_config_are_its_plan():
     # hand-listed: 1 nominal, 2 records, match, 2 runs (V2/V3 difficulty b1 s7), their A evals, V0's 3 A evals
-    config = DownstreamConfig(variants=("V2", "V3"), matchings=("difficulty",), budgets=(1.0,), budget_variants=(),
+    config = DownstreamConfig.from_dict(dict(variants=("V2", "V3"), matchings=("difficulty",), budgets=(1.0,), budget_variants=(),
                               training_seeds=(7,), nominal_datasets={"nominal_a": 5}, evals_main=("A_recovery",),
-                              evals_v0=("A_recovery",), evals_main_matchings={})
+                              evals_v0=("A_recovery",), evals_main_matchings={}))
     planned = planned_units(config)
     assert planned["unit_id"].tolist() == [
         "nominal/nominal_a", "record/V2", "record/V3", "match", "train/V2_difficulty_b1_s7",

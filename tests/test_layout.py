@@ -208,7 +208,7 @@ def test_the_shipped_defaults_are_the_repository_paths_they_always_were():
     assert (config.starts, config.snapshots, config.source_episodes) == (
         "data/recovery/recovery_starts.parquet", "data/source_corpus/snapshots.parquet",
         "data/source_corpus/source_episodes.parquet")
-    assert (config.protocol_a, config.protocol_a_snapshots, config.protocol_g) == (
+    assert (config.eval.protocol_a, config.eval.protocol_a_snapshots, config.eval.protocol_g) == (
         "data/recovery/protocol_a_frozen.parquet", "data/recovery/protocol_a_frozen_snapshots.parquet",
         "data/protocol_g/frozen_set.parquet")
     assert (config.out_dir, config.work_dir) == ("data/downstream", "data/downstream/work")

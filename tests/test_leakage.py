@@ -291,18 +291,18 @@ def test_campaign_audit_inputs_follow_the_config(tmp_path):
     files = {name: tmp_path / f"{name}.parquet" for name in ("starts", "frozen", "frozen_snapshots", "g")}
     for path in files.values():
         path.write_bytes(b"")
-    config = DownstreamConfig(starts=str(files["starts"]), protocol_a=str(files["frozen"]),
+    config = DownstreamConfig.from_dict(dict(starts=str(files["starts"]), protocol_a=str(files["frozen"]),
                               protocol_a_snapshots=str(files["frozen_snapshots"]), protocol_g=str(tmp_path / "none"),
-                              eval_seed_b=7, nominal_episodes=3, out_dir=str(tmp_path / "out"))
+                              eval_seed_b=7, nominal_episodes=3, out_dir=str(tmp_path / "out")))
     before = config.leakage_audit_inputs()
     assert before.train == (files["starts"],)
     assert before.eval_specs == ("nominal:7:3", str(files["frozen"]), str(files["frozen_snapshots"]))
     (tmp_path / "out").mkdir()
     for name in ("training_manifest", "training_sources"):
         (tmp_path / "out" / f"{name}.parquet").write_bytes(b"")
-    config = DownstreamConfig(**{**config.to_dict(), "protocol_g": str(files["g"])})
+    config = DownstreamConfig.from_dict(dict(**{**config.to_dict(), "protocol_g": str(files["g"])}))
     after = config.leakage_audit_inputs()
     assert [p.name for p in after.train] == ["starts.parquet", "training_manifest.parquet", "training_sources.parquet"]
     assert after.eval_specs[-1] == str(files["g"])
     with pytest.raises(FileNotFoundError, match="protocol_a_snapshots"):
-        DownstreamConfig(**{**config.to_dict(), "protocol_a_snapshots": str(tmp_path / "gone")}).leakage_audit_inputs()
+        DownstreamConfig.from_dict(dict(**{**config.to_dict(), "protocol_a_snapshots": str(tmp_path / "gone")})).leakage_audit_inputs()

@@ -23,9 +23,9 @@ def test_statistics_defaults_read_the_protocol():
     assert inspect.signature(curve_table).parameters["tau"].default is protocol.TAU
     downstream = DownstreamConfig()
     assert downstream.training_seeds == protocol.TRAINING_SEEDS
-    assert (downstream.attempts_a, downstream.attempts_g) == (protocol.PROTOCOL_A_ATTEMPTS,
+    assert (downstream.eval.attempts_a, downstream.eval.attempts_g) == (protocol.PROTOCOL_A_ATTEMPTS,
                                                               protocol.PROTOCOL_G_ATTEMPTS)
-    assert (downstream.record_attempts, downstream.horizon) == (protocol.RECORD_ATTEMPTS, protocol.HORIZON)
+    assert (downstream.record.attempts, downstream.record.horizon) == (protocol.RECORD_ATTEMPTS, protocol.HORIZON)
 
 
 def test_simulator_configs_read_the_protocol():

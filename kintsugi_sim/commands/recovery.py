@@ -15,8 +15,10 @@ from kintsugi_sim.commands._cli_errors import (
     require_extra,
     require_file,
 )
+from kintsugi_sim.commands._setting_options import setting_option
+from kintsugi_stats.downstream.config import DownstreamConfig, RecordingSettings
 from kintsugi_stats.layout import PARQUET, DataLayout, DatasetLayout, FrozenSetFiles, SourceTables, side_file
-from kintsugi_stats.protocol import HORIZON, STATES_PER_BIN, TAU
+from kintsugi_stats.protocol import STATES_PER_BIN, TAU
 
 app = typer.Typer(no_args_is_help=True)
 _SHIPPED = DataLayout()
@@ -87,13 +89,13 @@ def record(
     out: Path = typer.Option(..., help="Dataset folder to create (LeRobotDataset v3)."),
     snapshots: Path = typer.Option(_SHIPPED.source_corpus.snapshots, help="Snapshots table with the starts' bytes."),
     teacher: Path = typer.Option(_TEACHER, help="PPO teacher checkpoint."),
-    expert: str = typer.Option("ppo", help="ppo (PPO teacher, default) | scripted."),
-    noise_std: float = typer.Option(0.2, help="Executed continuation noise (action units); labels are noise-free."),
-    attempts: int = typer.Option(3, help="Tries per start until one succeeds."),
-    seed: int = typer.Option(0, help="Root of the per-(start, attempt) noise seeds."),
-    image_size: int = typer.Option(96, help="Height = width of both views (pixels); the V0 datasets use 96."),
-    hold_steps: int = typer.Option(20, help="Steps recorded after the first success (as the V0 demos)."),
-    horizon: int = typer.Option(HORIZON, help="Policy-step limit per attempt (the native 250-step budget applies too)."),
+    expert: str = setting_option(RecordingSettings, "expert"),
+    noise_std: float = setting_option(RecordingSettings, "noise_std"),
+    attempts: int = setting_option(RecordingSettings, "attempts"),
+    seed: int = setting_option(RecordingSettings, "seed"),
+    image_size: int = setting_option(DownstreamConfig, "image_size"),
+    hold_steps: int = setting_option(RecordingSettings, "hold_steps"),
+    horizon: int = setting_option(RecordingSettings, "horizon"),
     work_dir: Path = typer.Option(None, help="Folder of the resumable per-start units (default: OUT.units)."),
     overwrite: bool = typer.Option(False, "--force", "--overwrite",
                                    help="Replace an existing dataset folder (units are reused; refused without it)."),

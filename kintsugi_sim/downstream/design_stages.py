@@ -21,7 +21,6 @@ its training manifest from the base campaign's (``parent_manifest``).
 from __future__ import annotations
 
 import json
-from dataclasses import replace
 from pathlib import Path
 
 from kintsugi_stats.design import design_hash, load_design
@@ -40,7 +39,7 @@ def _design(design_path: str | Path) -> tuple[dict, str]:
 
 def _common(base: DownstreamConfig, design: dict, design_path: str | Path, sha: str, **changes) -> DownstreamConfig:
     primary = design["primary"]
-    return replace(base, matchings=(primary["matching"],), budgets=(float(primary["budget"]),),
+    return base.with_settings(matchings=(primary["matching"],), budgets=(float(primary["budget"]),),
                    main_budget=float(primary["budget"]), budget_variants=(), evals_budget=(),
                    evals_main_matchings={}, design=str(design_path), design_sha256=sha,
                    parent_manifest=str(base.layout.training_manifest), **changes)
@@ -52,7 +51,7 @@ def _recipe_settings(recipe: dict, base: DownstreamConfig, name: str) -> dict:
         raise ValueError(f"design: recipe.{name} has setting(s) {unknown} that a campaign cannot apply")
     if not recipe.get("cosine_decay", True):
         raise ValueError(f"design: recipe.{name}.cosine_decay false is not a campaign setting")
-    return {"steps": int(recipe.get("steps", base.steps)), "batch_size": int(recipe.get("batch_size", base.batch_size)),
+    return {"steps": int(recipe.get("steps", base.train.steps)), "batch_size": int(recipe.get("batch_size", base.train.batch_size)),
             "ema_decay": recipe.get("ema_decay")}
 
 

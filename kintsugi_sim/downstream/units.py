@@ -81,10 +81,10 @@ def _record(unit: Unit, config: DownstreamConfig) -> dict:
         record_file = dataset.units.recording
         recording = json.loads(record_file.read_text()) if record_file.exists() else {}
     else:
-        executed, labels, expert_id = recording_experts(config.expert, config.noise_std)
-        record_config = RecordConfig(attempts=config.record_attempts, seed=config.record_seed,
-                                     image_size=config.image_size, hold_steps=config.hold_steps,
-                                     horizon=config.horizon, expert=expert_id)
+        executed, labels, expert_id = recording_experts(config.record.expert, config.record.noise_std)
+        record_config = RecordConfig(attempts=config.record.attempts, seed=config.record.seed,
+                                     image_size=config.image_size, hold_steps=config.record.hold_steps,
+                                     horizon=config.record.horizon, expert=expert_id)
         starts = validate_starts(pd.read_parquet(config.starts))
         result = record_recovery_demos(starts, config.snapshots, dataset.root, executed, labels, variant=variant,
                                        config=record_config, work_dir=dataset.units.folder, progress=False)
@@ -194,7 +194,7 @@ def _match(unit: Unit, config: DownstreamConfig) -> dict:
     for name in config.nominal_datasets:
         info = json.loads(config.layout.dataset(name).info.read_text())
         nominal_frames += int(info["total_frames"])
-    settings = TrainingSettings(steps=config.steps, batch_size=config.batch_size, seeds=config.training_seeds,
+    settings = TrainingSettings(steps=config.train.steps, batch_size=config.train.batch_size, seeds=config.training_seeds,
                                 nominal_frames=nominal_frames)
     result = build_training_manifests(demos, settings, budgets=config.budgets, main_budget=config.main_budget,
                                       budget_variants=config.budget_variants)
@@ -233,10 +233,10 @@ def _train(unit: Unit, config: DownstreamConfig) -> dict:
             raise FileNotFoundError(f"run {p['run_id']}: the nominal dataset {root} is missing; run the nominal "
                                     f"stage first (kintsugi downstream run --stage nominal)")
     _check_dataset_rows(rows, dataset, p["run_id"])
-    settings = TrainingSettings(steps=config.steps, batch_size=config.batch_size, seed=int(p["training_seed"]),
-                                threads=config.threads, ema_decay=config.ema_decay)
+    settings = TrainingSettings(steps=config.train.steps, batch_size=config.train.batch_size, seed=int(p["training_seed"]),
+                                threads=config.train.threads, ema_decay=config.train.ema_decay)
     out_dir = layout.policy(p["run_id"])
-    result = train_policy(roots, out_dir, settings, overrides=dict(config.model),
+    result = train_policy(roots, out_dir, settings, overrides=dict(config.train.model),
                           episodes={str(dataset): rows["dataset_episode_index"].astype(int).tolist()})
     record = {"run_id": p["run_id"], "variant": p["variant"], "matching": p["matching"], "budget": p["budget"],
               "training_seed": int(p["training_seed"]), "demos": int(len(rows)),
@@ -263,25 +263,25 @@ def _eval(unit: Unit, config: DownstreamConfig) -> dict:
     torch.set_num_threads(1)
     policy = load_any_policy(folder)
     protocol, track = EVAL_KINDS[p["kind"]]
-    common = dict(image_size=config.image_size, num_envs=config.eval_envs, protocol=protocol, track=track,
+    common = dict(image_size=config.image_size, num_envs=config.eval.envs, protocol=protocol, track=track,
                   variant=p["variant"], matching=p["matching"], training_seed=int(p["training_seed"]))
     started = time.perf_counter()
     if protocol == "B":
         disturbances = None
         if track == "disturbed":
-            disturbances = DisturbanceSchedule(seed=config.disturbance_seed)
-        table = evaluate_policy(policy, nominal_starts(config.nominal_episodes, config.eval_seed_b),
-                                eval_seed=config.eval_seed_b, disturbances=disturbances, **common).outcomes
+            disturbances = DisturbanceSchedule(seed=config.eval.disturbance_seed)
+        table = evaluate_policy(policy, nominal_starts(config.eval.nominal_episodes, config.eval.seed_b),
+                                eval_seed=config.eval.seed_b, disturbances=disturbances, **common).outcomes
     else:
         if protocol == "A":  # nominal-scene states; their bytes are in the snapshots table beside the set
-            frozen, record = read_frozen_set(config.protocol_a)
-            states = (pd.read_parquet(config.protocol_a_snapshots).set_index("state_id")
+            frozen, record = read_frozen_set(config.eval.protocol_a)
+            states = (pd.read_parquet(config.eval.protocol_a_snapshots).set_index("state_id")
                       .loc[frozen["state_id"]].reset_index())
-            attempts, eval_seed, order = config.attempts_a, config.eval_seed_a, None
+            attempts, eval_seed, order = config.eval.attempts_a, config.eval.seed_a, None
         else:  # Protocol G: each state restored in its own clutter–physics condition
-            frozen, record = read_frozen_set(config.protocol_g)
+            frozen, record = read_frozen_set(config.eval.protocol_g)
             states, order = frozen, record["condition_order"]
-            attempts, eval_seed = config.attempts_g, config.eval_seed_g
+            attempts, eval_seed = config.eval.attempts_g, config.eval.seed_g
         table = evaluate_frozen_states(policy, states, condition_order=order, attempts=attempts,
                                        repeat_attempts=attempts > 1, eval_seed=eval_seed, **common).outcomes
         table["bin"] = table["start_id"].map(dict(zip(frozen["state_id"], frozen["bin"])))
@@ -343,5 +343,5 @@ class DownstreamWorker:
     config: dict
 
     def __call__(self):
-        config = DownstreamConfig(**self.config)
+        config = DownstreamConfig.from_dict(self.config)
         return lambda unit: run_unit(unit, config)

@@ -53,8 +53,8 @@ from kintsugi_sim.task.conditions import condition_by_id
 from kintsugi_sim.task.continuation import NO_BUDGET, ContinuationProtocol, Continuations
 from kintsugi_sim.task.snapshot import Snapshot
 from kintsugi_stats.atomic_io import atomic_replace, atomic_write_bytes
+from kintsugi_stats.downstream.config import DownstreamConfig
 from kintsugi_stats.layout import DataLayout, DatasetLayout, RecordingUnits
-from kintsugi_stats.protocol import HORIZON, RECORD_ATTEMPTS
 from kintsugi_stats.tables import write_table
 
 __all__ = ["RecordConfig", "RecoveryRecording", "ACQUISITION_COLUMNS", "attempt_seed", "load_start_snapshots",
@@ -71,6 +71,10 @@ DOMAIN_RECORDING = 22
 #: Termination code of a V1 start whose perturbation found no valid draw (no continuation was run).
 NO_VALID_PERTURBATION = "no_valid_perturbation"
 _UNIT_VERSION = 1
+
+
+#: The campaign's recording defaults (one declaration: the campaign config, the CLI and this class share it).
+_CAMPAIGN = DownstreamConfig()
 
 
 @dataclass(frozen=True)
@@ -95,11 +99,11 @@ class RecordConfig:
         the settings a resumed run must match.
     """
 
-    attempts: int = RECORD_ATTEMPTS
-    seed: int = 0
-    image_size: int = 96
-    hold_steps: int = 20
-    horizon: int = HORIZON
+    attempts: int = _CAMPAIGN.record.attempts
+    seed: int = _CAMPAIGN.record.seed
+    image_size: int = _CAMPAIGN.image_size
+    hold_steps: int = _CAMPAIGN.record.hold_steps
+    horizon: int = _CAMPAIGN.record.horizon
     expert: str = ""
 
     def __post_init__(self) -> None:

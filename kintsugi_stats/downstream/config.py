@@ -20,7 +20,8 @@ from kintsugi_stats.downstream.evals import EVAL_KINDS
 from kintsugi_stats.layout import CampaignLayout, DataLayout
 from kintsugi_stats.protocol import HORIZON, PROTOCOL_A_ATTEMPTS, PROTOCOL_G_ATTEMPTS, RECORD_ATTEMPTS, TRAINING_SEEDS
 
-__all__ = ["DownstreamConfig", "LeakageAuditInputs", "load_config", "V0_POLICIES", "V0_MODEL", "OPTIONAL_SETTINGS"]
+__all__ = ["DownstreamConfig", "RecordingSettings", "TrainingRunSettings", "EvaluationSettings", "FILE_KEYS", "GROUPS",
+           "LeakageAuditInputs", "load_config", "V0_POLICIES", "V0_MODEL", "OPTIONAL_SETTINGS"]
 
 #: The shipped data folder, relative to the repository root: the defaults below name its tables.
 _DATA = DataLayout()
@@ -34,9 +35,125 @@ V0_MODEL = {"scene_size": 64, "wrist_size": 64, "scene_crop": [0.0833333, 0.1666
 OPTIONAL_SETTINGS = ("ema_decay", "design", "design_sha256", "parent_manifest")
 
 
+def _setting(default, meaning: str, *, factory: bool = False):
+    """A dataclass field whose ``help`` (units included) the CLI and the docs' defaults table show."""
+    if factory:
+        return field(default_factory=default, metadata={"help": meaning})
+    return field(default=default, metadata={"help": meaning})
+
+
+def _at_least_one(owner: str, values: dict) -> None:
+    for name, value in values.items():
+        if isinstance(value, bool) or int(value) != value or int(value) < 1:
+            raise ValueError(f"{owner}.{name} must be an integer >= 1, got {value!r}")
+
+
+@dataclass(frozen=True)
+class RecordingSettings:
+    """How the record stage records a variant's recovery demonstrations (:mod:`kintsugi_sim.recovery.record`).
+
+    The same defaults serve ``kintsugi recovery record`` and the campaign, so the two record alike.
+    """
+
+    expert: str = _setting("scripted", "Recording expert: scripted (it measured the p̂ the starts were "
+                           "selected by) or ppo (the PPO teacher).")
+    noise_std: float = _setting(0.2, "Executed continuation noise (action units); labels are noise-free.")
+    attempts: int = _setting(RECORD_ATTEMPTS, "Tries per start until one succeeds.")
+    seed: int = _setting(0, "Root of the per-(start, attempt) noise seeds.")
+    hold_steps: int = _setting(20, "Control steps recorded after the first success (as the V0 demos).")
+    horizon: int = _setting(HORIZON, "Policy-step limit per attempt (the native 250-step budget applies too).")
+
+    def __post_init__(self) -> None:
+        if self.expert not in ("scripted", "ppo"):
+            raise ValueError(f"record.expert must be 'scripted' or 'ppo', got {self.expert!r}")
+        if not float(self.noise_std) >= 0.0:
+            raise ValueError(f"record.noise_std must be >= 0 (action units), got {self.noise_std!r}")
+        if isinstance(self.seed, bool) or int(self.seed) != self.seed or self.seed < 0:
+            raise ValueError(f"record.seed must be an integer >= 0, got {self.seed!r}")
+        if isinstance(self.hold_steps, bool) or int(self.hold_steps) != self.hold_steps or self.hold_steps < 0:
+            raise ValueError(f"record.hold_steps must be an integer >= 0, got {self.hold_steps!r}")
+        _at_least_one("record", {"attempts": self.attempts, "horizon": self.horizon})
+
+
+@dataclass(frozen=True)
+class TrainingRunSettings:
+    """How the train stage trains each run's policy (:class:`kintsugi_sim.policy.train.TrainingSettings`)."""
+
+    steps: int = _setting(7000, "Optimizer steps per run.")
+    batch_size: int = _setting(32, "Frames per optimizer step.")
+    model: dict = _setting(lambda: dict(V0_MODEL), "Model overrides (V0's: 64 px views, the scene crop).",
+                           factory=True)
+    threads: int = _setting(1, "torch threads per training run.")
+    ema_decay: float | None = _setting(None, "Decay of the weight average the saved policy takes; null trains "
+                                       "without one.")
+
+    def __post_init__(self) -> None:
+        _at_least_one("train", {"steps": self.steps, "batch_size": self.batch_size, "threads": self.threads})
+        if self.ema_decay is not None and not 0.0 < float(self.ema_decay) < 1.0:
+            raise ValueError(f"train.ema_decay must lie in (0, 1) or be null, got {self.ema_decay!r}")
+
+
+@dataclass(frozen=True)
+class EvaluationSettings:
+    """Which evaluations the eval stage runs and on what (Protocols A, B and G; kintsugi_sim.policy.evaluate)."""
+
+    main: tuple = _setting(("A_recovery", "B_clean", "B_disturbed", "G_recovery"),
+                           "Eval kinds of the main-budget runs.")
+    budget: tuple = _setting(("A_recovery",), "Eval kinds of the other-budget runs.")
+    v0: tuple = _setting(("A_recovery", "G_recovery"), "Eval kinds of the nominal-only V0 policies.")
+    main_matchings: dict = _setting(
+        lambda: {"B_clean": ("difficulty",), "B_disturbed": ("difficulty",), "G_recovery": ("difficulty",)},
+        "Per eval kind, the matchings of the main runs that get it (absent: every matching).", factory=True)
+    protocol_a: str = _setting(str(_DATA.protocol_a.path), "Frozen Protocol A set (kintsugi recovery protocol-a).")
+    protocol_a_snapshots: str = _setting(str(_DATA.protocol_a.snapshots), "Snapshots of the Protocol A set.")
+    protocol_g: str = _setting(str(_DATA.protocol_g.frozen_set), "Frozen Protocol G set (its rows carry the "
+                               "snapshot bytes).")
+    attempts_a: int = _setting(PROTOCOL_A_ATTEMPTS, "Attempts per frozen Protocol A state.")
+    attempts_g: int = _setting(PROTOCOL_G_ATTEMPTS, "Attempts per frozen Protocol G state.")
+    seed_a: int = _setting(2027, "Evaluation seed of Protocol A.")
+    seed_b: int = _setting(2026, "Evaluation seed of Protocol B (it draws the nominal starts).")
+    seed_g: int = _setting(20261708, "Evaluation seed of Protocol G.")
+    disturbance_seed: int = _setting(0, "Seed of Protocol B's disturbance schedule (disturbed track).")
+    nominal_episodes: int = _setting(64, "Protocol B starts per track.")
+    envs: int = _setting(16, "Slots evaluated together.")
+
+    def __post_init__(self) -> None:
+        for name in ("main", "budget", "v0"):
+            object.__setattr__(self, name, tuple(getattr(self, name)))
+            bad = [e for e in getattr(self, name) if e not in EVAL_KINDS]
+            if bad:
+                raise ValueError(f"eval.{name}: unknown eval kind(s) {bad}; known: {sorted(EVAL_KINDS)}")
+        object.__setattr__(self, "main_matchings", {k: tuple(v) for k, v in dict(self.main_matchings).items()})
+        _at_least_one("eval", {"attempts_a": self.attempts_a, "attempts_g": self.attempts_g,
+                               "nominal_episodes": self.nominal_episodes, "envs": self.envs})
+
+
+#: Each group's settings by their name in a campaign file (the flat JSON the shipped campaigns use):
+#: file key → (group, field).  Settings not listed here are :class:`DownstreamConfig`'s own fields.
+FILE_KEYS = {
+    "expert": ("record", "expert"), "noise_std": ("record", "noise_std"), "record_attempts": ("record", "attempts"),
+    "record_seed": ("record", "seed"), "hold_steps": ("record", "hold_steps"), "horizon": ("record", "horizon"),
+    "steps": ("train", "steps"), "batch_size": ("train", "batch_size"), "model": ("train", "model"),
+    "threads": ("train", "threads"), "ema_decay": ("train", "ema_decay"),
+    "evals_main": ("eval", "main"), "evals_budget": ("eval", "budget"), "evals_v0": ("eval", "v0"),
+    "evals_main_matchings": ("eval", "main_matchings"), "protocol_a": ("eval", "protocol_a"),
+    "protocol_a_snapshots": ("eval", "protocol_a_snapshots"), "protocol_g": ("eval", "protocol_g"),
+    "attempts_a": ("eval", "attempts_a"), "attempts_g": ("eval", "attempts_g"), "eval_seed_a": ("eval", "seed_a"),
+    "eval_seed_b": ("eval", "seed_b"), "eval_seed_g": ("eval", "seed_g"),
+    "disturbance_seed": ("eval", "disturbance_seed"), "nominal_episodes": ("eval", "nominal_episodes"),
+    "eval_envs": ("eval", "envs"),
+}
+#: The settings groups of :class:`DownstreamConfig` and their classes.
+GROUPS = {"record": RecordingSettings, "train": TrainingRunSettings, "eval": EvaluationSettings}
+
+
 @dataclass(frozen=True)
 class DownstreamConfig:
-    """Every setting of the downstream campaign.
+    """Every setting of the downstream campaign: its own fields plus three groups.
+
+    A campaign file spells every setting flat (``record_attempts``, ``steps``, ``eval_seed_a``, …:
+    :data:`FILE_KEYS` maps them onto the groups); :meth:`from_dict` reads that form (or the nested one),
+    :meth:`to_dict` writes it, and :meth:`digest` hashes it, so the shipped campaigns keep their digests.
 
     Attributes
     ----------
@@ -58,32 +175,12 @@ class DownstreamConfig:
         that regenerates each (100 demos, PPO teacher s42, as V0's).
     nominal_demos, nominal_envs : int
         Demos per nominal dataset and slots per recording batch (``kintsugi demos record --envs``).
-    expert, noise_std, record_attempts, record_seed, image_size, hold_steps, horizon :
-        Recording (kintsugi_sim.recovery.record): the scripted expert measured p̂, so it records;
-        executed noise (action units), tries per start, seed root, image size (px), hold frames, policy
-        steps per attempt.
-    steps, batch_size, model, threads :
-        Training: optimizer steps, frames per step, model overrides (V0's), torch threads per run.
-    evals_main, evals_budget, evals_v0 : tuple of str
-        Which :data:`~kintsugi_stats.downstream.evals.EVAL_KINDS` the main-budget runs, the other-budget
-        runs and V0 get.
-    evals_main_matchings : dict str → tuple
-        Per eval kind, the matchings of the main runs that get it (default: every matching).
-    protocol_a, protocol_a_snapshots : str
-        Frozen Protocol A set and its snapshots (``kintsugi recovery protocol-a``).
-    protocol_g : str
-        Frozen Protocol G set (``kintsugi protocol-g freeze``; its rows carry the snapshot bytes).
-    attempts_a, attempts_g : int
-        Attempts per frozen state.
-    eval_seed_a, eval_seed_b, eval_seed_g, disturbance_seed : int
-    nominal_episodes : int
-        Protocol B starts per track.
-    eval_envs : int
-        Slots evaluated together.
+    image_size : int
+        Height = width of both camera views (px) in every recorded dataset and evaluation.
+    record : RecordingSettings
+    train : TrainingRunSettings
+    eval : EvaluationSettings
     out_dir, work_dir : str
-    ema_decay : float or None
-        Training recipe: decay of the weight average the saved policy takes
-        (:class:`kintsugi_sim.policy.train.TrainingSettings`); ``None`` trains without one.
     design, design_sha256 : str or None
         A pre-registered design file (``kintsugi_stats.design``) and the :func:`design_hash` it must
         have: every unit refuses to run when the file's hash differs
@@ -95,58 +192,36 @@ class DownstreamConfig:
         parent repeats identically for every training seed (matching does not depend on the seed).
     """
 
-    variants: tuple = ("V1", "V2", "V3", "V4")
-    matchings: tuple = ("difficulty", "frame_budget")
-    budgets: tuple = (0.5, 1.0, 1.5)
-    main_budget: float = 1.0
-    budget_variants: tuple = ("V2", "V3")
-    training_seeds: tuple = TRAINING_SEEDS
-    starts: str = str(_DATA.recovery_starts)
-    snapshots: str = str(_DATA.source_corpus.snapshots)
-    source_episodes: str = str(_DATA.source_corpus.episodes)
-    nominal_datasets: dict = field(default_factory=lambda: {"demos_v0": 0, "demos_v0_part2": 1})
-    nominal_demos: int = 100
-    nominal_envs: int = 16
-    expert: str = "scripted"
-    noise_std: float = 0.2
-    record_attempts: int = RECORD_ATTEMPTS
-    record_seed: int = 0
-    image_size: int = 96
-    hold_steps: int = 20
-    horizon: int = HORIZON
-    steps: int = 7000
-    batch_size: int = 32
-    model: dict = field(default_factory=lambda: dict(V0_MODEL))
-    threads: int = 1
-    evals_main: tuple = ("A_recovery", "B_clean", "B_disturbed", "G_recovery")
-    evals_budget: tuple = ("A_recovery",)
-    evals_v0: tuple = ("A_recovery", "G_recovery")
-    evals_main_matchings: dict = field(default_factory=lambda: {
-        "B_clean": ("difficulty",), "B_disturbed": ("difficulty",), "G_recovery": ("difficulty",)})
-    protocol_a: str = str(_DATA.protocol_a.path)
-    protocol_a_snapshots: str = str(_DATA.protocol_a.snapshots)
-    protocol_g: str = str(_DATA.protocol_g.frozen_set)
-    attempts_a: int = PROTOCOL_A_ATTEMPTS
-    attempts_g: int = PROTOCOL_G_ATTEMPTS
-    eval_seed_a: int = 2027
-    eval_seed_b: int = 2026
-    eval_seed_g: int = 20261708
-    disturbance_seed: int = 0
-    nominal_episodes: int = 64
-    eval_envs: int = 16
-    out_dir: str = str(_DATA.downstream.out)
-    work_dir: str = str(_DATA.downstream.work)
-    ema_decay: float | None = None
-    design: str | None = None
-    design_sha256: str | None = None
-    parent_manifest: str | None = None
+    variants: tuple = _setting(("V1", "V2", "V3", "V4"), "Recovery variants recorded and trained.")
+    matchings: tuple = _setting(("difficulty", "frame_budget"), "Training-data matchings.")
+    budgets: tuple = _setting((0.5, 1.0, 1.5), "Normalized demonstration budgets.")
+    main_budget: float = _setting(1.0, "Budget of the main comparison (every variant and matching).")
+    budget_variants: tuple = _setting(("V2", "V3"), "Variants of the data-efficiency curves (other budgets).")
+    training_seeds: tuple = _setting(TRAINING_SEEDS, "Training seed labels of every run.")
+    starts: str = _setting(str(_DATA.recovery_starts), "The recovery_starts table (kintsugi recovery select).")
+    snapshots: str = _setting(str(_DATA.source_corpus.snapshots), "Snapshots (with bytes) the starts refer to.")
+    source_episodes: str = _setting(str(_DATA.source_corpus.episodes), "Source episodes of the starts.")
+    nominal_datasets: dict = _setting(lambda: {"demos_v0": 0, "demos_v0_part2": 1},
+                                      "Nominal datasets (folder under work_dir) → their recording seed.",
+                                      factory=True)
+    nominal_demos: int = _setting(100, "Demos per nominal dataset.")
+    nominal_envs: int = _setting(16, "Slots per nominal recording batch.")
+    image_size: int = _setting(96, "Height = width of both camera views (px), recorded and evaluated.")
+    record: RecordingSettings = field(default_factory=RecordingSettings)
+    train: TrainingRunSettings = field(default_factory=TrainingRunSettings)
+    eval: EvaluationSettings = field(default_factory=EvaluationSettings)
+    out_dir: str = _setting(str(_DATA.downstream.out), "Shipped outputs (tables, policies, unit log).")
+    work_dir: str = _setting(str(_DATA.downstream.work), "Large regenerable outputs (datasets, recording units).")
+    design: str | None = _setting(None, "Pre-registered design file the units check.")
+    design_sha256: str | None = _setting(None, "SHA-256 the design file must have.")
+    parent_manifest: str | None = _setting(None, "Another campaign's training manifest to derive this one's from.")
 
     def __post_init__(self) -> None:
-        for name in ("variants", "matchings", "budgets", "budget_variants", "training_seeds", "evals_main",
-                     "evals_budget", "evals_v0"):
+        for name in ("variants", "matchings", "budgets", "budget_variants", "training_seeds"):
             object.__setattr__(self, name, tuple(getattr(self, name)))
-        object.__setattr__(self, "evals_main_matchings",
-                           {k: tuple(v) for k, v in dict(self.evals_main_matchings).items()})
+        for name, group in GROUPS.items():
+            if not isinstance(getattr(self, name), group):
+                raise TypeError(f"{name} must be a {group.__name__}, got {type(getattr(self, name)).__name__}")
         unknown = [m for m in self.matchings if m not in ("difficulty", "frame_budget")]
         if unknown:
             raise ValueError(f"matchings: unknown value(s) {unknown}; use 'difficulty' and/or 'frame_budget'")
@@ -155,20 +230,41 @@ class DownstreamConfig:
         missing = sorted(set(self.budget_variants) - set(self.variants))
         if missing:
             raise ValueError(f"budget_variants {missing} are not among variants {self.variants}")
-        for name in ("evals_main", "evals_budget", "evals_v0"):
-            bad = [e for e in getattr(self, name) if e not in EVAL_KINDS]
-            if bad:
-                raise ValueError(f"{name}: unknown eval kind(s) {bad}; known: {sorted(EVAL_KINDS)}")
-        if self.expert not in ("scripted", "ppo"):
-            raise ValueError(f"expert must be 'scripted' or 'ppo', got {self.expert!r}")
-        for name in ("steps", "batch_size", "threads", "attempts_a", "attempts_g", "nominal_episodes",
-                     "eval_envs", "record_attempts", "nominal_demos", "nominal_envs"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
-        if self.ema_decay is not None and not 0.0 < float(self.ema_decay) < 1.0:
-            raise ValueError(f"ema_decay must lie in (0, 1) or be null, got {self.ema_decay!r}")
+        _at_least_one("campaign", {"nominal_demos": self.nominal_demos, "nominal_envs": self.nominal_envs})
         if (self.design is None) != (self.design_sha256 is None):
             raise ValueError("design and design_sha256 go together: name the design file and the hash it must have")
+
+    @classmethod
+    def from_dict(cls, values: dict) -> DownstreamConfig:
+        """A config from a campaign file's settings: flat keys (:data:`FILE_KEYS`) or nested groups.
+
+        Raises
+        ------
+        ValueError
+            A key that is not a setting (named).
+        """
+        own = {f.name for f in fields(cls)} - set(GROUPS)
+        groups: dict[str, dict] = {name: {} for name in GROUPS}
+        kwargs, unknown = {}, []
+        for key, value in values.items():
+            if key in FILE_KEYS:
+                group, name = FILE_KEYS[key]
+                groups[group][name] = value
+            elif key in GROUPS and isinstance(value, dict):
+                known = {f.name for f in fields(GROUPS[key])}
+                unknown += [f"{key}.{k}" for k in sorted(set(value) - known)]
+                groups[key].update(value)
+            elif key in own:
+                kwargs[key] = value
+            else:
+                unknown.append(key)
+        if unknown:
+            raise ValueError(f"unknown campaign setting(s) {sorted(unknown)}")
+        return cls(**kwargs, **{name: GROUPS[name](**groups[name]) for name in GROUPS})
+
+    def with_settings(self, **changes) -> DownstreamConfig:
+        """A copy with some settings replaced, each named as in a campaign file (e.g. ``steps=5``)."""
+        return DownstreamConfig.from_dict({**self.to_dict(), **changes})
 
     @property
     def out(self) -> Path:
@@ -184,11 +280,21 @@ class DownstreamConfig:
         return CampaignLayout(self.out, self.work)
 
     def to_dict(self) -> dict:
-        return json.loads(json.dumps(asdict(self)))
+        """The settings as a campaign file spells them: flat keys, JSON types, in the historical key order."""
+        nested = json.loads(json.dumps(asdict(self)))
+        flat = {}
+        for key in _FILE_ORDER:
+            if key in FILE_KEYS:
+                group, name = FILE_KEYS[key]
+                flat[key] = nested[group][name]
+            else:
+                flat[key] = nested[key]
+        return flat
 
     def digest(self) -> str:
         """SHA-256 (16 hex) of the settings that decide the results, recorded with every unit.
 
+        Computed from the flat file form (:meth:`to_dict`), so it does not depend on the grouping.
         ``work_dir`` is left out: where the regenerable datasets sit on one machine changes no row; so are
         the optional settings left unset (:data:`OPTIONAL_SETTINGS`), so older campaigns keep their digest.
         """
@@ -218,17 +324,32 @@ class DownstreamConfig:
         FileNotFoundError
             The recovery starts or the Protocol A set is missing (named).
         """
-        for name in ("starts", "protocol_a", "protocol_a_snapshots"):
-            if not Path(getattr(self, name)).is_file():
-                raise FileNotFoundError(f"campaign setting {name}: no file at {getattr(self, name)}")
+        files = {"starts": self.starts, "protocol_a": self.eval.protocol_a,
+                 "protocol_a_snapshots": self.eval.protocol_a_snapshots}
+        for name, path in files.items():
+            if not Path(path).is_file():
+                raise FileNotFoundError(f"campaign setting {name}: no file at {path}")
         train = [Path(self.starts)]
         matched = [self.layout.training_manifest, self.layout.training_sources]
         if all(path.is_file() for path in matched):
             train += matched
-        evals = [f"nominal:{self.eval_seed_b}:{self.nominal_episodes}", self.protocol_a, self.protocol_a_snapshots]
-        if Path(self.protocol_g).is_file():
-            evals.append(self.protocol_g)
+        evals = [f"nominal:{self.eval.seed_b}:{self.eval.nominal_episodes}", self.eval.protocol_a,
+                 self.eval.protocol_a_snapshots]
+        if Path(self.eval.protocol_g).is_file():
+            evals.append(self.eval.protocol_g)
         return LeakageAuditInputs(train=tuple(train), eval_specs=tuple(evals))
+
+
+#: Key order of a campaign file (the order the first campaign's file was written in; digests sort keys).
+_FILE_ORDER = (
+    "variants", "matchings", "budgets", "main_budget", "budget_variants", "training_seeds", "starts", "snapshots",
+    "source_episodes", "nominal_datasets", "nominal_demos", "nominal_envs", "expert", "noise_std",
+    "record_attempts", "record_seed", "image_size", "hold_steps", "horizon", "steps", "batch_size", "model",
+    "threads", "evals_main", "evals_budget", "evals_v0", "evals_main_matchings", "protocol_a",
+    "protocol_a_snapshots", "protocol_g", "attempts_a", "attempts_g", "eval_seed_a", "eval_seed_b", "eval_seed_g",
+    "disturbance_seed", "nominal_episodes", "eval_envs", "out_dir", "work_dir", "ema_decay", "design",
+    "design_sha256", "parent_manifest",
+)
 
 
 @dataclass(frozen=True)
@@ -248,20 +369,20 @@ class LeakageAuditInputs:
 
 
 def load_config(path: str | Path, **overrides) -> DownstreamConfig:
-    """Read a campaign JSON file; ``overrides`` (e.g. ``work_dir``) replace its values.
+    """Read a campaign JSON file; ``overrides`` (settings named as in the file, e.g. ``work_dir``) replace its
+    values.
 
     Raises
     ------
     ValueError
-        A key that is not a setting (named), or a bad value.
+        A key that is not a setting (named, with the file), or a bad value.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"campaign config: no file at {path}")
     values = json.loads(path.read_text())
-    known = {f.name for f in fields(DownstreamConfig)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"{path}: unknown setting(s) {unknown}")
     values.update({k: v for k, v in overrides.items() if v is not None})
-    return DownstreamConfig(**values)
+    try:
+        return DownstreamConfig.from_dict(values)
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from error

@@ -82,15 +82,15 @@ def plan_units(config: DownstreamConfig) -> list[Unit]:
     runs = training_runs(config)
     units += [Unit("train", f"train/{r['run_id']}", r) for r in runs]
     for r in runs:
-        kinds = config.evals_main if r["main"] else config.evals_budget
+        kinds = config.eval.main if r["main"] else config.eval.budget
         for kind in kinds:
-            allowed = config.evals_main_matchings.get(kind) if r["main"] else None
+            allowed = config.eval.main_matchings.get(kind) if r["main"] else None
             if allowed is not None and r["matching"] not in allowed:
                 continue
             units.append(Unit("eval", f"eval/{r['run_id']}__{kind}", {**r, "kind": kind, "policy": None}))
     for seed, folder in sorted(V0_POLICIES.items()):
         rid = run_id("V0", "none", 0.0, seed)
-        for kind in config.evals_v0:
+        for kind in config.eval.v0:
             units.append(Unit("eval", f"eval/{rid}__{kind}", dict(variant="V0", matching="none", budget=0.0,
                                                                   training_seed=seed, main=True, run_id=rid,
                                                                   kind=kind, policy=folder)))
