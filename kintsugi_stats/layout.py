@@ -2,7 +2,8 @@
 
 Every file and folder name of the shipped data is spelled here and nowhere else in the package; commands,
 the campaign and the notebooks ask a layout object for a path by its name.  The objects are pure (no file
-is read or written) and frozen; each takes the folder it describes, so the same names serve the shipped
+is read or written; :attr:`PolicyFolder.model` and :attr:`DatasetLayout.data_files` look at which files
+exist) and frozen; each takes the folder it describes, so the same names serve the shipped
 ``data/`` folder, a scratch copy and a test's temporary folder alike.
 
 :class:`DataLayout`
@@ -14,6 +15,9 @@ is read or written) and frozen; each takes the folder it describes, so the same 
     demo manifests, training manifest, unit log, policies, eval tables.
 :class:`DatasetLayout`
     One recorded LeRobot dataset folder and the Kintsugi tables beside its ``meta/``.
+:class:`PolicyFolder`, :class:`SavedPolicy`
+    A trained policy's folder (final policy, resumable checkpoint, loss log, training manifest, run record)
+    and the ``save_pretrained`` files of one policy inside it.
 :class:`SourceTables`, :class:`FrozenSetFiles`, :class:`ProtocolGLayout`, :class:`TeacherFiles`
     The three tables of a set of source rollouts, a frozen start set and its side files, the Protocol G
     folder, a folder of teacher checkpoints.
@@ -24,7 +28,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["DATA_DIR", "PARQUET", "DataLayout", "CampaignLayout", "DatasetLayout", "SourceTables", "FrozenSetFiles",
+__all__ = ["DATA_DIR", "PARQUET", "DataLayout", "CampaignLayout", "DatasetLayout", "PolicyFolder", "SavedPolicy",
+           "SourceTables", "FrozenSetFiles",
            "ProtocolGLayout", "RecordingUnits", "TeacherFiles", "ScratchRun", "run_id", "eval_table_fields", "side_file",
            "branch_campaigns_beside"]
 
@@ -235,10 +240,18 @@ class DatasetLayout:
 
     root: Path
 
+    #: lerobot's ``INFO_PATH`` (a test checks it still agrees).
+    INFO_PATH = "meta/info.json"
+
     @property
     def info(self) -> Path:
         """LeRobot's ``meta/info.json`` (written last by the exporter: the dataset's done marker)."""
-        return self.root / "meta" / "info.json"
+        return self.root / self.INFO_PATH
+
+    @property
+    def data_files(self) -> list[Path]:
+        """LeRobot's episode data files (``data/**/*.parquet``), path-sorted."""
+        return sorted((self.root / "data").rglob(f"*{PARQUET}"))
 
     @property
     def demo_manifest(self) -> Path:
@@ -259,6 +272,98 @@ class DatasetLayout:
     def units(self) -> RecordingUnits:
         """The recorder's per-start units folder beside the dataset: ``<root>.units``."""
         return RecordingUnits(self.root.with_name(f"{self.root.name}.units"))
+
+
+@dataclass(frozen=True)
+class SavedPolicy:
+    """The files ``save_pretrained`` writes for one policy (lerobot's and huggingface_hub's names).
+
+    Attributes
+    ----------
+    folder : pathlib.Path
+    """
+
+    folder: Path
+
+    #: huggingface_hub's ``CONFIG_NAME`` and ``SAFETENSORS_SINGLE_FILE`` (a test checks they still agree).
+    CONFIG_NAME = "config.json"
+    WEIGHTS_NAME = "model.safetensors"
+
+    @property
+    def config(self) -> Path:
+        """The policy's config (its ``type``, input and output features, hyper-parameters)."""
+        return self.folder / self.CONFIG_NAME
+
+    @property
+    def weights(self) -> Path:
+        """The policy's weights (safetensors)."""
+        return self.folder / self.WEIGHTS_NAME
+
+    @property
+    def files(self) -> tuple[Path, Path]:
+        """Config and weights: what identifies a saved policy (its hash covers both)."""
+        return self.config, self.weights
+
+
+@dataclass(frozen=True)
+class PolicyFolder:
+    """A policy folder as ``kintsugi policy train`` writes it, or a bare ``save_pretrained`` folder.
+
+    A training folder holds the final policy in ``pretrained_model/`` (lerobot-train's name), a resumable
+    ``checkpoint/`` until training completes, the loss log and the training manifest; a campaign's train unit
+    adds the run record.  :attr:`model` is the policy to load from either kind of folder.
+
+    Attributes
+    ----------
+    root : pathlib.Path
+    """
+
+    root: Path
+
+    #: lerobot's ``PRETRAINED_MODEL_DIR`` (a test checks it still agrees).
+    MODEL_DIR = "pretrained_model"
+    LOSS_LOG_NAME = "loss_log.csv"
+    MANIFEST_NAME = "training_manifest.json"
+
+    @property
+    def final(self) -> SavedPolicy:
+        """The final policy of a training folder (written once training is complete)."""
+        return SavedPolicy(self.root / self.MODEL_DIR)
+
+    @property
+    def model(self) -> SavedPolicy:
+        """The policy to load: the final one of a training folder, else the folder itself."""
+        return self.final if self.final.config.is_file() else SavedPolicy(self.root)
+
+    @property
+    def checkpoint(self) -> Path:
+        """The last resumable checkpoint (removed once a campaign's run is done)."""
+        return self.root / "checkpoint"
+
+    @property
+    def checkpoint_model(self) -> SavedPolicy:
+        """The policy saved with the last checkpoint."""
+        return SavedPolicy(self.checkpoint / self.MODEL_DIR)
+
+    @property
+    def training_state(self) -> Path:
+        """Optimizer, RNG and loss-log state of the last checkpoint (torch pickle)."""
+        return self.checkpoint / "training_state.pt"
+
+    @property
+    def loss_log(self) -> Path:
+        """One row per logged step: step, loss, motion_loss, gripper_loss, elapsed_s (CSV)."""
+        return self.root / self.LOSS_LOG_NAME
+
+    @property
+    def training_manifest(self) -> Path:
+        """Episodes, frames, optimizer steps, seed, wall time, dataset hash and config of the run (JSON)."""
+        return self.root / self.MANIFEST_NAME
+
+    @property
+    def run_record(self) -> Path:
+        """A campaign run's record (variant, matching, budget, demos, frames), written last by its train unit."""
+        return self.root / "run.json"
 
 
 @dataclass(frozen=True)
@@ -352,7 +457,7 @@ class CampaignLayout:
 
     def run_record(self, run: str) -> Path:
         """Written last by a train unit (its done marker): the run's variant, matching, budget, demos, frames."""
-        return self.policy(run) / "run.json"
+        return PolicyFolder(self.policy(run)).run_record
 
     @property
     def evals(self) -> Path:

@@ -20,6 +20,8 @@ from kintsugi_stats.layout import (
     DataLayout,
     DatasetLayout,
     FrozenSetFiles,
+    PolicyFolder,
+    SavedPolicy,
     eval_table_fields,
     run_id,
     side_file,
@@ -30,22 +32,10 @@ LAYOUT_MODULE = REPO / "kintsugi_stats" / "layout.py"
 #: Every module of the package but the layout: each names data paths only through the layout.
 MODULES = sorted(p for package in ("kintsugi_stats", "kintsugi_sim") for p in (REPO / package).rglob("*.py")
                  if p != LAYOUT_MODULE)
-#: Spellings not converted yet, per module (the rest of issue #25 item 3): the files of a saved policy
-#: folder and of a LeRobot dataset as LeRobot and the trainer name them, the branch engine's trial store,
-#: the cache tag, the media item names, and the table specs' descriptions (shown on the pages).
+#: Spellings not converted yet, per module: the branch engine's trial store, the cache tag, a media item
+#: name, and the table specs' descriptions (shown on the pages).
 NOT_YET = {
-    "kintsugi_sim/commands/_source_options.py": {"config.json"},
-    "kintsugi_sim/commands/policy.py": {"config.json", "loss_log.csv"},
-    "kintsugi_sim/policy/checkpoint.py": {"/config.json", "/model.safetensors", "config.json", "info.json",
-                                          "meta/info.json", "model.safetensors"},
-    "kintsugi_sim/policy/data.py": {"*.parquet", "info.json"},
-    "kintsugi_sim/policy/eval_info.py": {".parquet", "config.json", "model.safetensors"},
-    "kintsugi_sim/policy/load.py": {"config.json"},
     "kintsugi_sim/policy/media/selection.py": {"p02-frontier-strip.png"},
-    "kintsugi_sim/policy/processor_kintsugi_cnn.py": {"/config.json", "config.json"},
-    "kintsugi_sim/policy/rollout.py": {"info.json"},
-    "kintsugi_sim/policy/smolvla.py": {"/model.safetensors", "config.json", "model.safetensors"},
-    "kintsugi_sim/policy/train.py": {"info.json", "loss_log.csv", "model.safetensors", "training_manifest.json"},
     "kintsugi_sim/store.py": {"*.parquet", ".parquet", "manifest.json"},
     "kintsugi_stats/cache_dirs.py": {"CACHEDIR.TAG"},
     "kintsugi_stats/table_specs.py": {
@@ -252,3 +242,50 @@ def test_shipped_configs_round_trip_through_the_layout():
         config = load_config(config_path)
         assert REPO / config.layout.config == config_path
         assert json.loads(config_path.read_text())["out_dir"] == str(config.layout.out)
+
+
+# --- policy folders and datasets: Kintsugi's names agree with lerobot's and huggingface_hub's ---------------
+
+
+def test_policy_file_names_are_lerobots_and_huggingface_hubs():
+    hub = pytest.importorskip("huggingface_hub.constants")
+    lerobot_constants = pytest.importorskip("lerobot.utils.constants")
+    lerobot_datasets = pytest.importorskip("lerobot.datasets.utils")
+    assert (SavedPolicy.CONFIG_NAME, SavedPolicy.WEIGHTS_NAME) == (hub.CONFIG_NAME, hub.SAFETENSORS_SINGLE_FILE)
+    assert PolicyFolder.MODEL_DIR == lerobot_constants.PRETRAINED_MODEL_DIR
+    assert DatasetLayout.INFO_PATH == lerobot_datasets.INFO_PATH
+
+
+def test_a_policy_folder_loads_its_final_policy_or_itself(tmp_path):
+    bare = PolicyFolder(tmp_path / "bare")
+    assert bare.model == SavedPolicy(bare.root)  # nothing saved yet: the folder itself
+    trained = PolicyFolder(tmp_path / "trained")
+    trained.final.folder.mkdir(parents=True)
+    trained.final.config.write_text("{}")
+    assert trained.model == trained.final
+    assert trained.model.files == (trained.root / "pretrained_model" / "config.json",
+                                   trained.root / "pretrained_model" / "model.safetensors")
+    assert trained.checkpoint_model.folder == trained.checkpoint / "pretrained_model"
+
+
+def test_every_shipped_policy_folder_has_its_final_policy_and_logs():
+    runs = [REPO / name for name in SHIPPED if name.endswith("/run.json")]
+    assert runs, "no shipped trained runs"
+    for record in runs:
+        folder = PolicyFolder(record.parent)
+        assert folder.run_record == record
+        assert folder.model == folder.final, folder.root
+        for path in (*folder.final.files, folder.loss_log, folder.training_manifest):
+            assert path.relative_to(REPO).as_posix() in SHIPPED, path
+        assert not folder.checkpoint.exists(), f"{folder.checkpoint} is left behind"
+
+
+def test_a_datasets_data_files_are_its_parquet_parts_in_path_order(tmp_path):
+    dataset = DatasetLayout(tmp_path / "ds")
+    for part in ("data/chunk-001/file-000.parquet", "data/chunk-000/file-001.parquet",
+                 "data/chunk-000/file-000.parquet", "meta/episodes.parquet"):
+        (dataset.root / part).parent.mkdir(parents=True, exist_ok=True)
+        (dataset.root / part).write_bytes(b"")
+    assert [p.relative_to(dataset.root).as_posix() for p in dataset.data_files] == [
+        "data/chunk-000/file-000.parquet", "data/chunk-000/file-001.parquet", "data/chunk-001/file-000.parquet"]
+    assert dataset.info == dataset.root / "meta" / "info.json"

@@ -11,7 +11,7 @@ from enum import Enum
 from pathlib import Path
 
 from kintsugi_sim.commands._cli_errors import check_output, fail, one_line_errors
-from kintsugi_stats.layout import SourceTables
+from kintsugi_stats.layout import SavedPolicy, SourceTables
 
 __all__ = ["KeepSnapshots", "SOURCE_TABLE_FILES", "check_source_folder", "checked_image_size"]
 
@@ -46,5 +46,6 @@ def checked_image_size(checkpoint: Path, image_size: int | None) -> int:
         trained = checkpoint_image_size(checkpoint)
     if image_size is not None and image_size != trained:
         fail(f"--image-size {image_size} differs from the {trained} px views {checkpoint} was trained on "
-             f"(config.json input_features); the policy only sees its training size: leave --image-size out")
+             f"({SavedPolicy.CONFIG_NAME} input_features); the policy only sees its training size: "
+             "leave --image-size out")
     return trained

@@ -21,7 +21,7 @@ from kintsugi_sim.commands._cli_errors import (
     require_writable,
 )
 from kintsugi_sim.commands._source_options import KeepSnapshots, check_source_folder, checked_image_size
-from kintsugi_stats.layout import DATA_DIR, DatasetLayout
+from kintsugi_stats.layout import DATA_DIR, DatasetLayout, PolicyFolder, SavedPolicy
 
 app = typer.Typer(no_args_is_help=True)
 
@@ -67,8 +67,8 @@ def _overrides(text: str | None) -> dict:
 @app.command()
 def train(
     dataset: list[Path] = typer.Option(..., help="LeRobot demonstration dataset folder (repeat to join several)."),
-    out: Path = typer.Option(..., help="Output folder (checkpoint/, loss_log.csv, pretrained_model/, manifest); "
-                                       "an existing one is resumed."),
+    out: Path = typer.Option(..., help=f"Output folder (checkpoint/, {PolicyFolder.LOSS_LOG_NAME}, "
+                                       f"{PolicyFolder.MODEL_DIR}/, manifest); an existing one is resumed."),
     seed: int = typer.Option(42, help="Training seed."),
     steps: int = typer.Option(4000, help="Optimizer steps."),
     batch_size: int = typer.Option(64, help="Batch size."),
@@ -127,7 +127,7 @@ def evaluate(
     envs: int = typer.Option(16, help="Slots evaluated together."),
     image_size: int | None = typer.Option(
         None, help="Render size in pixels; default and only accepted value: the size the checkpoint was trained "
-                   "on (its config.json input_features)."),
+                   f"on (its {SavedPolicy.CONFIG_NAME} input_features)."),
     variant: str = typer.Option("V0", help="variant column."),
     training_seed: int | None = typer.Option(None, help="training_seed column (default: from the manifest)."),
     matching: Matching = typer.Option(Matching.none, help="matching column."),
@@ -332,10 +332,8 @@ def _smolvla_overrides(pretrained: Path | None, overrides: dict, dataset: Path) 
 
 
 def _training_manifest(checkpoint: Path) -> dict:
-    from kintsugi_sim.policy.train import MANIFEST_NAME
-
     for folder in (checkpoint, checkpoint.parent):
-        path = folder / MANIFEST_NAME
+        path = PolicyFolder(folder).training_manifest
         if path.is_file():
             return json.loads(path.read_text())
     return {}

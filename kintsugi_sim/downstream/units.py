@@ -47,7 +47,7 @@ from kintsugi_stats.downstream.config import DownstreamConfig
 from kintsugi_stats.downstream.evals import EVAL_KINDS
 from kintsugi_stats.downstream.plan import Unit, training_runs, unit_done, unit_outputs
 from kintsugi_stats.frozen_set import read_frozen_set
-from kintsugi_stats.layout import CampaignLayout, DatasetLayout
+from kintsugi_stats.layout import CampaignLayout, DatasetLayout, PolicyFolder
 from kintsugi_stats.tables import validate_table
 from kintsugi_stats.training_manifest import TrainingSettings, build_training_manifests
 
@@ -249,7 +249,7 @@ def _train(unit: Unit, config: DownstreamConfig) -> dict:
     with atomic_replace(layout.run_record(p["run_id"])) as tmp:
         tmp.write_text(json.dumps(record, indent=2) + "\n")
     # the optimizer state is only needed to resume; the shipped run keeps the final policy and its logs
-    shutil.rmtree(out_dir / "checkpoint", ignore_errors=True)
+    shutil.rmtree(PolicyFolder(out_dir).checkpoint, ignore_errors=True)
     return {"train_wall_time_s": float(result.manifest["wall_time_s"]), "frames": int(result.manifest["frames"])}
 
 

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from kintsugi_sim.demos.features import ACTION_DIM, ACTION_KEY, SCENE_KEY, STATE_DIM, STATE_KEY, WRIST_KEY
+from kintsugi_stats.layout import DatasetLayout, PolicyFolder, SavedPolicy
 
 __all__ = ["checkpoint_image_size", "dataset_image_size", "load_policy", "read_policy_config",
            "record_image_size"]
@@ -24,14 +25,12 @@ def read_policy_config(folder: str | Path) -> dict:
         Naming the file and field: unknown policy ``type``, or ``input_features`` / ``output_features`` that
         do not match the dataset layout (two views, 8-D state, 7-D action).
     """
-    folder = Path(folder)
-    if (folder / "pretrained_model" / "config.json").is_file():
-        folder = folder / "pretrained_model"
-    config_path = folder / "config.json"
+    saved = PolicyFolder(Path(folder)).model
+    folder, config_path = saved.folder, saved.config
     if not config_path.is_file():
-        raise FileNotFoundError(f"{folder}: no config.json (not a saved policy folder)")
-    if not (folder / "model.safetensors").is_file():
-        raise FileNotFoundError(f"{folder}: no model.safetensors")
+        raise FileNotFoundError(f"{folder}: no {config_path.name} (not a saved policy folder)")
+    if not saved.weights.is_file():
+        raise FileNotFoundError(f"{folder}: no {saved.weights.name}")
     try:
         config = json.loads(config_path.read_text())
     except json.JSONDecodeError as err:
@@ -67,20 +66,17 @@ def load_policy(folder: str | Path):
     try:
         policy = policy_class.from_pretrained(config["_folder"], strict=True)
     except DecodingError as err:  # config.json fields that the declared type does not have
-        raise ValueError(f"{config['_folder']}/config.json: fields do not fit type {config['type']!r}: "
+        raise ValueError(f"{SavedPolicy(Path(config['_folder'])).config}: fields do not fit type {config['type']!r}: "
                          f"{str(err).splitlines()[0]}") from None
     except RuntimeError as err:  # safetensors keys / shapes that do not match the config
-        raise ValueError(f"{config['_folder']}/model.safetensors: weights do not match config.json: "
+        raise ValueError(f"{SavedPolicy(Path(config['_folder'])).weights}: weights do not match its config: "
                          f"{str(err).splitlines()[0]}") from None
     policy.eval()
     return policy
 
 
 def _config_path(folder: str | Path) -> Path:
-    folder = Path(folder)
-    if (folder / "pretrained_model" / "config.json").is_file():
-        folder = folder / "pretrained_model"
-    return folder / "config.json"
+    return PolicyFolder(Path(folder)).model.config
 
 
 def checkpoint_image_size(folder: str | Path) -> int:
@@ -110,7 +106,7 @@ def checkpoint_image_size(folder: str | Path) -> int:
     """
     path = _config_path(folder)
     if not path.is_file():
-        raise FileNotFoundError(f"{Path(folder)}: no config.json (not a saved policy folder)")
+        raise FileNotFoundError(f"{Path(folder)}: no {path.name} (not a saved policy folder)")
     try:
         inputs = json.loads(path.read_text()).get("input_features") or {}
     except (json.JSONDecodeError, AttributeError) as err:
@@ -139,9 +135,9 @@ def dataset_image_size(roots: str | Path | list) -> int:
     roots = [Path(r) for r in roots] if isinstance(roots, (list, tuple)) else [Path(roots)]
     sizes = {}
     for root in roots:
-        info_path = root / "meta" / "info.json"
+        info_path = DatasetLayout(root).info
         if not info_path.is_file():
-            raise FileNotFoundError(f"{root}: no meta/info.json (not a LeRobot dataset)")
+            raise FileNotFoundError(f"{root}: no {DatasetLayout.INFO_PATH} (not a LeRobot dataset)")
         features = json.loads(info_path.read_text()).get("features") or {}
         for key in (SCENE_KEY, WRIST_KEY):
             shape = list((features.get(key) or {}).get("shape") or [])  # (H, W, C) in LeRobot's info.json

@@ -23,6 +23,7 @@ import torch.nn.functional as F
 
 from kintsugi_sim.demos.export import load_dataset
 from kintsugi_sim.demos.features import ACTION_KEY, SCENE_KEY, STATE_KEY, WRIST_KEY
+from kintsugi_stats.layout import DatasetLayout
 
 __all__ = ["TrainingData", "load_training_data", "load_training_datasets", "dataset_hash", "episode_selection"]
 
@@ -71,7 +72,8 @@ def dataset_hash(root: str | Path) -> str:
     """SHA-256 over the dataset's ``meta/info.json`` and data parquet files (path-sorted), hex."""
     root = Path(root)
     digest = hashlib.sha256()
-    files = [root / "meta" / "info.json"] + sorted((root / "data").rglob("*.parquet"))
+    dataset = DatasetLayout(root)
+    files = [dataset.info, *dataset.data_files]
     for path in files:
         digest.update(str(path.relative_to(root)).encode())
         digest.update(path.read_bytes())

@@ -28,7 +28,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from kintsugi_sim.policy.evaluate import _attempt_seed, nominal_starts
 from kintsugi_sim.policy.load import policy_type
+from kintsugi_stats.intervals import WILSON_Z, wilson_interval
+from kintsugi_stats.layout import PARQUET, PolicyFolder
+from kintsugi_stats.tables import validate_table
 
 __all__ = ["EVAL_INFO_SUFFIX", "VIDEOS_SUFFIX", "eval_info", "eval_info_path", "policy_hash", "side_path",
            "simulator_versions", "start_set_record", "write_eval_info"]
@@ -39,13 +43,12 @@ _REQUIRED = ("protocol", "track", "variant", "matching", "training_seed", "start
              "condition_id", "success", "steps", "termination")
 _OPTIONAL = ("failure_mode", "warmup_success")
 _NOMINAL_ID = re.compile(r"^nominal-(\d+)$")
-_POLICY_FILES = ("config.json", "model.safetensors")
 
 
 def side_path(table_path: str | Path, suffix: str) -> Path:
     """A file beside an eval table: ``X.parquet`` (or ``X.parquet.tmp``) → ``X<suffix>``."""
     path = Path(table_path)
-    return path.with_name(path.name.removesuffix(".tmp").removesuffix(".parquet") + suffix)
+    return path.with_name(path.name.removesuffix(".tmp").removesuffix(PARQUET) + suffix)
 
 
 def eval_info_path(table_path: str | Path) -> Path:
@@ -56,15 +59,12 @@ def eval_info_path(table_path: str | Path) -> Path:
 def policy_hash(folder: str | Path) -> str:
     """SHA-256 (hex) of a saved policy: its ``config.json`` and ``model.safetensors`` bytes, each prefixed by
     its name (a ``pretrained_model/`` subfolder is used when present)."""
-    folder = Path(folder)
-    if (folder / "pretrained_model" / "config.json").is_file():
-        folder = folder / "pretrained_model"
+    saved = PolicyFolder(Path(folder)).model
     digest = hashlib.sha256()
-    for name in _POLICY_FILES:
-        path = folder / name
+    for path in saved.files:
         if not path.is_file():
-            raise FileNotFoundError(f"{folder}: no {name} (not a saved policy folder)")
-        digest.update(name.encode() + b"\0" + path.read_bytes())
+            raise FileNotFoundError(f"{saved.folder}: no {path.name} (not a saved policy folder)")
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
     return digest.hexdigest()
 
 
@@ -104,8 +104,6 @@ def start_set_record(outcomes: pd.DataFrame, eval_seed: int | None = None, sourc
         ``kind`` (nominal | snapshots | mixed), ``n_starts``, ``attempts_per_start``, ``start_ids_sha256``
         (of the newline-joined start ids in evaluation order), ``eval_seed``, ``definition``, ``source``.
     """
-    from kintsugi_sim.policy.evaluate import _attempt_seed, nominal_starts
-
     ids = _start_ids(outcomes)
     nominal = [_reset_seed(s) is not None for s in ids]
     kind = "nominal" if all(nominal) else "snapshots" if not any(nominal) else "mixed"
@@ -133,8 +131,6 @@ def start_set_record(outcomes: pd.DataFrame, eval_seed: int | None = None, sourc
 
 
 def _check(outcomes: pd.DataFrame) -> pd.DataFrame:
-    from kintsugi_stats.tables import validate_table
-
     if not isinstance(outcomes, pd.DataFrame):
         raise TypeError(f"outcomes must be a DataFrame of eval_outcomes rows, got {type(outcomes).__name__}")
     missing = [c for c in _REQUIRED if c not in outcomes.columns]
@@ -152,8 +148,6 @@ def _check(outcomes: pd.DataFrame) -> pd.DataFrame:
 
 def _rate_block(success: np.ndarray, eval_s: float | None, confidence_z: float) -> dict:
     """Success rate (%) with its 95 % Wilson interval (the package's z), episode counts and timing."""
-    from kintsugi_stats.intervals import wilson_interval
-
     n, k = int(success.size), int(success.sum())
     interval = wilson_interval(k, n, z=confidence_z)
     return {"pc_success": 100.0 * k / n, "n_episodes": n, "n_success": k,
@@ -192,8 +186,6 @@ def eval_info(outcomes: pd.DataFrame, *, policy_dir: str | Path | None = None, e
         JSON-serializable (no NaN): ``per_episode``, ``aggregated``, ``per_task``, ``per_group``, ``overall``,
         ``video_paths``, ``provenance``.
     """
-    from kintsugi_stats.intervals import WILSON_Z
-
     outcomes = _check(outcomes)
     video_paths = {int(k): str(v) for k, v in (video_paths or {}).items()}
     bad_ix = [k for k in video_paths if not 0 <= k < len(outcomes)]

@@ -7,20 +7,18 @@ from pathlib import Path
 
 from kintsugi_sim.policy.checkpoint import load_policy
 from kintsugi_sim.policy.smolvla import load_smolvla_policy
+from kintsugi_stats.layout import PolicyFolder
 
 __all__ = ["load_any_policy", "policy_type"]
 
 
 def _folder(folder: str | Path) -> Path:
-    folder = Path(folder)
-    if (folder / "pretrained_model" / "config.json").is_file():
-        return folder / "pretrained_model"
-    return folder
+    return PolicyFolder(Path(folder)).model.folder
 
 
 def policy_type(folder: str | Path) -> str | None:
     """The ``type`` field of the folder's ``config.json`` (None when missing or unreadable)."""
-    path = _folder(folder) / "config.json"
+    path = PolicyFolder(Path(folder)).model.config
     try:
         return json.loads(path.read_text()).get("type")
     except (OSError, ValueError, AttributeError):

@@ -30,6 +30,7 @@ from lerobot.processor.converters import policy_action_to_transition, transition
 from lerobot.utils.constants import POLICY_POSTPROCESSOR_DEFAULT_NAME, POLICY_PREPROCESSOR_DEFAULT_NAME
 
 from kintsugi_sim.policy.configuration_kintsugi_cnn import KintsugiCNNConfig
+from kintsugi_stats.layout import PolicyFolder
 
 __all__ = ["make_kintsugi_cnn_pre_post_processors", "write_processor_files"]
 
@@ -88,18 +89,17 @@ def write_processor_files(folder: str | Path, *, overwrite: bool = False) -> lis
     list of Path
         The files written.
     """
-    folder = Path(folder)
-    if (folder / "pretrained_model" / "config.json").is_file():
-        folder = folder / "pretrained_model"
-    if not (folder / "config.json").is_file():
-        raise FileNotFoundError(f"{folder}: no config.json (not a saved policy folder)")
+    saved = PolicyFolder(Path(folder)).model
+    folder = saved.folder
+    if not saved.config.is_file():
+        raise FileNotFoundError(f"{folder}: no {saved.config.name} (not a saved policy folder)")
     names = [f"{POLICY_PREPROCESSOR_DEFAULT_NAME}.json", f"{POLICY_POSTPROCESSOR_DEFAULT_NAME}.json"]
     existing = [name for name in names if (folder / name).exists()]
     if existing and not overwrite:
         raise FileExistsError(f"{folder}: {', '.join(existing)} already exist (pass overwrite=True to replace)")
     config = PreTrainedConfig.from_pretrained(folder)
     if not isinstance(config, KintsugiCNNConfig):
-        raise ValueError(f"{folder}/config.json: field 'type' is {config.type!r}, expected 'kintsugi_cnn'")
+        raise ValueError(f"{saved.config}: field 'type' is {config.type!r}, expected 'kintsugi_cnn'")
     for pipeline in make_kintsugi_cnn_pre_post_processors(config):
         pipeline.save_pretrained(folder)  # stateless steps: one JSON per pipeline
     return [folder / name for name in names]

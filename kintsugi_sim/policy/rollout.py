@@ -22,6 +22,7 @@ from kintsugi_sim.policy.checkpoint import load_policy
 from kintsugi_sim.policy.evaluate import _observation
 from kintsugi_sim.policy.inference import predict_chunks
 from kintsugi_sim.rollouts import run_source_rollouts
+from kintsugi_stats.layout import DatasetLayout, PolicyFolder
 
 __all__ = ["VisuomotorSourcePolicy", "policy_source_rollouts"]
 
@@ -101,21 +102,21 @@ def policy_source_rollouts(checkpoint, batches: int, envs: int, *, seed: int = 0
     """
     import torch
 
-    from kintsugi_sim.policy.train import MANIFEST_NAME
-
     torch.set_num_threads(1)
     checkpoint = Path(checkpoint)
     policy = load_policy(checkpoint)
     if image_size is None:
         for folder in (checkpoint, checkpoint.parent):
-            if (folder / MANIFEST_NAME).is_file():
-                manifest = json.loads((folder / MANIFEST_NAME).read_text())
+            manifest_path = PolicyFolder(folder).training_manifest
+            if manifest_path.is_file():
+                manifest = json.loads(manifest_path.read_text())
                 root = Path(manifest["dataset"].split(",")[0])
-                info = json.loads((root / "meta" / "info.json").read_text())
+                info = json.loads(DatasetLayout(root).info.read_text())
                 image_size = int(info["features"]["observation.images.scene"]["shape"][0])
                 break
         else:
-            raise ValueError(f"{checkpoint}: no {MANIFEST_NAME} to read the image size from; pass image_size")
+            raise ValueError(f"{checkpoint}: no {PolicyFolder.MANIFEST_NAME} to read the image size from; "
+                             "pass image_size")
     source = VisuomotorSourcePolicy(policy, image_size=image_size)
 
     def env_factory(n: int):

@@ -33,6 +33,7 @@ import os
 from pathlib import Path
 
 from kintsugi_sim.demos.features import ACTION_DIM, ACTION_KEY, SCENE_KEY, STATE_DIM, STATE_KEY, WRIST_KEY
+from kintsugi_stats.layout import SavedPolicy
 
 __all__ = ["SMOLVLA_REPO", "SMOLVLA_MODULES", "resolve_pretrained", "find_vlm", "build_smolvla_policy",
            "load_smolvla_policy"]
@@ -76,16 +77,17 @@ def resolve_pretrained(path: str | Path) -> tuple[Path, dict]:
     path = Path(path)
     if not path.is_dir():
         raise FileNotFoundError(f"--pretrained: folder {path} does not exist")
-    folder = path if (path / "config.json").is_file() else _cache_snapshot(path, SMOLVLA_REPO)
+    folder = path if SavedPolicy(path).config.is_file() else _cache_snapshot(path, SMOLVLA_REPO)
     if folder is None:
-        raise FileNotFoundError(f"--pretrained: {path} holds no config.json and no cached {SMOLVLA_REPO} "
+        raise FileNotFoundError(f"--pretrained: {path} holds no {SavedPolicy.CONFIG_NAME} and no cached "
+                                f"{SMOLVLA_REPO} "
                                 f"(models--lerobot--smolvla_base/snapshots/...); expected a local copy of "
                                 f"{SMOLVLA_REPO} or a Hugging Face cache")
-    config_path = folder / "config.json"
+    config_path, weights_path = SavedPolicy(folder).files
     if not config_path.is_file():
         raise FileNotFoundError(f"--pretrained: {config_path} does not exist")
-    if not (folder / "model.safetensors").is_file():
-        raise FileNotFoundError(f"--pretrained: {folder / 'model.safetensors'} does not exist "
+    if not weights_path.is_file():
+        raise FileNotFoundError(f"--pretrained: {weights_path} does not exist "
                                 f"(the {SMOLVLA_REPO} weights)")
     try:
         config = json.loads(config_path.read_text())
@@ -97,7 +99,7 @@ def resolve_pretrained(path: str | Path) -> tuple[Path, dict]:
 
 
 def _is_vlm_folder(folder: Path) -> bool:
-    return ((folder / "config.json").is_file() and any((folder / f).is_file() for f in _TOKENIZER_FILES)
+    return (SavedPolicy(folder).config.is_file() and any((folder / f).is_file() for f in _TOKENIZER_FILES)
             and any((folder / f).is_file() for f in _PROCESSOR_FILES))
 
 
@@ -137,7 +139,8 @@ def find_vlm(name: str, near: Path | None = None) -> Path:
             if snapshot is not None and _is_vlm_folder(snapshot):
                 return snapshot.resolve()
     shown = ", ".join(str(p) for p in dict.fromkeys(looked))
-    raise FileNotFoundError(f"--pretrained: SmolVLA's VLM {name!r} (config.json, tokenizer and processor files) "
+    raise FileNotFoundError(f"--pretrained: SmolVLA's VLM {name!r} ({SavedPolicy.CONFIG_NAME}, tokenizer and "
+                            "processor files) "
                             f"is not in a local folder or cache; looked in {shown}")
 
 
@@ -181,7 +184,8 @@ def build_smolvla_policy(data, overrides: dict | None = None):
 
     config = PreTrainedConfig.from_pretrained(str(folder), local_files_only=True)
     if not isinstance(config, SmolVLAConfig):
-        raise ValueError(f"--pretrained: {folder / 'config.json'}: not a SmolVLA config ({type(config).__name__})")
+        raise ValueError(f"--pretrained: {SavedPolicy(folder).config}: not a SmolVLA config "
+                         f"({type(config).__name__})")
     config.input_features, config.output_features = _features(size)
     config.vlm_model_name = str(vlm)
     config.load_vlm_weights = False  # smolvla_base's model.safetensors holds the VLM weights too
@@ -196,14 +200,14 @@ def build_smolvla_policy(data, overrides: dict | None = None):
     policy = _policy_class()(config, dataset_stats=None if data is None else data.stats)
     from safetensors.torch import load_file
 
-    weights = load_file(str(folder / "model.safetensors"), device="cpu")
+    weights = load_file(str(SavedPolicy(folder).weights), device="cpu")
     ours = {"state_mean", "state_std", "action_mean", "action_std"}
     # lerobot < 0.4 checkpoints carried normalization buffers in the model; they are replaced by ours
     weights = {k: v for k, v in weights.items() if not k.startswith(("normalize_", "unnormalize_"))}
     missing, unexpected = policy.load_state_dict(weights, strict=False)
     missing = [k for k in missing if k not in ours]
     if missing or unexpected:
-        raise ValueError(f"--pretrained: {folder / 'model.safetensors'}: weights do not fit SmolVLA with this "
+        raise ValueError(f"--pretrained: {SavedPolicy(folder).weights}: weights do not fit SmolVLA with this "
                          f"config ({len(missing)} missing, e.g. {missing[:2]}; {len(unexpected)} unexpected, "
                          f"e.g. {unexpected[:2]})")
     return policy
@@ -220,9 +224,9 @@ def load_smolvla_policy(folder: str | Path):
         If the saved features do not match the Kintsugi layout, or the weights do not match the config.
     """
     folder = Path(folder)
-    config_path = folder / "config.json"
-    if not (folder / "model.safetensors").is_file():
-        raise FileNotFoundError(f"{folder}: no model.safetensors")
+    config_path, weights_path = SavedPolicy(folder).files
+    if not weights_path.is_file():
+        raise FileNotFoundError(f"{folder}: no {weights_path.name}")
     try:
         config = json.loads(config_path.read_text())
     except json.JSONDecodeError as err:
@@ -240,11 +244,11 @@ def load_smolvla_policy(folder: str | Path):
     vlm = Path(str(config.get("vlm_model_name", "")))
     if not (vlm.is_dir() and _is_vlm_folder(vlm)):
         raise FileNotFoundError(f"{config_path}: field 'vlm_model_name' is {str(vlm)!r}, not a local VLM folder "
-                                f"(config.json, tokenizer and processor files)")
+                                f"({SavedPolicy.CONFIG_NAME}, tokenizer and processor files)")
     try:
         policy = _policy_class().from_pretrained(str(folder), strict=True, local_files_only=True)
     except RuntimeError as err:
-        raise ValueError(f"{folder}/model.safetensors: weights do not match config.json: "
+        raise ValueError(f"{weights_path}: weights do not match {config_path.name}: "
                          f"{str(err).splitlines()[0]}") from None
     policy.eval()
     return policy

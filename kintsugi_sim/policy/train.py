@@ -31,10 +31,10 @@ from kintsugi_sim.policy.checkpoint import dataset_image_size, record_image_size
 from kintsugi_sim.policy.data import TrainingData, dataset_hash, episode_selection, load_training_datasets
 from kintsugi_sim.policy.smolvla import build_smolvla_policy
 from kintsugi_stats.cache_dirs import mark_cache_dir
+from kintsugi_stats.layout import DatasetLayout, PolicyFolder
 
-__all__ = ["TrainingSettings", "TrainingResult", "train_policy", "build_policy", "MANIFEST_NAME"]
+__all__ = ["TrainingSettings", "TrainingResult", "train_policy", "build_policy"]
 
-MANIFEST_NAME = "training_manifest.json"
 _LOSS_COLUMNS = ["step", "loss", "motion_loss", "gripper_loss", "elapsed_s"]
 
 
@@ -136,14 +136,14 @@ def _save_checkpoint(out_dir: Path, policy, optimizer, step: int, rng: np.random
     def write(folder: Path) -> None:
         # scratch until the run finishes (then removed): tagged so that report provenance and backups skip it
         mark_cache_dir(folder, "a training run's resumable checkpoint, removed when the run finishes")
-        policy.save_pretrained(folder / "pretrained_model")
+        policy.save_pretrained(folder / PolicyFolder.MODEL_DIR)
         state = {"optimizer": optimizer.state_dict(), "step": step, "numpy_rng": rng.bit_generator.state,
                  "torch_rng": torch.get_rng_state(), "loss_log": log, "elapsed_s": elapsed, "identity": identity}
         if average is not None:
             state["weight_average"] = average.state_dict()
-        torch.save(state, folder / "training_state.pt")
+        torch.save(state, folder / PolicyFolder(out_dir).training_state.name)
 
-    _atomic_dir(out_dir / "checkpoint", write)
+    _atomic_dir(PolicyFolder(out_dir).checkpoint, write)
 
 
 def _settings_record(settings: TrainingSettings) -> dict:
@@ -194,7 +194,7 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
                                       episodes=selection or None)
     torch.manual_seed(settings.seed)
     policy = build_policy(kind, data, overrides)
-    if all((root / "meta" / "info.json").is_file() for root in roots):  # the saved config.json names it
+    if all(DatasetLayout(root).info.is_file() for root in roots):  # the saved config.json names it
 
         record_image_size(policy.config, dataset_image_size(roots))
     policy.train()
@@ -203,7 +203,8 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
     rng = np.random.default_rng(settings.seed)
     average = _weight_average(policy, settings.ema_decay)
     step, log, elapsed_before = 0, [], 0.0
-    state_path = out_dir / "checkpoint" / "training_state.pt"
+    run_folder = PolicyFolder(out_dir)
+    state_path = run_folder.training_state
     if state_path.is_file():
         state = torch.load(state_path, map_location="cpu", weights_only=False)
         if state["identity"] != identity:
@@ -213,7 +214,7 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
                              f"use another --out or delete the folder")
         from safetensors.torch import load_file
 
-        policy.load_state_dict(load_file(out_dir / "checkpoint" / "pretrained_model" / "model.safetensors"))
+        policy.load_state_dict(load_file(run_folder.checkpoint_model.weights))
         optimizer.load_state_dict(state["optimizer"])
         rng.bit_generator.state = state["numpy_rng"]
         torch.set_rng_state(state["torch_rng"])
@@ -262,11 +263,11 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
         return TrainingResult(policy=policy, manifest={"complete": False, "optimizer_steps": step},
                               loss_log=pd.DataFrame(log, columns=_LOSS_COLUMNS), out_dir=out_dir)
     loss_log = pd.DataFrame(log, columns=_LOSS_COLUMNS)
-    loss_log.to_csv(out_dir / "loss_log.csv", index=False)
+    loss_log.to_csv(run_folder.loss_log, index=False)
     if average is not None:  # the saved policy is the weight average; the checkpoint keeps the last iterate
         policy.load_state_dict(average.module.state_dict())
     policy.eval()
-    _atomic_dir(out_dir / "pretrained_model", lambda folder: policy.save_pretrained(folder))
+    _atomic_dir(run_folder.final.folder, lambda final: policy.save_pretrained(final))
     manifest = {"policy_type": kind, "dataset": ",".join(str(r) for r in roots), "dataset_hash": data_digest,
                 "episodes": data.episodes, "frames": len(data), "optimizer_steps": step, "seed": settings.seed,
                 "batch_size": settings.batch_size, "wall_time_s": round(wall, 2),
@@ -275,5 +276,5 @@ def train_policy(dataset_root: str | Path | list, out_dir: str | Path, settings:
                 "torch_threads": int(settings.threads), "complete": True}
     if selection:
         manifest["episode_selection"] = selection
-    (out_dir / MANIFEST_NAME).write_text(json.dumps(manifest, indent=2))
+    run_folder.training_manifest.write_text(json.dumps(manifest, indent=2))
     return TrainingResult(policy=policy, manifest=manifest, loss_log=loss_log, out_dir=out_dir)
