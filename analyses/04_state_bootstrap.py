@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from kintsugi_stats import state_bootstrap_ci
+from kintsugi_stats import Resampling, state_bootstrap_ci
 from kintsugi_stats.display import figure, legend_below, note, percent_interval, show, table
 from kintsugi_stats.intervals import wilson_interval
 from kintsugi_stats.protocol import FIRST_STAGE_TRIALS  # every checkpoint got these, whatever its outcomes
@@ -58,7 +58,8 @@ note(
 
 
 def boot_row(label: str, **kwargs) -> dict:
-    result = state_bootstrap_ci(branch, n_resamples=N_RESAMPLES, rng=next(streams), state="state_id", **kwargs)
+    result = state_bootstrap_ci(branch, resampling=Resampling(n_resamples=N_RESAMPLES, rng=next(streams)),
+                                state="state_id", **kwargs)
     return {"interval": label, "unit resampled": result.unit, "units": result.n_clusters,
             "estimand": result.estimand_label, "rate (%)": 100 * result.estimate,
             "lower (%)": 100 * result.lower, "upper (%)": 100 * result.upper}
@@ -116,8 +117,8 @@ table(pd.concat([shown, paper], ignore_index=True)[["interval", "unit resampled"
 per_episode = []
 for episode in episode_ids:
     rows_e = branch[branch["source_episode_id"] == episode]
-    result = state_bootstrap_ci(rows_e, cluster="state_id", n_resamples=N_RESAMPLES, rng=next(streams),
-                                estimand="rao_blackwell")
+    result = state_bootstrap_ci(rows_e, cluster="state_id", estimand="rao_blackwell",
+                                resampling=Resampling(n_resamples=N_RESAMPLES, rng=next(streams)))
     per_episode.append({"episode": episode, "checkpoints": result.n_clusters, "rate": 100 * result.estimate,
                         "lower": 100 * result.lower, "upper": 100 * result.upper})
 per_episode = pd.DataFrame(per_episode)

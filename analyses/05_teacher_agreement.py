@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 from IPython.display import display
 
-from kintsugi_stats import expert_recovery_totals, pairwise_teacher_agreement, state_bootstrap_ci
+from kintsugi_stats import Resampling, expert_recovery_totals, pairwise_teacher_agreement, state_bootstrap_ci
 from kintsugi_stats.display import (
     count,
     figure,
@@ -66,7 +66,7 @@ totals = expert_recovery_totals(audit).set_index("expert_id").loc[order]
 seeds = np.random.SeedSequence(SEED).spawn(len(order))
 recovery_ci = {
     expert_id: state_bootstrap_ci(audit[audit["expert_id"] == expert_id], cluster="state_id",
-                                  n_resamples=N_RESAMPLES, rng=np.random.default_rng(seed))
+                                  resampling=Resampling(n_resamples=N_RESAMPLES, rng=np.random.default_rng(seed)))
     for expert_id, seed in zip(order, seeds)
 }
 ours = pd.DataFrame({
@@ -104,7 +104,7 @@ for expert_id in scratch:
 # Estimates with 95 % percentile bootstrap intervals over states. The paper reports no κ and no intervals.
 
 # %%
-pairs = pairwise_teacher_agreement(audit, tau=TAU, n_resamples=N_RESAMPLES, rng=SEED)
+pairs = pairwise_teacher_agreement(audit, tau=TAU, resampling=Resampling(n_resamples=N_RESAMPLES, rng=SEED))
 rank = {expert_id: i for i, expert_id in enumerate(order)}
 swap = pairs["expert_a"].map(rank) > pairs["expert_b"].map(rank)  # list each pair in the paper's order
 pairs.loc[swap, ["expert_a", "expert_b"]] = pairs.loc[swap, ["expert_b", "expert_a"]].to_numpy()

@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 from IPython.display import display
 
-from kintsugi_stats import BudgetCensoredWarning, BudgetNotReachedWarning, efficiency_ratio
+from kintsugi_stats import BudgetCensoredWarning, BudgetNotReachedWarning, Resampling, efficiency_ratio
 from kintsugi_stats import downstream as ds
 from kintsugi_stats.display import figure, fixed, integer, legend_below, note, show, table
 from kintsugi_stats.efficiency import SeedIntervalFallbackWarning
@@ -131,7 +131,7 @@ for (axis, q, source), stream in zip(targets, streams):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         r = efficiency_ratio(b_u, None, b_t, None, q, outcomes_uniform=t_u, outcomes_targeted=t_t,
-                             n_resamples=N_RESAMPLES, rng=stream, seed_col="training_seed")
+                             resampling=Resampling(n_resamples=N_RESAMPLES, rng=stream), seed_col="training_seed")
     notes_here = sorted({w.category.__name__ for w in caught
                          if issubclass(w.category, (BudgetNotReachedWarning, BudgetCensoredWarning,
                                                     SeedIntervalFallbackWarning))})

@@ -37,7 +37,7 @@ import numpy as np
 import pandas as pd
 from IPython.display import display
 
-from kintsugi_stats import state_bootstrap_ci
+from kintsugi_stats import Resampling, state_bootstrap_ci
 from kintsugi_stats.condition_ids import protocol_g_condition_id
 from kintsugi_stats.display import (
     count,
@@ -189,7 +189,8 @@ paper_bins = PROTOCOL_G_BINS.set_index("bin")
 bin_rows = []
 for name, stream in zip(BIN_NAMES, streams[1:]):
     part = recovery[recovery["bin"] == name]
-    boot = state_bootstrap_ci(part, cluster="start_id", outcome="success", n_resamples=N_RESAMPLES, rng=stream)
+    boot = state_bootstrap_ci(part, cluster="start_id", outcome="success",
+                              resampling=Resampling(n_resamples=N_RESAMPLES, rng=stream))
     bin_rows.append({"bin": name, "states": part["start_id"].nunique(), "successes": int(part["success"].sum()),
                      "attempts": len(part), "rate (%)": 100 * boot.estimate, "lower (%)": 100 * boot.lower,
                      "upper (%)": 100 * boot.upper,
@@ -223,7 +224,8 @@ table(pd.DataFrame({
 # (0.02 s each); warm-up successes are listed separately with zero recovery time.
 
 # %%
-boot = state_bootstrap_ci(recovery, cluster="start_id", outcome="success", n_resamples=N_RESAMPLES, rng=streams[0])
+boot = state_bootstrap_ci(recovery, cluster="start_id", outcome="success",
+                          resampling=Resampling(n_resamples=N_RESAMPLES, rng=streams[0]))
 k, n = int(recovery["success"].sum()), len(recovery)
 wl, wu = wilson_interval(k, n)
 successes = recovery[recovery["success"]]

@@ -55,6 +55,7 @@ from kintsugi_stats.intervals import wilson_interval
 from kintsugi_stats.labels import PAPER_TEACHER_SEEDS, expert_label, teacher_seed
 from kintsugi_stats.protocol import HORIZON as LONG_H
 from kintsugi_stats.protocol import TAU
+from kintsugi_stats.resampling import Resampling
 from kintsugi_stats.tables import read_table
 
 DATA_DIR = Path(os.environ.get("KINTSUGI_DATA_DIR", "../data"))
@@ -310,8 +311,8 @@ for name, campaign, expert, rows in others:
         continue
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DegenerateAgreementWarning)
-        result = teacher_agreement(both["p_hat_primary"], both["p_hat_other"], tau=TAU, n_resamples=N_RESAMPLES,
-                                   rng=SEED)
+        result = teacher_agreement(both["p_hat_primary"], both["p_hat_other"], tau=TAU,
+                                   resampling=Resampling(n_resamples=N_RESAMPLES, rng=SEED))
     agreement = result.table.assign(expert=expert_label(expert))[
         ["expert", "metric", "estimate", "lower", "upper", "note"]]
     if agreement["note"].fillna("").eq("").all():

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from kintsugi_stats import hierarchical_bootstrap, state_bootstrap_ci
+from kintsugi_stats import Resampling, hierarchical_bootstrap, state_bootstrap_ci
 
 from _results import write_results
 
@@ -94,7 +94,9 @@ def main() -> None:
     def pooled(x, n, axis=-1):
         return x.sum(axis=axis) / n.sum(axis=axis)
 
-    ours_time, ours = best_time(lambda: state_bootstrap_ci(table, n_resamples=N_RESAMPLES, rng=1), args.repeats)
+    ours_time, ours = best_time(
+        lambda: state_bootstrap_ci(table, resampling=Resampling(n_resamples=N_RESAMPLES, rng=1)), args.repeats
+    )
     scipy_time, reference = best_time(
         lambda: stats.bootstrap(
             (successes, attempts), pooled, paired=True, vectorized=True, n_resamples=N_RESAMPLES,
@@ -112,7 +114,8 @@ def main() -> None:
 
     crossed_table = crossed(rng)
     hier_time, hier = best_time(
-        lambda: hierarchical_bootstrap(crossed_table, n_resamples=N_RESAMPLES, rng=3), args.repeats
+        lambda: hierarchical_bootstrap(crossed_table, resampling=Resampling(n_resamples=N_RESAMPLES, rng=3)),
+        args.repeats,
     )
     loop_time, loop = best_time(
         lambda: loop_hierarchical(crossed_table, N_RESAMPLES, np.random.default_rng(4)), max(1, args.repeats // 2)

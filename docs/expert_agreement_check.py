@@ -16,6 +16,7 @@ from kintsugi_stats.expert_agreement import (
     state_agreement,
 )
 from kintsugi_stats.horizon import frontier_agreement_summary
+from kintsugi_stats.resampling import Resampling
 from kintsugi_stats.tables import read_table
 
 pd.set_option("display.width", 250)
@@ -42,7 +43,8 @@ def first(t):
 
 # Stage 1 on both sides: the first 5 trials (same branch seeds) of every state s7 has.
 a5, b5 = curve_table(first(ref)), curve_table(first(s7))
-r5 = state_agreement(a5, b5, names=("scripted", "s7"), rng=20260113)
+BOOTSTRAP = Resampling(n_resamples=2_000, rng=20260113)
+r5 = state_agreement(a5, b5, names=("scripted", "s7"), resampling=BOOTSTRAP)
 print("\nFIRST 5 TRIALS per state, both experts (episode bootstrap):")
 print(r5.table.round(3).to_string(index=False))
 both01 = ((b5.p_hat > 0) & (b5.p_hat < 1)).mean()
@@ -52,11 +54,11 @@ counts = s7.groupby("state_id").size()
 done_ladder = s7.ladder_stage.max() == 3 and source == "final table"
 if done_ladder or "--full" in sys.argv:
     a, b = curve_table(ref), curve_table(s7)
-    r = state_agreement(a, b, names=("scripted", "s7"), rng=20260113)
+    r = state_agreement(a, b, names=("scripted", "s7"), resampling=BOOTSTRAP)
     print("\nFULL LADDER (episode bootstrap):")
     print(r.table.round(3).to_string(index=False))
     print(r.labels.to_string(index=False))
-    rs = state_agreement(a, b, names=("scripted", "s7"), rng=20260113, unit="state")
+    rs = state_agreement(a, b, names=("scripted", "s7"), resampling=BOOTSTRAP, unit="state")
     print("state bootstrap:")
     print(rs.table.round(3).to_string(index=False))
     f = episode_frontier_agreement(a, b, names=("scripted", "s7"))

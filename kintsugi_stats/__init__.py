@@ -104,13 +104,14 @@ from kintsugi_stats.efficiency import (  # noqa: E402
     efficiency_ratio,
 )
 from kintsugi_stats.matching import MatchResult, match_difficulty, match_frame_budget  # noqa: E402
+from kintsugi_stats.resampling import Resampling  # noqa: E402
 __all__ += [
     "AgreementResult", "expert_recovery_totals", "pairwise_teacher_agreement",
     "per_state_expert_rates", "teacher_agreement", "BootstrapResult", "UnequalTrialsWarning",
     "hierarchical_bootstrap", "state_bootstrap_ci", "DegenerateVarianceWarning", "NonInferiorityResult",
     "PairedDifference", "PrecisionFloor", "SeedRates", "non_inferiority", "paired_difference", "per_seed_rates",
     "precision_floor", "rao_blackwell", "BudgetCensoredWarning", "BudgetNotReachedWarning", "EfficiencyRatio",
-    "budget_to_reach", "efficiency_ratio", "MatchResult", "match_difficulty", "match_frame_budget",
+    "budget_to_reach", "efficiency_ratio", "MatchResult", "match_difficulty", "match_frame_budget", "Resampling",
 ]
 # --- end analysis (matching … efficiency) ---
 

@@ -8,7 +8,7 @@ binary split and the mean absolute difference of p̂, each with a bootstrap CI o
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from itertools import combinations
 
 import numpy as np
@@ -17,15 +17,11 @@ from scipy.stats import rankdata
 
 from kintsugi_stats.bootstrap import percentile_bounds
 from kintsugi_stats.protocol import TAU
+from kintsugi_stats.resampling import Resampling, resolve_resampling
 from kintsugi_stats.validation import (
-    DEFAULT_RESAMPLES,
-    RngLike,
     binary_outcome,
-    check_confidence,
-    check_resamples,
     check_tau,
     require_columns,
-    resolve_rng,
 )
 
 __all__ = [
@@ -129,9 +125,7 @@ def teacher_agreement(
     p_a,
     p_b,
     tau: float = TAU,
-    n_resamples: int = DEFAULT_RESAMPLES,
-    confidence: float = 0.95,
-    rng: RngLike = None,
+    resampling: Resampling | None = None,
 ) -> AgreementResult:
     """Agreement between two experts' per-state recovery estimates, with bootstrap CIs.
 
@@ -141,11 +135,10 @@ def teacher_agreement(
         Per-state p̂ of expert a and b, aligned by state (position ``i`` is the same state).
     tau : float
         Threshold of the binary split in (0, 1); a state is "recoverable" for an expert if p̂ ≥ τ.
-    n_resamples : int
-        Bootstrap resamples over states (states drawn with replacement, pairs kept together).
-    confidence : float
-        Two-sided level of the percentile CIs.
-    rng : int, SeedSequence, Generator or None
+    resampling : Resampling, optional
+        Bootstrap over states (states drawn with replacement, pairs kept together): ``n_resamples``,
+        the two-sided level ``confidence`` of the percentile CIs and ``rng`` (default ``Resampling()``).
+        Percentile intervals only.
 
     Returns
     -------
@@ -154,6 +147,12 @@ def teacher_agreement(
         one of them does (its split carries no information); Spearman is NaN when one expert's p̂ is
         constant. Each case issues a :class:`DegenerateAgreementWarning` and is named in the table's
         ``note`` column. Resamples where a metric is undefined are left out of that metric's CI.
+
+    Raises
+    ------
+    ValueError
+        Probabilities outside [0, 1], unaligned inputs, fewer than two shared states, a bad ``tau`` or
+        ``resampling.method="bca"``.
     """
     p_a = _as_probabilities(p_a, "p_a")
     p_b = _as_probabilities(p_b, "p_b")
@@ -162,9 +161,10 @@ def teacher_agreement(
     if p_a.size < 2:
         raise ValueError(f"need at least two shared states, got {p_a.size}")
     tau = check_tau(tau)
-    confidence = check_confidence(confidence)
-    n_resamples = check_resamples(n_resamples)
-    generator, seed = resolve_rng(rng)
+    resampling = resolve_resampling(resampling)
+    resampling.require_method(("percentile",), "teacher_agreement")
+    confidence, n_resamples = resampling.confidence, resampling.n_resamples
+    generator, seed = resampling.generator_and_seed()
 
     point = {name: float(value[0]) for name, value in _metrics(p_a[None], p_b[None], tau).items()}
     k = p_a.size
@@ -229,25 +229,27 @@ def pairwise_teacher_agreement(
     expert_col: str = "expert_id",
     state_col: str = "state_id",
     outcome: str = "success",
-    n_resamples: int = DEFAULT_RESAMPLES,
-    confidence: float = 0.95,
-    rng: RngLike = None,
+    resampling: Resampling | None = None,
 ) -> pd.DataFrame:
     """:func:`teacher_agreement` for every pair of experts in a branch-outcomes table.
 
     Each pair is compared on the states both experts measured. Pairs follow the sorted expert
-    ids; pair ``i`` bootstraps with the ``i``-th child SeedSequence spawned from ``rng`` (the
-    root entropy is recorded in the ``seed`` column).
+    ids; pair ``i`` bootstraps with the ``i``-th child SeedSequence spawned from ``resampling.rng`` (the
+    root entropy is recorded in the ``seed`` column); a Generator ``rng`` is shared by all pairs in turn.
+    ``resampling`` defaults to ``Resampling()``; percentile intervals only.
 
     Returns
     -------
     pandas.DataFrame
         Tidy: ``expert_a, expert_b, n_states, metric, estimate, lower, upper, note, seed``.
     """
+    resampling = resolve_resampling(resampling)
+    resampling.require_method(("percentile",), "pairwise_teacher_agreement")
     rates = per_state_expert_rates(branch_outcomes, expert_col, state_col, outcome)
     experts = list(rates.columns)
     if len(experts) < 2:
         raise ValueError(f"column {expert_col!r} needs at least two experts, found {experts}")
+    rng = resampling.rng
     if isinstance(rng, np.random.Generator):
         children = [rng] * (len(experts) * (len(experts) - 1) // 2)
         root_seed = None
@@ -258,9 +260,7 @@ def pairwise_teacher_agreement(
     frames = []
     for child, (a, b) in zip(children, combinations(experts, 2)):
         shared = rates[[a, b]].dropna()
-        result = teacher_agreement(
-            shared[a].to_numpy(), shared[b].to_numpy(), tau, n_resamples, confidence, child
-        )
+        result = teacher_agreement(shared[a].to_numpy(), shared[b].to_numpy(), tau, replace(resampling, rng=child))
         frame = result.table.copy()
         frame.insert(0, "n_states", result.n_states)
         frame.insert(0, "expert_b", b)

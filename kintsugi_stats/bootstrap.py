@@ -49,13 +49,12 @@ from scipy.special import ndtr, ndtri
 
 from kintsugi_stats.protocol import TAU
 from kintsugi_stats.rao_blackwell import LadderDesign, infer_ladder_budgets, ladder_paths
+from kintsugi_stats.resampling import Resampling, resolve_resampling
 from kintsugi_stats.validation import (
     DEFAULT_RESAMPLES,
     STATE_COLUMNS,
-    RngLike,
     binary_outcome,
     check_choice,
-    check_confidence,
     check_positive_int,
     check_resamples,
     require_columns,
@@ -552,10 +551,7 @@ def state_bootstrap_ci(
     table: pd.DataFrame,
     cluster: str | None = None,
     outcome: str = "success",
-    n_resamples: int = DEFAULT_RESAMPLES,
-    confidence: float = 0.95,
-    rng: RngLike = None,
-    method: Literal["percentile", "bca"] = "percentile",
+    resampling: Resampling | None = None,
     estimand: Literal["first_stage", "state_mean", "pooled"] | None = None,
     state: str | None = None,
     first_trials: int | None = None,
@@ -580,15 +576,11 @@ def state_bootstrap_ci(
         Pass ``"source_episode_id"`` when checkpoints of one source episode are not independent.
     outcome : str
         Bool or 0/1 column.
-    n_resamples : int
-        Number of bootstrap resamples; at least ``ceil(2 / (1 − confidence))`` (40 at 95 %,
-        :func:`check_percentile_resamples`).
-    confidence : float
-        Two-sided level.
-    rng : int, SeedSequence, Generator or None
-        Seed; recorded in the result.
-    method : {"percentile", "bca"}
-        Percentile interval, or BCa with a leave-one-unit-out jackknife acceleration.
+    resampling : Resampling, optional
+        Bootstrap settings (default ``Resampling()``): ``n_resamples`` — at least ``ceil(2 / (1 − confidence))``
+        (40 at 95 %, :func:`check_percentile_resamples`); ``confidence`` — the two-sided level; ``rng`` — the
+        seed, recorded in the result; ``method`` — ``"percentile"``, or ``"bca"`` with a leave-one-unit-out
+        jackknife acceleration.
     estimand : {"rao_blackwell", "first_stage", "state_mean", "pooled"}, optional
         The state mean of each state's Rao–Blackwellised first-stage rate, of its first ``first_trials``
         trials' rate, of its rate on all trials, or successes / attempts (module docstring). Default
@@ -636,12 +628,12 @@ def state_bootstrap_ci(
         trials, a ladder table whose stages or stops do not fit the ladder, an attempt that appears twice,
         too few resamples, states split across clusters, missing ids or non-binary outcomes.
     """
-    confidence = check_confidence(confidence)
-    n_resamples = check_percentile_resamples(n_resamples, confidence)
-    check_choice(method, ("percentile", "bca"), "method")
+    resampling = resolve_resampling(resampling)
+    confidence, method = resampling.confidence, resampling.method
+    n_resamples = check_percentile_resamples(resampling.n_resamples, confidence, "resampling.n_resamples")
     if estimand is not None:
         check_choice(estimand, ESTIMANDS, "estimand")
-    generator, seed = resolve_rng(rng)
+    generator, seed = resampling.generator_and_seed()
     cluster = resolve_state_column(table, cluster)
     state = _state_column_for(table, cluster, state)
     if len(table) == 0:
@@ -713,9 +705,7 @@ def hierarchical_bootstrap(
     inner: str | None = None,
     outcome: str = "success",
     statistic: Literal["seed_mean", "pooled"] = "seed_mean",
-    n_resamples: int = DEFAULT_RESAMPLES,
-    confidence: float = 0.95,
-    rng: RngLike = None,
+    resampling: Resampling | None = None,
 ) -> BootstrapResult:
     """Bootstrap for crossed designs: outer units (training seeds) x inner units (states).
 
@@ -740,8 +730,8 @@ def hierarchical_bootstrap(
     statistic : {"seed_mean", "pooled"}
         ``"seed_mean"`` (default) averages the per-seed success rates, so each trained policy
         weighs the same; ``"pooled"`` pools all attempts.
-    n_resamples, confidence, rng
-        As in :func:`state_bootstrap_ci`.
+    resampling : Resampling, optional
+        As in :func:`state_bootstrap_ci` (default ``Resampling()``); percentile intervals only.
 
     Returns
     -------
@@ -755,12 +745,15 @@ def hierarchical_bootstrap(
     ValueError
         Fewer than two outer or two inner units (one seed: no seed variance to resample — the interval would
         be a state bootstrap mislabelled as hierarchical; one state: every resample is the same table), an
-        attempt that appears twice, too few resamples, missing ids or non-binary outcomes.
+        attempt that appears twice, too few resamples, ``resampling.method="bca"``, missing ids or non-binary
+        outcomes.
     """
-    confidence = check_confidence(confidence)
-    n_resamples = check_percentile_resamples(n_resamples, confidence)
+    resampling = resolve_resampling(resampling)
+    resampling.require_method(("percentile",), "hierarchical_bootstrap")
+    confidence = resampling.confidence
+    n_resamples = check_percentile_resamples(resampling.n_resamples, confidence, "resampling.n_resamples")
     check_choice(statistic, ("seed_mean", "pooled"), "statistic")
-    generator, seed = resolve_rng(rng)
+    generator, seed = resampling.generator_and_seed()
     inner = resolve_state_column(table, inner)
     _, _, successes, attempts = cell_sums(table, outer, inner, outcome)
     n_outer, n_inner = successes.shape

@@ -65,18 +65,15 @@ from kintsugi_stats.bootstrap import (
     warn_dropped,
     weighted_rates,
 )
+from kintsugi_stats.resampling import Resampling, resolve_resampling
 from kintsugi_stats.validation import (
-    DEFAULT_RESAMPLES,
     STATE_COLUMNS,
-    RngLike,
     binary_outcome,
     check_choice,
     check_confidence,
     check_margin,
-    check_resamples,
     require_columns,
     require_no_missing,
-    resolve_rng,
 )
 
 __all__ = [
@@ -567,11 +564,9 @@ def paired_difference(
     outcome: str = "success",
     pair_on: Sequence[str] = ("start_id",),
     pairing: Literal["unpaired", "label"] = "unpaired",
-    confidence: float = 0.95,
     secondary: Sequence[str] = ("hierarchical_bootstrap", "gee"),
-    n_resamples: int = DEFAULT_RESAMPLES,
+    resampling: Resampling | None = None,
     cov_struct: Literal["exchangeable", "independence"] = "exchangeable",
-    rng: RngLike = None,
     strata: Sequence[str] = STRATUM_COLUMNS,
 ) -> PairedDifference:
     """Difference in success rate, variant b minus variant a, on shared starts.
@@ -594,16 +589,14 @@ def paired_difference(
     pairing : {"unpaired", "label"}
         ``"unpaired"``: Welch's t (arms trained independently). ``"label"``: paired t over training seeds
         with the same ``seed_col`` label in both arms.
-    confidence : float
-        Two-sided level of every interval.
     secondary : sequence of {"hierarchical_bootstrap", "gee"}
         Secondary outputs to compute as well (empty for the primary only). Not valid with few seeds.
-    n_resamples : int
-        Resamples of the secondary hierarchical bootstrap.
+    resampling : Resampling, optional
+        Default ``Resampling()``. ``confidence``: two-sided level of *every* interval, the primary t
+        included; ``n_resamples`` and ``rng``: resamples and seed (recorded as ``seed``) of the secondary
+        hierarchical bootstrap, a percentile interval (``method="bca"`` is refused).
     cov_struct : {"exchangeable", "independence"}
         Working correlation of the secondary GEE.
-    rng : int, SeedSequence, Generator or None
-        Seed of the secondary bootstrap, recorded as ``seed``.
     strata : sequence of str
         Columns that must hold a single value within the compared rows.
 
@@ -616,7 +609,8 @@ def paired_difference(
     ValueError
         Unknown variant, a == b, mixed strata, no shared starts, fewer than 2 seeds in an arm, unmatched
         seed labels with ``pairing="label"``, an unknown secondary method, an attempt that appears twice
-        (same variant, seed and pairing key), too few resamples for the secondary bootstrap.
+        (same variant, seed and pairing key), too few resamples for the secondary bootstrap,
+        ``resampling.method="bca"``.
     """
     require_columns(table, list(dict.fromkeys([variant_col, seed_col, state_col, outcome, *pair_on])),
                     "eval outcomes")
@@ -627,9 +621,11 @@ def paired_difference(
     secondary = tuple(secondary)
     for method in secondary:
         check_choice(method, tuple(SECONDARY_METHODS), "secondary method")
-    confidence = check_confidence(confidence)
-    n_resamples = (check_percentile_resamples(n_resamples, confidence) if "hierarchical_bootstrap" in secondary
-                   else check_resamples(n_resamples))
+    resampling = resolve_resampling(resampling)
+    resampling.require_method(("percentile",), "paired_difference")
+    confidence, n_resamples = resampling.confidence, resampling.n_resamples
+    if "hierarchical_bootstrap" in secondary:
+        check_percentile_resamples(n_resamples, confidence, "resampling.n_resamples")
     check_choice(cov_struct, ("exchangeable", "independence"), "cov_struct")
     require_no_missing(table, [variant_col, seed_col, state_col], "eval outcomes")
     _require_unique_pairs(table, a, b, variant_col, seed_col, pair_on, strata)
@@ -641,7 +637,7 @@ def paired_difference(
 
     secondary_rows, draws, seed = [], np.empty(0), None
     if "hierarchical_bootstrap" in secondary:
-        generator, seed = resolve_rng(rng)
+        generator, seed = resampling.generator_and_seed()
         draws = _hierarchical_draws(rows_a, rows_b, seed_col, state_col, outcome, states, n_resamples, generator)
         lower, upper = percentile_bounds(draws, confidence)
         secondary_rows.append({"method": "hierarchical_bootstrap", "difference": primary.difference, "lower": lower,
@@ -693,7 +689,9 @@ def non_inferiority(
         ``"bootstrap"`` / ``"gee"``: the secondary hierarchical bootstrap or GEE, which do not hold their
         level with few seeds (the GEE claims non-inferiority far more often than α; ``data/coverage.parquet``).
     **paired_kwargs
-        Passed to :func:`paired_difference` (``pair_on``, ``pairing``, ``n_resamples``, ``rng``, ...).
+        Passed to :func:`paired_difference` (``pair_on``, ``pairing``, ``resampling``, ...). A given
+        ``resampling`` (``n_resamples`` and ``rng`` of the bootstrap) must have ``confidence`` equal to
+        ``confidence``; without one, ``Resampling(confidence=confidence)`` is used.
 
     Returns
     -------
@@ -703,8 +701,14 @@ def non_inferiority(
     margin = check_margin(margin)
     check_choice(method, ("t", "bootstrap", "gee"), "method")
     confidence = check_confidence(confidence)
+    resampling = paired_kwargs.pop("resampling", None)
+    if resampling is None:
+        resampling = Resampling(confidence=confidence)
+    elif resolve_resampling(resampling).confidence != confidence:
+        raise ValueError(f"non_inferiority: resampling.confidence={resampling.confidence!r} differs from "
+                         f"confidence={confidence!r}, the one-sided level of the bound; give both the same level")
     secondary = {"t": (), "bootstrap": ("hierarchical_bootstrap",), "gee": ("gee",)}[method]
-    result = paired_difference(table, a, b, confidence=confidence, secondary=secondary, **paired_kwargs)
+    result = paired_difference(table, a, b, secondary=secondary, resampling=resampling, **paired_kwargs)
     if method == "t":
         difference, se, df = result.difference, result.se, result.df
         quantile = stats.norm.ppf(confidence) if np.isinf(df) else stats.t.ppf(confidence, df)
@@ -902,8 +906,8 @@ def precision_floor(
     """
     confidence = check_confidence(confidence)
     primary = paired_difference(table, a, b, variant_col=variant_col, seed_col=seed_col, state_col=state_col,
-                                outcome=outcome, pair_on=pair_on, pairing=pairing, confidence=confidence,
-                                secondary=(), strata=strata)
+                                outcome=outcome, pair_on=pair_on, pairing=pairing,
+                                resampling=Resampling(confidence=confidence), secondary=(), strata=strata)
     rows_a, rows_b, _ = _paired_rows(table, a, b, variant_col, tuple(pair_on), strata)
     states = np.sort(pd.unique(pd.concat([rows_a[state_col], rows_b[state_col]])))
     seeds_a, _, x_a, n_a = cell_sums(rows_a, seed_col, state_col, outcome, states, "eval outcomes")

@@ -34,6 +34,7 @@ from kintsugi_stats.comparisons import non_inferiority, paired_difference, preci
 from kintsugi_stats.efficiency import SEED_T_METHOD, efficiency_ratio
 from kintsugi_stats.intervals import WILSON_Z, wilson_interval
 from kintsugi_stats.protocol import LADDER_BUDGETS, TAU
+from kintsugi_stats.resampling import Resampling
 from kintsugi_stats.sequences import hedged_log_capital, log_mixture_martingale
 from kintsugi_stats.tables import required_columns
 from kintsugi_stats.validation import (
@@ -310,8 +311,8 @@ def comparison_error_rates(
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     result = paired_difference(
-                        table, "a", "b", confidence=confidence, secondary=use_secondary, n_resamples=n_resamples,
-                        rng=rng.integers(2**32), strata=(),
+                        table, "a", "b", secondary=use_secondary, strata=(),
+                        resampling=Resampling(n_resamples=n_resamples, confidence=confidence, rng=rng.integers(2**32)),
                     )
                 excludes_zero = not (result.lower <= 0.0 <= result.upper)
                 if kind == "null":
@@ -354,8 +355,9 @@ def comparison_error_rates(
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     outcome = non_inferiority(
-                        table, "a", "b", margin=margin, confidence=confidence, method=method,
-                        n_resamples=n_resamples, rng=int(ni_rng.integers(2**32)), strata=(),
+                        table, "a", "b", margin=margin, confidence=confidence, method=method, strata=(),
+                        resampling=Resampling(n_resamples=n_resamples, confidence=confidence,
+                                              rng=int(ni_rng.integers(2**32))),
                     )
                 claims[method].append(outcome.non_inferior)
         check = f"non_inferiority: one-sided test at margin {margin:.2f}"
@@ -498,8 +500,8 @@ def paired_label_error_rates(
                 for pairing, method in (("label", "paired_t"), ("unpaired", "welch_t")):
                     with warnings.catch_warnings():
                         warnings.simplefilter("ignore")
-                        result = paired_difference(table, "a", "b", pairing=pairing, confidence=confidence,
-                                                   secondary=(), strata=())
+                        result = paired_difference(table, "a", "b", pairing=pairing, secondary=(), strata=(),
+                                                   resampling=Resampling(confidence=confidence))
                     hits[(method, kind)].append(not (result.lower <= 0.0 <= result.upper))
         for method, role in (("paired_t", "primary"), ("welch_t", "secondary")):
             null = np.asarray(hits[(method, "null")], dtype=float)
@@ -607,8 +609,8 @@ def efficiency_ratio_coverage(
                 warnings.simplefilter("ignore")
                 result = efficiency_ratio(
                     budgets_array, None, budgets_array, None, q, outcomes_uniform=tables["uniform"],
-                    outcomes_targeted=tables["targeted"], cluster="start_id", n_resamples=n_resamples,
-                    confidence=confidence, rng=int(rng.integers(2**32)),
+                    outcomes_targeted=tables["targeted"], cluster="start_id",
+                    resampling=Resampling(n_resamples=n_resamples, confidence=confidence, rng=int(rng.integers(2**32))),
                 )
             censored.append(not np.isfinite(result.ratio))
             low, high = result.bootstrap_lower, result.bootstrap_upper
@@ -699,8 +701,10 @@ def ladder_estimand_coverage(
             first = budgets[0] if estimand == "first_stage" else None
             ladder = {"budgets": budgets, "tau": tau} if estimand == "rao_blackwell" else {}
             stream = rb_rng if estimand == "rao_blackwell" else rng
-            result = state_bootstrap_ci(table, "state_id", n_resamples=n_resamples, confidence=confidence,
-                                        rng=int(stream.integers(2**32)), estimand=estimand, first_trials=first,
+            result = state_bootstrap_ci(table, "state_id",
+                                        resampling=Resampling(n_resamples=n_resamples, confidence=confidence,
+                                                              rng=int(stream.integers(2**32))),
+                                        estimand=estimand, first_trials=first,
                                         **ladder)
             hits[estimand].append(result.lower <= truth <= result.upper)
             estimates[estimand].append(result.estimate)
@@ -794,8 +798,9 @@ def resampling_unit_coverage(
         lower, upper = wilson_interval(int(successes.sum()), successes.size, z=z)
         hits["wilson_all_continuations"].append(lower <= campaign_truth <= upper)
         for unit in ("state_id", "source_episode_id"):
-            result = state_bootstrap_ci(table, unit, n_resamples=n_resamples, confidence=confidence,
-                                        rng=int(rng.integers(2**32)), state="state_id")
+            result = state_bootstrap_ci(table, unit, state="state_id",
+                                        resampling=Resampling(n_resamples=n_resamples, confidence=confidence,
+                                                              rng=int(rng.integers(2**32))))
             hits[unit].append(result.lower <= campaign_truth <= result.upper)
     model = UNIT_MODELS["campaign"].format(n_episodes=n_episodes, n_checkpoints=n_checkpoints, attempts=attempts,
                                            mu=mu, episode_sd=episode_sd, checkpoint_sd=checkpoint_sd)
@@ -817,8 +822,8 @@ def resampling_unit_coverage(
         table = pd.DataFrame({"state_id": np.repeat(np.arange(n_audit_states), attempts), "success": successes.ravel()})
         lower, upper = wilson_interval(int(successes.sum()), successes.size, z=z)
         audit_hits["wilson"].append(lower <= audit_truth <= upper)
-        result = state_bootstrap_ci(table, "state_id", n_resamples=n_resamples, confidence=confidence,
-                                    rng=int(rng.integers(2**32)))
+        result = state_bootstrap_ci(table, "state_id", resampling=Resampling(
+            n_resamples=n_resamples, confidence=confidence, rng=int(rng.integers(2**32))))
         audit_hits["state_id"].append(result.lower <= audit_truth <= result.upper)
     model = UNIT_MODELS["audit"].format(n_states=n_audit_states, attempts=attempts, a=a, b=b)
     check = "teacher-audit recovery rate: unit of resampling"

@@ -66,14 +66,11 @@ from kintsugi_stats.bootstrap import (
     resample_counts,
     weighted_rates,
 )
+from kintsugi_stats.resampling import Resampling, resolve_resampling
 from kintsugi_stats.validation import (
-    DEFAULT_RESAMPLES,
-    RngLike,
     check_budget_axis,
     check_choice,
-    check_confidence,
     require_columns,
-    resolve_rng,
 )
 
 __all__ = [
@@ -499,9 +496,7 @@ def efficiency_ratio(
     outcomes_targeted: Sequence[pd.DataFrame] | None = None,
     cluster: str = "start_id",
     outcome: str = "success",
-    n_resamples: int = DEFAULT_RESAMPLES,
-    confidence: float = 0.95,
-    rng: RngLike = None,
+    resampling: Resampling | None = None,
     seed_col: str | None = "training_seed",
 ) -> EfficiencyRatio:
     """``R_q = B_uniform(q) / B_targeted(q)``, with a seed-aware CI and a secondary bootstrap CI.
@@ -525,11 +520,11 @@ def efficiency_ratio(
         Start column of the outcome tables (eval outcomes: ``start_id``).
     outcome : str
         Success column.
-    n_resamples, rng
-        Resamples of the secondary bootstrap, and draws of the seed-aware interval (taken from ``rng``
-        after the bootstrap's, so the bootstrap is the same with or without them).
-    confidence : float
-        Level of both intervals.
+    resampling : Resampling, optional
+        Default ``Resampling()``. ``n_resamples`` and ``rng``: resamples of the secondary bootstrap, and
+        draws of the seed-aware interval (taken from ``rng`` after the bootstrap's, so the bootstrap is the
+        same with or without them); ``confidence``: level of both intervals. Percentile intervals only
+        (``method="bca"`` is refused). Unused without outcome tables.
     seed_col : str or None
         Training-seed column; None when each table holds one trained policy (the primary interval then
         falls back to the bootstrap, with a warning).
@@ -551,8 +546,10 @@ def efficiency_ratio(
     ValueError
         Tables for one curve only, missing success values, bad budgets, a non-finite ``q``, ``q`` and the
         success values on different scales (percent against a fraction: e.g. q = 52.2 with rates in [0, 1]),
-        too few resamples for the bootstrap.
+        too few resamples for the bootstrap, ``resampling.method="bca"``.
     """
+    resampling = resolve_resampling(resampling)
+    resampling.require_method(("percentile",), "efficiency_ratio")
     have_tables = outcomes_uniform is not None or outcomes_targeted is not None
     if have_tables and (outcomes_uniform is None or outcomes_targeted is None):
         raise ValueError("give outcome tables for both curves (outcomes_uniform and outcomes_targeted) or neither")
@@ -576,9 +573,9 @@ def efficiency_ratio(
             status_uniform=status_uniform, status_targeted=status_targeted,
         )
 
-    confidence = check_confidence(confidence)
-    n_resamples = check_percentile_resamples(n_resamples, confidence)
-    generator, seed = resolve_rng(rng)
+    confidence = resampling.confidence
+    n_resamples = check_percentile_resamples(resampling.n_resamples, confidence, "resampling.n_resamples")
+    generator, seed = resampling.generator_and_seed()
     all_tables = {"uniform": list(outcomes_uniform), "targeted": list(outcomes_targeted)}
     for name, tables in all_tables.items():
         for position, table in enumerate(tables):

@@ -46,15 +46,12 @@ from kintsugi_stats.curves import _episode_length_lookup, analyze_curve
 from kintsugi_stats.horizon import _paired, frontier_agreement
 from kintsugi_stats.intervals import WILSON_Z, status_from_bounds, wilson_interval
 from kintsugi_stats.protocol import TAU
+from kintsugi_stats.resampling import Resampling, resolve_resampling
 from kintsugi_stats.selection import island_aware_starts, selection_window, targeted_starts
 from kintsugi_stats.validation import (
-    RngLike,
     check_choice,
-    check_confidence,
-    check_resamples,
     check_tau,
     require_columns,
-    resolve_rng,
 )
 
 __all__ = [
@@ -170,8 +167,7 @@ def _all_metrics(p_a: np.ndarray, p_b: np.ndarray, cert_a: np.ndarray, cert_b: n
 
 def state_agreement(curves_a: pd.DataFrame, curves_b: pd.DataFrame, tau: float = TAU,
                     names: tuple[str, str] = ("a", "b"), unit: str = "episode",
-                    n_resamples: int = 2_000, confidence: float = 0.95, rng: RngLike = None,
-                    z: float = WILSON_Z) -> StateAgreement:
+                    resampling: Resampling | None = None, z: float = WILSON_Z) -> StateAgreement:
     """Agreement of two experts' per-checkpoint estimates on the states both measured.
 
     Parameters
@@ -185,12 +181,9 @@ def state_agreement(curves_a: pd.DataFrame, curves_b: pd.DataFrame, tau: float =
     unit : {"episode", "state"}
         What the bootstrap resamples: whole source episodes (default; their checkpoints stay together)
         or single states (the teacher audit's convention).
-    n_resamples : int
-        Bootstrap resamples.
-    confidence : float
-        Two-sided level of the percentile intervals.
-    rng : int, SeedSequence, Generator or None
-        Bootstrap randomness (recorded as ``seed``).
+    resampling : Resampling, optional
+        Bootstrap resamples, two-sided level of the percentile intervals and randomness (recorded as
+        ``seed``); default ``Resampling()``. Percentile intervals only (``method="bca"`` is refused).
     z : float
         Wilson critical value of the certified status.
 
@@ -201,13 +194,15 @@ def state_agreement(curves_a: pd.DataFrame, curves_b: pd.DataFrame, tau: float =
     Raises
     ------
     ValueError
-        Fewer than two shared states, or (``unit="episode"``) fewer than two shared episodes.
+        Fewer than two shared states, (``unit="episode"``) fewer than two shared episodes, or
+        ``resampling.method="bca"``.
     """
     tau = check_tau(tau)
     unit = check_choice(unit, ("episode", "state"), "unit")
-    n_resamples = check_resamples(n_resamples)
-    confidence = check_confidence(confidence)
-    generator, seed = resolve_rng(rng)
+    resampling = resolve_resampling(resampling)
+    resampling.require_method(("percentile",), "state_agreement")
+    n_resamples, confidence = resampling.n_resamples, resampling.confidence
+    generator, seed = resampling.generator_and_seed()
     pairs = paired_curves(curves_a, curves_b, names, tau=tau, z=z)
     a, b = names
     p_a, p_b = pairs[f"p_hat_{a}"].to_numpy(float), pairs[f"p_hat_{b}"].to_numpy(float)

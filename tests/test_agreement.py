@@ -9,6 +9,7 @@ from scipy import stats
 from statsmodels.stats.inter_rater import cohens_kappa
 
 from kintsugi_stats import (
+    Resampling,
     expert_recovery_totals,
     pairwise_teacher_agreement,
     per_state_expert_rates,
@@ -27,7 +28,7 @@ def correlated_teachers(n_states=256, seed=0):
 
 def test_point_estimates_match_independent_references():
     p_a, p_b = correlated_teachers()
-    result = teacher_agreement(p_a, p_b, tau=0.2, n_resamples=500, rng=1)
+    result = teacher_agreement(p_a, p_b, tau=0.2, resampling=Resampling(n_resamples=500, rng=1))
     # Spearman with ties, reference scipy.stats.spearmanr.
     assert result.spearman == pytest.approx(stats.spearmanr(p_a, p_b).statistic, abs=1e-12)
     assert result.mad == pytest.approx(np.mean(np.abs(p_a - p_b)))
@@ -47,7 +48,7 @@ def test_kappa_on_a_hand_computed_two_by_two():
     # kappa = (0.7 - 0.5) / (1 - 0.5) = 0.4 (hand computation).
     p_a = np.array([0.6] * 4 + [0.4] * 2 + [0.0] * 1 + [0.0] * 3)
     p_b = np.array([0.8] * 4 + [0.0] * 2 + [0.2] * 1 + [0.0] * 3)
-    result = teacher_agreement(p_a, p_b, tau=0.2, n_resamples=200, rng=0)
+    result = teacher_agreement(p_a, p_b, tau=0.2, resampling=Resampling(n_resamples=200, rng=0))
     assert result.agreement == pytest.approx(0.7)
     assert result.kappa == pytest.approx(0.4)
     # τ is inclusive: p̂ = 0.2 counts as "above" (paper: both ≥ τ or both < τ).
@@ -56,7 +57,7 @@ def test_kappa_on_a_hand_computed_two_by_two():
 
 def test_bootstrap_ci_covers_and_tracks_the_sampling_sd():
     p_a, p_b = correlated_teachers(seed=4)
-    result = teacher_agreement(p_a, p_b, n_resamples=2_000, rng=5)
+    result = teacher_agreement(p_a, p_b, resampling=Resampling(n_resamples=2_000, rng=5))
     table = result.table.set_index("metric")
     # Analytic SE of a mean of |d| over 256 iid states: sd(|d|)/sqrt(n); the percentile CI of a
     # mean is about ±1.96 SE (normal approximation).
@@ -71,8 +72,8 @@ def test_bootstrap_ci_covers_and_tracks_the_sampling_sd():
 
 def test_seeded_and_reproducible():
     p_a, p_b = correlated_teachers(seed=2)
-    first = teacher_agreement(p_a, p_b, n_resamples=300, rng=42)
-    second = teacher_agreement(p_a, p_b, n_resamples=300, rng=42)
+    first = teacher_agreement(p_a, p_b, resampling=Resampling(n_resamples=300, rng=42))
+    second = teacher_agreement(p_a, p_b, resampling=Resampling(n_resamples=300, rng=42))
     pd.testing.assert_frame_equal(first.table, second.table)
     assert first.seed == 42
 
@@ -88,9 +89,9 @@ def test_seeded_and_reproducible():
 )
 def test_bad_inputs_raise(p_a, p_b, message):
     with pytest.raises(ValueError, match=message):
-        teacher_agreement(p_a, p_b, n_resamples=10, rng=0)
+        teacher_agreement(p_a, p_b, resampling=Resampling(n_resamples=10, rng=0))
     with pytest.raises(ValueError, match="tau"):
-        teacher_agreement([0.1, 0.2], [0.3, 0.4], tau=2.0, rng=0)
+        teacher_agreement([0.1, 0.2], [0.3, 0.4], tau=2.0, resampling=Resampling(rng=0))
 
 
 def audit_table(totals=(630, 701, 689), experts=("42", "1234", "2026"), n_states=256, attempts=5, seed=0):
@@ -127,7 +128,7 @@ def test_pairwise_agreement_builds_all_pairs_on_shared_states():
     table = table[~((table["expert_id"] == "2026") & (table["state_id"] == "st000"))]  # one state missing
     rates = per_state_expert_rates(table)
     assert rates.shape == (256, 3) and np.isnan(rates.loc["st000", "2026"])
-    pairs = pairwise_teacher_agreement(table, n_resamples=200, rng=7)
+    pairs = pairwise_teacher_agreement(table, resampling=Resampling(n_resamples=200, rng=7))
     assert set(map(tuple, pairs[["expert_a", "expert_b"]].drop_duplicates().to_numpy())) == {
         ("1234", "2026"), ("1234", "42"), ("2026", "42")
     }
@@ -138,7 +139,7 @@ def test_pairwise_agreement_builds_all_pairs_on_shared_states():
     assert row["estimate"].item() == pytest.approx(expected)
     assert (pairs["seed"] == 7).all()
     with pytest.raises(ValueError, match="at least two experts"):
-        pairwise_teacher_agreement(table[table["expert_id"] == "42"], rng=0)
+        pairwise_teacher_agreement(table[table["expert_id"] == "42"], resampling=Resampling(rng=0))
 
 
 def test_paper_reference_values_live_in_paper_module():
@@ -164,14 +165,14 @@ def test_constant_rater_kappa_warns_and_is_noted():
     p_a = np.full(10, 0.9)  # expert a: every state above tau
     p_b = np.linspace(0.0, 0.9, 10)
     with pytest.warns(DegenerateAgreementWarning, match="0 by construction"):
-        result = teacher_agreement(p_a, p_b, tau=0.2, n_resamples=200, rng=0)
+        result = teacher_agreement(p_a, p_b, tau=0.2, resampling=Resampling(n_resamples=200, rng=0))
     # Chance agreement = rate_b when rater a is constant, so kappa = (rate_b − rate_b)/(1 − rate_b) = 0.
     assert result.kappa == pytest.approx(0.0)
     notes = result.table.set_index("metric")["note"]
     assert "0 by construction" in notes["kappa"] and "undefined" in notes["spearman"] and notes["mad"] == ""
     with pytest.warns(DegenerateAgreementWarning, match="both experts put every state on one side"):
-        both = teacher_agreement(p_a, np.full(10, 0.5), tau=0.2, n_resamples=200, rng=0)
+        both = teacher_agreement(p_a, np.full(10, 0.5), tau=0.2, resampling=Resampling(n_resamples=200, rng=0))
     assert np.isnan(both.kappa)
     for tau in (0.0, 1.0, np.float64(1.2)):
         with pytest.raises(ValueError, match="tau must lie strictly between 0 and 1"):
-            teacher_agreement(p_a, p_b, tau=tau, rng=0)
+            teacher_agreement(p_a, p_b, tau=tau, resampling=Resampling(rng=0))

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from kintsugi_stats import hierarchical_bootstrap, state_bootstrap_ci
+from kintsugi_stats import Resampling, hierarchical_bootstrap, state_bootstrap_ci
 from kintsugi_stats.paper import PROTOCOL_G_BINS, PROTOCOL_G_TEACHER
 
 
@@ -70,14 +70,14 @@ def test_protocol_g_interval_brackets_the_papers_width():
     assert sum(least[:30]) == sum(most[:30]) == 60 and sum(least) == sum(most) == PROTOCOL_G_TEACHER["successes"]
     widths = []
     for counts in (least, most):
-        result = state_bootstrap_ci(_table_from_counts(counts), n_resamples=20_000, rng=2026)
+        result = state_bootstrap_ci(_table_from_counts(counts), resampling=Resampling(n_resamples=20_000, rng=2026))
         assert result.estimate == pytest.approx(310 / 450)
         assert result.standard_error == pytest.approx(_closed_form_se(counts), rel=0.03)
         widths.append(100 * (result.upper - result.lower))
     paper_width = PROTOCOL_G_TEACHER["ci_high_pct"] - PROTOCOL_G_TEACHER["ci_low_pct"]
     assert widths[0] < paper_width < widths[1]
     # A random allocation lands inside the bracket too, and the point estimate is the paper's 68.89 %.
-    result = state_bootstrap_ci(protocol_g_table(), rng=2026)
+    result = state_bootstrap_ci(protocol_g_table(), resampling=Resampling(rng=2026))
     assert round(100 * result.estimate, 2) == PROTOCOL_G_TEACHER["pct"]
     assert widths[0] - 0.5 < 100 * (result.upper - result.lower) < widths[1] + 0.5
     assert result.n_clusters == 90 and result.n_resamples == 10_000 and result.seed == 2026
@@ -97,7 +97,7 @@ def test_state_bootstrap_agrees_with_scipy_on_cluster_level_statistic():
             (successes, attempts), pooled, paired=True, vectorized=True, n_resamples=10_000,
             method=method, random_state=np.random.default_rng(11),
         )
-        result = state_bootstrap_ci(table, n_resamples=10_000, rng=12, method=ours)
+        result = state_bootstrap_ci(table, resampling=Resampling(n_resamples=10_000, rng=12, method=ours))
         # Independent seeds: Monte Carlo error of a 2.5 % quantile at 10 000 resamples is ~0.2 pp.
         assert result.lower == pytest.approx(reference.confidence_interval.low, abs=0.008)
         assert result.upper == pytest.approx(reference.confidence_interval.high, abs=0.008)
@@ -110,7 +110,7 @@ def test_state_bootstrap_variance_matches_closed_form():
     table = protocol_g_table(seed=5)
     rates = table.groupby("state_id")["success"].mean().to_numpy()
     exact_se = np.sqrt(rates.var(ddof=0) / rates.size)
-    result = state_bootstrap_ci(table, n_resamples=20_000, rng=7)
+    result = state_bootstrap_ci(table, resampling=Resampling(n_resamples=20_000, rng=7))
     assert result.standard_error == pytest.approx(exact_se, rel=0.02)
 
 
@@ -118,20 +118,21 @@ def test_state_bootstrap_keeps_attempts_of_a_state_together():
     # States that are all-success or all-failure: resampled attempts-level bootstrap would give a
     # much narrower interval than the cluster one; the cluster SE equals the state-level SE.
     table = pd.DataFrame({"state_id": np.repeat(np.arange(20), 10), "success": np.repeat(np.arange(20) % 2 == 0, 10)})
-    result = state_bootstrap_ci(table, n_resamples=20_000, rng=1)
+    result = state_bootstrap_ci(table, resampling=Resampling(n_resamples=20_000, rng=1))
     assert result.standard_error == pytest.approx(np.sqrt(0.25 / 20), rel=0.03)  # closed form p(1-p)/k
     assert result.standard_error > 2.5 * np.sqrt(0.25 / 200)  # attempts-as-iid SE is sqrt(10) smaller
 
 
 def test_same_seed_same_interval_and_different_seed_differs():
     table = protocol_g_table()
-    first = state_bootstrap_ci(table, n_resamples=2_000, rng=np.random.SeedSequence(99))
-    again = state_bootstrap_ci(table, n_resamples=2_000, rng=99)
-    other = state_bootstrap_ci(table, n_resamples=2_000, rng=100)
+    first = state_bootstrap_ci(table, resampling=Resampling(n_resamples=2_000, rng=np.random.SeedSequence(99)))
+    again = state_bootstrap_ci(table, resampling=Resampling(n_resamples=2_000, rng=99))
+    other = state_bootstrap_ci(table, resampling=Resampling(n_resamples=2_000, rng=100))
     assert (first.lower, first.upper) == (again.lower, again.upper)
     assert (first.lower, first.upper, first.standard_error) != (other.lower, other.upper, other.standard_error)
     assert first.seed == 99
-    assert state_bootstrap_ci(table, n_resamples=50, rng=None).seed is not None  # fresh entropy recorded
+    assert state_bootstrap_ci(table,
+                              resampling=Resampling(n_resamples=50, rng=None)).seed is not None  # fresh entropy recorded
 
 
 @pytest.mark.parametrize(
@@ -145,19 +146,19 @@ def test_same_seed_same_interval_and_different_seed_differs():
 )
 def test_bad_tables_raise_naming_the_column(mutate, message):
     with pytest.raises((KeyError, ValueError), match=message):
-        state_bootstrap_ci(mutate(protocol_g_table()), n_resamples=50, rng=0)
+        state_bootstrap_ci(mutate(protocol_g_table()), resampling=Resampling(n_resamples=50, rng=0))
 
 
 def test_bad_settings_raise():
     table = protocol_g_table()
     with pytest.raises(ValueError, match="confidence"):
-        state_bootstrap_ci(table, confidence=95, rng=0)
+        state_bootstrap_ci(table, resampling=Resampling(confidence=95, rng=0))
     with pytest.raises(ValueError, match="n_resamples"):
-        state_bootstrap_ci(table, n_resamples=0, rng=0)
+        state_bootstrap_ci(table, resampling=Resampling(n_resamples=0, rng=0))
     with pytest.raises(ValueError, match="method"):
-        state_bootstrap_ci(table, method="basic", rng=0)
+        state_bootstrap_ci(table, resampling=Resampling(rng=0, method="basic"))
     with pytest.raises(TypeError, match="rng"):
-        state_bootstrap_ci(table, rng=-1)
+        state_bootstrap_ci(table, resampling=Resampling(rng=-1))
 
 
 def _two_way_exact_variance(cell_means: np.ndarray) -> float:
@@ -177,7 +178,7 @@ def test_hierarchical_bootstrap_variance_matches_closed_form():
     cells = table.pivot_table(index="training_seed", columns="start_id", values="success", aggfunc="mean").to_numpy()
     exact_se = np.sqrt(_two_way_exact_variance(cells))
     for statistic in ("seed_mean", "pooled"):  # identical for a balanced, complete design
-        result = hierarchical_bootstrap(table, statistic=statistic, n_resamples=20_000, rng=3)
+        result = hierarchical_bootstrap(table, statistic=statistic, resampling=Resampling(n_resamples=20_000, rng=3))
         assert result.estimate == pytest.approx(table["success"].mean())
         assert result.standard_error == pytest.approx(exact_se, rel=0.02)
         assert result.n_outer == 4 and result.n_clusters == 30
@@ -195,7 +196,7 @@ def test_hierarchical_bootstrap_matches_python_loop_reference():
         per_seed = [np.concatenate([cell[(s, j)] for j in drawn_states]).mean() for s in drawn_seeds]
         draws.append(np.mean(per_seed))
     reference = np.quantile(draws, [0.025, 0.975])
-    result = hierarchical_bootstrap(table, n_resamples=10_000, rng=9)
+    result = hierarchical_bootstrap(table, resampling=Resampling(n_resamples=10_000, rng=9))
     assert result.lower == pytest.approx(reference[0], abs=0.02)
     assert result.upper == pytest.approx(reference[1], abs=0.02)
     assert result.standard_error == pytest.approx(np.std(draws, ddof=1), rel=0.05)
@@ -207,12 +208,13 @@ def test_hierarchical_seed_mean_weights_each_seed_equally():
     rows = [{"training_seed": 1, "start_id": j, "success": 1} for j in range(10)]
     rows += [{"training_seed": 2, "start_id": j, "success": 0} for j in range(10) for _ in range(4)]
     table = pd.DataFrame(rows)
-    assert hierarchical_bootstrap(table, n_resamples=50, rng=0).estimate == pytest.approx(0.5)
-    assert hierarchical_bootstrap(table, statistic="pooled", n_resamples=50, rng=0).estimate == pytest.approx(0.2)
+    assert hierarchical_bootstrap(table, resampling=Resampling(n_resamples=50, rng=0)).estimate == pytest.approx(0.5)
+    assert hierarchical_bootstrap(table, statistic="pooled",
+                                  resampling=Resampling(n_resamples=50, rng=0)).estimate == pytest.approx(0.2)
     with pytest.raises(ValueError, match="statistic"):
-        hierarchical_bootstrap(table, statistic="median", rng=0)
+        hierarchical_bootstrap(table, statistic="median", resampling=Resampling(rng=0))
     with pytest.raises(KeyError, match="training_seed"):
-        hierarchical_bootstrap(table.drop(columns="training_seed"), rng=0)
+        hierarchical_bootstrap(table.drop(columns="training_seed"), resampling=Resampling(rng=0))
 
 
 def _ladder_table() -> pd.DataFrame:
@@ -226,9 +228,10 @@ def _ladder_table() -> pd.DataFrame:
 
 def test_estimands_under_unequal_trials_against_hand_computation():
     table = _ladder_table()
-    state_mean = state_bootstrap_ci(table, n_resamples=200, rng=0, estimand="state_mean")
-    pooled = state_bootstrap_ci(table, n_resamples=200, rng=0, estimand="pooled")
-    first = state_bootstrap_ci(table, n_resamples=200, rng=0, estimand="first_stage", first_trials=5)
+    state_mean = state_bootstrap_ci(table, resampling=Resampling(n_resamples=200, rng=0), estimand="state_mean")
+    pooled = state_bootstrap_ci(table, resampling=Resampling(n_resamples=200, rng=0), estimand="pooled")
+    first = state_bootstrap_ci(table,
+                               resampling=Resampling(n_resamples=200, rng=0), estimand="first_stage", first_trials=5)
     assert state_mean.estimand == "state_mean" and state_mean.trials_vary is True
     assert state_mean.estimate == pytest.approx((0.8 + 0.4 + 0.1) / 3)  # equal weight per state
     assert pooled.estimate == pytest.approx(13 / 50)  # attempt-weighted
@@ -238,14 +241,14 @@ def test_estimands_under_unequal_trials_against_hand_computation():
     assert "state_id" in state_mean.label and "state_mean" in state_mean.label
     assert "first 5 trials of every state" in first.label
     # Without first_trials the first stage is the smallest trial count of any state (here 5).
-    inferred = state_bootstrap_ci(table, n_resamples=200, rng=0, estimand="first_stage")
+    inferred = state_bootstrap_ci(table, resampling=Resampling(n_resamples=200, rng=0), estimand="first_stage")
     assert inferred.first_trials == 5 and inferred.estimate == first.estimate
     with pytest.raises(ValueError, match=r"needs 10 trials of every state; states \['s0'\]"):
-        state_bootstrap_ci(table, estimand="first_stage", first_trials=10, rng=0)
+        state_bootstrap_ci(table, estimand="first_stage", first_trials=10, resampling=Resampling(rng=0))
     with pytest.raises(ValueError, match="first_trials applies to estimand='first_stage' only"):
-        state_bootstrap_ci(table, estimand="state_mean", first_trials=5, rng=0)
+        state_bootstrap_ci(table, estimand="state_mean", first_trials=5, resampling=Resampling(rng=0))
     with pytest.raises(ValueError, match="estimand must be one of"):
-        state_bootstrap_ci(table, estimand="median", rng=0)
+        state_bootstrap_ci(table, estimand="median", resampling=Resampling(rng=0))
 
 
 def _simulated_ladder(n_states=60, seed=0, budgets=(5, 15, 30), tau=0.2, p=None) -> pd.DataFrame:
@@ -277,8 +280,9 @@ def test_default_estimand_is_rao_blackwell_on_a_ladder_table_and_state_mean_othe
 
     table = _simulated_ladder()
     assert table.groupby("state_id").size().nunique() > 1  # an adaptive ladder: 5, 15 and 30 trials
-    default = state_bootstrap_ci(table, n_resamples=300, rng=1)
-    named = state_bootstrap_ci(table, n_resamples=300, rng=1, estimand="rao_blackwell", budgets=(5, 15, 30), tau=0.2)
+    default = state_bootstrap_ci(table, resampling=Resampling(n_resamples=300, rng=1))
+    named = state_bootstrap_ci(table,
+                               resampling=Resampling(n_resamples=300, rng=1), estimand="rao_blackwell", budgets=(5, 15, 30), tau=0.2)
     assert default.estimand == "rao_blackwell" and default.first_trials == 5
     assert default.ladder == "ladder 5/15/30, wilson at tau = 0.2" and "given where the ladder stopped" in default.label
     assert (default.estimate, default.lower, default.upper) == (named.estimate, named.lower, named.upper)
@@ -286,77 +290,79 @@ def test_default_estimand_is_rao_blackwell_on_a_ladder_table_and_state_mean_othe
     paths = ladder_paths(table, LadderDesign((5, 15, 30), 0.2))
     assert default.estimate == pytest.approx(paths["estimate"].mean())
     # Episode clustering with per-state averaging: still decided per state.
-    assert state_bootstrap_ci(table, cluster="source_episode_id", state="state_id", n_resamples=50,
-                              rng=1).estimand == "rao_blackwell"
+    assert state_bootstrap_ci(table, cluster="source_episode_id", state="state_id",
+                              resampling=Resampling(n_resamples=50, rng=1)).estimand == "rao_blackwell"
     # No ladder_stage column: not known to be a ladder, so no switch, and a warning says why.
     with pytest.warns(UnequalTrialsWarning, match="no 'ladder_stage' column"):
-        no_stage = state_bootstrap_ci(table.drop(columns="ladder_stage"), n_resamples=50, rng=1)
+        no_stage = state_bootstrap_ci(table.drop(columns="ladder_stage"), resampling=Resampling(n_resamples=50, rng=1))
     assert no_stage.estimand == "state_mean" and no_stage.trials_vary is True and no_stage.first_trials is None
     assert no_stage.estimate == pytest.approx(table.groupby("state_id")["success"].mean().mean())
     with pytest.warns(UnequalTrialsWarning, match="missing values"):
-        state_bootstrap_ci(table.assign(ladder_stage=table["ladder_stage"].where(table.index > 0)), n_resamples=50,
-                           rng=1)
+        state_bootstrap_ci(table.assign(ladder_stage=table["ladder_stage"].where(table.index > 0)),
+                           resampling=Resampling(n_resamples=50, rng=1))
     # The audit's case: a non-ladder table with one state cut to 3 trials keeps every trial of the others.
     cut = protocol_g_table()
     cut = cut[(cut["state_id"] != "g000") | (cut["attempt_index"] < 3)]
     with pytest.warns(UnequalTrialsWarning, match=r"3 to 5"):
-        kept = state_bootstrap_ci(cut, n_resamples=200, rng=1)
+        kept = state_bootstrap_ci(cut, resampling=Resampling(n_resamples=200, rng=1))
     assert kept.estimand == "state_mean"
     assert kept.estimate == pytest.approx(cut.groupby("state_id")["success"].mean().mean())
     # Equal trial counts and one recorded stage: no warning, the state mean.
     equal = table[table["trial_index"] < 5]
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        assert state_bootstrap_ci(equal, n_resamples=50, rng=1).estimand == "state_mean"
+        assert state_bootstrap_ci(equal, resampling=Resampling(n_resamples=50, rng=1)).estimand == "state_mean"
     with pytest.raises(ValueError, match="the default here"):
-        state_bootstrap_ci(equal, first_trials=5, n_resamples=50, rng=1)
+        state_bootstrap_ci(equal, first_trials=5, resampling=Resampling(n_resamples=50, rng=1))
 
 
 def test_rao_blackwell_estimand_checks_the_ladder():
     table = _simulated_ladder(seed=3)
     # A state that stopped at 15 trials while unresolved cannot come from this ladder at tau = 0.2.
     with pytest.raises(ValueError, match="stopped before the last budget while unresolved"):
-        state_bootstrap_ci(table, n_resamples=50, rng=0, tau=0.6)
+        state_bootstrap_ci(table, resampling=Resampling(n_resamples=50, rng=0), tau=0.6)
     # Stages that end at different totals are not a ladder with fixed budgets.
     longer = table.groupby("state_id").size()
     moved = longer.index[longer >= 15][0]  # a state that reached stage 2; its 5th trial relabelled stage 2
     shifted = table.copy()
     shifted.loc[(shifted["state_id"] == moved) & (shifted["trial_index"] == 4), "ladder_stage"] = 2
     with pytest.raises(ValueError, match="ladder stage 1 ends at 4 trials for some states and 5 for others"):
-        state_bootstrap_ci(shifted, n_resamples=50, rng=0)
+        state_bootstrap_ci(shifted, resampling=Resampling(n_resamples=50, rng=0))
     with pytest.raises(ValueError, match="not one of the budgets"):
-        state_bootstrap_ci(table, n_resamples=50, rng=0, estimand="rao_blackwell", budgets=(5, 10, 30))
+        state_bootstrap_ci(table,
+                           resampling=Resampling(n_resamples=50, rng=0), estimand="rao_blackwell", budgets=(5, 10, 30))
     with pytest.raises(ValueError, match="needs the ladder's budgets"):
-        state_bootstrap_ci(table.drop(columns="ladder_stage"), n_resamples=50, rng=0, estimand="rao_blackwell")
+        state_bootstrap_ci(table.drop(columns="ladder_stage"),
+                           resampling=Resampling(n_resamples=50, rng=0), estimand="rao_blackwell")
 
 
 def test_duplicated_attempts_and_too_few_resamples_raise():
     table = protocol_g_table()
     doubled = pd.concat([table, table.iloc[[7]]], ignore_index=True)
     with pytest.raises(ValueError, match=r"repeat an attempt \(state_id, attempt_index\)"):
-        state_bootstrap_ci(doubled, n_resamples=200, rng=0)
+        state_bootstrap_ci(doubled, resampling=Resampling(n_resamples=200, rng=0))
     ladder = _simulated_ladder()
     with pytest.raises(ValueError, match=r"repeat an attempt \(campaign_id, expert_id, state_id, trial_index\)"):
-        state_bootstrap_ci(pd.concat([ladder, ladder.iloc[[0]]]), n_resamples=200, rng=0)
+        state_bootstrap_ci(pd.concat([ladder, ladder.iloc[[0]]]), resampling=Resampling(n_resamples=200, rng=0))
     # The audit's case: 1 resample gave [0.43, 0.43] around 0.37; a 95 % percentile needs 40 (2 / 0.05).
     for n in (1, 2, 39):
         with pytest.raises(ValueError, match="too few for a 95 % percentile interval: it needs at least 40"):
-            state_bootstrap_ci(table, n_resamples=n, rng=0)
+            state_bootstrap_ci(table, resampling=Resampling(n_resamples=n, rng=0))
     with pytest.raises(ValueError, match="at least 200"):
-        state_bootstrap_ci(table, n_resamples=100, confidence=0.99, rng=0)
-    assert state_bootstrap_ci(table, n_resamples=40, rng=0).n_resamples == 40
+        state_bootstrap_ci(table, resampling=Resampling(n_resamples=100, confidence=0.99, rng=0))
+    assert state_bootstrap_ci(table, resampling=Resampling(n_resamples=40, rng=0)).n_resamples == 40
 
 
 def test_hierarchical_bootstrap_needs_two_seeds_and_two_states():
     table = crossed_table(n_seeds=3, n_states=5)
     with pytest.raises(ValueError, match="at least 2 outer units in column 'training_seed', got 1"):
-        hierarchical_bootstrap(table[table["training_seed"] == 100], n_resamples=100, rng=0)
+        hierarchical_bootstrap(table[table["training_seed"] == 100], resampling=Resampling(n_resamples=100, rng=0))
     with pytest.raises(ValueError, match="at least 2 inner units in column 'start_id', got 1"):
-        hierarchical_bootstrap(table[table["start_id"] == "s0"], n_resamples=100, rng=0)
+        hierarchical_bootstrap(table[table["start_id"] == "s0"], resampling=Resampling(n_resamples=100, rng=0))
     with pytest.raises(ValueError, match="repeat an attempt"):
-        hierarchical_bootstrap(pd.concat([table, table.iloc[[3]]]), n_resamples=100, rng=0)
+        hierarchical_bootstrap(pd.concat([table, table.iloc[[3]]]), resampling=Resampling(n_resamples=100, rng=0))
     with pytest.raises(ValueError, match="too few"):
-        hierarchical_bootstrap(table, n_resamples=2, rng=0)
+        hierarchical_bootstrap(table, resampling=Resampling(n_resamples=2, rng=0))
 
 
 def test_episode_unit_keeps_episodes_together_and_labels_the_unit():
@@ -367,24 +373,26 @@ def test_episode_unit_keeps_episodes_together_and_labels_the_unit():
     rows = [{"source_episode_id": e, "state_id": f"e{e}c{c}", "success": a < 5 * episode_rate[e]}
             for e in range(6) for c in range(4) for a in range(5)]
     table = pd.DataFrame(rows)
-    by_episode = state_bootstrap_ci(table, cluster="source_episode_id", n_resamples=20_000, rng=4)
-    by_state = state_bootstrap_ci(table, n_resamples=20_000, rng=4)
+    by_episode = state_bootstrap_ci(table, cluster="source_episode_id",
+                                    resampling=Resampling(n_resamples=20_000, rng=4))
+    by_state = state_bootstrap_ci(table, resampling=Resampling(n_resamples=20_000, rng=4))
     assert by_episode.unit == "source_episode_id" and by_episode.n_clusters == 6 and by_episode.n_states == 24
     assert by_state.unit == "state_id" and by_state.n_clusters == 24
     assert by_episode.standard_error == pytest.approx(np.sqrt(episode_rate.var() / 6), rel=0.03)
     assert by_episode.standard_error == pytest.approx(2 * by_state.standard_error, rel=0.05)
     broken = table.assign(source_episode_id=np.where(table.index % 2 == 0, 0, 1))
     with pytest.raises(ValueError, match="appear under several 'source_episode_id' values"):
-        state_bootstrap_ci(broken, cluster="source_episode_id", rng=0)
+        state_bootstrap_ci(broken, cluster="source_episode_id", resampling=Resampling(rng=0))
 
 
 def test_state_column_default_is_resolved_from_the_table():
     eval_like = protocol_g_table().rename(columns={"state_id": "start_id"})
-    assert state_bootstrap_ci(eval_like, n_resamples=50, rng=0).unit == "start_id"
+    assert state_bootstrap_ci(eval_like, resampling=Resampling(n_resamples=50, rng=0)).unit == "start_id"
     with pytest.raises(ValueError, match="has both"):
-        state_bootstrap_ci(eval_like.assign(state_id=eval_like["start_id"]), n_resamples=50, rng=0)
+        state_bootstrap_ci(eval_like.assign(state_id=eval_like["start_id"]),
+                           resampling=Resampling(n_resamples=50, rng=0))
     with pytest.raises(KeyError, match="neither state column"):
-        state_bootstrap_ci(eval_like.drop(columns="start_id"), n_resamples=50, rng=0)
+        state_bootstrap_ci(eval_like.drop(columns="start_id"), resampling=Resampling(n_resamples=50, rng=0))
 
 
 def test_hierarchical_bootstrap_reports_dropped_seeds_and_draws():
@@ -395,7 +403,7 @@ def test_hierarchical_bootstrap_reports_dropped_seeds_and_draws():
     rows = [{"training_seed": 1, "start_id": f"s{j}", "success": j % 2} for j in range(3) for _ in range(2)]
     rows += [{"training_seed": 2, "start_id": "s0", "success": 1}]
     with pytest.warns(DroppedDrawsWarning) as caught:
-        result = hierarchical_bootstrap(pd.DataFrame(rows), n_resamples=4_000, rng=1)
+        result = hierarchical_bootstrap(pd.DataFrame(rows), resampling=Resampling(n_resamples=4_000, rng=1))
     messages = " ".join(str(w.message) for w in caught)
     assert "no attempts on the drawn 'start_id' units" in messages and "left out of the interval" in messages
     assert result.unit == "training_seed x start_id" and result.estimand == "seed_mean"

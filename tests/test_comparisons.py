@@ -8,7 +8,7 @@ import pytest
 from scipy import stats
 from scipy.stats import norm
 
-from kintsugi_stats import DegenerateVarianceWarning, non_inferiority, paired_difference, per_seed_rates
+from kintsugi_stats import DegenerateVarianceWarning, Resampling, non_inferiority, paired_difference, per_seed_rates
 from kintsugi_stats.coverage import comparison_error_rates, simulate_eval_outcomes
 
 
@@ -128,7 +128,8 @@ def test_gee_secondary_matches_hand_sandwich():
 
 def test_hierarchical_secondary_matches_loop_reference():
     table = eval_table(n_seeds=3, n_states=15, attempts=2, seed=6)
-    result = paired_difference(table, "V2", "V3", secondary=("hierarchical_bootstrap",), n_resamples=10_000, rng=6)
+    result = paired_difference(table, "V2", "V3", secondary=("hierarchical_bootstrap",),
+                               resampling=Resampling(n_resamples=10_000, rng=6))
     rng = np.random.default_rng(60)
     states = np.unique(table.start_id)
     cell = {k: g.success.to_numpy(float) for k, g in table.groupby(["variant", "training_seed", "start_id"])}
@@ -175,8 +176,10 @@ def test_non_inferiority_t_bound_and_secondary_methods():
     reference = paired_difference(table, "V0", "V3", secondary=("gee",)).secondary.iloc[0]
     assert gee.method == "gee"
     assert gee.lower_bound == pytest.approx(reference["difference"] - 1.6448536 * reference["se"], rel=1e-6)
-    boot = non_inferiority(table, "V0", "V3", margin=0.05, method="bootstrap", n_resamples=2_000, rng=2)
-    draws = paired_difference(table, "V0", "V3", secondary=("hierarchical_bootstrap",), n_resamples=2_000, rng=2).draws
+    boot = non_inferiority(table, "V0", "V3", margin=0.05, method="bootstrap",
+                           resampling=Resampling(n_resamples=2_000, rng=2))
+    draws = paired_difference(table, "V0", "V3", secondary=("hierarchical_bootstrap",),
+                              resampling=Resampling(n_resamples=2_000, rng=2)).draws
     assert boot.method == "hierarchical_bootstrap" and boot.lower_bound == pytest.approx(np.quantile(draws, 0.05))
 
 
@@ -259,7 +262,8 @@ def test_duplicated_attempts_empty_tables_and_missing_columns_raise_clearly():
         paired_difference(table.drop(columns="start_id"), "V2", "V3", secondary=())
     assert str(caught.value).count("'start_id'") == 1  # named once, not once per argument that uses it
     with pytest.raises(ValueError, match="too few"):
-        paired_difference(table, "V2", "V3", secondary=("hierarchical_bootstrap",), n_resamples=5)
+        paired_difference(table, "V2", "V3", secondary=("hierarchical_bootstrap",),
+                          resampling=Resampling(n_resamples=5))
 
 
 def _cell_table(cells: np.ndarray, variant: str) -> pd.DataFrame:

@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 from scipy import stats
 
-from kintsugi_stats import efficiency_ratio
+from kintsugi_stats import Resampling, efficiency_ratio
 from kintsugi_stats.downstream import (
     COMPARISONS,
     DownstreamConfig,
@@ -404,7 +404,7 @@ def test_budget_curves_axes_by_hand_and_r_q(data):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         r = efficiency_ratio(b_u, None, b_t, None, q, outcomes_uniform=t_u, outcomes_targeted=t_t,
-                             n_resamples=200, rng=1)
+                             resampling=Resampling(n_resamples=200, rng=1))
     # hand interpolation: V2 curve 4/24, 10/24, 16/24 at 0.5 / 1 / 1.5; V3 8/24, 15/24, 20/24
     b_uniform = 1.0 + (q - 10 / 24) * 0.5 / (16 / 24 - 10 / 24)
     b_targeted = 0.5 + (q - 8 / 24) * 0.5 / (15 / 24 - 8 / 24)
@@ -438,7 +438,8 @@ def test_budget_curves_fall_back_when_seeds_differ(data):
     b_u, t_u = curves.curve("V2", "demonstrations")
     b_t, t_t = curves.curve("V3", "demonstrations")
     with pytest.warns(SeedIntervalFallbackWarning):
-        efficiency_ratio(b_u, None, b_t, None, 0.5, outcomes_uniform=t_u, outcomes_targeted=t_t, n_resamples=100, rng=1)
+        efficiency_ratio(b_u, None, b_t, None, 0.5, outcomes_uniform=t_u, outcomes_targeted=t_t,
+                         resampling=Resampling(n_resamples=100, rng=1))
 
 
 def unit_log():

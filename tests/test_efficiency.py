@@ -8,7 +8,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kintsugi_stats import BudgetCensoredWarning, BudgetNotReachedWarning, budget_to_reach, efficiency_ratio
+from kintsugi_stats import (
+    BudgetCensoredWarning,
+    BudgetNotReachedWarning,
+    Resampling,
+    budget_to_reach,
+    efficiency_ratio,
+)
 from kintsugi_stats.efficiency import (
     BOOTSTRAP_FALLBACK_METHOD,
     SEED_T_METHOD,
@@ -131,13 +137,14 @@ def test_bootstrap_ci_from_per_budget_tables():
     tables_u = outcome_tables(uniform_rates, seed=1)
     tables_t = outcome_tables(targeted_rates, seed=2)
     result = efficiency_ratio(budgets, uniform_rates, budgets, targeted_rates, q=0.30,
-                              outcomes_uniform=tables_u, outcomes_targeted=tables_t, n_resamples=1_000, rng=3)
+                              outcomes_uniform=tables_u, outcomes_targeted=tables_t,
+                              resampling=Resampling(n_resamples=1_000, rng=3))
     # Point: B_u = 1.5, B_t = 0.5 + 0.5 * (0.05/0.10) = 0.75, R = 2 (hand interpolation).
     assert result.ratio == pytest.approx(2.0)
     assert result.lower < result.ratio < result.upper
     assert result.n_resamples == 1_000 and result.seed == 3 and 0 <= result.unreached_fraction < 0.05
     again = efficiency_ratio(budgets, None, budgets, None, q=0.30, outcomes_uniform=tables_u,
-                             outcomes_targeted=tables_t, n_resamples=1_000, rng=3)
+                             outcomes_targeted=tables_t, resampling=Resampling(n_resamples=1_000, rng=3))
     assert (again.lower, again.upper) == (result.lower, result.upper)  # seeded; success taken from tables
 
 
@@ -145,7 +152,8 @@ def test_identical_arms_give_ratio_ci_around_one():
     budgets = [1.0, 2.0, 3.0]
     tables = outcome_tables([0.2, 0.4, 0.6], seed=4)
     result = efficiency_ratio(budgets, None, budgets, None, q=0.4, outcomes_uniform=tables,
-                              outcomes_targeted=outcome_tables([0.2, 0.4, 0.6], seed=5), n_resamples=1_000, rng=6)
+                              outcomes_targeted=outcome_tables([0.2, 0.4, 0.6], seed=5),
+                              resampling=Resampling(n_resamples=1_000, rng=6))
     assert result.ratio == pytest.approx(1.0)
     assert result.lower < 1.0 < result.upper
 
@@ -154,22 +162,25 @@ def test_table_errors():
     budgets = [1.0, 2.0]
     tables = outcome_tables([0.2, 0.4])
     with pytest.raises(ValueError, match="one per budget"):
-        efficiency_ratio(budgets, None, budgets, None, 0.3, outcomes_uniform=tables[:1], outcomes_targeted=tables, rng=0)
+        efficiency_ratio(budgets, None, budgets, None, 0.3, outcomes_uniform=tables[:1], outcomes_targeted=tables,
+                         resampling=Resampling(rng=0))
     with pytest.raises(ValueError, match="disagrees"):
         efficiency_ratio(budgets, [0.25, 0.45], budgets, None, 0.3, outcomes_uniform=tables, outcomes_targeted=tables,
-                         rng=0)
+                         resampling=Resampling(rng=0))
     with pytest.raises(ValueError, match="look like percent"):
-        efficiency_ratio(budgets, [20, 40], budgets, None, 0.3, outcomes_uniform=tables, outcomes_targeted=tables, rng=0)
+        efficiency_ratio(budgets, [20, 40], budgets, None, 0.3, outcomes_uniform=tables, outcomes_targeted=tables,
+                         resampling=Resampling(rng=0))
     with pytest.raises(ValueError, match=r"q = 34 looks like percent.*q = 0.34"):
-        efficiency_ratio(budgets, None, budgets, None, 34, outcomes_uniform=tables, outcomes_targeted=tables, rng=0)
+        efficiency_ratio(budgets, None, budgets, None, 34, outcomes_uniform=tables, outcomes_targeted=tables,
+                         resampling=Resampling(rng=0))
     with pytest.raises(ValueError, match="too few"):
         efficiency_ratio(budgets, None, budgets, None, 0.3, outcomes_uniform=tables, outcomes_targeted=tables,
-                         n_resamples=3, rng=0)
+                         resampling=Resampling(n_resamples=3, rng=0))
     with pytest.raises(ValueError, match="both curves"):
         efficiency_ratio(budgets, [0.2, 0.4], budgets, [0.2, 0.4], 0.3, outcomes_uniform=tables)
     with pytest.raises(KeyError, match="start_id"):
         efficiency_ratio(budgets, None, budgets, None, 0.3, outcomes_uniform=[t.rename(columns={"start_id": "s"}) for t in tables],
-                         outcomes_targeted=tables, rng=0)
+                         outcomes_targeted=tables, resampling=Resampling(rng=0))
 
 
 def test_bootstrap_shares_starts_across_budgets_and_curves():
@@ -180,7 +191,7 @@ def test_bootstrap_shares_starts_across_budgets_and_curves():
     tables = outcome_tables([0.2, 0.4, 0.6], seed=4, n_seeds=1)
     with pytest.warns(SeedIntervalFallbackWarning, match="one training seed"):
         result = efficiency_ratio(budgets, None, budgets, None, q=0.3, outcomes_uniform=tables,
-                                  outcomes_targeted=tables, n_resamples=500, rng=1)
+                                  outcomes_targeted=tables, resampling=Resampling(n_resamples=500, rng=1))
     assert result.ratio == pytest.approx(1.0)
     assert result.bootstrap_lower == pytest.approx(1.0) and result.bootstrap_upper == pytest.approx(1.0)
     assert "shared by all budgets" in result.bootstrap_unit
@@ -202,9 +213,10 @@ def test_bootstrap_resamples_training_seeds():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         with_seeds = efficiency_ratio(budgets, None, budgets, None, q=0.45, outcomes_uniform=uniform,
-                                      outcomes_targeted=targeted, n_resamples=2_000, rng=2)
+                                      outcomes_targeted=targeted, resampling=Resampling(n_resamples=2_000, rng=2))
         pooled = efficiency_ratio(budgets, None, budgets, None, q=0.45, outcomes_uniform=uniform,
-                                  outcomes_targeted=targeted, n_resamples=2_000, rng=2, seed_col=None)
+                                  outcomes_targeted=targeted,
+                                  resampling=Resampling(n_resamples=2_000, rng=2), seed_col=None)
     # Point: S_u = 0.2/0.4/0.6 -> B_u = 2.25; S_t = 0.3/0.5/0.7 -> B_t = 1.75 (hand interpolation).
     assert with_seeds.ratio == pytest.approx(2.25 / 1.75)
     assert with_seeds.bootstrap_upper - with_seeds.bootstrap_lower > 0.1
@@ -234,7 +246,7 @@ def test_seed_aware_interval_against_t_quantiles():
     uniform = constant_start_tables([(0.2,) * 3, (0.4,) * 3, (0.6,) * 3])
     targeted = constant_start_tables([(0.2,) * 3, (0.5, 0.6, 0.7), (0.8,) * 3])
     result = efficiency_ratio(budgets, None, budgets, None, q=0.3, outcomes_uniform=uniform,
-                              outcomes_targeted=targeted, n_resamples=200_000, rng=5)
+                              outcomes_targeted=targeted, resampling=Resampling(n_resamples=200_000, rng=5))
     se = np.std([0.5, 0.6, 0.7], ddof=1) / np.sqrt(3)
 
     def ratio_at(s):
@@ -279,12 +291,12 @@ def test_seed_labels_that_differ_between_budgets_fall_back_with_a_warning():
     targeted[1] = targeted[1].assign(training_seed=targeted[1]["training_seed"] + 10)  # seeds 10, 11 at budget 2
     with pytest.warns(SeedIntervalFallbackWarning, match=r"seeds \[10, 11\] in outcomes_targeted\[1\]"):
         result = efficiency_ratio(budgets, None, budgets, None, q=0.45, outcomes_uniform=uniform,
-                                  outcomes_targeted=targeted, n_resamples=500, rng=2)
+                                  outcomes_targeted=targeted, resampling=Resampling(n_resamples=500, rng=2))
     assert result.method == BOOTSTRAP_FALLBACK_METHOD and np.isnan(result.df) and result.n_seeds == 0
     assert (result.lower, result.upper) == (result.bootstrap_lower, result.bootstrap_upper)
     with pytest.warns(SeedIntervalFallbackWarning, match="seed_col=None"):
         efficiency_ratio(budgets, None, budgets, None, q=0.45, outcomes_uniform=uniform, outcomes_targeted=targeted,
-                         n_resamples=100, rng=2, seed_col=None)
+                         resampling=Resampling(n_resamples=100, rng=2), seed_col=None)
 
 
 def test_seed_aware_interval_is_given_when_the_point_is_censored():
@@ -296,7 +308,7 @@ def test_seed_aware_interval_is_given_when_the_point_is_censored():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         result = efficiency_ratio(budgets, None, budgets, None, q=0.45, outcomes_uniform=uniform,
-                                  outcomes_targeted=targeted, n_resamples=2_000, rng=4)
+                                  outcomes_targeted=targeted, resampling=Resampling(n_resamples=2_000, rng=4))
     assert result.status_targeted == "left_censored" and np.isnan(result.ratio)
     assert np.isfinite(result.lower) and result.upper == np.inf and result.censored_draws > 0.5
 
@@ -333,7 +345,7 @@ def test_start_and_binomial_parts_keep_the_normal_quantile():
     uniform = tables([(0.2,), (0.4,), (0.6,)])
     targeted = tables([(0.2,), (0.5, 0.7), (0.8,)])
     result = efficiency_ratio(budgets, None, budgets, None, q=0.3, outcomes_uniform=uniform,
-                              outcomes_targeted=targeted, n_resamples=200_000, rng=5)
+                              outcomes_targeted=targeted, resampling=Resampling(n_resamples=200_000, rng=5))
     se = np.sqrt(np.var([0.5, 0.7] * (n_starts // 2), ddof=1) / n_starts)
 
     def ratio_at(s):  # as in test_seed_aware_interval_against_t_quantiles
@@ -353,7 +365,7 @@ def test_verdict_reports_r_q_only_when_point_and_interval_are_bounded():
     bounded = efficiency_ratio(budgets, None, budgets, None, q=0.3,
                                outcomes_uniform=constant_start_tables([(0.2,) * 3, (0.4,) * 3, (0.6,) * 3]),
                                outcomes_targeted=constant_start_tables([(0.2,) * 3, (0.5, 0.6, 0.7), (0.8,) * 3]),
-                               n_resamples=2_000, rng=5)
+                               resampling=Resampling(n_resamples=2_000, rng=5))
     assert 0 < bounded.lower < bounded.ratio < bounded.upper < np.inf
     assert bounded.verdict == "estimated" and bounded.estimable
     # (b) A left-censored point (test_seed_aware_interval_is_given_when_the_point_is_censored's design).
@@ -363,7 +375,7 @@ def test_verdict_reports_r_q_only_when_point_and_interval_are_bounded():
             budgets, None, budgets, None, q=0.45,
             outcomes_uniform=constant_start_tables([(0.2, 0.2, 0.2), (0.4, 0.4, 0.4), (0.6, 0.6, 0.6)]),
             outcomes_targeted=constant_start_tables([(0.3, 0.6, 0.6), (0.6, 0.7, 0.7), (0.8, 0.8, 0.8)]),
-            n_resamples=2_000, rng=4)
+            resampling=Resampling(n_resamples=2_000, rng=4))
     assert censored.verdict == "not estimable: point R_q censored (uniform reached, targeted left-censored)"
     assert not censored.estimable
     # (c) A finite point whose seeds disagree so much that some draws never reach q: the upper bound is
@@ -375,7 +387,7 @@ def test_verdict_reports_r_q_only_when_point_and_interval_are_bounded():
             budgets, None, budgets, None, q=0.45,
             outcomes_uniform=constant_start_tables([(0.2,) * 3, (0.4,) * 3, (0.6,) * 3]),
             outcomes_targeted=constant_start_tables([(0.3,) * 3, (0.3,) * 3, (0.1, 0.5, 0.9)]),
-            n_resamples=2_000, rng=6)
+            resampling=Resampling(n_resamples=2_000, rng=6))
     assert np.isfinite(wide.ratio) and (wide.lower == 0 or np.isinf(wide.upper))
     assert wide.verdict == "not estimable: the primary 95 % interval is unbounded"
     # Each end of the interval on its own, on results built directly (a finite point R_q = 1.2).

@@ -18,6 +18,7 @@ from scipy.stats import spearmanr
 from statsmodels.stats.inter_rater import cohens_kappa
 from statsmodels.stats.proportion import proportion_confint
 
+from kintsugi_stats import Resampling
 from kintsugi_stats.curves import curve_table
 from kintsugi_stats.expert_agreement import (
     AGREEMENT_METRICS,
@@ -72,7 +73,7 @@ def two_experts():
 
 def test_point_estimates_match_scipy_statsmodels_and_the_closed_form(two_experts):
     curves_a, curves_b = two_experts
-    result = state_agreement(curves_a, curves_b, tau=TAU, n_resamples=200, rng=0)
+    result = state_agreement(curves_a, curves_b, tau=TAU, resampling=Resampling(n_resamples=200, rng=0))
     p_a = (curves_a["successes"] / curves_a["trials"]).to_numpy()
     p_b = (curves_b["successes"] / curves_b["trials"]).to_numpy()
     assert result.estimate("spearman") == pytest.approx(spearmanr(p_a, p_b).statistic, abs=1e-12)
@@ -102,8 +103,9 @@ def test_one_checkpoint_per_episode_makes_the_episode_bootstrap_the_state_bootst
     n = 40
     x_a, x_b = rng.integers(0, 6, n), rng.integers(0, 6, n)
     curves_a, curves_b = _curves(x_a, 5, n, 1, "a"), _curves(x_b, 5, n, 1, "b")
-    by_episode = state_agreement(curves_a, curves_b, unit="episode", n_resamples=500, rng=9).table
-    by_state = state_agreement(curves_a, curves_b, unit="state", n_resamples=500, rng=9).table
+    by_episode = state_agreement(curves_a, curves_b, unit="episode",
+                                 resampling=Resampling(n_resamples=500, rng=9)).table
+    by_state = state_agreement(curves_a, curves_b, unit="state", resampling=Resampling(n_resamples=500, rng=9)).table
     pd.testing.assert_frame_equal(by_episode.drop(columns="unit"), by_state.drop(columns="unit"))
 
 
@@ -118,8 +120,10 @@ def test_episode_bootstrap_is_wider_than_the_state_bootstrap_when_episodes_clust
     x_b = np.where(flip, 30 - x_a, x_a)
     curves_a = _curves(x_a, 30, episodes, checkpoints, "a")
     curves_b = _curves(x_b, 30, episodes, checkpoints, "b")
-    wide = state_agreement(curves_a, curves_b, unit="episode", n_resamples=1000, rng=1).table.set_index("metric")
-    narrow = state_agreement(curves_a, curves_b, unit="state", n_resamples=1000, rng=1).table.set_index("metric")
+    wide = state_agreement(curves_a, curves_b, unit="episode",
+                           resampling=Resampling(n_resamples=1000, rng=1)).table.set_index("metric")
+    narrow = state_agreement(curves_a, curves_b, unit="state",
+                             resampling=Resampling(n_resamples=1000, rng=1)).table.set_index("metric")
     for metric in ("spearman", "kappa", "mad"):
         width = lambda t: t.at[metric, "upper"] - t.at[metric, "lower"]  # noqa: E731, B023
         assert width(wide) > 2 * width(narrow), metric
@@ -128,7 +132,7 @@ def test_episode_bootstrap_is_wider_than_the_state_bootstrap_when_episodes_clust
 def test_constant_expert_is_named_and_bad_pairs_are_refused(two_experts):
     curves_a, _ = two_experts
     zero = curves_a.assign(successes=0, trials=30)
-    result = state_agreement(curves_a, zero, n_resamples=50, rng=0)
+    result = state_agreement(curves_a, zero, resampling=Resampling(n_resamples=50, rng=0))
     table = result.table.set_index("metric")
     assert table.at["kappa", "estimate"] == pytest.approx(0.0, abs=1e-12)
     assert "by construction" in table.at["kappa", "note"]

@@ -10,6 +10,7 @@ import pytest
 
 import kintsugi_stats as ks
 from kintsugi_stats import validation as v
+from kintsugi_stats.expert_agreement import state_agreement
 
 
 @pytest.mark.parametrize("check", [v.check_tau, v.check_alpha, v.check_confidence, v.check_margin])
@@ -24,7 +25,7 @@ def test_tau_has_one_rule_across_modules():
     # τ = 0 or 1 puts every state on one side: rejected the same way by intervals, agreement and curves.
     for call in (
         lambda: ks.threshold_status(1, 5, tau=1.0),
-        lambda: ks.teacher_agreement([0.1, 0.5], [0.2, 0.6], tau=0.0, rng=0),
+        lambda: ks.teacher_agreement([0.1, 0.5], [0.2, 0.6], tau=0.0, resampling=ks.Resampling(rng=0)),
         lambda: ks.analyze_curve([0, 10], [0, 1], [5, 5], tau=1.0),
     ):
         with pytest.raises(ValueError, match="tau must lie strictly between 0 and 1"):
@@ -74,9 +75,11 @@ def test_column_checks_name_the_column_and_rows():
 
 
 def test_every_bootstrap_defaults_to_the_same_number_of_resamples():
+    # Each takes one Resampling whose default (None -> Resampling()) holds the package's number of resamples.
     for function in (ks.state_bootstrap_ci, ks.hierarchical_bootstrap, ks.teacher_agreement,
-                     ks.pairwise_teacher_agreement, ks.efficiency_ratio, ks.paired_difference):
-        assert inspect.signature(function).parameters["n_resamples"].default == v.DEFAULT_RESAMPLES, function
+                     ks.pairwise_teacher_agreement, ks.efficiency_ratio, ks.paired_difference, state_agreement):
+        assert inspect.signature(function).parameters["resampling"].default is None, function
+    assert ks.Resampling().n_resamples == v.DEFAULT_RESAMPLES
     assert v.DEFAULT_RESAMPLES == 10_000  # the paper's state bootstrap (Sec. V-D)
 
 

@@ -34,6 +34,7 @@ from kintsugi_stats.cache_dirs import mark_cache_dir
 from kintsugi_stats.frozen_set import calibration_digest, read_frozen_set, select_frozen_set, write_frozen_set
 from kintsugi_stats.layout import ProtocolGLayout
 from kintsugi_stats.protocol import PROTOCOL_G_ATTEMPTS, STATES_PER_BIN
+from kintsugi_stats.resampling import Resampling
 from kintsugi_stats.tables import read_table, validate_table, write_table
 
 _NAMES = ProtocolGLayout(Path())  # the file names of any Protocol G folder
@@ -168,7 +169,8 @@ def summarize_teacher_eval(table: pd.DataFrame, n_resamples: int = 10_000, seed:
     """Printable summary of a teacher_eval table (recovery totals, per bin, bootstrap CI, recovery time)."""
     rec = table[table["track"] == "recovery"]
     nom = table[table["track"] == "nominal_start"]
-    boot = state_bootstrap_ci(rec, cluster="start_id", outcome="success", n_resamples=n_resamples, rng=seed)
+    boot = state_bootstrap_ci(rec, cluster="start_id", outcome="success",
+                              resampling=Resampling(n_resamples=n_resamples, rng=seed))
     per_bin = rec.groupby("bin")["success"].agg(["sum", "size"])
     bins = ", ".join(f"{b} {int(r['sum'])}/{int(r['size'])}" for b, r in per_bin.iterrows())
     success_time = rec.loc[rec["success"], "recovery_time_s"]

@@ -32,6 +32,7 @@ from kintsugi_sim.experts.scripted import ScriptedExpert
 from kintsugi_sim.seeds import perturbation_seed, reset_seeds
 from kintsugi_stats.agreement import pairwise_teacher_agreement
 from kintsugi_stats.protocol import AUDIT_ATTEMPTS, EPISODE_STEPS, HORIZON, TAU
+from kintsugi_stats.resampling import Resampling
 
 PAPER_AUDIT_STATES = 256
 
@@ -224,6 +225,6 @@ def run_teacher_audit(states: pd.DataFrame, experts: Mapping[str, Callable[[int]
     grouped = outcomes.groupby("teacher", sort=False)["success"]
     totals = pd.DataFrame({"successes": grouped.sum().astype(int), "trials": grouped.size()}).reset_index()
     totals["rate"] = totals["successes"] / totals["trials"]
-    agreement = pairwise_teacher_agreement(outcomes, tau=tau, expert_col="teacher", n_resamples=n_resamples,
-                                           rng=int(campaign_seed))
+    agreement = pairwise_teacher_agreement(outcomes, tau=tau, expert_col="teacher",
+                                           resampling=Resampling(n_resamples=n_resamples, rng=int(campaign_seed)))
     return AuditResult(outcomes, totals, agreement)

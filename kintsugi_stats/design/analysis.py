@@ -34,6 +34,7 @@ from scipy import stats
 from kintsugi_stats.comparisons import non_inferiority, paired_difference
 from kintsugi_stats.design.registration import PrimaryStatus, RecipeDecision, primary_status, recipe_decision
 from kintsugi_stats.design.sequential import SequentialDecision, group_sequential_boundaries, sequential_decision
+from kintsugi_stats.resampling import Resampling
 from kintsugi_stats.validation import require_columns
 
 __all__ = ["label_rates", "label_differences", "RecipeStage", "recipe_stage", "PrimaryAnalysis",
@@ -308,7 +309,8 @@ def secondary_family(evals: pd.DataFrame, design: Mapping, labels: Sequence[int]
                          "p_value": result.p_value})
         else:
             result = paired_difference(campaign, test["a"], test["b"], pair_on=_PAIR_KEY, pairing="label",
-                                       confidence=1.0 - float(secondary["alpha"]), secondary=(), strata=("column",))
+                                       resampling=Resampling(confidence=1.0 - float(secondary["alpha"])),
+                                       secondary=(), strata=("column",))
             rows.append({"name": test["name"], "a": test["a"], "b": test["b"], "column": test["column"],
                          "analysis": test["analysis"], "n_labels": int(result.n_seeds_b), "difference": result.difference,
                          "lower": result.lower, "upper": result.upper, "p_value": result.p_value})

@@ -23,6 +23,7 @@ from scipy import stats
 from kintsugi_stats.comparisons import non_inferiority, paired_difference, per_seed_rates, precision_floor
 from kintsugi_stats.downstream.evals import TABLE_IV_COLUMNS, VARIANTS, _require_evals
 from kintsugi_stats.paper import VARIANT_SUCCESS_PCT
+from kintsugi_stats.resampling import Resampling
 from kintsugi_stats.validation import (
     binary_outcome,
     check_confidence,
@@ -174,8 +175,8 @@ def paired_comparisons(
     for row, rows in _comparison_cells(evals, comparisons, columns, pair_on, require_shared_keys=True):
         if row["status"] == "ok":
             a, b = row["a"], row["b"]
-            result = paired_difference(rows, a, b, pair_on=pair_on, pairing="unpaired", confidence=confidence,
-                                       secondary=(), strata=("column",))
+            result = paired_difference(rows, a, b, pair_on=pair_on, pairing="unpaired",
+                                       resampling=Resampling(confidence=confidence), secondary=(), strata=("column",))
             row.update(rate_a=result.rate_a, rate_b=result.rate_b, difference=result.difference, lower=result.lower,
                        upper=result.upper, se=result.se, df=result.df, p_value=result.p_value, method=result.method,
                        n_states=result.n_states, n_seeds_a=result.n_seeds_a, n_seeds_b=result.n_seeds_b,
