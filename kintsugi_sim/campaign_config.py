@@ -35,6 +35,7 @@ from typing import Any
 from kintsugi_sim.experts.scripted import ScriptedExpert
 from kintsugi_sim.task.continuation import CLOCK_MODES
 from kintsugi_stats.protocol import HORIZON, LADDER_BUDGETS, TAU, WARMUP_STEPS
+from kintsugi_stats.validation import check_int_at_least, check_positive_int
 
 __all__ = ["CampaignConfig", "EXPERT_KINDS", "RULES", "INTERVAL_METHODS", "PAPER_CAMPAIGN"]
 
@@ -45,12 +46,6 @@ EXPERT_KINDS = ("scripted", "external")
 INTERVAL_METHODS = ("wilson", "beta_binomial")
 #: Fields that only batch the work; everything else decides outcomes.
 EXECUTION_FIELDS = ("num_envs", "unit_trials")
-
-
-def _positive_int(name: str, value: Any) -> int:
-    if isinstance(value, bool) or int(value) != value or value < 1:
-        raise ValueError(f"CampaignConfig.{name} must be a positive integer, got {value!r}")
-    return int(value)
 
 
 @dataclass(frozen=True)
@@ -118,14 +113,11 @@ class CampaignConfig:
         if not (isinstance(self.tau, (int, float)) and 0.0 < float(self.tau) < 1.0):
             raise ValueError(f"CampaignConfig.tau must lie in (0, 1), got {self.tau!r}")
         object.__setattr__(self, "tau", float(self.tau))
-        object.__setattr__(self, "horizon", _positive_int("horizon", self.horizon))
-        object.__setattr__(self, "num_envs", _positive_int("num_envs", self.num_envs))
+        object.__setattr__(self, "horizon", check_positive_int(self.horizon, "CampaignConfig.horizon"))
+        object.__setattr__(self, "num_envs", check_positive_int(self.num_envs, "CampaignConfig.num_envs"))
         if self.unit_trials is not None:
-            object.__setattr__(self, "unit_trials", _positive_int("unit_trials", self.unit_trials))
-        if isinstance(self.warmup_steps, bool) or int(self.warmup_steps) != self.warmup_steps \
-                or self.warmup_steps < 0:
-            raise ValueError(f"CampaignConfig.warmup_steps must be an integer >= 0, got {self.warmup_steps!r}")
-        object.__setattr__(self, "warmup_steps", int(self.warmup_steps))
+            object.__setattr__(self, "unit_trials", check_positive_int(self.unit_trials, "CampaignConfig.unit_trials"))
+        object.__setattr__(self, "warmup_steps", check_int_at_least(self.warmup_steps, "CampaignConfig.warmup_steps", 0))
         for name, choices in (("clock", CLOCK_MODES), ("rule", RULES), ("expert", EXPERT_KINDS)):
             if getattr(self, name) not in choices:
                 raise ValueError(f"CampaignConfig.{name} must be one of {choices}, got {getattr(self, name)!r}")
@@ -136,10 +128,8 @@ class CampaignConfig:
             raise ValueError(f"CampaignConfig.noise_std must be a finite number >= 0, got {self.noise_std!r}")
         if not (math.isfinite(self.noise_correlation) and 0.0 <= self.noise_correlation < 1.0):
             raise ValueError(f"CampaignConfig.noise_correlation must lie in [0, 1), got {self.noise_correlation!r}")
-        if isinstance(self.campaign_seed, bool) or int(self.campaign_seed) != self.campaign_seed \
-                or self.campaign_seed < 0:
-            raise ValueError(f"CampaignConfig.campaign_seed must be an integer >= 0, got {self.campaign_seed!r}")
-        object.__setattr__(self, "campaign_seed", int(self.campaign_seed))
+        object.__setattr__(self, "campaign_seed",
+                           check_int_at_least(self.campaign_seed, "CampaignConfig.campaign_seed", 0))
 
     # ------------------------------------------------------------------ derived settings
     @property

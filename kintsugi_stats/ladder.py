@@ -18,7 +18,7 @@ import pandas as pd
 
 from kintsugi_stats.intervals import threshold_status
 from kintsugi_stats.protocol import LADDER_BUDGETS, TAU
-from kintsugi_stats.validation import check_ladder_budgets
+from kintsugi_stats.validation import check_int_at_least, check_ladder_budgets
 
 LADDER_RULES = ("batch", "per_slot", "anytime", "frontier")
 DEFAULT_BATCH_KEY = ("reset_id", "checkpoint_index")
@@ -259,8 +259,7 @@ def frontier_decisions(
     budgets = _check_budgets(budgets)
     curve_key = tuple(curve_key)
     _check_counts(counts, budgets, curve_key)
-    if isinstance(lookahead, bool) or int(lookahead) != lookahead or lookahead < 1:
-        raise ValueError(f"lookahead must be an integer >= 1, got {lookahead!r}")
+    check_int_at_least(lookahead, "lookahead", 1)
     eligible = counts[counts["eligible"]].sort_values([*curve_key, "checkpoint_index"], kind="stable")
     repeated = eligible.duplicated([*curve_key, "checkpoint_index"], keep=False)
     if repeated.any():

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from kintsugi_stats.validation import check_int_at_least
+
 __all__ = ["MatchResult", "match_difficulty", "match_frame_budget", "selection_order"]
 
 MANIFEST_COLUMNS = ("demo_id", "variant", "start_state_id", "difficulty_bin", "n_frames", "sim_steps")
@@ -238,8 +240,7 @@ def match_frame_budget(
         ``parameters`` holds the allowance, the normalized target and the frames left unused.
     """
     _validate_manifest(manifest)
-    if isinstance(frame_allowance, bool) or not isinstance(frame_allowance, (int, np.integer)) or frame_allowance <= 0:
-        raise ValueError(f"frame_allowance must be a positive integer number of frames, got {frame_allowance!r}")
+    check_int_at_least(frame_allowance, "frame_allowance (frames)", 1)
     target = _target_weights(manifest, target_histogram)
     bins = list(target.index)
     variants = sorted(pd.unique(manifest["variant"]), key=str)

@@ -23,7 +23,7 @@ import pandas as pd
 from numpy.typing import ArrayLike
 
 from kintsugi_stats.curves import CurveSummary
-from kintsugi_stats.validation import check_unit_interval, resolve_rng
+from kintsugi_stats.validation import check_int_at_least, check_unit_interval, resolve_rng
 
 SOURCE_TAGS = ("frontier", "fallback_boundary", "episode_end")
 START_COLUMNS = ("start_kind", "target_depth", "start_step", "depth", "t_dev", "t_f", "source_tag")
@@ -398,8 +398,7 @@ def uniform_starts(
     ``start_kind`` = "uniform".
     """
     _check_window(t_dev, t_f, source_tag)
-    if int(n) != n or n < 0:
-        raise ValueError(f"n must be a non-negative integer, got {n!r}")
+    check_int_at_least(n, "n", 0)
     rng, _ = resolve_rng(rng)
     drawn = rng.uniform(0.0, 1.0, size=int(n))
     steps = _snap(t_dev + drawn * (t_f - t_dev), t_dev, t_f, checkpoint_steps)

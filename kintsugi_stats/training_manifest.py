@@ -38,6 +38,7 @@ import pandas as pd
 from kintsugi_stats.matching import MatchResult, match_difficulty, match_frame_budget
 from kintsugi_stats.protocol import TRAINING_SEEDS
 from kintsugi_stats.tables import validate_table
+from kintsugi_stats.validation import check_int_at_least
 
 __all__ = ["MATCHINGS", "TrainingSettings", "TrainingManifests", "combine_demo_manifests",
            "build_training_manifests", "run_summary"]
@@ -47,12 +48,6 @@ MATCHINGS = ("difficulty", "frame_budget")
 
 _DEMO_COLUMNS = ["demo_id", "source_episode_id", "start_state_id", "seed", "difficulty_bin", "n_frames", "sim_steps"]
 _RUN_KEY = ["matching", "budget", "variant", "training_seed"]
-
-
-def _positive_int(value, name: str, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
 
 
 @dataclass(frozen=True)
@@ -77,14 +72,14 @@ class TrainingSettings:
     nominal_frames: int = 0
 
     def __post_init__(self) -> None:
-        _positive_int(self.steps, "TrainingSettings.steps")
-        _positive_int(self.batch_size, "TrainingSettings.batch_size")
-        _positive_int(self.nominal_frames, "TrainingSettings.nominal_frames", minimum=0)
+        check_int_at_least(self.steps, "TrainingSettings.steps", 1)
+        check_int_at_least(self.batch_size, "TrainingSettings.batch_size", 1)
+        check_int_at_least(self.nominal_frames, "TrainingSettings.nominal_frames", 0)
         seeds = tuple(self.seeds)
         if not seeds:
             raise ValueError("TrainingSettings.seeds is empty")
         for seed in seeds:
-            _positive_int(seed, "TrainingSettings.seeds entry", minimum=0)
+            check_int_at_least(seed, "TrainingSettings.seeds entry", 0)
         if len(set(seeds)) != len(seeds):
             raise ValueError(f"TrainingSettings.seeds has duplicates: {seeds}")
         object.__setattr__(self, "seeds", tuple(int(s) for s in seeds))
@@ -256,7 +251,7 @@ def build_training_manifests(
     if frame_allowance is None:
         frame_allowance = int(np.floor(float(main_budget) / levels[-1] * int(available.min()) + 1e-9))
     else:
-        frame_allowance = _positive_int(frame_allowance, "frame_allowance")
+        frame_allowance = check_int_at_least(frame_allowance, "frame_allowance", 1)
         short = available[available < frame_allowance]
         if len(short):
             raise ValueError(f"frame_allowance {frame_allowance} exceeds the frames variant(s) hold in the target "

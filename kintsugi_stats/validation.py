@@ -26,6 +26,7 @@ __all__ = [
     "DEFAULT_RESAMPLES",
     "validate_counts",
     "check_unit_interval",
+    "check_int_at_least",
     "check_tau",
     "check_alpha",
     "check_confidence",
@@ -88,11 +89,25 @@ def check_margin(margin) -> float:
     return check_unit_interval(margin, "margin", " in probability units (5 percentage points is 0.05)")
 
 
+def check_int_at_least(value, name: str, minimum: int) -> int:
+    """An integer (Python or NumPy, not a bool, not a float however integral) of at least ``minimum``.
+
+    Returns it as a Python ``int``; the error names ``name`` and the bound.
+    """
+    if not _is_int_at_least(value, minimum):
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
 def check_positive_int(value, name: str) -> int:
     """A positive integer (Python or NumPy), not a bool."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral) or value < 1:
+    if not _is_int_at_least(value, 1):
         raise ValueError(f"{name} must be a positive integer, got {value!r}")
     return int(value)
+
+
+def _is_int_at_least(value, minimum: int) -> bool:
+    return not isinstance(value, (bool, np.bool_)) and isinstance(value, numbers.Integral) and value >= minimum
 
 
 def check_resamples(n_resamples) -> int:

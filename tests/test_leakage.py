@@ -158,7 +158,7 @@ def test_bad_tables_raise_naming_column():
         demo_manifest_keys(_manifest(source_episode_id=[None, "x", "y"]), "m")
     with pytest.raises(ValueError, match="needs column"):
         demo_manifest_keys(_manifest().drop(columns=["start_state_id"]), "m")
-    with pytest.raises(ValueError, match="positive integer"):
+    with pytest.raises(ValueError, match="nominal start count must be an integer >= 1"):
         nominal_keys(2026, 0)
     with pytest.raises(ValueError, match="more than once"):
         audit_leakage([demo_manifest_keys(_manifest(), "m")] * 2, [nominal_keys(1, 2)])

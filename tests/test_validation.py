@@ -32,6 +32,35 @@ def test_tau_has_one_rule_across_modules():
             call()
 
 
+def test_integer_settings_have_one_rule():
+    assert v.check_int_at_least(np.int64(3), "steps", 1) == 3 and isinstance(v.check_int_at_least(np.int32(0), "seed", 0), int)
+    for bad, minimum in ((0, 1), (-1, 0), (3.0, 1), (2.5, 1), (True, 0), (np.bool_(True), 0), ("3", 1), (None, 0)):
+        with pytest.raises(ValueError, match=f"steps must be an integer >= {minimum}, got"):
+            v.check_int_at_least(bad, "steps", minimum)
+
+
+def test_settings_objects_reject_a_float_count_by_its_field_name():
+    # Each settings object that used to hand-roll the check now names its field through the same rule.
+    from kintsugi_sim.campaign_config import CampaignConfig
+    from kintsugi_sim.task.continuation import ContinuationProtocol
+    from kintsugi_stats.downstream.config import EvaluationSettings, RecordingSettings, TrainingRunSettings
+    from kintsugi_stats.training_manifest import TrainingSettings
+
+    for build, message in (
+        (lambda: RecordingSettings(seed=1.0), "record.seed must be an integer >= 0"),
+        (lambda: RecordingSettings(hold_steps=-1), "record.hold_steps must be an integer >= 0"),
+        (lambda: RecordingSettings(attempts=2.0), "record.attempts must be an integer >= 1"),
+        (lambda: TrainingRunSettings(threads=0), "train.threads must be an integer >= 1"),
+        (lambda: EvaluationSettings(envs=True), "eval.envs must be an integer >= 1"),
+        (lambda: TrainingSettings(steps=10.0, batch_size=2, nominal_frames=0, seeds=(1,)),
+         "TrainingSettings.steps must be an integer >= 1"),
+        (lambda: CampaignConfig(campaign_seed=-1), "CampaignConfig.campaign_seed must be an integer >= 0"),
+        (lambda: ContinuationProtocol(horizon=0), r"horizon \(policy steps\) must be an integer >= 1"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            build()
+
+
 def test_ladder_and_curve_budgets():
     assert v.check_ladder_budgets((5, np.int64(15), 30.0)) == (5, 15, 30)
     for bad in ((), (15, 5), (5, 5), (0, 5), (5, 7.5), None):

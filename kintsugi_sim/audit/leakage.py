@@ -39,6 +39,8 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_sim.seeds import reset_seeds
+from kintsugi_stats.frozen_set import HASH_SUFFIX, read_frozen_set
+from kintsugi_stats.validation import check_int_at_least
 
 __all__ = [
     "KEY_KINDS", "KeySet", "LeakageAudit", "audit_leakage", "demo_manifest_keys", "episodes_keys", "find_overlaps",
@@ -255,8 +257,7 @@ def nominal_keys(eval_seed: int, count: int, name: str | None = None) -> KeySet:
 
     Records are the start IDs ``nominal-<reset seed>`` of :func:`kintsugi_sim.policy.evaluate.nominal_starts`.
     """
-    if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
-        raise ValueError(f"nominal start count must be a positive integer, got {count!r}")
+    check_int_at_least(count, "nominal start count", 1)
     seeds = [str(int(s)) for s in reset_seeds(eval_seed, 0, int(count))]
     name = name or f"nominal(eval_seed={int(eval_seed)}, n={int(count)})"
     keys = pd.DataFrame({"key_kind": "seed", "key": seeds, "record": [f"nominal-{s}" for s in seeds]})
@@ -324,8 +325,6 @@ def load_eval_set(spec: str | Path) -> KeySet:
     if nominal is not None:
         return nominal_keys(*nominal)
     path = Path(spec)
-    from kintsugi_stats.frozen_set import HASH_SUFFIX, read_frozen_set
-
     if path.is_file() and path.with_name(path.name + HASH_SUFFIX).is_file():
         frozen, _ = read_frozen_set(path)
         return snapshots_keys(frozen, str(path), kind="frozen_set", base=path.parent)

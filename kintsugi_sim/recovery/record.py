@@ -56,6 +56,7 @@ from kintsugi_stats.atomic_io import atomic_replace, atomic_write_bytes
 from kintsugi_stats.downstream.config import DownstreamConfig
 from kintsugi_stats.layout import DataLayout, DatasetLayout, RecordingUnits
 from kintsugi_stats.tables import write_table
+from kintsugi_stats.validation import check_int_at_least
 
 __all__ = ["RecordConfig", "RecoveryRecording", "ACQUISITION_COLUMNS", "attempt_seed", "load_start_snapshots",
            "recording_experts",
@@ -108,9 +109,7 @@ class RecordConfig:
 
     def __post_init__(self) -> None:
         for name, low in (("attempts", 1), ("seed", 0), ("image_size", 8), ("hold_steps", 0), ("horizon", 1)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value or value < low:
-                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+            check_int_at_least(getattr(self, name), name, low)
 
 
 @dataclass

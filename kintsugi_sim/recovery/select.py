@@ -53,6 +53,7 @@ from kintsugi_stats.selection import (
     uniform_starts,
 )
 from kintsugi_stats.tables import TableValidationError, read_table, required_columns, validate_table
+from kintsugi_stats.validation import check_int_at_least
 
 __all__ = ["VARIANTS", "STARTS_COLUMNS", "EPISODE_COLUMNS", "SelectionConfig", "RecoverySelection",
            "select_recovery_starts", "load_source_corpus", "validate_starts", "start_id_for"]
@@ -107,11 +108,8 @@ class SelectionConfig:
             raise ValueError(f"depths must be a non-empty list of values in [0, 1], got {list(self.depths)}")
         object.__setattr__(self, "depths", depths)
         for name in ("uniform_per_episode", "random_per_episode"):
-            value = getattr(self, name)
-            if int(value) != value or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if int(self.seed) != self.seed or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+            check_int_at_least(getattr(self, name), name, 1)
+        check_int_at_least(self.seed, "seed", 0)
         unknown = [v for v in self.variants if v not in VARIANTS]
         if unknown or not self.variants:
             raise ValueError(f"variants must be a non-empty subset of {list(VARIANTS)}, got {list(self.variants)}")

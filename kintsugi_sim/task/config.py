@@ -17,6 +17,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from kintsugi_stats.protocol import EPISODE_STEPS
+from kintsugi_stats.validation import check_int_at_least
 
 __all__ = ["ObservationLayout", "OBS", "TaskConfig", "DEFAULT_TASK"]
 
@@ -170,9 +171,7 @@ class TaskConfig:
 
     def __post_init__(self) -> None:
         for name in ("max_episode_steps", "command_resample_steps", "action_dim"):
-            value = getattr(self, name)
-            if int(value) != value or value < 1:
-                raise ValueError(f"TaskConfig.{name} must be a positive integer, got {value!r}")
+            check_int_at_least(getattr(self, name), f"TaskConfig.{name}", 1)
         for name in ("delta_pos_scale_m", "delta_rot_scale_rad", "ik_damping", "success_min_height_m",
                      "success_max_goal_dist_m", "unstable_speed", "progress_reach_m", "progress_transport_m"):
             value = getattr(self, name)

@@ -43,6 +43,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from kintsugi_stats.protocol import HORIZON, WARMUP_STEPS
+from kintsugi_stats.validation import check_int_at_least
 
 __all__ = ["CLOCK_MODES", "HORIZON_CODE", "NO_BUDGET", "Actor", "ContinuationProtocol", "ContinuationResult",
            "ContinuationStats", "Continuations", "ExpertActor"]
@@ -91,12 +92,7 @@ class ContinuationProtocol:
 
     def __post_init__(self) -> None:
         for name, low, what in (("horizon", 1, "policy step"), ("warmup_steps", 0, ""), ("hold_steps", 0, "")):
-            value = getattr(self, name)
-            if isinstance(value, bool) or int(value) != value:
-                raise ValueError(f"{name} must be an integer, got {value!r}")
-            if value < low:
-                raise ValueError(f"{name} must be >= {low}{' ' + what if what else ''}, got {value}")
-            object.__setattr__(self, name, int(value))
+            object.__setattr__(self, name, check_int_at_least(getattr(self, name), f"{name}{' (' + what + 's)' if what else ''}", low))
         if self.clock not in CLOCK_MODES:
             raise ValueError(f"clock must be one of {CLOCK_MODES}, got {self.clock!r}")
 

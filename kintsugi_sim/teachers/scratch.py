@@ -40,6 +40,7 @@ from kintsugi_sim.teachers.evaluate import evaluate_actor
 from kintsugi_sim.teachers.train import _versions, rsl_rl_train_cfg
 from kintsugi_sim.teachers.vecenv import default_success_bonus, make_teacher_vec_env
 from kintsugi_stats.layout import ScratchRun
+from kintsugi_stats.validation import check_int_at_least
 
 __all__ = ["ScratchResult", "scratch_config", "scratch_smoke_config", "train_from_scratch",
            "STATE_FILE", "CURVE_FILE", "CURVE_COLUMNS"]
@@ -193,9 +194,7 @@ def train_from_scratch(seed: int, run_dir: str | Path, config: TeacherConfig | N
     from rsl_rl.runners import OnPolicyRunner
 
     config = config or scratch_config()
-    if isinstance(seed, bool) or int(seed) < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    seed = int(seed)
+    seed = check_int_at_least(seed, "seed", 0)
     if config.imitation.rounds != 0:
         raise ValueError(f"a from-scratch teacher has no imitation warm start; got imitation.rounds="
                          f"{config.imitation.rounds}")

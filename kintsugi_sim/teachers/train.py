@@ -24,6 +24,7 @@ from kintsugi_sim.teachers.evaluate import evaluate_actor
 from kintsugi_sim.teachers.imitation import imitate
 from kintsugi_sim.teachers.vecenv import default_success_bonus, make_teacher_vec_env
 from kintsugi_stats.layout import TeacherFiles
+from kintsugi_stats.validation import check_int_at_least
 
 _STREAM_PPO_ENV, _STREAM_TORCH = 11, 12
 
@@ -170,9 +171,7 @@ def train_teacher(seed: int, out_dir: str | Path, config: TeacherConfig,
     """
     import torch
 
-    if isinstance(seed, bool) or int(seed) < 0:
-        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-    seed = int(seed)
+    seed = check_int_at_least(seed, "seed", 0)
     started = time.perf_counter()
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(int(config.torch_threads))

@@ -19,6 +19,7 @@ from pathlib import Path
 from kintsugi_stats.downstream.evals import EVAL_KINDS
 from kintsugi_stats.layout import CampaignLayout, DataLayout
 from kintsugi_stats.protocol import HORIZON, PROTOCOL_A_ATTEMPTS, PROTOCOL_G_ATTEMPTS, RECORD_ATTEMPTS, TRAINING_SEEDS
+from kintsugi_stats.validation import check_int_at_least
 
 __all__ = ["DownstreamConfig", "RecordingSettings", "TrainingRunSettings", "EvaluationSettings", "FILE_KEYS", "GROUPS",
            "LeakageAuditInputs", "load_config", "V0_POLICIES", "V0_MODEL", "OPTIONAL_SETTINGS"]
@@ -44,8 +45,7 @@ def _setting(default, meaning: str, *, factory: bool = False):
 
 def _at_least_one(owner: str, values: dict) -> None:
     for name, value in values.items():
-        if isinstance(value, bool) or int(value) != value or int(value) < 1:
-            raise ValueError(f"{owner}.{name} must be an integer >= 1, got {value!r}")
+        check_int_at_least(value, f"{owner}.{name}", 1)
 
 
 @dataclass(frozen=True)
@@ -68,10 +68,8 @@ class RecordingSettings:
             raise ValueError(f"record.expert must be 'scripted' or 'ppo', got {self.expert!r}")
         if not float(self.noise_std) >= 0.0:
             raise ValueError(f"record.noise_std must be >= 0 (action units), got {self.noise_std!r}")
-        if isinstance(self.seed, bool) or int(self.seed) != self.seed or self.seed < 0:
-            raise ValueError(f"record.seed must be an integer >= 0, got {self.seed!r}")
-        if isinstance(self.hold_steps, bool) or int(self.hold_steps) != self.hold_steps or self.hold_steps < 0:
-            raise ValueError(f"record.hold_steps must be an integer >= 0, got {self.hold_steps!r}")
+        check_int_at_least(self.seed, "record.seed", 0)
+        check_int_at_least(self.hold_steps, "record.hold_steps", 0)
         _at_least_one("record", {"attempts": self.attempts, "horizon": self.horizon})
 
 
