@@ -30,13 +30,14 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 def _eval_one_worker(checkpoint: str, episodes: int, envs: int, eval_seed: int, image_size: int):
     import torch
 
+    from kintsugi_sim.policy.eval_settings import EvalSettings
     from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
     from kintsugi_sim.policy.load import load_any_policy
 
     torch.set_num_threads(1)
     policy = load_any_policy(checkpoint)
-    return evaluate_policy(policy, nominal_starts(episodes, eval_seed), image_size=image_size, num_envs=envs,
-                           eval_seed=eval_seed)
+    return evaluate_policy(policy, nominal_starts(episodes, eval_seed),
+                           EvalSettings(image_size=image_size, num_envs=envs, eval_seed=eval_seed))
 
 
 def main() -> None:
@@ -69,11 +70,13 @@ def main() -> None:
     one = _eval_one_worker(str(args.checkpoint), args.episodes, args.envs, 1, args.image_size)
     stats1 = one.stats
     steps1 = stats1.policy_steps / stats1.total_s
+    from kintsugi_sim.policy.eval_settings import EvalSettings
     from kintsugi_sim.policy.evaluate import nominal_starts
     from kintsugi_sim.policy.parallel_eval import evaluate_checkpoint_parallel
 
-    two = evaluate_checkpoint_parallel(args.checkpoint, nominal_starts(args.episodes, 1), workers=2,
-                                       image_size=args.image_size, num_envs=args.envs, eval_seed=1)
+    two = evaluate_checkpoint_parallel(args.checkpoint, nominal_starts(args.episodes, 1),
+                                       EvalSettings(image_size=args.image_size, num_envs=args.envs, eval_seed=1),
+                                       workers=2)
     steps2 = two.stats.policy_steps / two.stats.total_s
     tables_equal = bool(one.outcomes.equals(two.outcomes))
 

@@ -131,19 +131,25 @@ def test_resume_continues_identically(dataset, tmp_path):
 
 @pytest.mark.slow  # 40-100 s in CI (--durations)
 def test_eval_harness_writes_valid_table(trained):
+    from kintsugi_sim.policy.eval_settings import LABEL_COLUMNS, EvalLabels, EvalSettings
     from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
 
     starts = nominal_starts(2, eval_seed=7)
-    result = evaluate_policy(trained.policy, starts, image_size=SIZE, num_envs=2, eval_seed=7, training_seed=3)
-    table = result.outcomes
+    labels = EvalLabels(training_seed=3)
+    result = evaluate_policy(trained.policy, starts, EvalSettings(image_size=SIZE, num_envs=2, eval_seed=7))
+    assert not set(LABEL_COLUMNS) & set(result.outcomes.columns)  # the caller labels the rows
+    table = result.labelled(labels).outcomes
     validate_table(table, "eval_outcomes")
+    assert list(table.columns[:5]) == list(LABEL_COLUMNS) and (table["training_seed"] == 3).all()
+    with pytest.raises(ValueError, match="already labelled"):
+        labels.apply(table)
     assert len(table) == 2 and set(table["start_id"]) == set(starts.start_ids)
     assert (table["steps"] >= 1).all() and (table["steps"] <= 250).all()
     assert result.stats.policy_steps == int(table["steps"].sum())
     # Queried once per executed chunk of 3 actions: queries x slots >= steps / 3, renders only when queried.
     assert result.stats.renders == sum(int(np.ceil(s / 3)) for s in table["steps"])
-    again = evaluate_policy(trained.policy, nominal_starts(2, eval_seed=7), image_size=SIZE, num_envs=1,
-                            eval_seed=7, training_seed=3)
+    again = evaluate_policy(trained.policy, nominal_starts(2, eval_seed=7),
+                            EvalSettings(image_size=SIZE, num_envs=1, eval_seed=7)).labelled(labels)
     pd.testing.assert_frame_equal(table, again.outcomes)  # slot count does not change outcomes
 
 
@@ -153,8 +159,9 @@ def test_eval_on_two_workers_gives_the_one_worker_table(trained, tmp_path):
     from typer.testing import CliRunner
 
     from kintsugi_sim.cli import app
+    from kintsugi_sim.policy.eval_settings import EvalSettings
     from kintsugi_sim.policy.evaluate import nominal_starts
-    from kintsugi_sim.policy.parallel_eval import batch_count, evaluate_checkpoint_parallel
+    from kintsugi_sim.policy.parallel_eval import evaluate_checkpoint_parallel
     from kintsugi_stats.tables import read_table
 
     runner = CliRunner()
@@ -180,17 +187,16 @@ def test_eval_on_two_workers_gives_the_one_worker_table(trained, tmp_path):
     assert len(one) == 4 and one["eval_seed"].nunique() == 4
     # the API directly: one batch of 2 slots + one of 1 on 2 workers, equal to evaluate_policy in-process
     starts = nominal_starts(3, eval_seed=8)
-    assert batch_count(starts, 1, 2) == 2
-    parallel = evaluate_checkpoint_parallel(trained.out_dir, starts, workers=2, image_size=SIZE, num_envs=2,
-                                            eval_seed=8, training_seed=3)
+    settings = EvalSettings(image_size=SIZE, num_envs=2, eval_seed=8)
+    assert settings.batch_count(starts) == 2 and settings.slots(starts) == 2
+    parallel = evaluate_checkpoint_parallel(trained.out_dir, starts, settings, workers=2)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # as the workers (and the 1-worker CLI path) run
     try:
         from kintsugi_sim.policy.checkpoint import load_policy
         from kintsugi_sim.policy.evaluate import evaluate_policy
 
-        serial = evaluate_policy(load_policy(trained.out_dir), starts, image_size=SIZE, num_envs=2, eval_seed=8,
-                                 training_seed=3)
+        serial = evaluate_policy(load_policy(trained.out_dir), starts, settings)
     finally:
         torch.set_num_threads(threads)
     pd.testing.assert_frame_equal(parallel.outcomes, serial.outcomes, check_exact=True)
@@ -201,6 +207,7 @@ def test_eval_on_two_workers_gives_the_one_worker_table(trained, tmp_path):
 
 
 def test_snapshot_eval_and_policy_rollout_snapshots_restore_exactly(trained):
+    from kintsugi_sim.policy.eval_settings import EvalLabels, EvalSettings
     from kintsugi_sim.policy.evaluate import evaluate_policy, snapshot_starts
     from kintsugi_sim.policy.rollout import VisuomotorSourcePolicy
     from kintsugi_sim.rollouts import run_source_rollouts
@@ -219,7 +226,8 @@ def test_snapshot_eval_and_policy_rollout_snapshots_restore_exactly(trained):
     env.restore(0, snap)
     assert env.episode_step[0] == 10
     np.testing.assert_array_equal(env.privileged_obs()[0], snap.check_obs)
-    result = evaluate_policy(trained.policy, snapshot_starts(snaps.iloc[:2]), image_size=SIZE, num_envs=2)
+    result = evaluate_policy(trained.policy, snapshot_starts(snaps.iloc[:2]),
+                             EvalSettings(image_size=SIZE, num_envs=2)).labelled(EvalLabels(protocol="A", track="recovery"))
     validate_table(result.outcomes, "eval_outcomes")
     assert (result.outcomes["steps"] <= 240).all()
 
@@ -305,22 +313,23 @@ def test_sim_rollouts_accepts_a_policy_checkpoint(trained, tmp_path):
 @pytest.mark.slow  # 40-100 s in CI (--durations)
 def test_disturbed_track_changes_outcomes_and_is_policy_independent(trained, tmp_path):
     """Protocol B disturbed: the schedule applies in eval and in rollouts, only to nominal starts."""
+    from dataclasses import replace
+
     from typer.testing import CliRunner
 
     from kintsugi_sim.cli import app
     from kintsugi_sim.disturbances import DisturbanceSchedule
+    from kintsugi_sim.policy.eval_settings import EvalSettings
     from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
     from kintsugi_stats.tables import read_table
 
     starts = nominal_starts(2, eval_seed=7)
     schedule = DisturbanceSchedule(push_step=3, open_step=6, open_steps=4)
-    clean = evaluate_policy(trained.policy, starts, image_size=SIZE, num_envs=2, eval_seed=7, training_seed=3)
-    disturbed = evaluate_policy(trained.policy, starts, image_size=SIZE, num_envs=2, eval_seed=7, training_seed=3,
-                                track="disturbed", disturbances=schedule)
-    assert (disturbed.outcomes["track"] == "disturbed").all()
+    settings = EvalSettings(image_size=SIZE, num_envs=2, eval_seed=7)
+    clean = evaluate_policy(trained.policy, starts, settings)
+    disturbed = evaluate_policy(trained.policy, starts, replace(settings, disturbances=schedule))
     assert not np.allclose(clean.outcomes["final_cube_x"], disturbed.outcomes["final_cube_x"])
-    again = evaluate_policy(trained.policy, starts, image_size=SIZE, num_envs=1, eval_seed=7, training_seed=3,
-                            track="disturbed", disturbances=schedule)
+    again = evaluate_policy(trained.policy, starts, replace(settings, num_envs=1, disturbances=schedule))
     pd.testing.assert_frame_equal(disturbed.outcomes, again.outcomes)  # any slot count: the same disturbances
     runner = CliRunner()
     snapshots = tmp_path / "snaps.parquet"
@@ -368,13 +377,14 @@ def test_snapshot_eval_restores_each_state_in_its_own_condition(trained, tmp_pat
     assert dict(zip(table["start_id"], table["condition_id"])) == dict(zip(picked["state_id"], picked["condition_id"]))
     assert (table["matching"] == "difficulty").all() and (table["protocol"] == "G").all()
     # the campaign's G units call evaluate_frozen_states directly: the same loop, so the same rows
+    from kintsugi_sim.policy.eval_settings import EvalLabels, EvalSettings
     from kintsugi_sim.policy.frozen_eval import evaluate_frozen_states
     from kintsugi_sim.policy.load import load_any_policy
 
-    direct = evaluate_frozen_states(load_any_policy(trained.out_dir), picked, condition_order=order,
-                                    image_size=SIZE, num_envs=2, protocol="G", track="recovery",
-                                    variant="V0", matching="difficulty",
-                                    training_seed=int(table["training_seed"].iloc[0])).outcomes
+    labels = EvalLabels(protocol="G", track="recovery", variant="V0", matching="difficulty",
+                        training_seed=int(table["training_seed"].iloc[0]))
+    direct = evaluate_frozen_states(load_any_policy(trained.out_dir), picked, EvalSettings(image_size=SIZE, num_envs=2),
+                                    condition_order=order).labelled(labels).outcomes
     timing = [c for c in table.columns if c.endswith("_s")]
     pd.testing.assert_frame_equal(direct.drop(columns=timing), table.drop(columns=timing), check_dtype=False)
     with pytest.raises(ValueError, match="not in the condition order"):

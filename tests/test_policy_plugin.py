@@ -199,6 +199,7 @@ def test_lerobot_eval_runs_a_shipped_policy_on_the_kintsugi_lift_env_as_kintsugi
     _require_plugin()
     import torch
 
+    from kintsugi_sim.policy.eval_settings import EvalLabels, EvalSettings
     from kintsugi_sim.policy.evaluate import StartSet, evaluate_policy
     from kintsugi_sim.policy.load import load_any_policy
     from kintsugi_sim.policy.processor_kintsugi_cnn import write_processor_files
@@ -219,7 +220,7 @@ def test_lerobot_eval_runs_a_shipped_policy_on_the_kintsugi_lift_env_as_kintsugi
     torch.set_num_threads(1)
     try:
         ours = evaluate_policy(load_any_policy(V0), StartSet("nominal", (f"nominal-{seed}",), reset_seeds=(seed,)),
-                               image_size=96, num_envs=1).outcomes.iloc[0]
+                               EvalSettings(image_size=96, num_envs=1)).labelled(EvalLabels()).outcomes.iloc[0]
     finally:
         torch.set_num_threads(threads)
     assert lerobot_info["overall"]["n_episodes"] == 1

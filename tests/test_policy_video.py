@@ -87,6 +87,7 @@ def test_recorded_rerun_is_the_evaluation_and_has_a_frame_per_step():
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     import torch
 
+    from kintsugi_sim.policy.eval_settings import EvalSettings
     from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
     from kintsugi_sim.policy.load import load_any_policy
     from kintsugi_sim.policy.video import record_episodes
@@ -96,8 +97,9 @@ def test_recorded_rerun_is_the_evaluation_and_has_a_frame_per_step():
     try:
         policy = load_any_policy(REPO / "data" / "vla" / "v0_s42")
         starts = nominal_starts(2, 2026)
-        recorded = record_episodes(policy, starts, count=1, image_size=96, num_envs=2, eval_seed=2026, variant="V0")
-        reference = evaluate_policy(policy, starts, image_size=96, num_envs=2, eval_seed=2026, variant="V0").outcomes
+        settings = EvalSettings(image_size=96, num_envs=2, eval_seed=2026)
+        recorded = record_episodes(policy, starts, settings, count=1)
+        reference = evaluate_policy(policy, starts, settings).outcomes
     finally:
         torch.set_num_threads(threads)
     assert len(recorded) == 1

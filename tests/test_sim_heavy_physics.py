@@ -183,6 +183,7 @@ def test_policy_rows_do_not_depend_on_batch_slot_or_neighbours(heavy_states):
 
     if not os.environ.get("MUJOCO_GL"):
         pytest.skip("rendering needs MUJOCO_GL=egl or osmesa")
+    from kintsugi_sim.policy.eval_settings import EvalSettings
     from kintsugi_sim.policy.frozen_eval import evaluate_frozen_states
     from kintsugi_sim.policy.load import load_any_policy
 
@@ -190,10 +191,9 @@ def test_policy_rows_do_not_depend_on_batch_slot_or_neighbours(heavy_states):
     # two states of each of two heavy conditions plus one high-friction state: a batch mixes conditions
     states = heavy_states.groupby("condition_id").head(2).head(4)
     target = states["state_id"].iloc[0]
-    kwargs = dict(image_size=96, attempts=1, eval_seed=11, protocol="G", track="recovery", horizon=60)
-
     def rows(subset: pd.DataFrame, num_envs: int) -> pd.DataFrame:
-        out = evaluate_frozen_states(policy, subset, num_envs=num_envs, **kwargs).outcomes
+        settings = EvalSettings(image_size=96, num_envs=num_envs, eval_seed=11, horizon=60)
+        out = evaluate_frozen_states(policy, subset, settings).outcomes
         return out[out["start_id"] == target].reset_index(drop=True)
 
     alone = rows(states[states["state_id"] == target], num_envs=1)
@@ -216,11 +216,12 @@ def test_a_shipped_policy_through_contact_on_the_heavy_states_never_diverges(hea
 
     if not os.environ.get("MUJOCO_GL"):
         pytest.skip("rendering needs MUJOCO_GL=egl or osmesa")
+    from kintsugi_sim.policy.eval_settings import EvalSettings
     from kintsugi_sim.policy.frozen_eval import evaluate_frozen_states
     from kintsugi_sim.policy.load import load_any_policy
 
-    rows = evaluate_frozen_states(load_any_policy(V0_POLICY), heavy_states, image_size=96, attempts=1,
-                                  eval_seed=11, protocol="G", track="recovery", horizon=150, num_envs=8).outcomes
+    rows = evaluate_frozen_states(load_any_policy(V0_POLICY), heavy_states,
+                                  EvalSettings(image_size=96, num_envs=8, eval_seed=11, horizon=150)).outcomes
     assert len(rows) == len(heavy_states)
     assert not (rows["termination"] == "unstable").any(), rows["termination"].tolist()
     assert (rows["failure_mode"] != "never_reached_cube").any(), rows["failure_mode"].tolist()

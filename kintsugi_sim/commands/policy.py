@@ -20,7 +20,9 @@ from kintsugi_sim.commands._cli_errors import (
     require_file,
     require_writable,
 )
+from kintsugi_sim.commands._setting_options import setting_option
 from kintsugi_sim.commands._source_options import KeepSnapshots, check_source_folder, checked_image_size
+from kintsugi_sim.policy.eval_settings import EvalLabels, EvalSettings
 from kintsugi_stats.layout import DATA_DIR, DatasetLayout, PolicyFolder, SavedPolicy
 
 app = typer.Typer(no_args_is_help=True)
@@ -119,12 +121,10 @@ def evaluate(
     snapshots: Path | None = typer.Option(None, help="Frozen states instead of nominal starts: a snapshots parquet "
                                              "or a frozen set with snapshot_bytes (Protocol G); each state is "
                                              "restored in its own condition_id's scene."),
-    attempts: int = typer.Option(1, help="Attempts per start (> 1 needs --repeat-attempts)."),
-    repeat_attempts: bool = typer.Option(
-        False, help="Allow --attempts > 1: a deterministic policy repeats its attempt from the same start, so "
-                    "extra attempts only measure how often they differ (printed)."),
-    eval_seed: int = typer.Option(0, help="Evaluation seed (starts and attempt seeds derive from it)."),
-    envs: int = typer.Option(16, help="Slots evaluated together."),
+    attempts: int = setting_option(EvalSettings, "attempts"),
+    repeat_attempts: bool = setting_option(EvalSettings, "repeat_attempts"),
+    eval_seed: int = setting_option(EvalSettings, "eval_seed"),
+    envs: int = setting_option(EvalSettings, "num_envs", "--envs"),
     image_size: int | None = typer.Option(
         None, help="Render size in pixels; default and only accepted value: the size the checkpoint was trained "
                    f"on (its {SavedPolicy.CONFIG_NAME} input_features)."),
@@ -196,13 +196,15 @@ def evaluate(
             policy.config.n_action_steps = n_action_steps
         manifest = _training_manifest(checkpoint)
         seed = training_seed if training_seed is not None else int(manifest.get("seed", 0))
-        labels = dict(protocol=protocol.value, track=track.value, variant=variant, matching=matching.value,
-                      training_seed=seed, repeat_attempts=repeat_attempts)
+        labels = EvalLabels(protocol=protocol.value, track=track.value, variant=variant, matching=matching.value,
+                            training_seed=seed)
         disturbances = None
         if track is Track.disturbed:
             from kintsugi_sim.disturbances import DisturbanceSchedule
 
             disturbances = DisturbanceSchedule(seed=disturbance_seed)
+        settings = EvalSettings(image_size=size, num_envs=envs, attempts=attempts, eval_seed=eval_seed,
+                                disturbances=disturbances, repeat_attempts=repeat_attempts)
 
         recorded = []  # the first --videos episodes, rerun with a rendering env (kintsugi_sim.policy.video)
         started = time.perf_counter()
@@ -210,28 +212,23 @@ def evaluate(
 
         def evaluate_group(condition, starts):
             nonlocal recording_s
-            result = _evaluate_group(condition, starts)
+            group_settings = settings.for_condition(condition)
+            result = _evaluate_group(starts, group_settings)
             if len(recorded) < videos:
                 from kintsugi_sim.policy.video import record_episodes
 
                 t0 = time.perf_counter()
-                recorded.extend(record_episodes(policy, starts, count=videos - len(recorded), image_size=size,
-                                                num_envs=envs, attempts=attempts, eval_seed=eval_seed,
-                                                condition=condition, disturbances=disturbances, **labels))
+                recorded.extend(record_episodes(policy, starts, group_settings, count=videos - len(recorded)))
                 recording_s += time.perf_counter() - t0
             return result
 
-        def _evaluate_group(condition, starts):
+        def _evaluate_group(starts, group_settings):
             if n_workers == 1:
-                return evaluate_policy(policy, starts, image_size=size, num_envs=envs, attempts=attempts,
-                                       eval_seed=eval_seed, progress=True, disturbances=disturbances,
-                                       condition=condition, **labels)
+                return evaluate_policy(policy, starts, group_settings, progress=True)
             from kintsugi_sim.policy.parallel_eval import evaluate_checkpoint_parallel
 
-            return evaluate_checkpoint_parallel(checkpoint, starts, workers=n_workers, image_size=size,
-                                                num_envs=envs, attempts=attempts, eval_seed=eval_seed,
-                                                n_action_steps=n_action_steps, threads=1, progress=True,
-                                                disturbances=disturbances, condition=condition, **labels)
+            return evaluate_checkpoint_parallel(checkpoint, starts, group_settings, workers=n_workers,
+                                                n_action_steps=n_action_steps, threads=1, progress=True)
 
         if snapshots is None:
             result = evaluate_group(None, nominal_starts(episodes, eval_seed))
@@ -245,6 +242,7 @@ def evaluate(
             else:
                 table, order = pd.read_parquet(snapshots), None
             result = evaluate_by_condition(evaluate_group, table, order)
+        result = result.labelled(labels)
         eval_s = time.perf_counter() - started - recording_s
         write_table(result.outcomes, out, "eval_outcomes")
         video_paths = _write_videos(recorded, result.outcomes, out)

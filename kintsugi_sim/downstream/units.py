@@ -36,6 +36,7 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_sim.disturbances import DisturbanceSchedule
+from kintsugi_sim.policy.eval_settings import EvalLabels, EvalSettings
 from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
 from kintsugi_sim.policy.frozen_eval import evaluate_frozen_states
 from kintsugi_sim.policy.load import load_any_policy
@@ -263,15 +264,17 @@ def _eval(unit: Unit, config: DownstreamConfig) -> dict:
     torch.set_num_threads(1)
     policy = load_any_policy(folder)
     protocol, track = EVAL_KINDS[p["kind"]]
-    common = dict(image_size=config.image_size, num_envs=config.eval.envs, protocol=protocol, track=track,
-                  variant=p["variant"], matching=p["matching"], training_seed=int(p["training_seed"]))
+    labels = EvalLabels(protocol=protocol, track=track, variant=p["variant"], matching=p["matching"],
+                        training_seed=int(p["training_seed"]))
     started = time.perf_counter()
     if protocol == "B":
         disturbances = None
         if track == "disturbed":
             disturbances = DisturbanceSchedule(seed=config.eval.disturbance_seed)
+        settings = EvalSettings(image_size=config.image_size, num_envs=config.eval.envs,
+                                eval_seed=config.eval.seed_b, disturbances=disturbances)
         table = evaluate_policy(policy, nominal_starts(config.eval.nominal_episodes, config.eval.seed_b),
-                                eval_seed=config.eval.seed_b, disturbances=disturbances, **common).outcomes
+                                settings).labelled(labels).outcomes
     else:
         if protocol == "A":  # nominal-scene states; their bytes are in the snapshots table beside the set
             frozen, record = read_frozen_set(config.eval.protocol_a)
@@ -282,8 +285,9 @@ def _eval(unit: Unit, config: DownstreamConfig) -> dict:
             frozen, record = read_frozen_set(config.eval.protocol_g)
             states, order = frozen, record["condition_order"]
             attempts, eval_seed = config.eval.attempts_g, config.eval.seed_g
-        table = evaluate_frozen_states(policy, states, condition_order=order, attempts=attempts,
-                                       repeat_attempts=attempts > 1, eval_seed=eval_seed, **common).outcomes
+        settings = EvalSettings(image_size=config.image_size, num_envs=config.eval.envs, attempts=attempts,
+                                eval_seed=eval_seed, repeat_attempts=attempts > 1)
+        table = evaluate_frozen_states(policy, states, settings, condition_order=order).labelled(labels).outcomes
         table["bin"] = table["start_id"].map(dict(zip(frozen["state_id"], frozen["bin"])))
     table["budget"] = float(p["budget"])
     table["recovery_time_s"] = np.where(table["success"], table["steps"] * CONTROL_PERIOD_S, np.nan)

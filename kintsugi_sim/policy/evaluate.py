@@ -25,6 +25,12 @@ A batch of starts runs together in the env's slots until its last attempt ends; 
 
 ``eval_seed`` of an attempt is a pure function of (eval seed, start_id, attempt_index), so any two policies
 evaluated on the same start set see identical starts and seeds; a stochastic policy may use it.
+
+How to evaluate is one :class:`~kintsugi_sim.policy.eval_settings.EvalSettings` (image size, slots,
+attempts, seed, condition, horizon, disturbances); what the rows are about is one
+:class:`~kintsugi_sim.policy.eval_settings.EvalLabels` (protocol, track, variant, matching, training
+seed), which the caller applies to the finished rows (:meth:`EvalResult.labelled`): labels never enter the
+simulation loop.
 """
 
 from __future__ import annotations
@@ -38,12 +44,12 @@ import pandas as pd
 
 from kintsugi_sim.demos.features import SCENE_KEY, STATE_KEY, TASK_INSTRUCTION, WRIST_KEY
 from kintsugi_sim.disturbances import DisturbedEnv
+from kintsugi_sim.policy.eval_settings import EvalLabels, EvalSettings
 from kintsugi_sim.policy.inference import predict_chunks
 from kintsugi_sim.seeds import reset_seeds
 from kintsugi_sim.task.continuation import NO_BUDGET, ContinuationProtocol, Continuations
 from kintsugi_sim.task.failure_modes import FailureTracker
 from kintsugi_sim.task.snapshot import Snapshot
-from kintsugi_stats.protocol import HORIZON
 
 __all__ = ["StartSet", "EvalStats", "EvalResult", "nominal_starts", "snapshot_starts", "evaluate_policy",
            "repeated_outcomes"]
@@ -101,10 +107,14 @@ class EvalStats:
 
 @dataclass
 class EvalResult:
-    """Rows of ``eval_outcomes`` (plus ``policy_steps``, ``warmup_success``) and timing statistics."""
+    """Rows of an evaluation (``eval_outcomes`` without the label columns until :meth:`labelled`) and timings."""
 
     outcomes: pd.DataFrame
     stats: EvalStats = field(default_factory=EvalStats)
+
+    def labelled(self, labels: EvalLabels) -> EvalResult:
+        """The same result with ``labels`` applied: the rows of an ``eval_outcomes`` table."""
+        return EvalResult(outcomes=labels.apply(self.outcomes), stats=self.stats)
 
 
 def _final_positions(env, slot: int) -> dict:
@@ -187,61 +197,51 @@ class _PolicyActor:
         self.tracker.observe(self.env, live)
 
 
-def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int = 16, attempts: int = 1,
-                    eval_seed: int = 0, protocol: str = "B", track: str = "clean", variant: str = "V0",
-                    matching: str = "none", training_seed: int = 0, condition=None,
-                    horizon: int = HORIZON, progress: bool = False, batch_indices=None,
-                    env=None, disturbances=None, repeat_attempts: bool = False) -> EvalResult:
-    """Run ``attempts`` attempts from every start; returns the ``eval_outcomes`` rows.
+def evaluate_policy(policy, starts: StartSet, settings: EvalSettings, *, env=None, batch_indices=None,
+                    progress: bool = False) -> EvalResult:
+    """Run ``settings.attempts`` attempts from every start; one unlabelled row per attempt.
 
     Parameters
     ----------
     policy : lerobot PreTrainedPolicy
         Needs ``predict_action_chunk(batch) -> (B, K, 7)`` and ``config.n_action_steps``.
     starts : StartSet
-    image_size : int
-        Render size of both views (the dataset's image size).
-    num_envs : int
-        Slots evaluated together.
+        Nominal resets or frozen states.
+    settings : EvalSettings
+        How to evaluate (image size, slots, attempts, seed, condition, horizon, disturbances).
+    env : LiftEnv, optional
+        An env to run in (``E`` slots, as :meth:`EvalSettings.make_env` builds it); kept open.  Default:
+        built here and closed at the end.
     batch_indices : sequence of int, optional
         Run only these batches of the job list (job ``j`` = start ``j // attempts``, attempt
-        ``j % attempts``; batch ``b`` = jobs ``b * E`` to ``(b + 1) * E - 1`` with ``E = min(num_envs,
-        jobs)``), in the given order; default all.  A batch's rows do not depend on which other batches run
-        (this is how :mod:`kintsugi_sim.policy.parallel_eval` splits an evaluation across processes).
-    env : LiftEnv, optional
-        An env to run in (``E`` slots, built like ``make_env(E, seed=eval_seed, condition=condition,
-        render_size=image_size)``); kept open.  Default: built here and closed at the end.
-    disturbances : DisturbanceSchedule, optional
-        Protocol B's disturbed track (:mod:`kintsugi_sim.disturbances`): the schedule's cube push and forced
-        gripper opening are applied in every attempt (nominal starts only); pass ``track="disturbed"``.
-    repeat_attempts : bool
-        Required for ``attempts > 1``: a deterministic policy from an exactly restored or reseeded start
-        repeats its attempt, so extra attempts only duplicate it unless the caller wants to measure that
-        (``EvalStats.mixed_outcome_starts`` counts the starts whose attempts differ).
+        ``j % attempts``; batch ``b`` = jobs ``b * E`` to ``(b + 1) * E - 1``), in the given order; default
+        all.  A batch's rows do not depend on which other batches run (this is how
+        :mod:`kintsugi_sim.policy.parallel_eval` splits an evaluation across processes).
+    progress : bool
+        tqdm bar over batches.
+
+    Returns
+    -------
+    EvalResult
+        Rows in job order: ``start_id, attempt_index, eval_seed, condition_id, success, steps`` (policy
+        steps), ``termination, warmup_success``, the final distances (m) and positions, ``failure_mode``;
+        :meth:`EvalResult.labelled` puts the :data:`LABEL_COLUMNS` in front.
     """
     import torch
 
-    from kintsugi_sim.task.env import make_env
-
-    if attempts < 1 or num_envs < 1:
-        raise ValueError(f"need attempts >= 1 and num_envs >= 1, got {attempts}, {num_envs}")
-    if attempts > 1 and not repeat_attempts:
-        raise ValueError(f"attempts={attempts}: a deterministic policy from the same start repeats its attempt, so "
-                         "the extra attempts would only duplicate it; pass repeat_attempts=True (CLI: "
-                         "--repeat-attempts) to measure the mixed-outcome fraction anyway")
-    jobs = [(start, attempt) for start in range(len(starts)) for attempt in range(attempts)]
+    jobs = [(start, attempt) for start in range(len(starts)) for attempt in range(settings.attempts)]
     own_env = env is None
     if own_env:
-        env = make_env(min(num_envs, len(jobs)), seed=eval_seed, condition=condition, render_size=int(image_size))
-    elif env.num_envs != min(num_envs, len(jobs)):
-        raise ValueError(f"env has {env.num_envs} slots, expected min(num_envs, jobs) = {min(num_envs, len(jobs))}")
-    if disturbances is not None:
+        env = settings.make_env(starts)
+    elif env.num_envs != settings.slots(starts):
+        raise ValueError(f"env has {env.num_envs} slots, expected min(num_envs, jobs) = {settings.slots(starts)}")
+    if settings.disturbances is not None:
         if starts.kind != "nominal":
             raise ValueError(f"disturbances apply to nominal starts (Protocol B), not to {starts.kind!r} starts")
-        env = DisturbedEnv(env, disturbances)
+        env = DisturbedEnv(env, settings.disturbances)
     stats = EvalStats()
     actor = _PolicyActor(policy, env, stats, torch)
-    continuations = Continuations(env, actor, ContinuationProtocol(horizon=horizon))
+    continuations = Continuations(env, actor, ContinuationProtocol(horizon=settings.horizon))
     rows = []
     batches = range(0, len(jobs), env.num_envs)
     if batch_indices is not None:
@@ -274,10 +274,8 @@ def evaluate_policy(policy, starts: StartSet, *, image_size: int, num_envs: int 
                 result = ended[slot]
                 code = "warmup_success" if result.warmup_success else result.termination
                 success = code in ("success", "warmup_success")
-                rows.append(dict(protocol=protocol, track=track, variant=variant, matching=matching,
-                                 training_seed=int(training_seed), start_id=starts.start_ids[s],
-                                 attempt_index=int(attempt),
-                                 eval_seed=_attempt_seed(eval_seed, starts.start_ids[s], attempt),
+                rows.append(dict(start_id=starts.start_ids[s], attempt_index=int(attempt),
+                                 eval_seed=_attempt_seed(settings.eval_seed, starts.start_ids[s], attempt),
                                  condition_id=env.condition.condition_id,
                                  success=success, steps=int(result.policy_steps),
                                  termination=code, warmup_success=bool(result.warmup_success),

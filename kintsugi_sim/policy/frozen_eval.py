@@ -16,6 +16,7 @@ from collections.abc import Callable, Sequence
 
 import pandas as pd
 
+from kintsugi_sim.policy.eval_settings import EvalSettings
 from kintsugi_sim.policy.evaluate import EvalResult, EvalStats, evaluate_policy, snapshot_starts
 from kintsugi_sim.task.conditions import condition_by_id
 
@@ -83,8 +84,8 @@ def evaluate_by_condition(evaluate_group: Callable[..., EvalResult], states: pd.
     return EvalResult(outcomes=pd.concat(frames, ignore_index=True), stats=stats)
 
 
-def evaluate_frozen_states(policy, states: pd.DataFrame, *, condition_order: Sequence[str] | None = None,
-                           **eval_kwargs) -> EvalResult:
+def evaluate_frozen_states(policy, states: pd.DataFrame, settings: EvalSettings, *,
+                           condition_order: Sequence[str] | None = None) -> EvalResult:
     """Evaluate ``policy`` from every frozen state in an env of the state's own condition.
 
     Parameters
@@ -92,19 +93,19 @@ def evaluate_frozen_states(policy, states: pd.DataFrame, *, condition_order: Seq
     policy : lerobot PreTrainedPolicy
     states : DataFrame
         See :func:`frozen_state_groups`.
+    settings : EvalSettings
+        How to evaluate; its ``condition`` must be unset (each group runs in its own condition).
     condition_order : sequence of str, optional
         See :func:`frozen_state_groups`.
-    **eval_kwargs
-        Passed to :func:`~kintsugi_sim.policy.evaluate.evaluate_policy` (``image_size``, ``attempts``,
-        ``eval_seed``, ``protocol``, ``track``, ``variant``, …; not ``condition``).
 
     Returns
     -------
     EvalResult
-        Rows of every condition, stacked in condition order; timings summed.
+        Unlabelled rows of every condition, stacked in condition order; timings summed.
     """
-    if "condition" in eval_kwargs:
-        raise TypeError("evaluate_frozen_states takes each state's condition from its condition_id column")
+    if settings.condition is not None:
+        raise ValueError("evaluate_frozen_states takes each state's condition from its condition_id column; "
+                         "leave EvalSettings.condition unset")
     return evaluate_by_condition(
-        lambda condition, starts: evaluate_policy(policy, starts, condition=condition, **eval_kwargs),
+        lambda condition, starts: evaluate_policy(policy, starts, settings.for_condition(condition)),
         states, condition_order)

@@ -1,9 +1,9 @@
 """Closed-loop evaluation split across local worker processes; the table equals the 1-worker one.
 
 :func:`evaluate_checkpoint_parallel` cuts the job list of :func:`~kintsugi_sim.policy.evaluate.evaluate_policy`
-(every (start, attempt) pair, start-major) into the same batches of ``E = min(num_envs, jobs)`` slots that
-the 1-worker loop runs, and hands whole batches to ``workers`` spawned processes
-(:class:`~kintsugi_sim.executors.LocalPoolExecutor`).  Each process loads the policy once, builds one env
+(every (start, attempt) pair, start-major) into the same batches of ``E = min(num_envs, jobs)`` slots
+(:meth:`~kintsugi_sim.policy.evaluate.EvalSettings.batch_count`) that the 1-worker loop runs, and hands
+whole batches to ``workers`` spawned processes (:class:`~kintsugi_sim.executors.LocalPoolExecutor`).  Each process loads the policy once, builds one env
 of ``E`` slots and renders only the slots of the batches it is given.  The rows come back per batch and are
 put in batch order, so the ``eval_outcomes`` table is row for row the one of the 1-worker run:
 
@@ -23,23 +23,18 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
 
 from kintsugi_sim.executors import LocalPoolExecutor
+from kintsugi_sim.policy.eval_settings import EvalSettings
 from kintsugi_sim.policy.evaluate import EvalResult, EvalStats, StartSet, evaluate_policy, repeated_outcomes
 from kintsugi_sim.policy.load import load_any_policy
+from kintsugi_stats.validation import check_int_at_least
 
-__all__ = ["evaluate_checkpoint_parallel", "batch_count"]
-
-
-def batch_count(starts: StartSet, attempts: int, num_envs: int) -> int:
-    """Batches of the 1-worker loop: ``ceil(jobs / E)``, jobs = starts × attempts, ``E = min(num_envs, jobs)``."""
-    jobs = len(starts) * int(attempts)
-    size = min(int(num_envs), jobs)
-    return -(-jobs // size) if jobs else 0
+__all__ = ["evaluate_checkpoint_parallel"]
 
 
 @dataclass
@@ -48,7 +43,7 @@ class _EvalWorkerFactory:
 
     checkpoint: str
     starts: StartSet
-    eval_kwargs: dict = field(default_factory=dict)
+    settings: EvalSettings
     n_action_steps: int | None = None
     threads: int = 1
 
@@ -71,21 +66,16 @@ class _EvalWorker:
         self.env = None
 
     def __call__(self, batch: int) -> tuple[pd.DataFrame, EvalStats]:
-        from kintsugi_sim.task.env import make_env
-
-        kwargs = self.spec.eval_kwargs
         if self.env is None:
-            jobs = len(self.spec.starts) * int(kwargs.get("attempts", 1))
-            self.env = make_env(min(int(kwargs.get("num_envs", 16)), jobs), seed=int(kwargs.get("eval_seed", 0)),
-                                condition=kwargs.get("condition"), render_size=int(kwargs["image_size"]))
-        result = evaluate_policy(self.policy, self.spec.starts, batch_indices=[batch], env=self.env, **kwargs)
+            self.env = self.spec.settings.make_env(self.spec.starts)
+        result = evaluate_policy(self.policy, self.spec.starts, self.spec.settings, batch_indices=[batch],
+                                 env=self.env)
         return result.outcomes, result.stats
 
 
-def evaluate_checkpoint_parallel(checkpoint: str | Path, starts: StartSet, *, workers: int, image_size: int,
-                                 num_envs: int = 16, attempts: int = 1, eval_seed: int = 0,
-                                 n_action_steps: int | None = None, threads: int = 1, progress: bool = False,
-                                 **labels) -> EvalResult:
+def evaluate_checkpoint_parallel(checkpoint: str | Path, starts: StartSet, settings: EvalSettings, *, workers: int,
+                                 n_action_steps: int | None = None, threads: int = 1,
+                                 progress: bool = False) -> EvalResult:
     """Evaluate the policy saved in ``checkpoint`` on ``workers`` processes; same rows as 1 worker.
 
     Parameters
@@ -94,38 +84,32 @@ def evaluate_checkpoint_parallel(checkpoint: str | Path, starts: StartSet, *, wo
         Policy folder (``pretrained_model/`` or a training ``--out`` folder); each worker loads it.
     starts : StartSet
         Nominal or snapshot starts (sent to every worker).
+    settings : EvalSettings
+        As in :func:`~kintsugi_sim.policy.evaluate.evaluate_policy`.
     workers : int
         Processes (capped at the number of batches).
-    image_size, num_envs, attempts, eval_seed
-        As in :func:`~kintsugi_sim.policy.evaluate.evaluate_policy`.
     n_action_steps : int, optional
         Override of the policy's executed actions per query (``--n-action-steps``).
     threads : int
         ``torch.set_num_threads`` in each worker.
     progress : bool
         tqdm bar over finished batches.
-    **labels
-        Further keyword arguments of ``evaluate_policy`` (``protocol``, ``track``, ``variant``,
-        ``matching``, ``training_seed``, ``condition``, ``horizon``).
 
     Returns
     -------
     EvalResult
-        ``outcomes`` in the 1-worker row order; ``stats`` summed over workers except ``total_s``, the wall
+        Unlabelled rows in the 1-worker row order; ``stats`` summed over workers except ``total_s``, the wall
         time of the whole call (process start and policy loading included).
 
     Raises
     ------
     ValueError
-        If ``workers``, ``attempts`` or ``num_envs`` is below 1.
+        If ``workers`` is below 1.
     """
-    if workers < 1 or attempts < 1 or num_envs < 1:
-        raise ValueError(f"need workers, attempts and num_envs >= 1, got {workers}, {attempts}, {num_envs}")
+    workers = check_int_at_least(workers, "workers", 1)
     started = time.perf_counter()
-    eval_kwargs = dict(image_size=int(image_size), num_envs=int(num_envs), attempts=int(attempts),
-                       eval_seed=int(eval_seed), **labels)
-    n_batches = batch_count(starts, attempts, num_envs)
-    factory = _EvalWorkerFactory(str(checkpoint), starts, eval_kwargs, n_action_steps, int(threads))
+    n_batches = settings.batch_count(starts)
+    factory = _EvalWorkerFactory(str(checkpoint), starts, settings, n_action_steps, int(threads))
     parts: dict[int, tuple[pd.DataFrame, EvalStats]] = {}
     bar = None
     if progress:
@@ -133,7 +117,7 @@ def evaluate_checkpoint_parallel(checkpoint: str | Path, starts: StartSet, *, wo
 
         bar = tqdm(total=n_batches, desc=f"eval ({min(workers, n_batches)} workers)", unit="batch")
     # one batch in flight per worker: a free worker takes the next batch
-    with LocalPoolExecutor(min(int(workers), max(n_batches, 1)), max_in_flight=1) as pool:
+    with LocalPoolExecutor(min(workers, max(n_batches, 1)), max_in_flight=1) as pool:
         for index, part in pool.imap_unordered(factory, list(range(n_batches))):
             parts[index] = part
             if bar is not None:

@@ -236,30 +236,26 @@ class RecordedEpisode:
         return str(self.row.get("failure_mode") or self.row["termination"])
 
 
-def record_episodes(policy, starts, *, count: int, image_size: int, num_envs: int = 16, attempts: int = 1,
-                    eval_seed: int = 0, condition=None, disturbances=None, **labels) -> list[RecordedEpisode]:
+def record_episodes(policy, starts, settings, *, count: int) -> list[RecordedEpisode]:
     """Evaluate the first ``count`` attempts of ``starts`` again, rendering them after every step.
 
-    The arguments are those of :func:`~kintsugi_sim.policy.evaluate.evaluate_policy`; the batches holding
-    the first ``count`` jobs are rerun whole, so rows and trajectories are the evaluation's.
+    ``starts`` and ``settings`` (an :class:`~kintsugi_sim.policy.evaluate.EvalSettings`) are those of the
+    evaluation; the batches holding the first ``count`` jobs are rerun whole, so rows (unlabelled) and
+    trajectories are the evaluation's.
 
     Returns
     -------
     list of RecordedEpisode
         ``min(count, len(starts) * attempts)`` episodes in job order.
     """
-    from kintsugi_sim.task.env import make_env
-
-    jobs = len(starts) * int(attempts)
+    jobs = len(starts) * settings.attempts
     count = min(int(count), jobs)
     if count < 1:
         return []
-    slots = min(int(num_envs), jobs)
-    env = RecordingEnv(make_env(slots, seed=eval_seed, condition=condition, render_size=int(image_size)), count)
+    env = RecordingEnv(settings.make_env(starts), count)
     try:
-        result = evaluate_policy(policy, starts, image_size=image_size, num_envs=num_envs, attempts=attempts,
-                                 eval_seed=eval_seed, batch_indices=range(math.ceil(count / slots)), env=env,
-                                 disturbances=disturbances, condition=condition, **labels)
+        result = evaluate_policy(policy, starts, settings, batch_indices=range(math.ceil(count / env.num_envs)),
+                                 env=env)
     finally:
         env.close()
     rows = result.outcomes.iloc[:count].to_dict("records")

@@ -24,6 +24,7 @@ from kintsugi_sim.campaign import replay_trial
 from kintsugi_sim.disturbances import DisturbanceSchedule
 from kintsugi_sim.experts.scripted import ScriptedExpert
 from kintsugi_sim.policy.checkpoint import checkpoint_image_size
+from kintsugi_sim.policy.eval_settings import EvalSettings
 from kintsugi_sim.policy.evaluate import StartSet, evaluate_policy, snapshot_starts
 from kintsugi_sim.policy.load import load_any_policy
 from kintsugi_sim.policy.media.checks import MediaMismatchError, check_row, one_row
@@ -56,8 +57,6 @@ def _outcome_text(success: bool, code: str) -> str:
 
 
 def _render_policy_eval(spec: ClipSpec, data: Path) -> Rendered:
-    from kintsugi_sim.task.env import make_env
-
     shipped = one_row(read_table(data / spec.table, "eval_outcomes"), spec.table, start_id=spec.start_id,
                       attempt_index=0)
     policy, size = _policy(data, spec.policy)
@@ -74,12 +73,11 @@ def _render_policy_eval(spec: ClipSpec, data: Path) -> Rendered:
     disturbances = None
     if shipped["track"] == "disturbed":
         disturbances = DisturbanceSchedule(seed=int(spec.disturbance_seed or 0))
-    env = RecordingEnv(make_env(1, seed=spec.eval_seed, condition=condition, render_size=size), 1)
+    settings = EvalSettings(image_size=size, num_envs=1, eval_seed=spec.eval_seed, condition=condition,
+                            disturbances=disturbances)
+    env = RecordingEnv(settings.make_env(starts), 1)
     try:
-        result = evaluate_policy(policy, starts, image_size=size, num_envs=1, eval_seed=spec.eval_seed, env=env,
-                                 condition=condition, disturbances=disturbances, protocol=str(shipped["protocol"]),
-                                 track=str(shipped["track"]), variant=str(shipped["variant"]),
-                                 matching=str(shipped["matching"]), training_seed=int(shipped["training_seed"]))
+        result = evaluate_policy(policy, starts, settings, env=env)
     finally:
         env.close()
     row = result.outcomes.iloc[0].to_dict()
