@@ -225,7 +225,8 @@ def evaluate_policy(policy, starts: StartSet, settings: EvalSettings, *, env=Non
     EvalResult
         Rows in job order: ``start_id, attempt_index, eval_seed, condition_id, success, steps`` (policy
         steps), ``termination, warmup_success``, the final distances (m) and positions, ``failure_mode``;
-        :meth:`EvalResult.labelled` puts the :data:`LABEL_COLUMNS` in front.
+        :meth:`EvalResult.labelled` puts the :data:`~kintsugi_sim.policy.eval_settings.LABEL_COLUMNS` in
+        front.
     """
     import torch
 
