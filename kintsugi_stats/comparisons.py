@@ -93,6 +93,9 @@ __all__ = [
 #: Columns that define *which* evaluation a row belongs to; rows from different values are never
 #: pooled silently.
 STRATUM_COLUMNS = ("protocol", "track", "matching")
+#: The ``eval_outcomes`` columns every comparison reads (:mod:`kintsugi_stats.table_specs`): the arm, the
+#: trained policy within it, the frozen start and the binary outcome.
+VARIANT, SEED, STATE, OUTCOME = "variant", "training_seed", "start_id", "success"
 
 #: Methods that can produce the primary interval (``PairedDifference.method``).
 PRIMARY_METHODS = ("welch_t", "paired_t", "agresti_caffo_normal")
@@ -279,21 +282,14 @@ def _strata_present(table: pd.DataFrame, strata: Sequence[str]) -> list[str]:
     return [column for column in strata if column in table.columns]
 
 
-def per_seed_rates(
-    table: pd.DataFrame,
-    variant_col: str = "variant",
-    seed_col: str = "training_seed",
-    outcome: str = "success",
-    strata: Sequence[str] = STRATUM_COLUMNS,
-) -> SeedRates:
+def per_seed_rates(table: pd.DataFrame, strata: Sequence[str] = STRATUM_COLUMNS) -> SeedRates:
     """Success rate per variant x training seed, and per-variant mean and between-seed SD.
 
     Parameters
     ----------
     table : pandas.DataFrame
-        Eval outcomes, one row per attempt.
-    variant_col, seed_col, outcome : str
-        Column names.
+        Eval outcomes, one row per attempt: ``variant``, ``training_seed``, ``success`` (and ``start_id``,
+        ``attempt_index`` when present, to refuse an attempt counted twice).
     strata : sequence of str
         Columns kept as separate groups when present (protocol, track, matching by default).
 
@@ -307,16 +303,16 @@ def per_seed_rates(
         An empty table, missing ids, non-binary outcomes, or an attempt that appears twice (same strata,
         variant, seed, start and ``attempt_index``: it would be counted twice).
     """
-    require_columns(table, [variant_col, seed_col, outcome], "eval outcomes")
+    require_columns(table, [VARIANT, SEED, OUTCOME], "eval outcomes")
     if len(table) == 0:
         raise ValueError("eval outcomes is empty; no per-seed rates to compute")
-    keys = _strata_present(table, strata) + [variant_col, seed_col]
+    keys = _strata_present(table, strata) + [VARIANT, SEED]
     require_no_missing(table, keys, "eval outcomes")
     state_present = [c for c in STATE_COLUMNS if c in table.columns]
     if state_present:
         require_unique_attempts(table, state_present[0], keys, "eval outcomes")
     frame = table[keys].copy()
-    frame["_y"] = binary_outcome(table, outcome, "eval outcomes")
+    frame["_y"] = binary_outcome(table, OUTCOME, "eval outcomes")
     per_seed = (
         frame.groupby(keys, sort=True)["_y"].agg(successes="sum", attempts="size").reset_index()
     )
@@ -344,19 +340,18 @@ def _paired_rows(
     table: pd.DataFrame,
     a: str,
     b: str,
-    variant_col: str,
     pair_on: Sequence[str],
     strata: Sequence[str],
 ) -> tuple[pd.DataFrame, pd.DataFrame, int]:
     """Rows of arms a and b restricted to pairing keys present in both arms."""
     if a == b:
         raise ValueError(f"variants a and b must differ, both are {a!r}")
-    both = table[table[variant_col].isin([a, b])]
+    both = table[table[VARIANT].isin([a, b])]
     for name in (a, b):
-        if not (both[variant_col] == name).any():
+        if not (both[VARIANT] == name).any():
             raise ValueError(
-                f"variant {name!r} not found in column {variant_col!r}; present: "
-                f"{sorted(map(str, table[variant_col].unique()))}"
+                f"variant {name!r} not found in column {VARIANT!r}; present: "
+                f"{sorted(map(str, table[VARIANT].unique()))}"
             )
     for column in _strata_present(table, strata):
         values = both[column].unique()
@@ -365,23 +360,23 @@ def _paired_rows(
                 f"eval outcomes mix {column!r} values {sorted(map(str, values))}; filter to one "
                 f"{column} before comparing variants"
             )
-    keys_a = pd.MultiIndex.from_frame(both.loc[both[variant_col] == a, list(pair_on)])
-    keys_b = pd.MultiIndex.from_frame(both.loc[both[variant_col] == b, list(pair_on)])
+    keys_a = pd.MultiIndex.from_frame(both.loc[both[VARIANT] == a, list(pair_on)])
+    keys_b = pd.MultiIndex.from_frame(both.loc[both[VARIANT] == b, list(pair_on)])
     shared = keys_a.intersection(keys_b)
     if len(shared) == 0:
         raise ValueError(f"variants {a!r} and {b!r} share no {list(pair_on)} keys; nothing to pair")
     in_shared = pd.MultiIndex.from_frame(both[list(pair_on)]).isin(shared)
     kept = both[in_shared]
-    return kept[kept[variant_col] == a], kept[kept[variant_col] == b], int((~in_shared).sum())
+    return kept[kept[VARIANT] == a], kept[kept[VARIANT] == b], int((~in_shared).sum())
 
 
-def _require_unique_pairs(table, a, b, variant_col, seed_col, pair_on, strata) -> None:
+def _require_unique_pairs(table, a, b, pair_on, strata) -> None:
     """An attempt of arm a or b (strata, variant, seed, pairing key, attempt index) must appear once."""
-    rows = table[table[variant_col].isin([a, b])]
+    rows = table[table[VARIANT].isin([a, b])]
     index = [c for c in ("attempt_index", "trial_index") if c in rows.columns]
     if not index:  # attempts of one start cannot be told apart
         return
-    key = list(dict.fromkeys([*_strata_present(rows, strata), variant_col, seed_col, *pair_on, *index]))
+    key = list(dict.fromkeys([*_strata_present(rows, strata), VARIANT, SEED, *pair_on, *index]))
     repeated = rows.duplicated(key, keep=False)
     if repeated.any():
         first = rows.loc[repeated, key].iloc[0].tolist()
@@ -394,8 +389,6 @@ def _require_unique_pairs(table, a, b, variant_col, seed_col, pair_on, strata) -
 def _gee_risk_difference(
     rows_a: pd.DataFrame,
     rows_b: pd.DataFrame,
-    state_col: str,
-    outcome: str,
     cov_struct: str,
     confidence: float,
 ) -> tuple[float, float, float, float]:
@@ -407,7 +400,7 @@ def _gee_risk_difference(
     import statsmodels.api as sm
     from statsmodels.tools.sm_exceptions import DomainWarning
 
-    y = np.concatenate([binary_outcome(rows_a, outcome), binary_outcome(rows_b, outcome)])
+    y = np.concatenate([binary_outcome(rows_a, OUTCOME), binary_outcome(rows_b, OUTCOME)])
     arm_b = np.concatenate([np.zeros(len(rows_a)), np.ones(len(rows_b))])
     if y[arm_b == 0].mean() in (0.0, 1.0) or y[arm_b == 1].mean() in (0.0, 1.0):
         warnings.warn(
@@ -416,7 +409,7 @@ def _gee_risk_difference(
             stacklevel=4,
         )
         return (float("nan"),) * 4
-    groups = pd.factorize(pd.concat([rows_a[state_col], rows_b[state_col]]), sort=True)[0]
+    groups = pd.factorize(pd.concat([rows_a[STATE], rows_b[STATE]]), sort=True)[0]
     order = np.argsort(groups, kind="stable")
     structures = {"exchangeable": sm.cov_struct.Exchangeable, "independence": sm.cov_struct.Independence}
     exog = np.column_stack([np.ones_like(arm_b), arm_b])[order]
@@ -436,10 +429,9 @@ def _gee_risk_difference(
     return estimate, se, estimate - z * se, estimate + z * se
 
 
-def _seed_level_rates(rows: pd.DataFrame, variant: str, seed_col: str, state_col: str, outcome: str,
-                      states: np.ndarray) -> pd.DataFrame:
+def _seed_level_rates(rows: pd.DataFrame, variant: str, states: np.ndarray) -> pd.DataFrame:
     """One row per training seed: its equal-weight mean over the shared states of per-state rates."""
-    seeds, _, successes, attempts = cell_sums(rows, seed_col, state_col, outcome, states, "eval outcomes")
+    seeds, _, successes, attempts = cell_sums(rows, SEED, STATE, OUTCOME, states, "eval outcomes")
     with np.errstate(invalid="ignore", divide="ignore"):
         cell_rate = successes / attempts
     measured = attempts > 0
@@ -531,10 +523,10 @@ def _seed_level_test(rates_a: pd.DataFrame, rates_b: pd.DataFrame, pairing: str,
                           float(test.pvalue), method)
 
 
-def _hierarchical_draws(rows_a, rows_b, seed_col, state_col, outcome, states, n_resamples, generator):
+def _hierarchical_draws(rows_a, rows_b, states, n_resamples, generator):
     """Draws of the seed-mean difference: states resampled jointly, seeds independently within each arm."""
-    _, _, successes_a, attempts_a = cell_sums(rows_a, seed_col, state_col, outcome, states, "eval outcomes")
-    _, _, successes_b, attempts_b = cell_sums(rows_b, seed_col, state_col, outcome, states, "eval outcomes")
+    _, _, successes_a, attempts_a = cell_sums(rows_a, SEED, STATE, OUTCOME, states, "eval outcomes")
+    _, _, successes_b, attempts_b = cell_sums(rows_b, SEED, STATE, OUTCOME, states, "eval outcomes")
     state_weights = resample_counts(generator, states.size, n_resamples)
     seed_weights_a = resample_counts(generator, successes_a.shape[0], n_resamples)
     seed_weights_b = resample_counts(generator, successes_b.shape[0], n_resamples)
@@ -558,11 +550,7 @@ def paired_difference(
     table: pd.DataFrame,
     a: str,
     b: str,
-    variant_col: str = "variant",
-    seed_col: str = "training_seed",
-    state_col: str = "start_id",
-    outcome: str = "success",
-    pair_on: Sequence[str] = ("start_id",),
+    pair_on: Sequence[str] = (STATE,),
     pairing: Literal["unpaired", "label"] = "unpaired",
     secondary: Sequence[str] = ("hierarchical_bootstrap", "gee"),
     resampling: Resampling | None = None,
@@ -578,17 +566,16 @@ def paired_difference(
     ----------
     table : pandas.DataFrame
         Eval outcomes of (at least) variants a and b, one protocol/track/matching, ≥ 2 training seeds
-        per arm.
+        per arm: columns ``variant``, ``training_seed``, ``start_id`` (the frozen start), ``success`` and
+        the ``pair_on`` key.
     a, b : str
-        Variant labels in ``variant_col``.
-    variant_col, seed_col, state_col, outcome : str
-        Column names; ``state_col`` names the frozen start (eval outcomes: ``start_id``).
+        Variant labels in ``variant``.
     pair_on : sequence of str
-        Pairing key; must contain ``state_col``. Only rows whose key occurs in both arms are
+        Pairing key; must contain ``start_id``. Only rows whose key occurs in both arms are
         used, e.g. ``("start_id", "attempt_index")`` to pair attempts as well as starts.
     pairing : {"unpaired", "label"}
         ``"unpaired"``: Welch's t (arms trained independently). ``"label"``: paired t over training seeds
-        with the same ``seed_col`` label in both arms.
+        with the same ``training_seed`` label in both arms.
     secondary : sequence of {"hierarchical_bootstrap", "gee"}
         Secondary outputs to compute as well (empty for the primary only). Not valid with few seeds.
     resampling : Resampling, optional
@@ -612,11 +599,10 @@ def paired_difference(
         (same variant, seed and pairing key), too few resamples for the secondary bootstrap,
         ``resampling.method="bca"``.
     """
-    require_columns(table, list(dict.fromkeys([variant_col, seed_col, state_col, outcome, *pair_on])),
-                    "eval outcomes")
+    require_columns(table, list(dict.fromkeys([VARIANT, SEED, STATE, OUTCOME, *pair_on])), "eval outcomes")
     pair_on = tuple(pair_on)
-    if state_col not in pair_on:
-        raise ValueError(f"pair_on {list(pair_on)} must include the state column {state_col!r}")
+    if STATE not in pair_on:
+        raise ValueError(f"pair_on {list(pair_on)} must include the state column {STATE!r}")
     check_choice(pairing, PAIRINGS, "pairing")
     secondary = tuple(secondary)
     for method in secondary:
@@ -627,23 +613,23 @@ def paired_difference(
     if "hierarchical_bootstrap" in secondary:
         check_percentile_resamples(n_resamples, confidence, "resampling.n_resamples")
     check_choice(cov_struct, ("exchangeable", "independence"), "cov_struct")
-    require_no_missing(table, [variant_col, seed_col, state_col], "eval outcomes")
-    _require_unique_pairs(table, a, b, variant_col, seed_col, pair_on, strata)
-    rows_a, rows_b, n_dropped = _paired_rows(table, a, b, variant_col, pair_on, strata)
-    states = np.sort(pd.unique(pd.concat([rows_a[state_col], rows_b[state_col]])))
-    rates_a = _seed_level_rates(rows_a, a, seed_col, state_col, outcome, states)
-    rates_b = _seed_level_rates(rows_b, b, seed_col, state_col, outcome, states)
+    require_no_missing(table, [VARIANT, SEED, STATE], "eval outcomes")
+    _require_unique_pairs(table, a, b, pair_on, strata)
+    rows_a, rows_b, n_dropped = _paired_rows(table, a, b, pair_on, strata)
+    states = np.sort(pd.unique(pd.concat([rows_a[STATE], rows_b[STATE]])))
+    rates_a = _seed_level_rates(rows_a, a, states)
+    rates_b = _seed_level_rates(rows_b, b, states)
     primary = _seed_level_test(rates_a, rates_b, pairing, confidence, a, b)
 
     secondary_rows, draws, seed = [], np.empty(0), None
     if "hierarchical_bootstrap" in secondary:
         generator, seed = resampling.generator_and_seed()
-        draws = _hierarchical_draws(rows_a, rows_b, seed_col, state_col, outcome, states, n_resamples, generator)
+        draws = _hierarchical_draws(rows_a, rows_b, states, n_resamples, generator)
         lower, upper = percentile_bounds(draws, confidence)
         secondary_rows.append({"method": "hierarchical_bootstrap", "difference": primary.difference, "lower": lower,
                                "upper": upper, "se": float(np.nanstd(draws, ddof=1))})
     if "gee" in secondary:
-        estimate, se, lower, upper = _gee_risk_difference(rows_a, rows_b, state_col, outcome, cov_struct, confidence)
+        estimate, se, lower, upper = _gee_risk_difference(rows_a, rows_b, cov_struct, confidence)
         secondary_rows.append({"method": "gee", "difference": estimate, "lower": lower, "upper": upper, "se": se})
     secondary_frame = pd.DataFrame(secondary_rows, columns=["method", "difference", "lower", "upper", "se"])
     secondary_frame["assumption"] = secondary_frame["method"].map(SECONDARY_METHODS)
@@ -880,11 +866,7 @@ def precision_floor(
     table: pd.DataFrame,
     a: str,
     b: str,
-    variant_col: str = "variant",
-    seed_col: str = "training_seed",
-    state_col: str = "start_id",
-    outcome: str = "success",
-    pair_on: Sequence[str] = ("start_id",),
+    pair_on: Sequence[str] = (STATE,),
     pairing: Literal["unpaired", "label"] = "unpaired",
     confidence: float = 0.95,
     strata: Sequence[str] = STRATUM_COLUMNS,
@@ -905,13 +887,12 @@ def precision_floor(
         (no seed × state variation to estimate).
     """
     confidence = check_confidence(confidence)
-    primary = paired_difference(table, a, b, variant_col=variant_col, seed_col=seed_col, state_col=state_col,
-                                outcome=outcome, pair_on=pair_on, pairing=pairing,
+    primary = paired_difference(table, a, b, pair_on=pair_on, pairing=pairing,
                                 resampling=Resampling(confidence=confidence), secondary=(), strata=strata)
-    rows_a, rows_b, _ = _paired_rows(table, a, b, variant_col, tuple(pair_on), strata)
-    states = np.sort(pd.unique(pd.concat([rows_a[state_col], rows_b[state_col]])))
-    seeds_a, _, x_a, n_a = cell_sums(rows_a, seed_col, state_col, outcome, states, "eval outcomes")
-    seeds_b, _, x_b, n_b = cell_sums(rows_b, seed_col, state_col, outcome, states, "eval outcomes")
+    rows_a, rows_b, _ = _paired_rows(table, a, b, tuple(pair_on), strata)
+    states = np.sort(pd.unique(pd.concat([rows_a[STATE], rows_b[STATE]])))
+    seeds_a, _, x_a, n_a = cell_sums(rows_a, SEED, STATE, OUTCOME, states, "eval outcomes")
+    seeds_b, _, x_b, n_b = cell_sums(rows_b, SEED, STATE, OUTCOME, states, "eval outcomes")
     complete = (n_a > 0).all(axis=0) & (n_b > 0).all(axis=0)
     if complete.sum() < 2:
         raise ValueError(f"{a!r} vs {b!r}: {int(complete.sum())} start(s) evaluated by every seed of both arms; the "
@@ -924,7 +905,7 @@ def precision_floor(
         order_b = pd.Index(seeds_b).get_indexer(seeds_a)
         cells = y_b[order_b] - y_a
         floor_var = _interaction_mean_square(cells) / k
-        seed_rates = primary.seed_rates.pivot(index="training_seed", columns="variant", values="rate")
+        seed_rates = primary.seed_rates.pivot(index=SEED, columns=VARIANT, values="rate")
         diffs = (seed_rates[b] - seed_rates[a]).to_numpy()
         empirical_var = float(np.var(diffs, ddof=1))
         n_seeds = diffs.size

@@ -261,6 +261,14 @@ def test_duplicated_attempts_empty_tables_and_missing_columns_raise_clearly():
     with pytest.raises(KeyError) as caught:
         paired_difference(table.drop(columns="start_id"), "V2", "V3", secondary=())
     assert str(caught.value).count("'start_id'") == 1  # named once, not once per argument that uses it
+    # the comparisons read the eval_outcomes column names, nothing else: a renamed column is named, not guessed
+    from kintsugi_stats.comparisons import STATE, precision_floor
+    for column in ("variant", "training_seed", "success"):
+        renamed = table.rename(columns={column: f"my_{column}"})
+        for call, arguments in ((per_seed_rates, ()), (paired_difference, ("V2", "V3", (STATE,), "unpaired", ())),
+                                (precision_floor, ("V2", "V3"))):
+            with pytest.raises(KeyError, match=f"'{column}'"):
+                call(renamed, *arguments)
     with pytest.raises(ValueError, match="too few"):
         paired_difference(table, "V2", "V3", secondary=("hierarchical_bootstrap",),
                           resampling=Resampling(n_resamples=5))
