@@ -524,7 +524,8 @@ def test_a_seed_label_fixes_initialisation_and_batch_draws_across_variants(tmp_p
     torch = pytest.importorskip("torch")
     pytest.importorskip("lerobot")
     from kintsugi_sim.policy.data import TrainingData
-    from kintsugi_sim.policy.train import TrainingSettings, train_policy
+    from kintsugi_sim.policy.train import train_policy
+    from kintsugi_sim.policy.training_settings import TrainingSettings
 
     tiny = {"scene_size": 16, "wrist_size": 16, "channels": [4, 8], "keypoints": 4, "hidden_dim": 16,
             "chunk_size": 4, "n_action_steps": 2, "lr": 1e-3}

@@ -20,7 +20,8 @@ from kintsugi_sim.demos.record import record_demos  # noqa: E402
 from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
 from kintsugi_sim.policy.config import POLICY_TYPE, KintsugiCNNConfig  # noqa: E402
 from kintsugi_sim.policy.data import load_training_data  # noqa: E402
-from kintsugi_sim.policy.train import TrainingSettings, train_policy  # noqa: E402
+from kintsugi_sim.policy.train import train_policy  # noqa: E402
+from kintsugi_sim.policy.training_settings import TrainingSettings  # noqa: E402
 from kintsugi_stats.tables import validate_table, write_table  # noqa: E402
 
 SIZE = 32

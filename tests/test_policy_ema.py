@@ -19,7 +19,8 @@ from safetensors.torch import load_file  # noqa: E402
 
 from kintsugi_sim.demos.record import record_demos  # noqa: E402
 from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
-from kintsugi_sim.policy.train import TrainingSettings, train_policy  # noqa: E402
+from kintsugi_sim.policy.train import train_policy  # noqa: E402
+from kintsugi_sim.policy.training_settings import TrainingSettings  # noqa: E402
 from kintsugi_stats.tables import write_table  # noqa: E402
 
 TINY = {"scene_size": 32, "wrist_size": 32, "channels": [8, 16], "keypoints": 8, "hidden_dim": 64,

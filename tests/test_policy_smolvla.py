@@ -247,7 +247,8 @@ def _fake_data(n: int = 12, size: int = 32, chunk: int = 4):
                                                   'pip install -e ".[smolvla]"')
 def test_tiny_smolvla_builds_trains_and_round_trips(tmp_path, isolated_hf_cache):
     from kintsugi_sim.policy.load import load_any_policy
-    from kintsugi_sim.policy.train import TrainingSettings, build_policy, train_policy
+    from kintsugi_sim.policy.train import build_policy, train_policy
+    from kintsugi_sim.policy.training_settings import TrainingSettings
 
     folder, base = _tiny_smolvla_base(tmp_path)
     data = _fake_data()

@@ -23,6 +23,7 @@ from kintsugi_sim.commands._cli_errors import (
 from kintsugi_sim.commands._setting_options import setting_option
 from kintsugi_sim.commands._source_options import KeepSnapshots, check_source_folder, checked_image_size
 from kintsugi_sim.policy.eval_settings import EvalLabels, EvalSettings
+from kintsugi_sim.policy.training_settings import TrainingSettings
 from kintsugi_stats.layout import DATA_DIR, DatasetLayout, PolicyFolder, SavedPolicy
 
 app = typer.Typer(no_args_is_help=True)
@@ -71,14 +72,14 @@ def train(
     dataset: list[Path] = typer.Option(..., help="LeRobot demonstration dataset folder (repeat to join several)."),
     out: Path = typer.Option(..., help=f"Output folder (checkpoint/, {PolicyFolder.LOSS_LOG_NAME}, "
                                        f"{PolicyFolder.MODEL_DIR}/, manifest); an existing one is resumed."),
-    seed: int = typer.Option(42, help="Training seed."),
-    steps: int = typer.Option(4000, help="Optimizer steps."),
-    batch_size: int = typer.Option(64, help="Batch size."),
+    seed: int = setting_option(TrainingSettings, "seed"),
+    steps: int = setting_option(TrainingSettings, "steps"),
+    batch_size: int = setting_option(TrainingSettings, "batch_size"),
     policy: str = typer.Option("kintsugi_cnn", help="kintsugi_cnn (CPU-sized) | act (lerobot ACT) | smolvla "
                                                     "(lerobot SmolVLA from --pretrained)."),
     config: str | None = typer.Option(None, help='Model config overrides as JSON, e.g. \'{"scene_size": 96}\'.'),
-    checkpoint_every: int = typer.Option(250, help="Steps between resumable checkpoints."),
-    threads: int = typer.Option(2, help="torch threads."),
+    checkpoint_every: int = setting_option(TrainingSettings, "checkpoint_every"),
+    threads: int = setting_option(TrainingSettings, "threads"),
     pretrained: Path | None = typer.Option(None, help="--policy smolvla: a local copy of lerobot/smolvla_base "
                                                          "or a Hugging Face cache holding it (never downloaded)."),
 ) -> None:
@@ -102,7 +103,7 @@ def train(
     elif pretrained is not None:
         fail(f"--pretrained is only used with --policy smolvla, got --policy {policy}")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    from kintsugi_sim.policy.train import TrainingSettings, train_policy
+    from kintsugi_sim.policy.train import train_policy
 
     settings = TrainingSettings(steps=steps, batch_size=batch_size, seed=seed, checkpoint_every=checkpoint_every,
                                 threads=threads)

@@ -36,6 +36,7 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_sim.disturbances import DisturbanceSchedule
+from kintsugi_sim.policy import training_settings
 from kintsugi_sim.policy.eval_settings import EvalLabels, EvalSettings
 from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
 from kintsugi_sim.policy.frozen_eval import evaluate_frozen_states
@@ -215,7 +216,7 @@ def _match(unit: Unit, config: DownstreamConfig) -> dict:
 
 
 def _train(unit: Unit, config: DownstreamConfig) -> dict:
-    from kintsugi_sim.policy.train import TrainingSettings, train_policy
+    from kintsugi_sim.policy.train import train_policy
 
     p = unit.params
     layout = config.layout
@@ -234,8 +235,9 @@ def _train(unit: Unit, config: DownstreamConfig) -> dict:
             raise FileNotFoundError(f"run {p['run_id']}: the nominal dataset {root} is missing; run the nominal "
                                     f"stage first (kintsugi downstream run --stage nominal)")
     _check_dataset_rows(rows, dataset, p["run_id"])
-    settings = TrainingSettings(steps=config.train.steps, batch_size=config.train.batch_size, seed=int(p["training_seed"]),
-                                threads=config.train.threads, ema_decay=config.train.ema_decay)
+    settings = training_settings.TrainingSettings(steps=config.train.steps, batch_size=config.train.batch_size,
+                                                  seed=int(p["training_seed"]), threads=config.train.threads,
+                                                  ema_decay=config.train.ema_decay)
     out_dir = layout.policy(p["run_id"])
     result = train_policy(roots, out_dir, settings, overrides=dict(config.train.model),
                           episodes={str(dataset): rows["dataset_episode_index"].astype(int).tolist()})

@@ -8,21 +8,17 @@ from the same object.  Labels never enter the simulation loop: the caller applie
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import pandas as pd
 
 from kintsugi_sim.disturbances import DisturbanceSchedule
 from kintsugi_sim.task.conditions import Condition
 from kintsugi_stats.protocol import HORIZON
+from kintsugi_stats.setting_fields import setting
 from kintsugi_stats.validation import check_int_at_least
 
 __all__ = ["EvalSettings", "EvalLabels", "LABEL_COLUMNS"]
-
-
-def _setting(default, meaning: str):
-    """A field whose ``help`` the CLI shows (:mod:`kintsugi_sim.commands._setting_options`)."""
-    return field(default=default, metadata={"help": meaning})
 
 
 @dataclass(frozen=True)
@@ -54,14 +50,14 @@ class EvalSettings:
     """
 
     image_size: int
-    num_envs: int = _setting(16, "Slots evaluated together.")
-    attempts: int = _setting(1, "Attempts per start (> 1 needs --repeat-attempts).")
-    eval_seed: int = _setting(0, "Evaluation seed (starts and attempt seeds derive from it).")
+    num_envs: int = setting(16, "Slots evaluated together.")
+    attempts: int = setting(1, "Attempts per start (> 1 needs --repeat-attempts).")
+    eval_seed: int = setting(0, "Evaluation seed (starts and attempt seeds derive from it).")
     condition: Condition | None = None
-    horizon: int = _setting(HORIZON, "Policy-step limit of a frozen-state attempt (the native 250-step budget "
+    horizon: int = setting(HORIZON, "Policy-step limit of a frozen-state attempt (the native 250-step budget "
                                      "applies too).")
     disturbances: DisturbanceSchedule | None = None
-    repeat_attempts: bool = _setting(False, "Allow --attempts > 1: a deterministic policy repeats its attempt "
+    repeat_attempts: bool = setting(False, "Allow --attempts > 1: a deterministic policy repeats its attempt "
                                             "from the same start, so extra attempts only measure how often they "
                                             "differ (printed).")
 

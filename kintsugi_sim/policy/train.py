@@ -30,50 +30,13 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 from kintsugi_sim.policy.checkpoint import dataset_image_size, record_image_size
 from kintsugi_sim.policy.data import TrainingData, dataset_hash, episode_selection, load_training_datasets
 from kintsugi_sim.policy.smolvla import build_smolvla_policy
+from kintsugi_sim.policy.training_settings import TrainingSettings
 from kintsugi_stats.cache_dirs import mark_cache_dir
 from kintsugi_stats.layout import DatasetLayout, PolicyFolder
 
-__all__ = ["TrainingSettings", "TrainingResult", "train_policy", "build_policy"]
+__all__ = ["TrainingResult", "train_policy", "build_policy"]
 
 _LOSS_COLUMNS = ["step", "loss", "motion_loss", "gripper_loss", "elapsed_s"]
-
-
-@dataclass(frozen=True)
-class TrainingSettings:
-    """Optimizer-loop settings (the model's own settings live in its lerobot config).
-
-    Attributes
-    ----------
-    steps : int
-        Optimizer steps in total.
-    batch_size : int
-    seed : int
-    checkpoint_every, log_every : int
-        Steps between checkpoints / loss-log rows.
-    threads : int
-        ``torch.set_num_threads``.
-    cosine_decay : bool
-        Cosine learning-rate decay from the configured rate to 0 over ``steps`` (a function of the step
-        only, so a resumed run follows the same schedule).
-    ema_decay : float or None
-        When set, an exponential moving average of the weights and buffers (Polyak averaging,
-        ``torch.optim.swa_utils.AveragedModel`` with ``get_ema_multi_avg_fn``) is updated after every
-        optimizer step with this decay, and the saved policy is the average instead of the last iterate.
-        ``None`` (the default) trains exactly as before.
-    """
-
-    steps: int = 4000
-    batch_size: int = 64
-    seed: int = 0
-    checkpoint_every: int = 250
-    log_every: int = 50
-    threads: int = 2
-    cosine_decay: bool = True
-    ema_decay: float | None = None
-
-    def __post_init__(self) -> None:
-        if self.ema_decay is not None and not 0.0 < float(self.ema_decay) < 1.0:
-            raise ValueError(f"TrainingSettings.ema_decay must lie in (0, 1) or be None, got {self.ema_decay!r}")
 
 
 @dataclass

@@ -19,6 +19,7 @@ from pathlib import Path
 from kintsugi_stats.downstream.evals import EVAL_KINDS
 from kintsugi_stats.layout import CampaignLayout, DataLayout
 from kintsugi_stats.protocol import HORIZON, PROTOCOL_A_ATTEMPTS, PROTOCOL_G_ATTEMPTS, RECORD_ATTEMPTS, TRAINING_SEEDS
+from kintsugi_stats.setting_fields import setting
 from kintsugi_stats.validation import check_int_at_least
 
 __all__ = ["DownstreamConfig", "RecordingSettings", "TrainingRunSettings", "EvaluationSettings", "FILE_KEYS", "GROUPS",
@@ -36,13 +37,6 @@ V0_MODEL = {"scene_size": 64, "wrist_size": 64, "scene_crop": [0.0833333, 0.1666
 OPTIONAL_SETTINGS = ("ema_decay", "design", "design_sha256", "parent_manifest")
 
 
-def _setting(default, meaning: str, *, factory: bool = False):
-    """A dataclass field whose ``help`` (units included) the CLI and the docs' defaults table show."""
-    if factory:
-        return field(default_factory=default, metadata={"help": meaning})
-    return field(default=default, metadata={"help": meaning})
-
-
 def _at_least_one(owner: str, values: dict) -> None:
     for name, value in values.items():
         check_int_at_least(value, f"{owner}.{name}", 1)
@@ -55,13 +49,13 @@ class RecordingSettings:
     The same defaults serve ``kintsugi recovery record`` and the campaign, so the two record alike.
     """
 
-    expert: str = _setting("scripted", "Recording expert: scripted (it measured the p̂ the starts were "
+    expert: str = setting("scripted", "Recording expert: scripted (it measured the p̂ the starts were "
                            "selected by) or ppo (the PPO teacher).")
-    noise_std: float = _setting(0.2, "Executed continuation noise (action units); labels are noise-free.")
-    attempts: int = _setting(RECORD_ATTEMPTS, "Tries per start until one succeeds.")
-    seed: int = _setting(0, "Root of the per-(start, attempt) noise seeds.")
-    hold_steps: int = _setting(20, "Control steps recorded after the first success (as the V0 demos).")
-    horizon: int = _setting(HORIZON, "Policy-step limit per attempt (the native 250-step budget applies too).")
+    noise_std: float = setting(0.2, "Executed continuation noise (action units); labels are noise-free.")
+    attempts: int = setting(RECORD_ATTEMPTS, "Tries per start until one succeeds.")
+    seed: int = setting(0, "Root of the per-(start, attempt) noise seeds.")
+    hold_steps: int = setting(20, "Control steps recorded after the first success (as the V0 demos).")
+    horizon: int = setting(HORIZON, "Policy-step limit per attempt (the native 250-step budget applies too).")
 
     def __post_init__(self) -> None:
         if self.expert not in ("scripted", "ppo"):
@@ -75,14 +69,14 @@ class RecordingSettings:
 
 @dataclass(frozen=True)
 class TrainingRunSettings:
-    """How the train stage trains each run's policy (:class:`kintsugi_sim.policy.train.TrainingSettings`)."""
+    """How the train stage trains each run's policy (:class:`kintsugi_sim.policy.training_settings.TrainingSettings`)."""
 
-    steps: int = _setting(7000, "Optimizer steps per run.")
-    batch_size: int = _setting(32, "Frames per optimizer step.")
-    model: dict = _setting(lambda: dict(V0_MODEL), "Model overrides (V0's: 64 px views, the scene crop).",
+    steps: int = setting(7000, "Optimizer steps per run.")
+    batch_size: int = setting(32, "Frames per optimizer step.")
+    model: dict = setting(lambda: dict(V0_MODEL), "Model overrides (V0's: 64 px views, the scene crop).",
                            factory=True)
-    threads: int = _setting(1, "torch threads per training run.")
-    ema_decay: float | None = _setting(None, "Decay of the weight average the saved policy takes; null trains "
+    threads: int = setting(1, "torch threads per training run.")
+    ema_decay: float | None = setting(None, "Decay of the weight average the saved policy takes; null trains "
                                        "without one.")
 
     def __post_init__(self) -> None:
@@ -95,25 +89,25 @@ class TrainingRunSettings:
 class EvaluationSettings:
     """Which evaluations the eval stage runs and on what (Protocols A, B and G; kintsugi_sim.policy.evaluate)."""
 
-    main: tuple = _setting(("A_recovery", "B_clean", "B_disturbed", "G_recovery"),
+    main: tuple = setting(("A_recovery", "B_clean", "B_disturbed", "G_recovery"),
                            "Eval kinds of the main-budget runs.")
-    budget: tuple = _setting(("A_recovery",), "Eval kinds of the other-budget runs.")
-    v0: tuple = _setting(("A_recovery", "G_recovery"), "Eval kinds of the nominal-only V0 policies.")
-    main_matchings: dict = _setting(
+    budget: tuple = setting(("A_recovery",), "Eval kinds of the other-budget runs.")
+    v0: tuple = setting(("A_recovery", "G_recovery"), "Eval kinds of the nominal-only V0 policies.")
+    main_matchings: dict = setting(
         lambda: {"B_clean": ("difficulty",), "B_disturbed": ("difficulty",), "G_recovery": ("difficulty",)},
         "Per eval kind, the matchings of the main runs that get it (absent: every matching).", factory=True)
-    protocol_a: str = _setting(str(_DATA.protocol_a.path), "Frozen Protocol A set (kintsugi recovery protocol-a).")
-    protocol_a_snapshots: str = _setting(str(_DATA.protocol_a.snapshots), "Snapshots of the Protocol A set.")
-    protocol_g: str = _setting(str(_DATA.protocol_g.frozen_set), "Frozen Protocol G set (its rows carry the "
+    protocol_a: str = setting(str(_DATA.protocol_a.path), "Frozen Protocol A set (kintsugi recovery protocol-a).")
+    protocol_a_snapshots: str = setting(str(_DATA.protocol_a.snapshots), "Snapshots of the Protocol A set.")
+    protocol_g: str = setting(str(_DATA.protocol_g.frozen_set), "Frozen Protocol G set (its rows carry the "
                                "snapshot bytes).")
-    attempts_a: int = _setting(PROTOCOL_A_ATTEMPTS, "Attempts per frozen Protocol A state.")
-    attempts_g: int = _setting(PROTOCOL_G_ATTEMPTS, "Attempts per frozen Protocol G state.")
-    seed_a: int = _setting(2027, "Evaluation seed of Protocol A.")
-    seed_b: int = _setting(2026, "Evaluation seed of Protocol B (it draws the nominal starts).")
-    seed_g: int = _setting(20261708, "Evaluation seed of Protocol G.")
-    disturbance_seed: int = _setting(0, "Seed of Protocol B's disturbance schedule (disturbed track).")
-    nominal_episodes: int = _setting(64, "Protocol B starts per track.")
-    envs: int = _setting(16, "Slots evaluated together.")
+    attempts_a: int = setting(PROTOCOL_A_ATTEMPTS, "Attempts per frozen Protocol A state.")
+    attempts_g: int = setting(PROTOCOL_G_ATTEMPTS, "Attempts per frozen Protocol G state.")
+    seed_a: int = setting(2027, "Evaluation seed of Protocol A.")
+    seed_b: int = setting(2026, "Evaluation seed of Protocol B (it draws the nominal starts).")
+    seed_g: int = setting(20261708, "Evaluation seed of Protocol G.")
+    disturbance_seed: int = setting(0, "Seed of Protocol B's disturbance schedule (disturbed track).")
+    nominal_episodes: int = setting(64, "Protocol B starts per track.")
+    envs: int = setting(16, "Slots evaluated together.")
 
     def __post_init__(self) -> None:
         for name in ("main", "budget", "v0"):
@@ -190,29 +184,29 @@ class DownstreamConfig:
         parent repeats identically for every training seed (matching does not depend on the seed).
     """
 
-    variants: tuple = _setting(("V1", "V2", "V3", "V4"), "Recovery variants recorded and trained.")
-    matchings: tuple = _setting(("difficulty", "frame_budget"), "Training-data matchings.")
-    budgets: tuple = _setting((0.5, 1.0, 1.5), "Normalized demonstration budgets.")
-    main_budget: float = _setting(1.0, "Budget of the main comparison (every variant and matching).")
-    budget_variants: tuple = _setting(("V2", "V3"), "Variants of the data-efficiency curves (other budgets).")
-    training_seeds: tuple = _setting(TRAINING_SEEDS, "Training seed labels of every run.")
-    starts: str = _setting(str(_DATA.recovery_starts), "The recovery_starts table (kintsugi recovery select).")
-    snapshots: str = _setting(str(_DATA.source_corpus.snapshots), "Snapshots (with bytes) the starts refer to.")
-    source_episodes: str = _setting(str(_DATA.source_corpus.episodes), "Source episodes of the starts.")
-    nominal_datasets: dict = _setting(lambda: {"demos_v0": 0, "demos_v0_part2": 1},
+    variants: tuple = setting(("V1", "V2", "V3", "V4"), "Recovery variants recorded and trained.")
+    matchings: tuple = setting(("difficulty", "frame_budget"), "Training-data matchings.")
+    budgets: tuple = setting((0.5, 1.0, 1.5), "Normalized demonstration budgets.")
+    main_budget: float = setting(1.0, "Budget of the main comparison (every variant and matching).")
+    budget_variants: tuple = setting(("V2", "V3"), "Variants of the data-efficiency curves (other budgets).")
+    training_seeds: tuple = setting(TRAINING_SEEDS, "Training seed labels of every run.")
+    starts: str = setting(str(_DATA.recovery_starts), "The recovery_starts table (kintsugi recovery select).")
+    snapshots: str = setting(str(_DATA.source_corpus.snapshots), "Snapshots (with bytes) the starts refer to.")
+    source_episodes: str = setting(str(_DATA.source_corpus.episodes), "Source episodes of the starts.")
+    nominal_datasets: dict = setting(lambda: {"demos_v0": 0, "demos_v0_part2": 1},
                                       "Nominal datasets (folder under work_dir) → their recording seed.",
                                       factory=True)
-    nominal_demos: int = _setting(100, "Demos per nominal dataset.")
-    nominal_envs: int = _setting(16, "Slots per nominal recording batch.")
-    image_size: int = _setting(96, "Height = width of both camera views (px), recorded and evaluated.")
+    nominal_demos: int = setting(100, "Demos per nominal dataset.")
+    nominal_envs: int = setting(16, "Slots per nominal recording batch.")
+    image_size: int = setting(96, "Height = width of both camera views (px), recorded and evaluated.")
     record: RecordingSettings = field(default_factory=RecordingSettings)
     train: TrainingRunSettings = field(default_factory=TrainingRunSettings)
     eval: EvaluationSettings = field(default_factory=EvaluationSettings)
-    out_dir: str = _setting(str(_DATA.downstream.out), "Shipped outputs (tables, policies, unit log).")
-    work_dir: str = _setting(str(_DATA.downstream.work), "Large regenerable outputs (datasets, recording units).")
-    design: str | None = _setting(None, "Pre-registered design file the units check.")
-    design_sha256: str | None = _setting(None, "SHA-256 the design file must have.")
-    parent_manifest: str | None = _setting(None, "Another campaign's training manifest to derive this one's from.")
+    out_dir: str = setting(str(_DATA.downstream.out), "Shipped outputs (tables, policies, unit log).")
+    work_dir: str = setting(str(_DATA.downstream.work), "Large regenerable outputs (datasets, recording units).")
+    design: str | None = setting(None, "Pre-registered design file the units check.")
+    design_sha256: str | None = setting(None, "SHA-256 the design file must have.")
+    parent_manifest: str | None = setting(None, "Another campaign's training manifest to derive this one's from.")
 
     def __post_init__(self) -> None:
         for name in ("variants", "matchings", "budgets", "budget_variants", "training_seeds"):
