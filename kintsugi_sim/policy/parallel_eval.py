@@ -2,10 +2,11 @@
 
 :func:`evaluate_checkpoint_parallel` cuts the job list of :func:`~kintsugi_sim.policy.evaluate.evaluate_policy`
 (every (start, attempt) pair, start-major) into the same batches of ``E = min(num_envs, jobs)`` slots
-(:meth:`~kintsugi_sim.policy.evaluate.EvalSettings.batch_count`) that the 1-worker loop runs, and hands
-whole batches to ``workers`` spawned processes (:class:`~kintsugi_sim.executors.LocalPoolExecutor`).  Each process loads the policy once, builds one env
-of ``E`` slots and renders only the slots of the batches it is given.  The rows come back per batch and are
-put in batch order, so the ``eval_outcomes`` table is row for row the one of the 1-worker run:
+(:meth:`~kintsugi_sim.policy.eval_settings.EvalSettings.batch_count`) that the 1-worker loop runs, and
+hands whole batches to ``workers`` spawned processes (:class:`~kintsugi_sim.executors.LocalPoolExecutor`).
+Each process loads the policy once, builds one env of ``E`` slots and renders only the slots of the batches
+it is given.  The rows come back per batch and are put in batch order, so the table is row for row the one
+of the 1-worker run:
 
 * a batch holds the same jobs in the same slots whatever the worker count, so the policy sees the same
   observation batches (bit-identical inference) and the physics runs the same steps;

@@ -239,7 +239,7 @@ class RecordedEpisode:
 def record_episodes(policy, starts, settings, *, count: int) -> list[RecordedEpisode]:
     """Evaluate the first ``count`` attempts of ``starts`` again, rendering them after every step.
 
-    ``starts`` and ``settings`` (an :class:`~kintsugi_sim.policy.evaluate.EvalSettings`) are those of the
+    ``starts`` and ``settings`` (an :class:`~kintsugi_sim.policy.eval_settings.EvalSettings`) are those of the
     evaluation; the batches holding the first ``count`` jobs are rerun whole, so rows (unlabelled) and
     trajectories are the evaluation's.
 
