@@ -91,8 +91,9 @@ class ContinuationProtocol:
     hold_steps: int = 0
 
     def __post_init__(self) -> None:
-        for name, low, what in (("horizon", 1, "policy step"), ("warmup_steps", 0, ""), ("hold_steps", 0, "")):
-            object.__setattr__(self, name, check_int_at_least(getattr(self, name), f"{name}{' (' + what + 's)' if what else ''}", low))
+        for name, low, label in (("horizon", 1, "horizon (policy steps)"), ("warmup_steps", 0, "warmup_steps"),
+                                 ("hold_steps", 0, "hold_steps")):
+            object.__setattr__(self, name, check_int_at_least(getattr(self, name), label, low))
         if self.clock not in CLOCK_MODES:
             raise ValueError(f"clock must be one of {CLOCK_MODES}, got {self.clock!r}")
 
