@@ -117,7 +117,8 @@ class CampaignConfig:
         object.__setattr__(self, "num_envs", check_positive_int(self.num_envs, "CampaignConfig.num_envs"))
         if self.unit_trials is not None:
             object.__setattr__(self, "unit_trials", check_positive_int(self.unit_trials, "CampaignConfig.unit_trials"))
-        object.__setattr__(self, "warmup_steps", check_int_at_least(self.warmup_steps, "CampaignConfig.warmup_steps", 0))
+        object.__setattr__(self, "warmup_steps",
+                           check_int_at_least(self.warmup_steps, "CampaignConfig.warmup_steps", 0))
         for name, choices in (("clock", CLOCK_MODES), ("rule", RULES), ("expert", EXPERT_KINDS)):
             if getattr(self, name) not in choices:
                 raise ValueError(f"CampaignConfig.{name} must be one of {choices}, got {getattr(self, name)!r}")

@@ -384,7 +384,8 @@ def test_snapshot_eval_restores_each_state_in_its_own_condition(trained, tmp_pat
 
     labels = EvalLabels(protocol="G", track="recovery", variant="V0", matching="difficulty",
                         training_seed=int(table["training_seed"].iloc[0]))
-    direct = evaluate_frozen_states(load_any_policy(trained.out_dir), picked, EvalSettings(image_size=SIZE, num_envs=2),
+    direct = evaluate_frozen_states(load_any_policy(trained.out_dir), picked,
+                                    EvalSettings(image_size=SIZE, num_envs=2),
                                     condition_order=order).labelled(labels).outcomes
     timing = [c for c in table.columns if c.endswith("_s")]
     pd.testing.assert_frame_equal(direct.drop(columns=timing), table.drop(columns=timing), check_dtype=False)

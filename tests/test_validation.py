@@ -33,7 +33,8 @@ def test_tau_has_one_rule_across_modules():
 
 
 def test_integer_settings_have_one_rule():
-    assert v.check_int_at_least(np.int64(3), "steps", 1) == 3 and isinstance(v.check_int_at_least(np.int32(0), "seed", 0), int)
+    assert v.check_int_at_least(np.int64(3), "steps", 1) == 3
+    assert isinstance(v.check_int_at_least(np.int32(0), "seed", 0), int)
     for bad, minimum in ((0, 1), (-1, 0), (3.0, 1), (2.5, 1), (True, 0), (np.bool_(True), 0), ("3", 1), (None, 0)):
         with pytest.raises(ValueError, match=f"steps must be an integer >= {minimum}, got"):
             v.check_int_at_least(bad, "steps", minimum)
