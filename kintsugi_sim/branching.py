@@ -158,7 +158,7 @@ class ContinuationRunner:
         active: dict[int, tuple[int, TrialSpec]] = {}  # slot -> (position, spec)
 
         def finish(pos: int, spec: TrialSpec, ended: ContinuationResult) -> None:
-            success = ended.solved or ended.termination == "success"
+            success = ended.success  # a diverged simulation is never a success, wherever the cube is
             results[pos] = TrialOutcome(spec.state_id, spec.trial_index, spec.branch_seed, spec.ladder_stage,
                                         ended.limit, success, ended.warmup_success,
                                         float(ended.policy_steps) if success else float("nan"),

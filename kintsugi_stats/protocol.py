@@ -20,6 +20,7 @@ __all__ = [
     "AUDIT_ATTEMPTS",
     "RECORD_ATTEMPTS",
     "TRAINING_SEEDS",
+    "IMAGE_SIZE",
 ]
 
 #: Recoverability threshold τ (a probability in (0, 1)): a state counts as recoverable when its recovery
@@ -60,3 +61,7 @@ RECORD_ATTEMPTS = 3
 #: Training seeds of every trained model, in the order the paper lists them: the three PPO teachers, the
 #: three nominal-only V0 policies and the three runs of each recovery variant.
 TRAINING_SEEDS = (42, 1234, 2026)
+
+#: Height = width of both camera views (scene and wrist) of every recorded demonstration dataset and every
+#: evaluated visuomotor policy of the downstream campaign (pixels).
+IMAGE_SIZE = 96

@@ -18,7 +18,14 @@ import numpy as np
 import pytest
 
 from kintsugi_sim.branching import ContinuationRunner, TrialSpec
-from kintsugi_sim.task.continuation import HORIZON_CODE, NO_BUDGET, ContinuationProtocol, Continuations, ExpertActor
+from kintsugi_sim.task.continuation import (
+    HORIZON_CODE,
+    NO_BUDGET,
+    ContinuationProtocol,
+    ContinuationResult,
+    Continuations,
+    ExpertActor,
+)
 
 from test_branch_fakes import FakeExpert, FakeLiftEnv, FakeSnapshot
 
@@ -248,3 +255,18 @@ def test_branch_runner_and_recovery_recorder_run_the_same_continuation(episode, 
     assert acquisition["success"].tolist() == [r.success for r in branched]
     kept = acquisition[acquisition["kept"]]
     assert len(kept) >= 1 and (kept["sim_steps"] > kept["policy_steps"]).all()  # hold steps come on top
+
+
+def test_a_diverged_continuation_is_a_failure_even_with_the_cube_in_the_goal(monkeypatch):
+    """``unstable`` takes precedence over the success predicate (terminations.classify): the branch row of a
+    continuation whose simulation diverged while the cube sat in the goal keeps the code ``unstable``, so
+    every estimator's divergence guard refuses it, instead of passing as a success."""
+    env = FakeLiftEnv(1)
+    runner = ContinuationRunner(env, FakeExpert(1), horizon=30, snapshot_loader=FakeSnapshot.from_bytes)
+    diverged = ContinuationResult(slot=0, termination="unstable", solved=True, warmup_success=False,
+                                  policy_steps=12, hold_steps=0, limit=30)
+    monkeypatch.setattr(runner.continuations, "restore", lambda slots, snapshots, seeds: [diverged])
+    start = FakeSnapshot(x=0.0, drift=0.0, episode_step=10)
+    (row,) = runner.run([TrialSpec(start.state_id, 0, 1)], {start.state_id: start.to_bytes()})
+    assert (row.success, row.termination, row.policy_steps) == (False, "unstable", 12)
+    assert np.isnan(row.steps_to_success)

@@ -25,6 +25,7 @@ from kintsugi_sim.demos.features import (  # noqa: E402
 )
 from kintsugi_sim.demos.qa import CHECKS, run_qa  # noqa: E402
 from kintsugi_sim.demos.record import record_demos  # noqa: E402
+from kintsugi_sim.demos.settings import DemoRecordingSettings
 from kintsugi_sim.demos.strip import strip_hold_frames  # noqa: E402
 from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
 from kintsugi_stats.tables import read_table, write_table  # noqa: E402
@@ -37,8 +38,8 @@ def recorded(tmp_path_factory):
     """Three scripted-expert demos at 32x32 (noise executed, noise-free labels)."""
     root = tmp_path_factory.mktemp("demos") / "ds"
     result = record_demos(functools.partial(ScriptedExpert, noise_std=0.2),
-                          functools.partial(ScriptedExpert, noise_std=0.0), 3, root, num_envs=3, seed=5,
-                          image_size=SIZE)
+                          functools.partial(ScriptedExpert, noise_std=0.0), 3, root,
+                          DemoRecordingSettings(num_envs=3, seed=5, image_size=SIZE, hold_steps=0))
     write_table(result.manifest, root / "demo_manifest.parquet", "demo_manifest")
     write_table(result.episodes, root / "episodes.parquet", "episodes")
     return result
@@ -186,8 +187,8 @@ def test_hold_frames_record_the_expert_settling_and_end_at_success(tmp_path):
     """hold_steps > 0: frames continue after the first success and are cut at the last success."""
     hold = 4
     result = record_demos(functools.partial(ScriptedExpert, noise_std=0.2),
-                          functools.partial(ScriptedExpert, noise_std=0.0), 2, tmp_path / "ds", num_envs=2, seed=5,
-                          image_size=SIZE, hold_steps=hold)
+                          functools.partial(ScriptedExpert, noise_std=0.0), 2, tmp_path / "ds",
+                          DemoRecordingSettings(num_envs=2, seed=5, image_size=SIZE, hold_steps=hold))
     write_table(result.manifest, result.dataset_root / "demo_manifest.parquet", "demo_manifest")
     kept = result.episodes[result.episodes["dataset_episode_index"] >= 0].drop(columns="dataset_episode_index")
     merged = result.manifest.merge(kept, left_on="source_episode_id", right_on="episode_id")

@@ -38,7 +38,7 @@ def test_batches_follow_the_job_list():
 
 
 def test_settings_refuse_bad_values_by_name_and_a_condition_is_swapped_in_a_copy():
-    with pytest.raises(ValueError, match="repeat_attempts=True"):
+    with pytest.raises(ValueError, match="set EvalSettings.repeat_attempts"):
         EvalSettings(image_size=32, attempts=2)
     for bad, message in ((dict(num_envs=0), "EvalSettings.num_envs must be an integer >= 1"),
                          (dict(image_size=32.0), "EvalSettings.image_size must be an integer >= 1"),

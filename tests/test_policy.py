@@ -17,6 +17,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 import torch  # noqa: E402
 
 from kintsugi_sim.demos.record import record_demos  # noqa: E402
+from kintsugi_sim.demos.settings import DemoRecordingSettings
 from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
 from kintsugi_sim.policy.config import POLICY_TYPE, KintsugiCNNConfig  # noqa: E402
 from kintsugi_sim.policy.data import load_training_data  # noqa: E402
@@ -33,8 +34,8 @@ TINY = {"scene_size": 32, "wrist_size": 32, "channels": [8, 16], "keypoints": 8,
 def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("policy") / "ds"
     result = record_demos(functools.partial(ScriptedExpert, noise_std=0.2),
-                          functools.partial(ScriptedExpert, noise_std=0.0), 3, root, num_envs=3, seed=11,
-                          image_size=SIZE)
+                          functools.partial(ScriptedExpert, noise_std=0.0), 3, root,
+                          DemoRecordingSettings(num_envs=3, seed=11, image_size=SIZE, hold_steps=0))
     write_table(result.manifest, root / "demo_manifest.parquet", "demo_manifest")
     return root
 
@@ -338,6 +339,18 @@ def test_disturbed_track_changes_outcomes_and_is_policy_independent(trained, tmp
     bad = runner.invoke(app, ["policy", "eval", "--checkpoint", str(trained.out_dir), "--out", str(tmp_path / "e.parquet"),
                               "--snapshots", str(snapshots), "--track", "disturbed"])
     assert bad.exit_code == 2 and "--track disturbed" in bad.output and not (tmp_path / "e.parquet").exists()
+    # the command end to end: the schedule of --disturbance-seed applied, the rows labelled B / disturbed
+    out = tmp_path / "disturbed.parquet"
+    run = runner.invoke(app, ["policy", "eval", "--checkpoint", str(trained.out_dir), "--out", str(out),
+                              "--episodes", "2", "--envs", "2", "--eval-seed", "7", "--protocol", "B",
+                              "--track", "disturbed", "--disturbance-seed", "3"])
+    assert run.exit_code == 0, run.output
+    table = read_table(out, "eval_outcomes")
+    assert set(table["track"]) == {"disturbed"} and set(table["protocol"]) == {"B"}
+    expected = evaluate_policy(trained.policy, starts, replace(settings, disturbances=DisturbanceSchedule(seed=3)))
+    pd.testing.assert_frame_equal(table[list(expected.outcomes.columns)], expected.outcomes, check_exact=True)
+    info = json.loads(out.with_name("disturbed_eval_info.json").read_text())
+    assert info["provenance"]["seeds"]["disturbance_seed"] == 3
     ok = runner.invoke(app, ["sim", "rollouts", "--policy-checkpoint", str(trained.out_dir), "--batches", "1",
                              "--envs", "2", "--keep", "none", "--disturbed", "--tag", "v0-disturbed",
                              "--out-dir", str(tmp_path / "r")])

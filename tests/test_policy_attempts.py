@@ -11,7 +11,7 @@ def test_repeated_attempts_are_refused_unless_asked_and_their_disagreement_is_co
     from kintsugi_sim.policy.eval_settings import EvalSettings
     from kintsugi_sim.policy.evaluate import repeated_outcomes
 
-    with pytest.raises(ValueError, match="repeat_attempts=True"):
+    with pytest.raises(ValueError, match="set EvalSettings.repeat_attempts"):
         EvalSettings(image_size=32, attempts=2)
     assert EvalSettings(image_size=32, attempts=2, repeat_attempts=True).attempts == 2
     rows = pd.DataFrame({"start_id": ["a", "a", "b", "b", "c"], "success": [True, False, True, True, False]})

@@ -18,6 +18,7 @@ import torch  # noqa: E402
 from safetensors.torch import load_file  # noqa: E402
 
 from kintsugi_sim.demos.record import record_demos  # noqa: E402
+from kintsugi_sim.demos.settings import DemoRecordingSettings
 from kintsugi_sim.experts.scripted import ScriptedExpert  # noqa: E402
 from kintsugi_sim.policy.train import train_policy  # noqa: E402
 from kintsugi_sim.policy.training_settings import TrainingSettings  # noqa: E402
@@ -31,8 +32,8 @@ TINY = {"scene_size": 32, "wrist_size": 32, "channels": [8, 16], "keypoints": 8,
 def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("ema") / "ds"
     result = record_demos(functools.partial(ScriptedExpert, noise_std=0.2),
-                          functools.partial(ScriptedExpert, noise_std=0.0), 2, root, num_envs=2, seed=21,
-                          image_size=32)
+                          functools.partial(ScriptedExpert, noise_std=0.0), 2, root,
+                          DemoRecordingSettings(num_envs=2, seed=21, image_size=32, hold_steps=0))
     write_table(result.manifest, root / "demo_manifest.parquet", "demo_manifest")
     return root
 

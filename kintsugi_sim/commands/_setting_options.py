@@ -12,7 +12,9 @@ from dataclasses import MISSING, fields
 
 import typer
 
-__all__ = ["setting_default", "setting_help", "setting_option"]
+from kintsugi_sim.commands._cli_errors import fail
+
+__all__ = ["checked_settings", "setting_default", "setting_help", "setting_option"]
 
 
 def _field(settings: type, name: str):
@@ -43,3 +45,23 @@ def setting_help(settings: type, name: str) -> str:
 def setting_option(settings: type, name: str, *flags: str, **option):
     """A ``typer.Option`` for one field: its default and help from the dataclass, ``flags``/``option`` passed on."""
     return typer.Option(setting_default(settings, name), *flags, help=setting_help(settings, name), **option)
+
+
+def checked_settings(settings: type, flags: dict[str, str] | None = None, prefix: str | None = None, **values):
+    """``settings(**values)``, its own checks turned into a one-line CLI error that names the flags.
+
+    The dataclass checks each value once (for the library, the campaign and the CLI alike); its message
+    names a field as ``<prefix>.<field>`` (``prefix`` defaults to the class name), which is rewritten here to
+    the option's flag: ``--<field with dashes>``, or ``flags[field]`` where the option is spelled otherwise
+    (``num_envs`` is ``--envs``).
+    """
+    try:
+        return settings(**values)
+    except ValueError as err:
+        message = str(err)
+        owner = prefix or settings.__name__
+        # longest names first: "Cls.eval_seed" must not rewrite the head of "Cls.eval_seed_a"
+        for name in sorted(values, key=len, reverse=True):
+            flag = (flags or {}).get(name, "--" + name.replace("_", "-"))
+            message = message.replace(f"{owner}.{name}", flag)
+        fail(message)

@@ -14,6 +14,9 @@ from kintsugi_sim.commands._cli_errors import (
     require_extra,
     require_file,
 )
+from kintsugi_sim.commands._setting_options import checked_settings, setting_option
+from kintsugi_sim.demos.settings import DemoRecordingSettings
+from kintsugi_stats.downstream.config import RecordingSettings
 from kintsugi_stats.layout import DataLayout, DatasetLayout
 
 app = typer.Typer(no_args_is_help=True)
@@ -32,24 +35,25 @@ def record(
     demos: int = typer.Option(200, help="Successful demonstrations to keep."),
     expert: str = typer.Option("ppo", help="ppo (PPO teacher, default) | scripted."),
     teacher: Path = typer.Option(_TEACHER, help="PPO teacher checkpoint."),
-    noise_std: float = typer.Option(0.2, help="Executed continuation noise (action units); labels are noise-free."),
-    envs: int = typer.Option(16, help="Slots per batch."),
-    seed: int = typer.Option(0, help="Recording seed (reset and noise seeds derive from it)."),
-    image_size: int = typer.Option(128, help="Height = width of both views (pixels)."),
-    variant: str = typer.Option("V0", help="variant column of the demo manifest."),
-    hold_steps: int = typer.Option(20, help="Steps recorded after the first success (the expert settling at "
-                                            "the goal); cut at the last success."),
+    noise_std: float = setting_option(RecordingSettings, "noise_std"),
+    envs: int = setting_option(DemoRecordingSettings, "num_envs", "--envs"),
+    seed: int = setting_option(DemoRecordingSettings, "seed"),
+    image_size: int = setting_option(DemoRecordingSettings, "image_size"),
+    variant: str = setting_option(DemoRecordingSettings, "variant"),
+    hold_steps: int = setting_option(DemoRecordingSettings, "hold_steps"),
     overwrite: bool = _FORCE,
 ) -> None:
     """Run the expert from nominal resets; keep successes as demos; write dataset + episodes + manifest."""
-    import functools
     import os
 
     require_extra("vla", "lerobot", "torch", command="kintsugi demos record")
-    if expert not in ("ppo", "scripted"):
-        fail(f"--expert must be 'ppo' or 'scripted', got {expert!r}")
-    if hold_steps < 0:
-        fail(f"--hold-steps must be >= 0, got {hold_steps}")
+    settings = checked_settings(DemoRecordingSettings, {"num_envs": "--envs"}, num_envs=envs, seed=seed,
+                                image_size=image_size, variant=variant, hold_steps=hold_steps)
+    # the noise and the expert as the recovery recordings check them (their own defaults differ: V0's
+    # nominal demonstrations come from the PPO teacher)
+    checked_settings(RecordingSettings, prefix="record", expert=expert, noise_std=noise_std)
+    if demos < 1:
+        fail(f"--demos must be >= 1, got {demos}")
     if expert == "ppo":
         require_file(teacher, "--teacher")
     check_output(out, "--out", overwrite)
@@ -58,22 +62,13 @@ def record(
     ensure_gl_backend("kintsugi demos record")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from kintsugi_sim.demos.record import record_demos
+    from kintsugi_sim.experts.recording import recording_experts
     from kintsugi_stats.tables import write_table
 
-    if expert == "ppo":
-        from kintsugi_sim.experts.ppo import PPOExpert
-
-        make = functools.partial(PPOExpert.from_checkpoint, teacher)
-        executed = lambda n: make(n, noise_std=noise_std)  # noqa: E731
-        labels = lambda n: make(n, noise_std=0.0)  # noqa: E731
-    else:
-        from kintsugi_sim.experts.scripted import ScriptedExpert
-
-        executed = functools.partial(ScriptedExpert, noise_std=noise_std)
-        labels = functools.partial(ScriptedExpert, noise_std=0.0)
+    with one_line_errors(f"loading {teacher}" if expert == "ppo" else "kintsugi demos record"):
+        executed, labels, _ = recording_experts(expert, noise_std, teacher)
     with one_line_errors("kintsugi demos record"):
-        result = record_demos(executed, labels, demos, out, num_envs=envs, seed=seed, image_size=image_size,
-                              variant=variant, hold_steps=hold_steps, overwrite=overwrite, progress=True)
+        result = record_demos(executed, labels, demos, out, settings, overwrite=overwrite, progress=True)
         write_table(result.episodes, DatasetLayout(out).episodes, "episodes")
         write_table(result.manifest, DatasetLayout(out).demo_manifest, "demo_manifest")
     ep = result.episodes

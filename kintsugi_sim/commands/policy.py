@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from enum import Enum
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from kintsugi_sim.commands._cli_errors import (
     require_file,
     require_writable,
 )
-from kintsugi_sim.commands._setting_options import setting_option
+from kintsugi_sim.commands._setting_options import checked_settings, setting_option
 from kintsugi_sim.commands._source_options import KeepSnapshots, check_source_folder, checked_image_size
 from kintsugi_sim.policy.eval_settings import EvalLabels, EvalSettings
 from kintsugi_sim.policy.training_settings import TrainingSettings
@@ -92,8 +93,8 @@ def train(
         require_file(DatasetLayout(root).info, "--dataset")
     if policy not in ("kintsugi_cnn", "act", "smolvla"):
         fail(f"--policy must be 'kintsugi_cnn', 'act' or 'smolvla', got {policy!r}")
-    if steps < 1 or batch_size < 1:
-        fail(f"--steps and --batch-size must be >= 1, got {steps}, {batch_size}")
+    settings = checked_settings(TrainingSettings, steps=steps, batch_size=batch_size, seed=seed,
+                                checkpoint_every=checkpoint_every, threads=threads)
     if out.exists() and not out.is_dir():
         fail(f"--out: {out} is a file, expected a training folder")
     require_writable(out, "--out")  # an existing training folder is resumed, so it is not refused
@@ -105,13 +106,12 @@ def train(
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from kintsugi_sim.policy.train import train_policy
 
-    settings = TrainingSettings(steps=steps, batch_size=batch_size, seed=seed, checkpoint_every=checkpoint_every,
-                                threads=threads)
     with one_line_errors("kintsugi policy train"):
         result = train_policy(dataset, out, settings, kind=policy, overrides=overrides, progress=True)
     m = result.manifest
+    loss = "untrained" if m["final_loss"] is None else f"final loss {m['final_loss']:.4f}"
     typer.echo(f"trained {m['optimizer_steps']} steps on {m['episodes']} episodes / {m['frames']} frames in "
-               f"{m['wall_time_s']:.0f} s (final loss {m['final_loss']:.4f}); wrote {out}")
+               f"{m['wall_time_s']:.0f} s ({loss}); wrote {out}")
 
 
 @app.command("eval")
@@ -156,11 +156,9 @@ def evaluate(
         fail("--track recovery labels frozen recovery states: pass them with --snapshots")
     if disturbance_seed < 0:
         fail(f"--disturbance-seed must be >= 0, got {disturbance_seed}")
-    if attempts > 1 and not repeat_attempts:
-        fail(f"--attempts {attempts}: a deterministic policy repeats its attempt from the same start; pass "
-             "--repeat-attempts to measure how often the attempts differ")
     n_workers = parse_workers(workers)
     size = checked_image_size(checkpoint, image_size)
+    settings = checked_settings(EvalSettings, {"num_envs": "--envs"}, image_size=size, num_envs=envs, attempts=attempts, eval_seed=eval_seed, repeat_attempts=repeat_attempts)
     check_output(out, "--out", force)
     from kintsugi_sim.policy.eval_info import VIDEOS_SUFFIX, eval_info_path, side_path
 
@@ -199,13 +197,10 @@ def evaluate(
         seed = training_seed if training_seed is not None else int(manifest.get("seed", 0))
         labels = EvalLabels(protocol=protocol.value, track=track.value, variant=variant, matching=matching.value,
                             training_seed=seed)
-        disturbances = None
         if track is Track.disturbed:
             from kintsugi_sim.disturbances import DisturbanceSchedule
 
-            disturbances = DisturbanceSchedule(seed=disturbance_seed)
-        settings = EvalSettings(image_size=size, num_envs=envs, attempts=attempts, eval_seed=eval_seed,
-                                disturbances=disturbances, repeat_attempts=repeat_attempts)
+            settings = replace(settings, disturbances=DisturbanceSchedule(seed=disturbance_seed))
 
         recorded = []  # the first --videos episodes, rerun with a rendering env (kintsugi_sim.policy.video)
         started = time.perf_counter()

@@ -15,7 +15,7 @@ from kintsugi_sim.commands._cli_errors import (
     require_extra,
     require_file,
 )
-from kintsugi_sim.commands._setting_options import setting_option
+from kintsugi_sim.commands._setting_options import checked_settings, setting_option
 from kintsugi_stats.downstream.config import DownstreamConfig, RecordingSettings
 from kintsugi_stats.layout import PARQUET, DataLayout, DatasetLayout, FrozenSetFiles, SourceTables, side_file
 from kintsugi_stats.protocol import STATES_PER_BIN, TAU
@@ -107,18 +107,17 @@ def record(
     require_extra("sim", "mujoco", command="kintsugi recovery record")
     require_file(starts, "--starts")
     require_file(snapshots, "--snapshots")
-    if expert not in ("ppo", "scripted"):
-        fail(f"--expert must be 'ppo' or 'scripted', got {expert!r}")
+    checked_settings(RecordingSettings, prefix="record", expert=expert, noise_std=noise_std, attempts=attempts,
+                     seed=seed, hold_steps=hold_steps, horizon=horizon)
     if expert == "ppo":
         require_file(teacher, "--teacher")
-    if noise_std < 0:
-        fail(f"--noise-std must be >= 0, got {noise_std}")
     check_output(out, "--out", overwrite)
     from kintsugi_sim.commands._gl_backend import ensure_gl_backend
 
     ensure_gl_backend("kintsugi recovery record")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
-    from kintsugi_sim.recovery.record import RecordConfig, record_recovery_demos, recording_experts
+    from kintsugi_sim.experts.recording import recording_experts
+    from kintsugi_sim.recovery.record import RecordConfig, record_recovery_demos
     from kintsugi_sim.recovery.select import validate_starts
     from kintsugi_stats.tables import read_table
 

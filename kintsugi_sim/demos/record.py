@@ -30,7 +30,9 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_sim.demos.export import DemoDatasetWriter, DemoEpisode
+from kintsugi_sim.demos.settings import DemoRecordingSettings
 from kintsugi_sim.seeds import perturbation_seed, reset_seeds
+from kintsugi_stats.validation import check_int_at_least
 
 __all__ = ["DemoRecording", "record_demos", "demo_episode_id"]
 
@@ -67,13 +69,9 @@ def record_demos(
     label_factory: Callable[[int], Any],
     num_demos: int,
     out_root: str | Path,
+    settings: DemoRecordingSettings | None = None,
     *,
-    num_envs: int = 16,
-    seed: int = 0,
-    image_size: int = 128,
-    variant: str = "V0",
     max_batches: int | None = None,
-    hold_steps: int = 0,
     overwrite: bool = False,
     progress: bool = False,
 ) -> DemoRecording:
@@ -88,32 +86,25 @@ def record_demos(
         Demonstrations to keep (the first ones in (batch, slot) order).
     out_root : path
         Dataset folder to create.
-    num_envs : int
-        Slots per batch.
-    seed : int
-        Recording seed (reset and noise seeds derive from it).
-    image_size : int
-        Height = width of both rendered views (pixels).
-    variant : str
-        ``variant`` column of the manifest.
+    settings : DemoRecordingSettings, optional
+        Slots per batch, recording seed, view size, hold steps and the manifest's variant (default: its
+        defaults, those of ``kintsugi demos record``).
     max_batches : int, optional
         Give up after this many batches (default: enough for a 50 % success rate, + 2).
-    hold_steps : int
-        Control steps the expert keeps acting after its first success (how it settles at the goal); the
-        demonstration is cut at the last success among them, so it still ends in a success state.  The
-        task itself ends at the first success; these frames only show the policy where to stop.  The
-        manifest's ``hold_frames`` column counts them per demonstration.
+    overwrite : bool
+        Replace an existing dataset folder (refused otherwise).
+    progress : bool
+        Show a tqdm bar of the kept demonstrations.
     """
     from kintsugi_sim.task.env import make_env
 
-    if num_demos < 1 or num_envs < 1:
-        raise ValueError(f"need num_demos >= 1 and num_envs >= 1, got {num_demos}, {num_envs}")
-    if hold_steps < 0:
-        raise ValueError(f"hold_steps must be >= 0, got {hold_steps}")
+    check_int_at_least(num_demos, "num_demos", 1)
+    settings = settings or DemoRecordingSettings()
+    num_envs, seed, hold_steps, variant = settings.num_envs, settings.seed, settings.hold_steps, settings.variant
     max_batches = max_batches or (2 * num_demos // num_envs + 2)
-    env = make_env(num_envs, seed=seed, render_size=int(image_size))
+    env = make_env(num_envs, seed=seed, render_size=settings.image_size)
     expert, labeller = expert_factory(num_envs), label_factory(num_envs)
-    writer = DemoDatasetWriter(out_root, image_size, overwrite=overwrite)
+    writer = DemoDatasetWriter(out_root, settings.image_size, overwrite=overwrite)
     policy_id = str(getattr(expert, "expert_id", type(expert).__name__))
     episodes, manifest = [], []
     bar = None

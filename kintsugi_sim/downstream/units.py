@@ -36,12 +36,13 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_sim.disturbances import DisturbanceSchedule
+from kintsugi_sim.experts.recording import recording_experts
 from kintsugi_sim.policy import training_settings
 from kintsugi_sim.policy.eval_settings import EvalLabels, EvalSettings
 from kintsugi_sim.policy.evaluate import evaluate_policy, nominal_starts
 from kintsugi_sim.policy.frozen_eval import evaluate_frozen_states
 from kintsugi_sim.policy.load import load_any_policy
-from kintsugi_sim.recovery.record import RecordConfig, record_recovery_demos, recording_experts
+from kintsugi_sim.recovery.record import RecordConfig, record_recovery_demos
 from kintsugi_sim.recovery.select import validate_starts
 from kintsugi_stats.atomic_io import atomic_replace
 from kintsugi_stats.design import design_hash

@@ -66,9 +66,9 @@ class EvalSettings:
             object.__setattr__(self, name, check_int_at_least(getattr(self, name), f"EvalSettings.{name}", 1))
         object.__setattr__(self, "eval_seed", check_int_at_least(self.eval_seed, "EvalSettings.eval_seed", 0))
         if self.attempts > 1 and not self.repeat_attempts:
-            raise ValueError(f"attempts={self.attempts}: a deterministic policy from the same start repeats its "
-                             "attempt, so the extra attempts would only duplicate it; pass repeat_attempts=True "
-                             "(CLI: --repeat-attempts) to measure the mixed-outcome fraction anyway")
+            raise ValueError(f"EvalSettings.attempts is {self.attempts}: a deterministic policy from the same start "
+                             "repeats its attempt, so the extra attempts would only duplicate it; set "
+                             "EvalSettings.repeat_attempts to measure the mixed-outcome fraction anyway")
 
     def slots(self, starts) -> int:
         """Slots of the env that evaluates ``starts``: ``min(num_envs, len(starts) * attempts)``."""

@@ -33,7 +33,6 @@ demonstrations are exported, in start order, with :class:`~kintsugi_sim.demos.ex
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import io
 import json
@@ -47,19 +46,17 @@ import numpy as np
 import pandas as pd
 
 from kintsugi_sim.demos.export import DemoDatasetWriter, DemoEpisode
-from kintsugi_sim.experts.scripted import ScriptedExpert
 from kintsugi_sim.recovery.select import validate_starts
 from kintsugi_sim.task.conditions import condition_by_id
 from kintsugi_sim.task.continuation import NO_BUDGET, ContinuationProtocol, Continuations
 from kintsugi_sim.task.snapshot import Snapshot
 from kintsugi_stats.atomic_io import atomic_replace, atomic_write_bytes
 from kintsugi_stats.downstream.config import DownstreamConfig
-from kintsugi_stats.layout import DataLayout, DatasetLayout, RecordingUnits
+from kintsugi_stats.layout import DatasetLayout, RecordingUnits
 from kintsugi_stats.tables import write_table
 from kintsugi_stats.validation import check_int_at_least
 
 __all__ = ["RecordConfig", "RecoveryRecording", "ACQUISITION_COLUMNS", "attempt_seed", "load_start_snapshots",
-           "recording_experts",
            "record_recovery_demos", "validate_acquisition"]
 
 #: Columns of the acquisition table, in order (one row per attempt).
@@ -131,42 +128,6 @@ class RecoveryRecording:
     acquisition: pd.DataFrame
     manifest: pd.DataFrame
     dataset_root: Path | None
-
-
-#: The teacher the shipped recordings used (PPO s42).
-SHIPPED_TEACHER = str(DataLayout().teacher(42))
-
-
-def recording_experts(expert: str, noise_std: float, teacher: str | Path = SHIPPED_TEACHER
-                      ) -> tuple[Callable[[int], Any], Callable[[int], Any], str]:
-    """The executed expert, the noise-free labeller and the expert id of a recording.
-
-    Parameters
-    ----------
-    expert : {"ppo", "scripted"}
-        The PPO teacher checkpoint ``teacher`` or the scripted expert.
-    noise_std : float
-        Executed continuation noise (action units); the labeller has none.
-    teacher : path
-        PPO checkpoint (``expert="ppo"`` only).
-
-    Returns
-    -------
-    executed, labeller : callable
-        ``num_envs -> expert`` factories for :func:`record_recovery_demos`.
-    expert_id : str
-        What :class:`RecordConfig` records (a resumed recording must match it).
-    """
-    if expert == "scripted":
-        return (functools.partial(ScriptedExpert, noise_std=noise_std),
-                functools.partial(ScriptedExpert, noise_std=0.0), f"scripted(noise={noise_std:g})")
-    if expert != "ppo":
-        raise ValueError(f"expert must be 'ppo' or 'scripted', got {expert!r}")
-    from kintsugi_sim.experts.ppo import PPOExpert
-
-    probe = PPOExpert.from_checkpoint(teacher, 1, noise_std=noise_std)
-    make = functools.partial(PPOExpert.from_checkpoint, teacher)
-    return (lambda n: make(n, noise_std=noise_std), lambda n: make(n, noise_std=0.0), probe.expert_id)
 
 
 def attempt_seed(seed: int, start_id: str, attempt: int) -> int:

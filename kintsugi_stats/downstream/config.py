@@ -18,7 +18,14 @@ from pathlib import Path
 
 from kintsugi_stats.downstream.evals import EVAL_KINDS
 from kintsugi_stats.layout import CampaignLayout, DataLayout
-from kintsugi_stats.protocol import HORIZON, PROTOCOL_A_ATTEMPTS, PROTOCOL_G_ATTEMPTS, RECORD_ATTEMPTS, TRAINING_SEEDS
+from kintsugi_stats.protocol import (
+    HORIZON,
+    IMAGE_SIZE,
+    PROTOCOL_A_ATTEMPTS,
+    PROTOCOL_G_ATTEMPTS,
+    RECORD_ATTEMPTS,
+    TRAINING_SEEDS,
+)
 from kintsugi_stats.setting_fields import setting
 from kintsugi_stats.validation import check_int_at_least
 
@@ -198,7 +205,7 @@ class DownstreamConfig:
                                       factory=True)
     nominal_demos: int = setting(100, "Demos per nominal dataset.")
     nominal_envs: int = setting(16, "Slots per nominal recording batch.")
-    image_size: int = setting(96, "Height = width of both camera views (px), recorded and evaluated.")
+    image_size: int = setting(IMAGE_SIZE, "Height = width of both camera views (px), recorded and evaluated.")
     record: RecordingSettings = field(default_factory=RecordingSettings)
     train: TrainingRunSettings = field(default_factory=TrainingRunSettings)
     eval: EvaluationSettings = field(default_factory=EvaluationSettings)
