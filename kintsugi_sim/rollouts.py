@@ -2,10 +2,10 @@
 
 A source policy (by default the degraded scripted expert of :mod:`kintsugi_sim.experts.degraded`; any
 object with ``act(obs) -> actions`` works, ``reset(slots, seeds)`` is called when present) runs over
-``num_batches`` reset batches of ``num_envs`` slots.  Only the first episode of each slot counts (no
-autoreset).  Every ``checkpoint_every`` control steps — at steps 0, k, 2k, … while the slot is still
-running — the slot's state is snapshotted; snapshots of episodes that end in success are discarded,
-because only failed episodes are branched.
+``num_batches`` reset batches of ``num_envs`` slots (:class:`~kintsugi_sim.rollout_settings.RolloutSettings`).
+Only the first episode of each slot counts (no autoreset).  Every ``checkpoint_every`` control steps — at
+steps 0, k, 2k, … while the slot is still running — the slot's state is snapshotted; snapshots of
+episodes that end in success are discarded, because only failed episodes are branched.
 
 Seeds: slot ``s`` of batch ``r`` resets from ``reset_seeds(campaign_seed, r, num_envs)[s]`` and its
 policy is seeded with ``perturbation_seed(campaign_seed, reset_seed)``; both go into the episodes table
@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from kintsugi_sim.rollout_settings import RolloutSettings
 from kintsugi_sim.seeds import perturbation_seed, reset_seeds
 from kintsugi_stats.layout import SourceTables
 from kintsugi_stats.selection import deviation_times
@@ -81,15 +82,11 @@ def source_tag_of(policy: Any, policy_id: str) -> str:
 
 def run_source_rollouts(
     policy_factory: Callable[[int], Any],
-    num_batches: int,
-    num_envs: int = 16,
+    settings: RolloutSettings,
     *,
-    campaign_seed: int = 0,
-    checkpoint_every: int = 10,
     condition: Any = None,
     policy_id: str | None = None,
     env_factory: Callable[[int], Any] | None = None,
-    keep: str = "failed",
     progress: bool = False,
     source_tag: str | None = None,
 ) -> SourceRollouts:
@@ -100,32 +97,20 @@ def run_source_rollouts(
     policy_factory : callable
         ``num_envs -> policy``; the policy needs ``act(obs (N, 45)) -> (N, 7)`` and optionally
         ``reset(slots, seeds)`` and ``expert_id``.
-    num_batches : int
-        Number of reset batches (``reset_id`` 0 .. num_batches - 1).
-    num_envs : int
-        Slots per batch.
-    campaign_seed : int
-        Root of the reset and policy seed schedules.
-    checkpoint_every : int
-        Snapshot period k in control steps (10 by default).
+    settings : RolloutSettings
+        Batches, slots per batch, campaign seed, snapshot period and which snapshots to keep.
     condition : Condition, optional
         Task condition (default nominal).
     policy_id : str, optional
         Recorded policy ID (default: the policy's ``expert_id``).
     env_factory : callable, optional
         ``num_envs -> env``; default ``make_env(num_envs, seed=campaign_seed, condition=condition)``.
-    keep : {"failed", "all", "none"}
-        Which episodes' snapshots to keep.
     progress : bool
         Show a tqdm bar over batches.
     source_tag : str, optional
         Head of the episode IDs (default :func:`source_tag_of` the policy, e.g. ``"degraded-scripted"``).
     """
-    if num_batches < 1 or num_envs < 1 or checkpoint_every < 1:
-        raise ValueError(f"need num_batches, num_envs, checkpoint_every >= 1, got "
-                         f"{num_batches}, {num_envs}, {checkpoint_every}")
-    if keep not in ("failed", "all", "none"):
-        raise ValueError(f"keep must be 'failed', 'all' or 'none', got {keep!r}")
+    num_envs, campaign_seed = settings.num_envs, settings.campaign_seed
     if env_factory is None:
         from kintsugi_sim.task.env import make_env
 
@@ -138,14 +123,14 @@ def run_source_rollouts(
     source_tag = source_tag or source_tag_of(policy, policy_id)
     condition_id = env.condition.condition_id if hasattr(env, "condition") else "nominal"
     episodes, traces, snapshots = [], [], []
-    batches = range(num_batches)
+    batches = range(settings.num_batches)
     if progress:
         from tqdm.auto import tqdm
 
         batches = tqdm(batches, desc="source rollouts", unit="batch")
     for reset_id in batches:
-        ep, tr, sn = _run_batch(env, policy, reset_id, campaign_seed, checkpoint_every, condition_id,
-                                policy_id, keep, source_tag)
+        ep, tr, sn = _run_batch(env, policy, reset_id, campaign_seed, settings.checkpoint_every, condition_id,
+                                policy_id, settings.keep, source_tag)
         episodes += ep
         traces.append(tr)
         snapshots += sn

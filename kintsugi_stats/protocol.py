@@ -21,6 +21,7 @@ __all__ = [
     "RECORD_ATTEMPTS",
     "TRAINING_SEEDS",
     "IMAGE_SIZE",
+    "CHECKPOINT_EVERY",
 ]
 
 #: Recoverability threshold τ (a probability in (0, 1)): a state counts as recoverable when its recovery
@@ -34,6 +35,9 @@ TAUS = (0.1, TAU, 0.5)
 LADDER_BUDGETS = (5, 15, 30)
 #: Trials every measured state gets unconditionally: the ladder's first stage (trials).
 FIRST_STAGE_TRIALS = LADDER_BUDGETS[0]
+
+#: Snapshot period k of a source rollout (control steps): a running episode is saved at steps 0, k, 2k, …
+CHECKPOINT_EVERY = 10
 
 #: Continuation horizon H: the most policy steps one continuation runs after the warm-up (control steps).
 HORIZON = 240

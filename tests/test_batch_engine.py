@@ -304,14 +304,15 @@ def test_source_rollouts_give_identical_tables():
     import functools
 
     from kintsugi_sim.experts.degraded import degraded_expert_factory
+    from kintsugi_sim.rollout_settings import RolloutSettings
     from kintsugi_sim.rollouts import run_source_rollouts
 
     factory = functools.partial(degraded_expert_factory, mode_probabilities={"drop": 0.5, "stall": 0.5})
     tables = {}
     for engine, nthread in ENGINES:
         with use_physics(engine, nthread):
-            tables[(engine, nthread)] = run_source_rollouts(factory, num_batches=1, num_envs=4, campaign_seed=9,
-                                                            checkpoint_every=60, keep="all")
+            tables[(engine, nthread)] = run_source_rollouts(factory, RolloutSettings(
+                num_batches=1, num_envs=4, campaign_seed=9, checkpoint_every=60, keep="all"))
     reference = tables[("loop", 1)]
     assert len(reference.traces) > 500 and reference.traces["grasped"].any()
     for key, result in tables.items():

@@ -14,6 +14,7 @@ from kintsugi_sim.campaign import branch_states, measure_recoverability, replay_
 from kintsugi_sim.campaign_config import CampaignConfig  # noqa: E402
 from kintsugi_sim.executors import LocalPoolExecutor  # noqa: E402
 from kintsugi_sim.experts.degraded import degraded_expert_factory  # noqa: E402
+from kintsugi_sim.rollout_settings import RolloutSettings  # noqa: E402
 from kintsugi_sim.rollouts import run_source_rollouts  # noqa: E402
 from kintsugi_stats.tables import validate_table  # noqa: E402
 
@@ -27,7 +28,7 @@ EXPERT = CONFIG.expert_factory()
 def states():
     source = run_source_rollouts(
         functools.partial(degraded_expert_factory, mode_probabilities={"drop": 0.5, "stall": 0.5}),
-        num_batches=1, num_envs=3, campaign_seed=9, checkpoint_every=60,
+        RolloutSettings(num_batches=1, num_envs=3, campaign_seed=9, checkpoint_every=60),
     )
     table = branch_states(source.snapshots, source.episodes)
     assert len(table) >= 6 and table["eligible"].all()

@@ -130,3 +130,40 @@ def test_demo_settings_refuse_bad_values_by_name():
                          (dict(variant=""), "DemoRecordingSettings.variant must be a non-empty string")):
         with pytest.raises(ValueError, match=message):
             DemoRecordingSettings(**bad)
+
+
+@pytest.mark.parametrize("command", [["sim", "rollouts"], ["policy", "rollouts", "--checkpoint", "nowhere"]])
+@pytest.mark.parametrize("extra, needle", [
+    (["--batches", "0"], "--batches must be an integer >= 1, got 0"),
+    (["--envs", "0"], "--envs must be an integer >= 1, got 0"),
+    (["--seed", "-1"], "--seed must be an integer >= 0, got -1"),
+    (["--checkpoint-every", "0"], "--checkpoint-every must be an integer >= 1"),
+])
+def test_rollout_commands_refuse_by_flag(tmp_path, command, extra, needle):
+    line = _error_line([*command, "--out-dir", str(tmp_path / "r"), *extra])
+    assert needle in line and "RolloutSettings" not in line, line
+    assert not (tmp_path / "r").exists()
+
+
+def test_both_rollout_commands_take_their_options_from_the_rollout_settings():
+    from kintsugi_sim.commands import policy as policy_commands
+    from kintsugi_sim.commands import sim as sim_commands
+    from kintsugi_sim.commands._source_options import KeepSnapshots
+    from kintsugi_sim.rollout_settings import KEEP_CHOICES, RolloutSettings
+    from kintsugi_stats.protocol import CHECKPOINT_EVERY
+
+    settings = {f.name: f for f in fields(RolloutSettings)}
+    for group in (sim_commands.app, policy_commands.app):
+        options = {p.name: p for p in typer.main.get_command(group).commands["rollouts"].params}
+        for option, name in (("batches", "num_batches"), ("envs", "num_envs"), ("seed", "campaign_seed"),
+                             ("checkpoint_every", "checkpoint_every"), ("keep", "keep")):
+            default = options[option].default
+            assert getattr(default, "value", default) == settings[name].default, option
+            assert options[option].help == settings[name].metadata["help"], option
+    assert tuple(k.value for k in KeepSnapshots) == KEEP_CHOICES
+    assert RolloutSettings().checkpoint_every == CHECKPOINT_EVERY
+    assert RolloutSettings(num_batches=3, num_envs=5).episodes == 15
+    for bad, message in ((dict(num_batches=1.0), "RolloutSettings.num_batches must be an integer >= 1"),
+                         (dict(keep="some"), "RolloutSettings.keep must be one of")):
+        with pytest.raises(ValueError, match=message):
+            RolloutSettings(**bad)

@@ -127,11 +127,12 @@ def episode():
     """One noise-free scripted source episode (success after ~120 steps), snapshots every 10 steps."""
     pytest.importorskip("mujoco")
     from kintsugi_sim.experts.scripted import ScriptedExpert
+    from kintsugi_sim.rollout_settings import RolloutSettings
     from kintsugi_sim.rollouts import run_source_rollouts
     from kintsugi_sim.task.snapshot import Snapshot
 
-    rollouts = run_source_rollouts(functools.partial(ScriptedExpert, noise_std=0.0), 1, 1, campaign_seed=3,
-                                   keep="all")
+    rollouts = run_source_rollouts(functools.partial(ScriptedExpert, noise_std=0.0),
+                                   RolloutSettings(1, 1, campaign_seed=3, keep="all"))
     snaps = rollouts.snapshots.sort_values("checkpoint_step")
     return [Snapshot.from_bytes(b) for b in snaps["bytes"]]
 

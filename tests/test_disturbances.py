@@ -81,6 +81,7 @@ def test_set_cube_velocity_rejects_bad_input():
 def test_disturbed_source_rollouts_keep_the_schedule_in_the_snapshots():
     """A teacher-free check: the degraded expert under the schedule yields episodes and restorable snapshots."""
     from kintsugi_sim.experts.degraded import degraded_expert_factory
+    from kintsugi_sim.rollout_settings import RolloutSettings
     from kintsugi_sim.rollouts import run_source_rollouts
     from kintsugi_sim.task.snapshot import Snapshot
 
@@ -91,7 +92,8 @@ def test_disturbed_source_rollouts_keep_the_schedule_in_the_snapshots():
         envs.append(DisturbedEnv(make_env(n, seed=0), schedule))
         return envs[-1]
 
-    result = run_source_rollouts(degraded_expert_factory, 1, 2, campaign_seed=0, keep="all", env_factory=factory,
+    result = run_source_rollouts(degraded_expert_factory, RolloutSettings(1, 2, campaign_seed=0, keep="all"),
+                                 env_factory=factory,
                                  source_tag="degraded-disturbed")
     assert result.episodes["episode_id"].str.startswith("degraded-disturbed-seed0-").all()
     assert {kind for *_, kind in envs[0].events} == {"cube_push", "gripper_open"}

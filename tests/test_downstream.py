@@ -38,11 +38,13 @@ def inputs(tmp_path_factory):
     """Starts, snapshots and a Protocol A frozen set on disk, and the tiny campaign's settings."""
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     from kintsugi_sim.experts.scripted import ScriptedExpert
+    from kintsugi_sim.rollout_settings import RolloutSettings
     from kintsugi_sim.rollouts import run_source_rollouts
     from kintsugi_stats.frozen_set import write_frozen_set
 
     root = tmp_path_factory.mktemp("downstream")
-    rollouts = run_source_rollouts(functools.partial(ScriptedExpert, noise_std=0.0), 1, 1, campaign_seed=3, keep="all")
+    rollouts = run_source_rollouts(functools.partial(ScriptedExpert, noise_std=0.0),
+                                   RolloutSettings(1, 1, campaign_seed=3, keep="all"))
     snaps = rollouts.snapshots.sort_values("checkpoint_step").reset_index(drop=True)
     snaps.to_parquet(root / "snapshots.parquet", index=False)
     rollouts.episodes.to_parquet(root / "episodes.parquet", index=False)

@@ -212,12 +212,13 @@ def test_snapshot_eval_and_policy_rollout_snapshots_restore_exactly(trained):
     from kintsugi_sim.policy.eval_settings import EvalLabels, EvalSettings
     from kintsugi_sim.policy.evaluate import evaluate_policy, snapshot_starts
     from kintsugi_sim.policy.rollout import VisuomotorSourcePolicy
+    from kintsugi_sim.rollout_settings import RolloutSettings
     from kintsugi_sim.rollouts import run_source_rollouts
     from kintsugi_sim.task.env import make_env
     from kintsugi_sim.task.snapshot import Snapshot
 
     src = VisuomotorSourcePolicy(trained.policy, image_size=SIZE)
-    rollouts = run_source_rollouts(src.factory, 1, 2, campaign_seed=4, checkpoint_every=10, keep="all",
+    rollouts = run_source_rollouts(src.factory, RolloutSettings(1, 2, campaign_seed=4, checkpoint_every=10, keep="all"),
                                    env_factory=src.env_factory)
     snaps = rollouts.snapshots
     assert len(snaps) >= 2 and rollouts.episodes["policy_id"].str.startswith("kintsugi_cnn").all()

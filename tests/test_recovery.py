@@ -239,10 +239,11 @@ def source():
     """One scripted source episode (122 steps, success) with snapshots every 10 steps, kept."""
     pytest.importorskip("mujoco")
     from kintsugi_sim.experts.scripted import ScriptedExpert
+    from kintsugi_sim.rollout_settings import RolloutSettings
     from kintsugi_sim.rollouts import run_source_rollouts
 
-    rollouts = run_source_rollouts(functools.partial(ScriptedExpert, noise_std=0.0), 1, 1, campaign_seed=3,
-                                   keep="all")
+    rollouts = run_source_rollouts(functools.partial(ScriptedExpert, noise_std=0.0),
+                                   RolloutSettings(1, 1, campaign_seed=3, keep="all"))
     return rollouts
 
 

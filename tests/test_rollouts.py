@@ -11,6 +11,7 @@ import pytest
 pytest.importorskip("mujoco")
 
 from kintsugi_sim.experts.degraded import DegradedExpert, degraded_expert_factory, draw_schedule  # noqa: E402
+from kintsugi_sim.rollout_settings import RolloutSettings  # noqa: E402
 from kintsugi_sim.rollouts import run_source_rollouts  # noqa: E402
 from kintsugi_sim.task.env import make_env  # noqa: E402
 from kintsugi_sim.task.observations import PRIVILEGED_LAYOUT  # noqa: E402
@@ -24,7 +25,8 @@ MIX = {"missed_grasp": 0.4, "stall": 0.3, "drop": 0.3}
 @pytest.fixture(scope="module")
 def rollouts():
     factory = functools.partial(degraded_expert_factory, mode_probabilities=MIX)
-    return run_source_rollouts(factory, num_batches=1, num_envs=4, campaign_seed=5, checkpoint_every=K)
+    return run_source_rollouts(factory, RolloutSettings(num_batches=1, num_envs=4, campaign_seed=5,
+                                                        checkpoint_every=K))
 
 
 def test_tables_follow_the_schemas(rollouts):
@@ -62,12 +64,13 @@ def test_checkpoints_only_of_failed_episodes_every_k_steps(rollouts):
 
 def test_same_seed_identical_tables_other_seed_differs(rollouts):
     factory = functools.partial(degraded_expert_factory, mode_probabilities=MIX)
-    again = run_source_rollouts(factory, num_batches=1, num_envs=4, campaign_seed=5, checkpoint_every=K)
+    again = run_source_rollouts(factory, RolloutSettings(num_batches=1, num_envs=4, campaign_seed=5,
+                                                        checkpoint_every=K))
     pd.testing.assert_frame_equal(again.episodes, rollouts.episodes)
     pd.testing.assert_frame_equal(again.traces, rollouts.traces)
     pd.testing.assert_frame_equal(again.snapshots, rollouts.snapshots)
-    other = run_source_rollouts(factory, num_batches=1, num_envs=4, campaign_seed=6, checkpoint_every=K,
-                                keep="none")
+    other = run_source_rollouts(factory, RolloutSettings(num_batches=1, num_envs=4, campaign_seed=6,
+                                                          checkpoint_every=K, keep="none"))
     assert not set(other.episodes["seed"]) & set(rollouts.episodes["seed"])
 
 

@@ -10,10 +10,15 @@ from __future__ import annotations
 from enum import Enum
 from pathlib import Path
 
+import typer
+
 from kintsugi_sim.commands._cli_errors import check_output, fail, one_line_errors
+from kintsugi_sim.commands._setting_options import checked_settings, setting_default, setting_help, setting_option
+from kintsugi_sim.rollout_settings import RolloutSettings
 from kintsugi_stats.layout import SavedPolicy, SourceTables
 
-__all__ = ["KeepSnapshots", "SOURCE_TABLE_FILES", "check_source_folder", "checked_image_size"]
+__all__ = ["BATCHES", "CHECKPOINT_EVERY", "ENVS", "KEEP", "KeepSnapshots", "SEED", "SOURCE_TABLE_FILES",
+           "check_source_folder", "checked_image_size", "rollout_settings"]
 
 #: The files ``sim rollouts`` / ``policy rollouts`` / ``sim corpus`` write into their ``--out-dir``.
 SOURCE_TABLE_FILES = tuple(path.name for path in SourceTables(Path()).all())
@@ -25,6 +30,23 @@ class KeepSnapshots(str, Enum):
     failed = "failed"
     all = "all"
     none = "none"
+
+
+#: The options of :class:`RolloutSettings`, shared by ``sim rollouts`` and ``policy rollouts``.
+BATCHES = setting_option(RolloutSettings, "num_batches", "--batches")
+ENVS = setting_option(RolloutSettings, "num_envs", "--envs")
+SEED = setting_option(RolloutSettings, "campaign_seed", "--seed")
+CHECKPOINT_EVERY = setting_option(RolloutSettings, "checkpoint_every")
+KEEP = typer.Option(KeepSnapshots(setting_default(RolloutSettings, "keep")), help=setting_help(RolloutSettings, "keep"))
+_FLAGS = {"num_batches": "--batches", "num_envs": "--envs", "campaign_seed": "--seed"}
+
+
+def rollout_settings(batches: int, envs: int, seed: int, checkpoint_every: int, keep: KeepSnapshots
+                     ) -> RolloutSettings:
+    """The :class:`RolloutSettings` of a rollout command's options; a bad value is a one-line error naming
+    its flag."""
+    return checked_settings(RolloutSettings, _FLAGS, num_batches=batches, num_envs=envs, campaign_seed=seed,
+                            checkpoint_every=checkpoint_every, keep=KeepSnapshots(keep).value)
 
 
 def check_source_folder(out_dir: Path, force: bool, option: str = "--out-dir") -> None:

@@ -22,7 +22,17 @@ from kintsugi_sim.commands._cli_errors import (
     require_writable,
 )
 from kintsugi_sim.commands._setting_options import checked_settings, setting_option
-from kintsugi_sim.commands._source_options import KeepSnapshots, check_source_folder, checked_image_size
+from kintsugi_sim.commands._source_options import (
+    BATCHES,
+    CHECKPOINT_EVERY,
+    ENVS,
+    KEEP,
+    SEED,
+    KeepSnapshots,
+    check_source_folder,
+    checked_image_size,
+    rollout_settings,
+)
 from kintsugi_sim.policy.eval_settings import EvalLabels, EvalSettings
 from kintsugi_sim.policy.training_settings import TrainingSettings
 from kintsugi_stats.layout import DATA_DIR, DatasetLayout, PolicyFolder, SavedPolicy
@@ -336,11 +346,11 @@ def _training_manifest(checkpoint: Path) -> dict:
 @app.command()
 def rollouts(
     checkpoint: Path = typer.Option(..., help="Policy folder (pretrained_model/ or a training --out folder)."),
-    batches: int = typer.Option(4, min=1, help="Reset batches (reset_id 0..batches-1)."),
-    envs: int = typer.Option(16, min=1, help="Slots per reset batch."),
-    seed: int = typer.Option(0, min=0, help="Campaign seed: reset seeds derive from it."),
-    checkpoint_every: int = typer.Option(10, min=1, help="Snapshot period k in control steps."),
-    keep: KeepSnapshots = typer.Option(KeepSnapshots.failed, help="Snapshots to keep."),
+    batches: int = BATCHES,
+    envs: int = ENVS,
+    seed: int = SEED,
+    checkpoint_every: int = CHECKPOINT_EVERY,
+    keep: KeepSnapshots = KEEP,
     out_dir: Path = typer.Option(Path("policy_rollouts"),
                                  help="Folder for source_episodes / source_traces / snapshots (a new folder "
                                       f"under the current one by default, never {DATA_DIR}/)."),
@@ -352,6 +362,7 @@ def rollouts(
     """Source rollouts of a visuomotor policy: episodes, traces and snapshots exactly as sim rollouts."""
     import os
 
+    settings = rollout_settings(batches, envs, seed, checkpoint_every, keep)
     require_extra("vla", "lerobot", "torch", command="kintsugi policy rollouts")
     require_dir(checkpoint, "--checkpoint")
     size = checked_image_size(checkpoint, None)
@@ -369,9 +380,8 @@ def rollouts(
             from kintsugi_sim.disturbances import DisturbanceSchedule
 
             disturbances = DisturbanceSchedule(seed=disturbance_seed)
-        result = policy_source_rollouts(checkpoint, batches, envs, seed=seed, checkpoint_every=checkpoint_every,
-                                        keep=keep.value, image_size=size, progress=True, disturbances=disturbances,
-                                        source_tag=tag)
+        result = policy_source_rollouts(checkpoint, settings, image_size=size, progress=True,
+                                        disturbances=disturbances, source_tag=tag)
         paths = write_source_rollouts(result, out_dir)
     ep = result.episodes
     typer.echo(f"{len(ep)} episodes, {int((~ep['success']).sum())} failed; {len(result.snapshots)} snapshots; "

@@ -22,7 +22,16 @@ from kintsugi_sim.commands._cli_errors import (
     require_extra,
     require_file,
 )
-from kintsugi_sim.commands._source_options import KeepSnapshots, check_source_folder
+from kintsugi_sim.commands._source_options import (
+    BATCHES,
+    CHECKPOINT_EVERY,
+    ENVS,
+    KEEP,
+    SEED,
+    KeepSnapshots,
+    check_source_folder,
+    rollout_settings,
+)
 from kintsugi_stats.layout import PARQUET, DataLayout, SourceTables, branch_campaigns_beside
 
 app = typer.Typer(no_args_is_help=True)
@@ -111,12 +120,12 @@ def nominal(
 
 @app.command()
 def rollouts(
-    batches: int = typer.Option(4, min=1, help="Reset batches (reset_id 0..batches-1)."),
-    envs: int = typer.Option(16, min=1, help="Slots per reset batch."),
-    seed: int = typer.Option(0, min=0, help="Campaign seed: reset and perturbation seeds derive from it."),
-    checkpoint_every: int = typer.Option(10, min=1, help="Snapshot period k in control steps."),
+    batches: int = BATCHES,
+    envs: int = ENVS,
+    seed: int = SEED,
+    checkpoint_every: int = CHECKPOINT_EVERY,
     noise_std: float = typer.Option(0.3, help="Action noise of the degraded scripted expert (>= 0)."),
-    keep: KeepSnapshots = typer.Option(KeepSnapshots.failed, help="Snapshots to keep."),
+    keep: KeepSnapshots = KEEP,
     out_dir: Path = typer.Option(Path("source_rollouts"),
                                  help="Folder for source_episodes / source_traces / snapshots (a new folder "
                                       f"under the current one by default, never {_SHIPPED.root}/)."),
@@ -131,6 +140,7 @@ def rollouts(
 ) -> None:
     """Run a source policy (degraded expert by default); write episodes, traces and snapshots of its failures."""
     _check_noise(noise_std)
+    settings = rollout_settings(batches, envs, seed, checkpoint_every, keep)
     if policy_checkpoint is not None and teacher is not None:
         fail("--policy-checkpoint and --teacher are alternatives; pass one")
     if teacher is not None:
@@ -163,9 +173,8 @@ def rollouts(
         if policy_checkpoint is not None:  # a learned policy's failures as recovery sources
             from kintsugi_sim.policy.rollout import policy_source_rollouts
 
-            result = policy_source_rollouts(policy_checkpoint, batches, envs, seed=seed,
-                                            checkpoint_every=checkpoint_every, keep=keep.value, progress=True,
-                                            disturbances=disturbances, source_tag=tag, image_size=image_size)
+            result = policy_source_rollouts(policy_checkpoint, settings, progress=True, disturbances=disturbances,
+                                            source_tag=tag, image_size=image_size)
         else:
             if teacher is not None:
                 from kintsugi_sim.experts.ppo import PPOExpert
@@ -173,9 +182,7 @@ def rollouts(
                 factory = functools.partial(PPOExpert.from_checkpoint, teacher, noise_std=0.0)
             else:
                 factory = functools.partial(degraded_expert_factory, noise_std=noise_std)
-            result = run_source_rollouts(factory, batches, envs, campaign_seed=seed,
-                                         checkpoint_every=checkpoint_every, keep=keep.value, progress=True,
-                                         env_factory=env_factory, source_tag=tag)
+            result = run_source_rollouts(factory, settings, progress=True, env_factory=env_factory, source_tag=tag)
         paths = write_source_rollouts(result, out_dir)
     ep = result.episodes
     failed = int((~ep["success"]).sum())

@@ -6,7 +6,7 @@ renders the running slots itself when their chunk queue is empty.  The privilege
 is ignored.  Use::
 
     source = VisuomotorSourcePolicy(policy, image_size=96)
-    run_source_rollouts(source.factory, batches, envs, env_factory=source.env_factory, ...)
+    run_source_rollouts(source.factory, RolloutSettings(...), env_factory=source.env_factory)
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from kintsugi_sim.disturbances import DisturbedEnv
 from kintsugi_sim.policy.checkpoint import load_policy
 from kintsugi_sim.policy.evaluate import _observation
 from kintsugi_sim.policy.inference import predict_chunks
+from kintsugi_sim.rollout_settings import RolloutSettings
 from kintsugi_sim.rollouts import run_source_rollouts
 from kintsugi_stats.layout import DatasetLayout, PolicyFolder
 
@@ -90,15 +91,29 @@ class VisuomotorSourcePolicy:
         return actions
 
 
-def policy_source_rollouts(checkpoint, batches: int, envs: int, *, seed: int = 0, checkpoint_every: int = 10,
-                           keep: str = "failed", image_size: int | None = None, progress: bool = False,
-                           disturbances=None, source_tag: str | None = None):
+def policy_source_rollouts(checkpoint, settings: RolloutSettings, *, image_size: int | None = None,
+                           progress: bool = False, disturbances=None, source_tag: str | None = None):
     """Source rollouts of a saved visuomotor policy (episodes, traces, snapshots every ``checkpoint_every``).
 
-    ``image_size`` defaults to the training dataset's (read from the training manifest beside the folder).
-    ``disturbances`` (a :class:`~kintsugi_sim.disturbances.DisturbanceSchedule`) runs the rollouts under
-    Protocol B's disturbance schedule; ``source_tag`` heads the episode IDs (default from the policy ID).
-    Returns :class:`kintsugi_sim.rollouts.SourceRollouts`.
+    Parameters
+    ----------
+    checkpoint : path-like
+        The policy folder (``pretrained_model/`` or a training ``--out`` folder).
+    settings : RolloutSettings
+        Batches, slots, campaign seed, snapshot period and which snapshots to keep.
+    image_size : int, optional
+        View size in pixels; default the training dataset's (read from the training manifest beside the
+        folder).
+    progress : bool
+        Show a tqdm bar over batches.
+    disturbances : DisturbanceSchedule, optional
+        Run the rollouts under Protocol B's disturbance schedule (:mod:`kintsugi_sim.disturbances`).
+    source_tag : str, optional
+        Head of the episode IDs (default from the policy ID).
+
+    Returns
+    -------
+    kintsugi_sim.rollouts.SourceRollouts
     """
     import torch
 
@@ -120,11 +135,11 @@ def policy_source_rollouts(checkpoint, batches: int, envs: int, *, seed: int = 0
     source = VisuomotorSourcePolicy(policy, image_size=image_size)
 
     def env_factory(n: int):
-        env = source.env_factory(n, seed=seed)
+        env = source.env_factory(n, seed=settings.campaign_seed)
         if disturbances is None:
             return env
 
         return DisturbedEnv(env, disturbances)
 
-    return run_source_rollouts(source.factory, batches, envs, campaign_seed=seed, checkpoint_every=checkpoint_every,
-                               keep=keep, progress=progress, env_factory=env_factory, source_tag=source_tag)
+    return run_source_rollouts(source.factory, settings, progress=progress, env_factory=env_factory,
+                               source_tag=source_tag)
