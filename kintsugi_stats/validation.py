@@ -100,10 +100,8 @@ def check_int_at_least(value, name: str, minimum: int) -> int:
 
 
 def check_positive_int(value, name: str) -> int:
-    """A positive integer (Python or NumPy), not a bool."""
-    if not _is_int_at_least(value, 1):
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
+    """A positive integer: :func:`check_int_at_least` with ``minimum=1`` (the same rule and message)."""
+    return check_int_at_least(value, name, 1)
 
 
 def _is_int_at_least(value, minimum: int) -> bool:

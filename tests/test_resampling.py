@@ -37,9 +37,9 @@ def test_defaults_follow_the_package_and_scipy():
 @pytest.mark.parametrize(
     "kwargs, error, message",
     [
-        ({"n_resamples": 0}, ValueError, "n_resamples must be a positive integer, got 0"),
-        ({"n_resamples": 2.5}, ValueError, "n_resamples must be a positive integer, got 2.5"),
-        ({"n_resamples": True}, ValueError, "n_resamples must be a positive integer, got True"),
+        ({"n_resamples": 0}, ValueError, "n_resamples must be an integer >= 1, got 0"),
+        ({"n_resamples": 2.5}, ValueError, "n_resamples must be an integer >= 1, got 2.5"),
+        ({"n_resamples": True}, ValueError, "n_resamples must be an integer >= 1, got True"),
         ({"confidence": 95}, ValueError, "confidence must lie strictly between 0 and 1, got 95"),
         ({"confidence": 1.0}, ValueError, "confidence must lie strictly between 0 and 1, got 1.0"),
         ({"confidence": 0}, ValueError, "confidence must lie strictly between 0 and 1, got 0"),
