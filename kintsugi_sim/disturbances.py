@@ -26,6 +26,8 @@ from typing import Any
 import numpy as np
 
 from kintsugi_sim.seeds import disturbance_seed
+from kintsugi_stats.setting_fields import setting
+from kintsugi_stats.validation import check_int_at_least
 
 __all__ = ["DisturbanceSchedule", "DisturbedEnv", "DEFAULT_SCHEDULE"]
 
@@ -52,7 +54,7 @@ class DisturbanceSchedule:
     push_speed_mps: float = 0.6
     open_step: int = 90
     open_steps: int = 10
-    seed: int = 0
+    seed: int = setting(0, "Seed of the disturbed track's push directions.")
     schedule_id: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
@@ -64,8 +66,7 @@ class DisturbanceSchedule:
             raise ValueError(f"DisturbanceSchedule.open_steps must be >= 1, got {self.open_steps}")
         if not np.isfinite(self.push_speed_mps) or self.push_speed_mps < 0:
             raise ValueError(f"DisturbanceSchedule.push_speed_mps must be finite and >= 0, got {self.push_speed_mps}")
-        if self.seed < 0:
-            raise ValueError(f"DisturbanceSchedule.seed must be >= 0, got {self.seed}")
+        check_int_at_least(self.seed, "DisturbanceSchedule.seed", 0)
         if not self.schedule_id:
             object.__setattr__(self, "schedule_id", (
                 f"push{self.push_step}@{self.push_speed_mps:g}mps-open{self.open_step}x{self.open_steps}"

@@ -167,3 +167,20 @@ def test_both_rollout_commands_take_their_options_from_the_rollout_settings():
                          (dict(keep="some"), "RolloutSettings.keep must be one of")):
         with pytest.raises(ValueError, match=message):
             RolloutSettings(**bad)
+
+
+def test_the_disturbance_seed_is_one_option_with_one_check(tmp_path, checkpoint):
+    from kintsugi_sim.commands import policy as policy_commands
+    from kintsugi_sim.commands import sim as sim_commands
+    from kintsugi_sim.disturbances import DisturbanceSchedule
+
+    seed_field = {f.name: f for f in fields(DisturbanceSchedule)}["seed"]
+    for group, command in ((sim_commands.app, "rollouts"), (policy_commands.app, "rollouts"),
+                           (policy_commands.app, "eval")):
+        option = {p.name: p for p in typer.main.get_command(group).commands[command].params}["disturbance_seed"]
+        assert (option.default, option.help) == (seed_field.default, seed_field.metadata["help"]), command
+    for args in (["sim", "rollouts", "--out-dir", str(tmp_path / "r")],
+                 ["policy", "rollouts", "--checkpoint", str(checkpoint), "--out-dir", str(tmp_path / "r")],
+                 ["policy", "eval", "--checkpoint", str(checkpoint), "--out", str(tmp_path / "e.parquet")]):
+        line = _error_line([*args, "--disturbance-seed", "-1"])
+        assert "--disturbance-seed must be an integer >= 0, got -1" in line, line

@@ -14,11 +14,13 @@ import typer
 
 from kintsugi_sim.commands._cli_errors import check_output, fail, one_line_errors
 from kintsugi_sim.commands._setting_options import checked_settings, setting_default, setting_help, setting_option
+from kintsugi_sim.disturbances import DisturbanceSchedule
 from kintsugi_sim.rollout_settings import RolloutSettings
 from kintsugi_stats.layout import SavedPolicy, SourceTables
 
-__all__ = ["BATCHES", "CHECKPOINT_EVERY", "ENVS", "KEEP", "KeepSnapshots", "SEED", "SOURCE_TABLE_FILES",
-           "check_source_folder", "checked_image_size", "rollout_settings"]
+__all__ = ["BATCHES", "CHECKPOINT_EVERY", "DISTURBANCE_SEED", "ENVS", "KEEP", "KeepSnapshots", "SEED",
+           "SOURCE_TABLE_FILES", "check_source_folder", "checked_image_size", "disturbance_schedule",
+           "rollout_settings"]
 
 #: The files ``sim rollouts`` / ``policy rollouts`` / ``sim corpus`` write into their ``--out-dir``.
 SOURCE_TABLE_FILES = tuple(path.name for path in SourceTables(Path()).all())
@@ -39,6 +41,13 @@ SEED = setting_option(RolloutSettings, "campaign_seed", "--seed")
 CHECKPOINT_EVERY = setting_option(RolloutSettings, "checkpoint_every")
 KEEP = typer.Option(KeepSnapshots(setting_default(RolloutSettings, "keep")), help=setting_help(RolloutSettings, "keep"))
 _FLAGS = {"num_batches": "--batches", "num_envs": "--envs", "campaign_seed": "--seed"}
+#: Protocol B's disturbance schedule seed (``sim rollouts``, ``policy rollouts``, ``policy eval``).
+DISTURBANCE_SEED = setting_option(DisturbanceSchedule, "seed", "--disturbance-seed")
+
+
+def disturbance_schedule(seed: int) -> DisturbanceSchedule:
+    """Protocol B's disturbance schedule of ``--disturbance-seed``; a bad seed is a one-line error naming it."""
+    return checked_settings(DisturbanceSchedule, {"seed": "--disturbance-seed"}, seed=seed)
 
 
 def rollout_settings(batches: int, envs: int, seed: int, checkpoint_every: int, keep: KeepSnapshots

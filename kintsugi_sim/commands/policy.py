@@ -25,12 +25,14 @@ from kintsugi_sim.commands._setting_options import checked_settings, setting_opt
 from kintsugi_sim.commands._source_options import (
     BATCHES,
     CHECKPOINT_EVERY,
+    DISTURBANCE_SEED,
     ENVS,
     KEEP,
     SEED,
     KeepSnapshots,
     check_source_folder,
     checked_image_size,
+    disturbance_schedule,
     rollout_settings,
 )
 from kintsugi_sim.policy.eval_settings import EvalLabels, EvalSettings
@@ -146,7 +148,7 @@ def evaluate(
     track: Track = typer.Option(Track.clean, help="track column; disturbed applies Protocol B's disturbance "
                                                   "schedule (kintsugi_sim.disturbances; nominal starts only); "
                                                   "recovery needs --snapshots."),
-    disturbance_seed: int = typer.Option(0, help="Seed of the disturbed track's push directions."),
+    disturbance_seed: int = DISTURBANCE_SEED,
     n_action_steps: int | None = typer.Option(None, help="Actions executed per query (default: the policy's)."),
     workers: str = typer.Option("1", help="Worker processes (or 'auto'); the table is the same for any count."),
     videos: int = typer.Option(0, min=0, help="Save the first K episodes as MP4 (both views; step and outcome "
@@ -164,8 +166,7 @@ def evaluate(
         fail("--track disturbed applies to nominal starts (Protocol B), not to --snapshots")
     if track is Track.recovery and snapshots is None:
         fail("--track recovery labels frozen recovery states: pass them with --snapshots")
-    if disturbance_seed < 0:
-        fail(f"--disturbance-seed must be >= 0, got {disturbance_seed}")
+    schedule = disturbance_schedule(disturbance_seed)
     n_workers = parse_workers(workers)
     size = checked_image_size(checkpoint, image_size)
     settings = checked_settings(EvalSettings, {"num_envs": "--envs"}, image_size=size, num_envs=envs, attempts=attempts, eval_seed=eval_seed, repeat_attempts=repeat_attempts)
@@ -208,9 +209,7 @@ def evaluate(
         labels = EvalLabels(protocol=protocol.value, track=track.value, variant=variant, matching=matching.value,
                             training_seed=seed)
         if track is Track.disturbed:
-            from kintsugi_sim.disturbances import DisturbanceSchedule
-
-            settings = replace(settings, disturbances=DisturbanceSchedule(seed=disturbance_seed))
+            settings = replace(settings, disturbances=schedule)
 
         recorded = []  # the first --videos episodes, rerun with a rendering env (kintsugi_sim.policy.video)
         started = time.perf_counter()
@@ -355,7 +354,7 @@ def rollouts(
                                  help="Folder for source_episodes / source_traces / snapshots (a new folder "
                                       f"under the current one by default, never {DATA_DIR}/)."),
     disturbed: bool = typer.Option(False, help="Run under Protocol B's disturbance schedule (kintsugi_sim.disturbances)."),
-    disturbance_seed: int = typer.Option(0, min=0, help="Seed of the disturbed track's push directions."),
+    disturbance_seed: int = DISTURBANCE_SEED,
     tag: str | None = typer.Option(None, help="Head of the episode IDs (default: from the policy ID)."),
     force: bool = FORCE,
 ) -> None:
@@ -363,6 +362,7 @@ def rollouts(
     import os
 
     settings = rollout_settings(batches, envs, seed, checkpoint_every, keep)
+    schedule = disturbance_schedule(disturbance_seed)
     require_extra("vla", "lerobot", "torch", command="kintsugi policy rollouts")
     require_dir(checkpoint, "--checkpoint")
     size = checked_image_size(checkpoint, None)
@@ -375,13 +375,8 @@ def rollouts(
     from kintsugi_sim.rollouts import write_source_rollouts
 
     with one_line_errors(f"kintsugi policy rollouts {checkpoint}"):
-        disturbances = None
-        if disturbed:
-            from kintsugi_sim.disturbances import DisturbanceSchedule
-
-            disturbances = DisturbanceSchedule(seed=disturbance_seed)
         result = policy_source_rollouts(checkpoint, settings, image_size=size, progress=True,
-                                        disturbances=disturbances, source_tag=tag)
+                                        disturbances=schedule if disturbed else None, source_tag=tag)
         paths = write_source_rollouts(result, out_dir)
     ep = result.episodes
     typer.echo(f"{len(ep)} episodes, {int((~ep['success']).sum())} failed; {len(result.snapshots)} snapshots; "

@@ -25,11 +25,13 @@ from kintsugi_sim.commands._cli_errors import (
 from kintsugi_sim.commands._source_options import (
     BATCHES,
     CHECKPOINT_EVERY,
+    DISTURBANCE_SEED,
     ENVS,
     KEEP,
     SEED,
     KeepSnapshots,
     check_source_folder,
+    disturbance_schedule,
     rollout_settings,
 )
 from kintsugi_stats.layout import PARQUET, DataLayout, SourceTables, branch_campaigns_beside
@@ -134,13 +136,14 @@ def rollouts(
     teacher: Path | None = typer.Option(
         None, help="PPO teacher checkpoint: roll the teacher out (noise-free mean actions) instead of the degraded expert."),
     disturbed: bool = typer.Option(False, help="Run under Protocol B's disturbance schedule (kintsugi_sim.disturbances)."),
-    disturbance_seed: int = typer.Option(0, min=0, help="Seed of the disturbed track's push directions."),
+    disturbance_seed: int = DISTURBANCE_SEED,
     tag: str | None = typer.Option(None, help="Head of the episode IDs (default: from the policy ID)."),
     force: bool = FORCE,
 ) -> None:
     """Run a source policy (degraded expert by default); write episodes, traces and snapshots of its failures."""
     _check_noise(noise_std)
     settings = rollout_settings(batches, envs, seed, checkpoint_every, keep)
+    schedule = disturbance_schedule(disturbance_seed)
     if policy_checkpoint is not None and teacher is not None:
         fail("--policy-checkpoint and --teacher are alternatives; pass one")
     if teacher is not None:
@@ -161,12 +164,11 @@ def rollouts(
     from kintsugi_sim.rollouts import run_source_rollouts, write_source_rollouts
 
     with one_line_errors():
-        disturbances = env_factory = None
-        if disturbed:
-            from kintsugi_sim.disturbances import DisturbanceSchedule, DisturbedEnv
+        disturbances = schedule if disturbed else None
+        env_factory = None
+        if disturbances is not None:
+            from kintsugi_sim.disturbances import DisturbedEnv
             from kintsugi_sim.task.env import make_env
-
-            disturbances = DisturbanceSchedule(seed=disturbance_seed)
 
             def env_factory(n: int):
                 return DisturbedEnv(make_env(n, seed=seed), disturbances)
