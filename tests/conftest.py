@@ -26,6 +26,26 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 ANALYSES = REPO / "analyses"
 
+
+def _headless_rendering() -> None:
+    """Render offscreen as the rendering commands do (:mod:`kintsugi_sim.gl_backend`), so a plain
+    ``python -m pytest`` on a headless machine does not abort in GLFW at the first rendered test.
+
+    Runs before any test imports MuJoCo's renderer; a ``MUJOCO_GL`` already set is kept, and a machine
+    without a headless library leaves it unset (only its rendering tests then fail, with MuJoCo's error).
+    """
+    from kintsugi_sim.gl_backend import GlBackendError, choose_gl_backend
+
+    try:
+        backend = choose_gl_backend()
+    except GlBackendError:
+        return
+    if backend is not None:
+        os.environ.setdefault("MUJOCO_GL", backend)
+
+
+_headless_rendering()
+
 #: Fixtures that build report pages; a test asking for one of them is marked slow.
 REPORT_BUILD_FIXTURES = ("fixture_reports",)
 
